@@ -1,0 +1,1 @@
+"""Pure ndarray kernels: no I/O, no printing, no global state."""

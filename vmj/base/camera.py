@@ -1,0 +1,66 @@
+"""Pinhole projection of points and its derivative with respect to joint angles.
+
+Camera frame convention (OpenCV): x right, y down, z along the optical axis.
+Pixel coordinates: ``u = fx x / z + cx``, ``v = fy y / z + cy``, with the centre of
+the top-left pixel at (0, 0).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+def points_in_camera(T_world_cam: Array, points_world: Array) -> Array:
+    """Points ``(L, 3)`` in world expressed in each camera frame: ``(P, L, 3)``."""
+    R = T_world_cam[:, :3, :3]
+    t = T_world_cam[:, :3, 3]
+    diff = points_world[None, :, :] - t[:, None, :]
+    return np.einsum("pji,plj->pli", R, diff)
+
+
+def project(p_cam: Array, fx: float, fy: float, cx: float, cy: float) -> Array:
+    """Pinhole projection of camera-frame points ``(..., 3)`` to pixels ``(..., 2)``.
+
+    Points at or behind the camera plane give ``nan``.
+    """
+    z = p_cam[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_z = np.where(z > 0, 1.0 / np.where(z > 0, z, 1.0), np.nan)
+    uv = np.empty((*p_cam.shape[:-1], 2))
+    uv[..., 0] = fx * p_cam[..., 0] * inv_z + cx
+    uv[..., 1] = fy * p_cam[..., 1] * inv_z + cy
+    return uv
+
+
+def projection_jacobian_wrt_joints(
+    T_world_cam: Array,
+    axes: Array,
+    origins: Array,
+    points_world: Array,
+    fx: float,
+    fy: float,
+) -> Array:
+    """d(u, v)/dq for points fixed in the world seen by a camera carried by the arm.
+
+    ``axes`` and ``origins`` ``(P, N, 3)`` are the world-frame rotation axes and a point
+    on each revolute joint axis (DH: ``z_{j-1}``, ``o_{j-1}``).  Rotating joint ``j`` by
+    ``dq`` moves the camera rigidly, so a world point's camera coordinates change by
+    ``-R^T (z_j x (X - o_j)) dq``.  Returns ``(P, 2L, N)`` ordered u_0, v_0, u_1, ...
+    """
+    R = T_world_cam[:, :3, :3]
+    p_cam = points_in_camera(T_world_cam, points_world)  # (P, L, 3)
+    lever = points_world[None, None, :, :] - origins[:, :, None, :]  # (P, N, L, 3)
+    vel_world = np.cross(axes[:, :, None, :], lever)  # (P, N, L, 3)
+    dp = -np.einsum("pji,pnlj->plin", R, vel_world)  # (P, L, 3, N)
+    x, y, z = p_cam[..., 0], p_cam[..., 1], p_cam[..., 2]
+    inv_z = 1.0 / z
+    du = fx * (dp[:, :, 0, :] * inv_z[..., None] - dp[:, :, 2, :] * (x * inv_z**2)[..., None])
+    dv = fy * (dp[:, :, 1, :] * inv_z[..., None] - dp[:, :, 2, :] * (y * inv_z**2)[..., None])
+    P, L = p_cam.shape[:2]
+    J = np.empty((P, 2 * L, axes.shape[1]))
+    J[:, 0::2, :] = du
+    J[:, 1::2, :] = dv
+    return J

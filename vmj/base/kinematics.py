@@ -1,0 +1,91 @@
+"""Vectorised standard (Spong) Denavit-Hartenberg kinematics.
+
+Every function takes arrays and returns arrays; nothing here knows about files,
+PyBullet or the command line.  Convention: ``T_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``
+with ``theta_i = q_i + offset_i``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+def dh_transforms(theta: Array, d: Array, a: Array, alpha: Array) -> Array:
+    """Homogeneous DH transforms.
+
+    ``theta`` has shape ``(P, n)``; ``d``, ``a``, ``alpha`` shape ``(n,)``.
+    Returns ``(P, n, 4, 4)``.
+    """
+    theta = np.asarray(theta, dtype=np.float64)
+    ct, st = np.cos(theta), np.sin(theta)
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    shape = (*theta.shape, 4, 4)
+    T = np.zeros(shape)
+    T[..., 0, 0] = ct
+    T[..., 0, 1] = -st * ca
+    T[..., 0, 2] = st * sa
+    T[..., 0, 3] = a * ct
+    T[..., 1, 0] = st
+    T[..., 1, 1] = ct * ca
+    T[..., 1, 2] = -ct * sa
+    T[..., 1, 3] = a * st
+    T[..., 2, 1] = sa
+    T[..., 2, 2] = ca
+    T[..., 2, 3] = d
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def chain(transforms: Array) -> Array:
+    """Cumulative products along axis -3: ``(P, n, 4, 4)`` -> frames ``(P, n + 1, 4, 4)``.
+
+    Frame 0 (the base) is the identity; frame ``i`` is ``T_1 ... T_i``.
+    """
+    P, n = transforms.shape[:2]
+    frames = np.empty((P, n + 1, 4, 4))
+    frames[:, 0] = np.eye(4)
+    for i in range(n):
+        frames[:, i + 1] = frames[:, i] @ transforms[:, i]
+    return frames
+
+
+def invert_transforms(T: Array) -> Array:
+    """Inverse of rigid transforms ``(..., 4, 4)``."""
+    R = T[..., :3, :3]
+    t = T[..., :3, 3]
+    inv = np.zeros_like(T)
+    Rt = np.swapaxes(R, -1, -2)
+    inv[..., :3, :3] = Rt
+    inv[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, t)
+    inv[..., 3, 3] = 1.0
+    return inv
+
+
+def rpy_matrix(roll: float, pitch: float, yaw: float) -> Array:
+    """URDF convention: ``R = Rz(yaw) Ry(pitch) Rx(roll)``."""
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return Rz @ Ry @ Rx
+
+
+def transform(xyz: tuple[float, float, float], rpy: tuple[float, float, float]) -> Array:
+    """A 4x4 transform from a translation and URDF roll-pitch-yaw."""
+    T = np.eye(4)
+    T[:3, :3] = rpy_matrix(*rpy)
+    T[:3, 3] = xyz
+    return T
+
+
+def matrix_to_rpy(R: Array) -> tuple[float, float, float]:
+    """Inverse of :func:`rpy_matrix` (URDF roll-pitch-yaw), away from pitch = +-pi/2."""
+    pitch = float(np.arcsin(-np.clip(R[2, 0], -1.0, 1.0)))
+    roll = float(np.arctan2(R[2, 1], R[2, 2]))
+    yaw = float(np.arctan2(R[1, 0], R[0, 0]))
+    return roll, pitch, yaw
