@@ -15,10 +15,13 @@ Array = NDArray[np.float64]
 
 def points_in_camera(T_world_cam: Array, points_world: Array) -> Array:
     """Points ``(L, 3)`` in world expressed in each camera frame: ``(P, L, 3)``."""
-    R = T_world_cam[:, :3, :3]
-    t = T_world_cam[:, :3, 3]
-    diff = points_world[None, :, :] - t[:, None, :]
-    return np.einsum("pji,plj->pli", R, diff)
+    P = T_world_cam.shape[0]
+    Rt = np.swapaxes(T_world_cam[:, :3, :3], 1, 2)  # (P, 3, 3): rows are camera axes
+    b = -np.einsum("pij,pj->pi", Rt, T_world_cam[:, :3, 3])  # (P, 3)
+    # one GEMM for every pose and point: (P*3, 3) @ (3, L) -> (P, 3, L)
+    pc = (np.ascontiguousarray(Rt).reshape(P * 3, 3) @ points_world.T).reshape(P, 3, -1)
+    pc += b[:, :, None]
+    return np.ascontiguousarray(np.swapaxes(pc, 1, 2))
 
 
 def project(p_cam: Array, fx: float, fy: float, cx: float, cy: float) -> Array:

@@ -1,0 +1,5 @@
+import sys
+
+from vmj.cli import main
+
+sys.exit(main())
