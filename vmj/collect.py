@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vmj.errors import VmjError
-from vmj.features import central_difference_jacobian, exact_jacobian, geometric_features
+from vmj.features import exact_jacobian, geometric_features, orthogonal_motion_jacobian
 from vmj.scene import Scene
 
 Array = NDArray[np.float64]
@@ -138,6 +138,47 @@ def feature_function(
     return img
 
 
+GEOMETRIC_CHUNK = 32768
+
+
+def _geometric_parallel(
+    scene: Scene,
+    q: Array,
+    noise_px: float,
+    rng: np.random.Generator,
+    jobs: int,
+    progress: Callable[[int], None] | None,
+) -> tuple[Array, NDArray[np.bool_]]:
+    """Geometric features in chunks on ``max(jobs, 2)`` threads (numpy releases the GIL).
+
+    The result does not depend on the chunking or the thread count: chunks are
+    noise-free and the noise is drawn afterwards for the whole array in one call,
+    exactly as :func:`geometric_features` draws it.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    n = q.shape[0]
+    starts = list(range(0, n, GEOMETRIC_CHUNK))
+
+    def run(i: int) -> tuple[Array, NDArray[np.bool_]]:
+        out = geometric_features(scene, q[i : i + GEOMETRIC_CHUNK])
+        if progress is not None:
+            progress(min(GEOMETRIC_CHUNK, n - i))
+        return out
+
+    if len(starts) == 1:
+        parts = [run(0)]
+    else:
+        with ThreadPoolExecutor(max_workers=max(jobs, 2)) as pool:
+            parts = list(pool.map(run, starts))
+    s = np.concatenate([p[0] for p in parts])
+    vis = np.concatenate([p[1] for p in parts])
+    if noise_px > 0:
+        s += rng.normal(0.0, noise_px, size=s.shape)
+        s[~np.repeat(vis, 2, axis=1)] = 0.0
+    return s, vis
+
+
 def collect(
     scene: Scene,
     opts: CollectOptions,
@@ -161,11 +202,10 @@ def collect(
         q, out["episode"], out["t"] = sample_walk(
             rng_sample, lo, hi, opts.n, opts.episode_length, opts.walk_step
         )
-    feats = feature_function(scene, opts.source, opts.noise_px, rng_noise, opts.jobs, progress)
-    chunk = 65536 if opts.source == "geometric" else opts.n
-    parts = [feats(q[i : i + chunk]) for i in range(0, opts.n, chunk)]
-    s = np.concatenate([p[0] for p in parts])
-    vis = np.concatenate([p[1] for p in parts])
+    if opts.source == "geometric":
+        s, vis = _geometric_parallel(scene, q, opts.noise_px, rng_noise, opts.jobs, progress)
+    else:
+        s, vis = feature_function(scene, opts.source, opts.noise_px, rng_noise, opts.jobs, progress)(q)
     if not vis.any():
         raise VmjError(
             "no marker is visible anywhere in the babbling region; "
@@ -175,6 +215,9 @@ def collect(
     if opts.reference == "exact":
         out["J"] = exact_jacobian(scene, q)
     elif opts.reference == "orthogonal":
-        ref_feats = feature_function(scene, opts.source, opts.noise_px, rng_ref, opts.jobs)
-        out["J"] = central_difference_jacobian(lambda x: ref_feats(x)[0], q, opts.reference_step)
+        if opts.source == "geometric":
+            ref_source = lambda x: _geometric_parallel(scene, x, opts.noise_px, rng_ref, opts.jobs, None)  # noqa: E731
+        else:
+            ref_source = feature_function(scene, opts.source, opts.noise_px, rng_ref, opts.jobs)
+        out["J"] = orthogonal_motion_jacobian(ref_source, q, opts.reference_step)
     return out

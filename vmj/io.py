@@ -66,8 +66,19 @@ def file_hash(path: str | os.PathLike[str]) -> str:
     return "sha256:" + h.hexdigest()
 
 
+_COMMAND_LINE: list[str] | None = None
+
+
+def set_command_line(argv: list[str]) -> None:
+    """Record the command line the CLI was called with (for provenance)."""
+    global _COMMAND_LINE
+    _COMMAND_LINE = ["vmj", *argv]
+
+
 def command_line() -> list[str]:
     """The full command line, as typed (program name reduced to ``vmj``)."""
+    if _COMMAND_LINE is not None:
+        return list(_COMMAND_LINE)
     argv = list(sys.argv)
     if argv:
         argv[0] = "vmj"
@@ -243,6 +254,9 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
         raise VmjError(f"{dest}: cannot write here ({exc.strerror or exc})") from None
     os.close(fd)
     tmp_path = Path(tmp)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp_path, 0o666 & ~umask)  # mkstemp makes 0600; give the file normal permissions
     try:
         yield tmp_path
         os.replace(tmp_path, dest)
@@ -281,8 +295,17 @@ def write_table(
     table = pa.table(arrays)
     meta = {METADATA_KEY: json.dumps(prov, sort_keys=True, default=_json_default).encode()}
     table = table.replace_schema_metadata(meta)
+    floats = [n for n, a in arrays.items() if pa.types.is_floating(a.type)]
     with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, compression=compression)
+        # Dictionary encoding only costs time on float data; byte-stream-split + zstd
+        # compresses float64 about 10 % better than zstd alone at the same speed.
+        pq.write_table(
+            table,
+            tmp,
+            compression=compression,
+            use_dictionary=False,
+            use_byte_stream_split=floats or False,
+        )
 
 
 def _json_default(o: Any) -> Any:

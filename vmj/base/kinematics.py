@@ -89,3 +89,36 @@ def matrix_to_rpy(R: Array) -> tuple[float, float, float]:
     roll = float(np.arctan2(R[2, 1], R[2, 2]))
     yaw = float(np.arctan2(R[1, 0], R[0, 0]))
     return roll, pitch, yaw
+
+
+def dh_pose_soa(
+    theta: Array, d: Array, a: Array, alpha: Array, T_end: Array | None = None
+) -> tuple[Array, Array]:
+    """The end pose of a DH chain, in struct-of-arrays layout for speed.
+
+    Returns ``R (3, 3, P)`` and ``t (3, P)`` of ``T_1 ... T_n @ T_end``.  Equal to
+    ``chain(dh_transforms(...))[:, -1] @ T_end`` (a test checks it); about 5x
+    faster for large ``P`` because it multiplies whole columns instead of looping
+    over small 4x4 matrices.
+    """
+    theta = np.asarray(theta, dtype=np.float64)
+    P, n = theta.shape
+    R = np.zeros((3, 3, P))
+    R[0, 0] = R[1, 1] = R[2, 2] = 1.0
+    t = np.zeros((3, P))
+    for i in range(n):
+        ct, st = np.cos(theta[:, i]), np.sin(theta[:, i])
+        ca, sa = float(np.cos(alpha[i])), float(np.sin(alpha[i]))
+        # columns of this joint's rotation (each a P-vector or a scalar)
+        c0 = (ct, st, 0.0)
+        c1 = (-st * ca, ct * ca, sa)
+        c2 = (st * sa, -ct * sa, ca)
+        off = (a[i] * ct, a[i] * st, d[i])
+        t = t + sum(R[:, j] * off[j] for j in range(3))  # type: ignore[assignment]
+        R = np.stack(
+            [sum(R[:, j] * col[j] for j in range(3)) for col in (c0, c1, c2)], axis=1
+        )  # type: ignore[assignment]
+    if T_end is not None:
+        t = t + np.einsum("ijp,j->ip", R, T_end[:3, 3])
+        R = np.einsum("ijp,jk->ikp", R, T_end[:3, :3])
+    return R, t

@@ -7,6 +7,7 @@ import sys
 import typer
 
 from vmj import __version__
+from vmj.io import set_command_line
 
 app = typer.Typer(
     name="vmj",
@@ -58,7 +59,9 @@ def _fill_optional_values(argv: list[str]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     """Console entry point; click usage errors become one line on stderr."""
-    argv = _fill_optional_values(list(sys.argv[1:] if argv is None else argv))
+    argv = list(sys.argv[1:] if argv is None else argv)
+    set_command_line(argv)
+    argv = _fill_optional_values(argv)
     try:
         rc = app(args=argv, standalone_mode=False)
     except typer.Exit as exc:

@@ -1,0 +1,258 @@
+"""Joint-space neighbour search for the visual-motor memory (step A.2).
+
+:class:`NeighbourIndex` is a static index (``scipy.spatial.cKDTree``);
+:class:`GrowingIndex` serves a memory that grows by one pair a step (A.7): a tree
+over the older rows plus brute force over a buffer of recent appends, merged, with
+preallocated storage and a rebuild every ``rebuild_every`` appends.
+
+Distances used to rank neighbours are always recomputed the same way
+(``sqrt(sum((q_c - q_p)**2))`` in numpy) and ties are broken by the lower memory
+index, so both indexes return exactly what a brute-force search returns.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from vmj.errors import VmjError
+
+Array = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.int64]
+
+__all__ = ["GrowingIndex", "NeighbourIndex", "brute_knn", "brute_radius"]
+
+
+def _as_queries(q_c: Array, n_dims: int) -> Array:
+    q_c = np.asarray(q_c, dtype=np.float64)
+    if q_c.ndim == 1:
+        q_c = q_c[None, :]
+    if q_c.ndim != 2 or q_c.shape[1] != n_dims:
+        raise VmjError(f"queries must be (B, {n_dims}) joint rows, got shape {q_c.shape}.")
+    if not np.all(np.isfinite(q_c)):
+        raise VmjError("queries contain NaN or infinite joint values.")
+    return q_c
+
+
+def _dist(q_c: Array, pts: Array, idx: IntArray) -> Array:
+    """``||q_c[b] - pts[idx[b, j]]||`` ``(B, J)`` computed one canonical way."""
+    d = q_c[:, None, :] - pts[idx]
+    return np.sqrt(np.einsum("bjn,bjn->bj", d, d))
+
+
+def _select(idx: IntArray, dist: Array, k: int) -> tuple[IntArray, Array]:
+    """The ``k`` smallest per row by (distance, index), sorted."""
+    order = np.lexsort((idx, dist), axis=-1)[:, :k]
+    return np.take_along_axis(idx, order, 1), np.take_along_axis(dist, order, 1)
+
+
+def brute_knn(pts: Array, q_c: Array, k: int) -> tuple[IntArray, Array]:
+    """Exhaustive k-nearest neighbours (reference for tests)."""
+    q_c = np.atleast_2d(np.asarray(q_c, dtype=np.float64))
+    idx = np.broadcast_to(np.arange(len(pts), dtype=np.int64), (len(q_c), len(pts)))
+    return _select(np.ascontiguousarray(idx), _dist(q_c, pts, idx), k)
+
+
+def brute_radius(pts: Array, q_c: Array, r: float) -> list[IntArray]:
+    """Exhaustive open-ball search: indices with ``||q_c - q_p|| < r``, sorted by distance."""
+    q_c = np.atleast_2d(np.asarray(q_c, dtype=np.float64))
+    idx = np.broadcast_to(np.arange(len(pts), dtype=np.int64), (len(q_c), len(pts)))
+    dist = _dist(q_c, pts, idx)
+    out = []
+    for b in range(len(q_c)):
+        sel = np.flatnonzero(dist[b] < r).astype(np.int64)
+        out.append(sel[np.lexsort((sel, dist[b][sel]))])
+    return out
+
+
+def _pad(lists: list[IntArray], max_k: int | None) -> tuple[IntArray, BoolArray]:
+    if max_k is not None:
+        lists = [a[:max_k] for a in lists]
+    width = max((len(a) for a in lists), default=0)
+    idx = np.full((len(lists), width), -1, dtype=np.int64)
+    for b, a in enumerate(lists):
+        idx[b, : len(a)] = a
+    return idx, idx >= 0
+
+
+def _check_k(k: int, size: int) -> int:
+    if int(k) != k or k < 1:
+        raise VmjError(f"k must be a positive integer, got {k!r}.")
+    if k > size:
+        raise VmjError(f"k = {k} neighbours requested but the memory holds only {size} pairs.")
+    return int(k)
+
+
+def _check_r(r: float) -> float:
+    if not (np.isfinite(r) and r > 0):
+        raise VmjError(f"radius must be a finite number > 0, got {r!r}.")
+    return float(r)
+
+
+class NeighbourIndex:
+    """A static k-d tree over memory joint rows ``q`` ``(P, N)``."""
+
+    def __init__(self, q: Array) -> None:
+        q = np.asarray(q, dtype=np.float64)
+        if q.ndim != 2 or q.shape[0] < 1:
+            raise VmjError(f"the memory must be a non-empty (P, N) array, got shape {q.shape}.")
+        if not np.all(np.isfinite(q)):
+            raise VmjError("the memory contains NaN or infinite joint values.")
+        self.q = np.ascontiguousarray(q)
+        self._tree = cKDTree(self.q, balanced_tree=False)
+
+    @property
+    def size(self) -> int:
+        return int(self.q.shape[0])
+
+    @property
+    def n_dims(self) -> int:
+        return int(self.q.shape[1])
+
+    def knn(self, q_c: Array, k: int) -> tuple[IntArray, Array]:
+        """``(idx, dist)`` ``(B, k)`` of the ``k`` nearest memory rows, nearest first."""
+        q_c = _as_queries(q_c, self.n_dims)
+        k = _check_k(k, self.size)
+        # ask for one extra so that a tie at the k-th place is resolved by index as in
+        # brute force (the tree breaks ties its own way)
+        kk = min(k + 1, self.size)
+        _, idx = self._tree.query(q_c, k=kk, workers=-1)
+        idx = np.asarray(idx, dtype=np.int64).reshape(len(q_c), kk)
+        return _select(idx, _dist(q_c, self.q, idx), k)
+
+    def radius(
+        self, q_c: Array, r: float, max_k: int | None = None
+    ) -> tuple[IntArray, BoolArray]:
+        """Open ball ``||q_c - q_p|| < r`` of eq. (5): ``idx`` padded with -1 and ``valid``.
+
+        Rows are sorted by distance; with ``max_k`` only the ``max_k`` nearest are kept.
+        The width is the largest neighbourhood (after ``max_k``).
+        """
+        q_c = _as_queries(q_c, self.n_dims)
+        r = _check_r(r)
+        cand = self._tree.query_ball_point(q_c, r, workers=-1)
+        out = []
+        for b in range(len(q_c)):
+            c = np.asarray(cand[b], dtype=np.int64)
+            d = _dist(q_c[b : b + 1], self.q, c[None, :])[0]
+            keep = d < r
+            c, d = c[keep], d[keep]
+            out.append(c[np.lexsort((c, d))])
+        return _pad(out, max_k)
+
+
+class GrowingIndex:
+    """Neighbour search over a memory that grows by appends (the servo loop, A.7).
+
+    Rows live in preallocated storage (capacity doubles when full).  The first
+    ``n_tree`` rows are in a k-d tree; the rest (at most ``rebuild_every``) are
+    searched by brute force and merged, and the tree is rebuilt once the buffer
+    reaches ``rebuild_every`` rows.  Results equal a brute-force search.
+    """
+
+    def __init__(self, n_dims: int, capacity: int = 1024, rebuild_every: int = 1024) -> None:
+        if int(n_dims) != n_dims or n_dims < 1:
+            raise VmjError(f"n_dims must be a positive integer, got {n_dims!r}.")
+        if rebuild_every < 1:
+            raise VmjError(f"rebuild_every must be >= 1, got {rebuild_every!r}.")
+        self._n_dims = int(n_dims)
+        self.rebuild_every = int(rebuild_every)
+        self._data = np.empty((max(int(capacity), 1), self._n_dims))
+        self._size = 0
+        self._n_tree = 0
+        self._tree: cKDTree | None = None
+        self.n_rebuilds = 0
+
+    @property
+    def size(self) -> int:
+        return self._size
+
+    @property
+    def n_dims(self) -> int:
+        return self._n_dims
+
+    @property
+    def n_tree(self) -> int:
+        """Rows covered by the tree (the rest are in the brute-force buffer)."""
+        return self._n_tree
+
+    @property
+    def data(self) -> Array:
+        """A read-only view of the stored rows ``(size, N)``."""
+        v = self._data[: self._size]
+        v.flags.writeable = False
+        return v
+
+    def extend(self, q_rows: Array) -> None:
+        """Append rows ``(b, N)`` (or one row ``(N,)``)."""
+        q_rows = np.asarray(q_rows, dtype=np.float64)
+        if q_rows.ndim == 1:
+            q_rows = q_rows[None, :]
+        if q_rows.ndim != 2 or q_rows.shape[1] != self._n_dims:
+            raise VmjError(f"rows to append must be (b, {self._n_dims}), got {q_rows.shape}.")
+        if not np.all(np.isfinite(q_rows)):
+            raise VmjError("rows to append contain NaN or infinite joint values.")
+        b = q_rows.shape[0]
+        need = self._size + b
+        if need > self._data.shape[0]:
+            cap = self._data.shape[0]
+            while cap < need:
+                cap *= 2
+            new = np.empty((cap, self._n_dims))
+            new[: self._size] = self._data[: self._size]
+            self._data = new
+        self._data[self._size : need] = q_rows
+        self._size = need
+        if self._size - self._n_tree >= self.rebuild_every:
+            self.rebuild()
+
+    def rebuild(self) -> None:
+        """Put every stored row in the tree (empties the buffer)."""
+        if self._size == 0:
+            return
+        # copy: the tree must not see later writes into reused storage
+        self._tree = cKDTree(self._data[: self._size].copy(), balanced_tree=False)
+        self._n_tree = self._size
+        self.n_rebuilds += 1
+
+    def _candidates(self, q_c: Array, k: int) -> IntArray:
+        B = len(q_c)
+        parts = []
+        if self._n_tree > 0 and self._tree is not None:
+            kk = min(k + 1, self._n_tree)
+            _, it = self._tree.query(q_c, k=kk, workers=-1)
+            parts.append(np.asarray(it, dtype=np.int64).reshape(B, kk))
+        if self._size > self._n_tree:
+            buf = np.arange(self._n_tree, self._size, dtype=np.int64)
+            parts.append(np.broadcast_to(buf, (B, buf.size)))
+        return np.ascontiguousarray(np.concatenate(parts, axis=1))
+
+    def knn(self, q_c: Array, k: int) -> tuple[IntArray, Array]:
+        """``(idx, dist)`` ``(B, k)`` of the ``k`` nearest stored rows, nearest first."""
+        q_c = _as_queries(q_c, self._n_dims)
+        k = _check_k(k, self._size)
+        idx = self._candidates(q_c, k)
+        return _select(idx, _dist(q_c, self._data, idx), k)
+
+    def radius(
+        self, q_c: Array, r: float, max_k: int | None = None
+    ) -> tuple[IntArray, BoolArray]:
+        """Open-ball search as :meth:`NeighbourIndex.radius`, over tree and buffer."""
+        q_c = _as_queries(q_c, self._n_dims)
+        r = _check_r(r)
+        if self._size == 0:
+            return np.zeros((len(q_c), 0), dtype=np.int64), np.zeros((len(q_c), 0), dtype=bool)
+        cand: list[list[int]] = [[] for _ in range(len(q_c))]
+        if self._n_tree > 0 and self._tree is not None:
+            cand = [list(c) for c in self._tree.query_ball_point(q_c, r, workers=-1)]
+        buf = np.arange(self._n_tree, self._size, dtype=np.int64)
+        out = []
+        for b in range(len(q_c)):
+            c = np.concatenate([np.asarray(cand[b], dtype=np.int64), buf])
+            d = _dist(q_c[b : b + 1], self._data, c[None, :])[0]
+            keep = d < r
+            c, d = c[keep], d[keep]
+            out.append(c[np.lexsort((c, d))])
+        return _pad(out, max_k)
