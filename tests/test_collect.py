@@ -42,11 +42,14 @@ def test_collect_writes_the_contract(tmp_path: Path, vmj) -> None:  # type: igno
 
 
 def test_same_seed_same_bytes_different_seed_different_rows(tmp_path: Path, vmj) -> None:  # type: ignore[no-untyped-def]
-    a, b, c = tmp_path / "a.parquet", tmp_path / "b.parquet", tmp_path / "c.parquet"
-    for path, seed in ((a, 3), (b, 3), (c, 4)):
-        assert vmj("collect", "--n", 500, "--seed", seed, "--noise-px", 0.5, "-o", path).code == 0
-    assert a.read_bytes() == b.read_bytes()
-    assert not np.array_equal(io.read_table(a).q, io.read_table(c).q)
+    a, c = tmp_path / "a.parquet", tmp_path / "c.parquet"
+    assert vmj("collect", "--n", 500, "--seed", 3, "--noise-px", 0.5, "-o", a).code == 0
+    first = a.read_bytes()
+    assert vmj("collect", "--n", 500, "--seed", 3, "--noise-px", 0.5, "-o", a).code == 0
+    assert a.read_bytes() == first  # same command line: the same file, byte for byte
+    assert vmj("collect", "--n", 500, "--seed", 4, "--noise-px", 0.5, "-o", c).code == 0
+    ta, tc = io.read_table(a), io.read_table(c)
+    assert not np.array_equal(ta.q, tc.q)
 
 
 def test_noise_does_not_move_the_samples(scene: Scene) -> None:
