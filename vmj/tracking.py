@@ -6,8 +6,9 @@ marker centre is the intersection of the quad's diagonals: a projective map send
 the square's centre (the intersection of *its* diagonals) to the intersection of
 the image diagonals, so this point is the exact perspective image of the centre.
 The mean of the four corners is not: under perspective it is pulled towards the
-nearer, larger side of the marker (by about 0.1 px for the default scene's 40 px
-markers at a 20 degree tilt, more for bigger or more oblique markers).
+nearer, larger side of the marker.  For a 30 mm marker 0.6 m from an f = 800 px
+camera the error is 0.16 px at a 20 degree tilt and 0.24 px at 45 degrees; in the
+default scene (board within 7 degrees of fronto-parallel) 0.03 px median, 0.07 max.
 
 A marker that is not found (out of view, cut by the image border, too small,
 occluded, undecodable) gets ``visible = False`` and both coordinates 0: the
