@@ -424,3 +424,12 @@ def test_importing_irls_does_not_import_the_kernel() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
     assert irls_mod.numba_available()
+
+
+@pytest.mark.parametrize("key", ["gm", "bw", "l1"])
+@pytest.mark.parametrize("init", ["centred", "literal"])
+def test_numba_equals_numpy_on_degenerate_batch(key: str, init: str) -> None:
+    dQ, dS, valid, _ = _mixed_batch()
+    a = irls(dQ, dS, key, valid=valid, init=init, backend="numba")  # type: ignore[arg-type]
+    b = irls(dQ, dS, key, valid=valid, init=init, backend="numpy")  # type: ignore[arg-type]
+    assert_same_fit(a, b)
