@@ -93,6 +93,25 @@ def main() -> None:
           f"  max {err.max():.3f}  (n = {err.size})")
     print(f"mean signed (du, dv)  : ({d[:, 0].mean():+.4f}, {d[:, 1].mean():+.4f}) px")
 
+    # a box three times as wide: markers leave the view, tracking must lose them
+    nominal = np.asarray(scene.nominal)
+    half = 3.0 * (hi - lo) / 2
+    wlo = np.maximum(nominal - half, scene.robot.lower_array)
+    whi = np.minimum(nominal + half, scene.robot.upper_array)
+    Qw = np.random.default_rng(args.seed + 1).uniform(wlo, whi, size=(P, scene.n_joints))
+    sw_geo, vw_geo = geometric_features(scene, Qw)
+    with ImagePool(scene, jobs=2, supersample=k) as pool:
+        uvw, vw = pool.track(Qw)
+    both = vw & vw_geo
+    ew = np.linalg.norm(uvw[both] - sw_geo.reshape(P, L, 2)[both], axis=-1)
+    print(f"\n-- a box 3x as wide ({P} configurations): markers leave the view --")
+    print(f"geometric visible     : {vw_geo.mean() * 100:.2f} % of {P * L} marker views")
+    print(f"detection rate        : {vw[vw_geo].mean() * 100:.2f} % of geometrically visible")
+    print(f"missed (geo visible)  : {int((vw_geo & ~vw).sum())}   "
+          f"false detections: {int((vw & ~vw_geo).sum())}")
+    print(f"|uv_image - uv_geo| px: median {np.median(ew):.3f}  p95 {np.percentile(ew, 95):.3f}"
+          f"  max {ew.max():.3f}  (n = {ew.size})")
+
 
 if __name__ == "__main__":
     main()

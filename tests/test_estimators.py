@@ -55,7 +55,7 @@ def test_radius_mode_and_padding() -> None:
 
 def test_exclude_self_drops_the_query_point() -> None:
     rng = np.random.default_rng(2)
-    Q, S, J, c = linear_memory(rng, P=500, N=4, M=6)
+    Q, S, _, _ = linear_memory(rng, P=500, N=4, M=6)
     est = LocalJacobianEstimator(method="lls", k=30, exclude_self=True).fit(Q, S)
     fit = est.predict(Q[:5], S[:5])
     assert fit.neighbours is not None
@@ -80,7 +80,8 @@ def test_partial_fit_equals_fit_on_the_whole_memory() -> None:
     grown = LocalJacobianEstimator(k=40).fit(Q[:300], S[:300])
     for i in range(300, 2600):
         grown.partial_fit(Q[i], S[i])  # one pair a step, as in the servo loop
-    fresh = LocalJacobianEstimator(k=40).partial_fit(Q[:2000], S[:2000]).partial_fit(Q[2000:], S[2000:])
+    fresh = LocalJacobianEstimator(k=40).partial_fit(Q[:2000], S[:2000])
+    fresh.partial_fit(Q[2000:], S[2000:])
     q_c = rng.uniform(-0.9, 0.9, size=(20, 4))
     s_c = q_c @ J.T + c
     ref = whole.predict(q_c, s_c)
@@ -140,7 +141,7 @@ def test_wam_scene_gm_resists_30_percent_outliers() -> None:
 
 def test_validation_errors() -> None:
     rng = np.random.default_rng(6)
-    Q, S, J, c = linear_memory(rng, P=100, N=4, M=6)
+    Q, S, _, _ = linear_memory(rng, P=100, N=4, M=6)
     cases = [
         (LocalJacobianEstimator(method="irls-tukey"), "unknown method"),
         (LocalJacobianEstimator(k=3), "k >= 4"),

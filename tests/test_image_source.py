@@ -122,12 +122,14 @@ def test_marker_out_of_view_is_lost_in_both_sources(scene: Scene, source: ImageS
 
 def test_jobs_two_is_bit_identical_to_jobs_one(scene: Scene, random_q: np.ndarray) -> None:
     q = random_q[:8]
+    seen1: list[int] = []
     seen: list[int] = []
-    s1, v1 = image_features(scene, q, jobs=1)
+    s1, v1 = image_features(scene, q, jobs=1, progress=seen1.append)
     s2, v2 = image_features(scene, q, jobs=2, progress=seen.append)
+    assert sum(seen1) == len(q)
     np.testing.assert_array_equal(s1, s2)
     np.testing.assert_array_equal(v1, v2)
-    assert seen == sorted(seen) and seen[-1] == len(q)
+    assert sum(seen) == len(q) and len(seen) > 1  # chunk sizes, as they finish
 
 
 def test_noise_is_reproducible_and_matches_the_geometric_draws(

@@ -47,7 +47,7 @@ def add_outliers(
     b, k, m = dS.shape
     mask = np.zeros((b, k), dtype=bool)
     for i in range(b):
-        idx = rng.choice(k, int(round(frac * k)), replace=False)
+        idx = rng.choice(k, round(frac * k), replace=False)
         mask[i, idx] = True
         half = len(idx) // 2
         for j in idx[:half]:  # Type-1: s_k marker set to (0, 0): ds_k = s_c - 0 there
@@ -67,14 +67,21 @@ def assert_same_fit(a: Fit, b: Fit, rtol: float = 1e-9) -> None:
     np.testing.assert_array_equal(a.converged, b.converged)
     np.testing.assert_array_equal(a.rank, b.rank)
     np.testing.assert_array_equal(a.n_inliers, b.n_inliers)
-    scale = np.nanmax(np.abs(b.J), axis=(1, 2), keepdims=True)
-    np.testing.assert_allclose(a.J / scale, b.J / scale, rtol=0, atol=rtol, equal_nan=True)
+    scale = np.abs(np.nan_to_num(b.J)).max(axis=(1, 2), keepdims=True)
+    scale[scale == 0] = 1.0
+    # normal equations: an ill-conditioned query (flagged) keeps only ~1e-16 cond**2 accuracy
+    ill = b.cond > 1e4
+    np.testing.assert_allclose(
+        a.J[~ill] / scale[~ill], b.J[~ill] / scale[~ill], rtol=0, atol=rtol, equal_nan=True
+    )
+    np.testing.assert_allclose(a.J[ill] / scale[ill], b.J[ill] / scale[ill], rtol=0, atol=1e-2)
     # residual scale: sigma is a median of residual norms, ~30x more sensitive than J
     np.testing.assert_allclose(a.sigma, b.sigma, rtol=10 * rtol, equal_nan=True)
     np.testing.assert_allclose(a.weights, b.weights, rtol=1e-7, atol=1e-9 * a.weights.max())
     finite = np.isfinite(b.cond)
     np.testing.assert_array_equal(finite, np.isfinite(a.cond))
-    np.testing.assert_allclose(a.cond[finite], b.cond[finite], rtol=1e-6)
+    np.testing.assert_allclose(a.cond[finite & ~ill], b.cond[finite & ~ill], rtol=1e-6)
+    np.testing.assert_allclose(a.cond[finite & ill], b.cond[finite & ill], rtol=1e-3)
 
 
 # ----------------------------------------------------------------------------- basics
@@ -116,10 +123,7 @@ def test_mad_scale_zero_fallbacks() -> None:
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_exact_recovery_noise_free(method: str, backend: str) -> None:
     dQ, dS, J = linear_stack(np.random.default_rng(1))
-    if method == "lls":
-        fit = lls(dQ, dS)
-    else:
-        fit = irls(dQ, dS, NORMS[method], backend=backend)  # type: ignore[arg-type]
+    fit = lls(dQ, dS) if method == "lls" else irls(dQ, dS, NORMS[method], backend=backend)  # type: ignore[arg-type]
     rel = np.linalg.norm(fit.J - J, axis=(1, 2)) / np.linalg.norm(J, axis=(1, 2))
     assert rel.max() < 1e-9
     assert fit.converged.all()
@@ -172,7 +176,8 @@ def test_batched_equals_per_query_loop(key: str, backend: str) -> None:
     # and each query alone gives the same as in the batch
     for b in (0, 7, 15):
         one = irls(dQ[b : b + 1], dS[b : b + 1], key, backend=backend, tol=1e-10)  # type: ignore[arg-type]
-        np.testing.assert_allclose(one.J[0], fit.J[b], rtol=1e-12, atol=1e-12 * np.abs(fit.J[b]).max())
+        tol = 1e-12 * np.abs(fit.J[b]).max()
+        np.testing.assert_allclose(one.J[0], fit.J[b], rtol=1e-12, atol=tol)
         assert one.iterations[0] == fit.iterations[b]
 
 
@@ -293,7 +298,8 @@ def _mixed_batch() -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, int]]:
     # isometry): the literal rule x_k <= 2.5 sigma keeps nobody
     J[9] = 300.0 * np.linalg.qr(rng.normal(size=(M, N)))[0]
     u = rng.normal(size=(k, N))
-    dQ[9] = 0.05 * rng.uniform(1.0, 1.02, size=(k, 1)) * u / np.linalg.norm(u, axis=1, keepdims=True)
+    radii = 0.05 * rng.uniform(1.0, 1.02, size=(k, 1))
+    dQ[9] = radii * u / np.linalg.norm(u, axis=1, keepdims=True)
     dS[9] = dQ[9] @ J[9].T
     rows["init_degenerate"] = 9
     # 11: ||ds_k|| all equal (tiny MAD), data inconsistent with any linear model
@@ -326,7 +332,8 @@ def test_degenerate_queries_get_their_status_and_do_not_disturb_others(backend: 
 
     # what each degenerate query returns
     r = rows
-    assert np.isnan(fit.J[r["too_few_neighbours"]]).all() and fit.iterations[r["too_few_neighbours"]] == 0
+    i = r["too_few_neighbours"]
+    assert np.isnan(fit.J[i]).all() and fit.iterations[i] == 0
     assert np.isnan(fit.J[r["non_finite"]]).all() and not fit.converged[r["non_finite"]]
     assert fit.rank[r["rank_deficient"]] == 1 and np.isinf(fit.cond[r["rank_deficient"]])
     i = r["rank_deficient"]  # min-norm solution: J d d^T / |d|^2 of the true J
@@ -355,7 +362,7 @@ def test_zero_scale_still_recovers_the_jacobian() -> None:
 
 
 def test_init_degenerate_falls_back_to_all_ones() -> None:
-    dQ, dS, valid, rows = _mixed_batch()
+    dQ, dS, _, rows = _mixed_batch()
     i = rows["init_degenerate"]
     fit = irls(dQ[i : i + 1], dS[i : i + 1], "ls", init="literal", max_iter=1, backend="numpy")
     assert fit.status_names() == ["init_degenerate"]

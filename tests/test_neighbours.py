@@ -79,7 +79,7 @@ def test_growing_index_equals_brute_force_at_every_step() -> None:
         index.extend(row)
         if step % 3 == 0:
             q = row[None, :] + rng.normal(0, 0.05, size=(2, n_dims))
-            idx, dist = index.knn(q, k)
+            idx, _ = index.knn(q, k)
             np.testing.assert_array_equal(idx, _brute_knn_numpy(index.data, q, k))
     assert index.size == 3000
     assert index.n_rebuilds >= 10  # the buffer path and the rebuilds were both exercised

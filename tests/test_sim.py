@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import tempfile
 import xml.etree.ElementTree as ET
 from collections.abc import Iterator
 from pathlib import Path
@@ -58,7 +59,8 @@ def test_pybullet_link_poses_match_numpy_fk(sim: Simulation) -> None:
         for i in range(1, 5):
             expected = frames[p, i - 1] @ _rz(q[i - 1])
             worst = max(worst, float(np.abs(poses[f"link{i}"] - expected).max()))
-        for name, expected in (("frame4", frames[p, 4]), ("tool", frames[p, 5]), ("camera", cams[p])):
+        fixed = (("frame4", frames[p, 4]), ("tool", frames[p, 5]), ("camera", cams[p]))
+        for name, expected in fixed:
             worst = max(worst, float(np.abs(poses[name] - expected).max()))
     assert worst < POS_TOL, worst
     # and they are not trivially equal: a different q gives a different camera pose
@@ -78,7 +80,8 @@ def test_urdf_parses_with_revolute_joints_and_the_models_limits(sim: Simulation)
         for j in range(pb.getNumJoints(sim.robot_id, physicsClientId=sim._client()))
     )
     assert n_rev == 4
-    assert sim.link_names == ["link0", "link1", "link2", "link3", "link4", "frame4", "tool", "camera"]
+    names = ["link0", "link1", "link2", "link3", "link4", "frame4", "tool", "camera"]
+    assert sim.link_names == names
 
 
 def test_write_urdf_loads_in_a_fresh_client(tmp_path: Path) -> None:
@@ -117,7 +120,9 @@ def test_view_and_projection_matrices_reproduce_the_pinhole() -> None:
     rng = np.random.default_rng(3)
     T = np.eye(4)
     T[:3, 3] = [0.1, -0.2, 0.3]
-    pc = np.column_stack([rng.uniform(-0.2, 0.2, 20), rng.uniform(-0.2, 0.2, 20), rng.uniform(0.3, 2, 20)])
+    pc = np.column_stack(
+        [rng.uniform(-0.2, 0.2, 20), rng.uniform(-0.2, 0.2, 20), rng.uniform(0.3, 2.0, 20)]
+    )
     pw = pc + T[:3, 3]
     clip = (projection_matrix(intr) @ view_matrix(T) @ np.column_stack([pw, np.ones(20)]).T).T
     ndc = clip[:, :3] / clip[:, 3:]
@@ -162,3 +167,13 @@ def test_simulations_are_independent_clients() -> None:
         tool_b = b._pose(b._link_names["tool"])
         np.testing.assert_allclose(tool_a[:3, 3], [0, 0, 0.9], atol=POS_TOL)
         np.testing.assert_allclose(tool_b, WAM4.tool_pose(np.full(4, 0.5))[0], atol=POS_TOL)
+
+
+def test_temporary_files_are_removed_once_loaded(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    with Simulation(default_scene()) as s:
+        assert list(tmp_path.iterdir()) == []  # URDF, OBJ quads and PNGs are gone ...
+        img = s.render(np.asarray(s.scene.nominal))
+    assert (img == 0).any()  # ... and the markers still render from memory

@@ -156,7 +156,9 @@ class LocalJacobianEstimator:
         P, N = Q.shape
         self._validate_params(N)
         if self.k is not None and self.k > P:
-            raise VmjError(f"k = {self.k} neighbours requested but the memory holds only {P} pairs.")
+            raise VmjError(
+                f"k = {self.k} neighbours requested but the memory holds only {P} pairs."
+            )
         cap = max(1024, P)
         self.index_ = GrowingIndex(N, capacity=cap, rebuild_every=1024)
         self._s = np.empty((cap, S.shape[1]))

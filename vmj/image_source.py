@@ -124,8 +124,8 @@ class ImagePool:
         return self._pool
 
     def track(self, q: Array, progress: Progress | None = None) -> tuple[Array, BoolArray]:
-        """Noise-free centres ``(P, L, 2)`` and visibility ``(P, L)``; ``progress(n_done)``
-        is called in this process with the cumulative number of finished rows."""
+        """Noise-free centres ``(P, L, 2)`` and visibility ``(P, L)``; ``progress(n)`` is
+        called in this process with the number of rows of each chunk as it finishes."""
         qa = _check_rows(self.scene, q)
         assert self.scene.markers is not None
         P, L = qa.shape[0], self.scene.markers.n
@@ -135,16 +135,14 @@ class ImagePool:
         pending: dict[Future[tuple[Array, BoolArray]], tuple[int, int]] = {
             pool.submit(_worker_chunk, qa[a:b]): (a, b) for a, b in _chunks(P, self.jobs)
         }
-        done_rows = 0
         try:
             while pending:
                 finished, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for f in finished:
                     a, b = pending.pop(f)
                     uv[a:b], vis[a:b] = f.result()
-                    done_rows += b - a
-                if progress is not None:
-                    progress(done_rows)
+                    if progress is not None:
+                        progress(b - a)
         except BaseException:
             for f in pending:
                 f.cancel()
@@ -189,9 +187,10 @@ def image_features(
 ) -> tuple[Array, BoolArray]:
     """Tracked features ``(P, 2L)`` and visibility ``(P, L)`` for joint rows ``q`` ``(P, N)``.
 
-    ``jobs > 1`` renders in that many worker processes.  ``progress(n_done)`` is
-    called from this process with the cumulative number of finished rows after
-    each chunk.  Rows outside the joint limits raise :class:`VmjError`.
+    ``jobs > 1`` renders in that many worker processes.  ``progress(n)`` is called
+    from this process as each chunk of ``n`` rows finishes (``n`` sums to ``P``: it
+    fits ``rich``'s ``advance``).  Rows outside the joint limits raise
+    :class:`VmjError`.
     """
     if jobs < 1:
         raise VmjError(f"jobs must be >= 1, got {jobs}")
@@ -226,7 +225,7 @@ class ImageSource:
         vis = np.zeros((qa.shape[0], self.scene.markers.n), dtype=bool)
         for a, b in _chunks(qa.shape[0], 1):
             uv[a:b], vis[a:b] = _track_rows(self.sim, qa[a:b])
-            progress(b)
+            progress(b - a)
         return uv, vis
 
     def features(

@@ -351,3 +351,27 @@ def visual_motor_columns(
         for k, name in enumerate(j_columns(m, n)):
             cols[name] = np.ascontiguousarray(flat[:, k], dtype=np.float64)
     return cols
+
+
+RESULT_COLUMNS = ("query", "estimator", "k", "iterations", "converged", "status")
+
+
+def read_results(path: str | os.PathLike[str], *, scored: bool = True) -> Table:
+    """Read a ``vmj estimate`` results file (long form); checks its core columns."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    p = Path(path)
+    if not p.exists():
+        raise VmjError(f"{p}: no such file")
+    try:
+        schema = pq.read_schema(p)
+    except (pa.ArrowInvalid, pa.ArrowException, OSError) as exc:
+        raise VmjError(f"{p}: not a readable Parquet file ({_first_line(exc)})") from None
+    need = list(RESULT_COLUMNS) + (["error"] if scored else [])
+    missing = [c for c in need if c not in schema.names]
+    if missing:
+        raise VmjError(f"{p}: column {missing[0]} is missing: not a scored vmj estimate results file")
+    meta = schema.metadata or {}
+    prov = json.loads(meta[METADATA_KEY]) if METADATA_KEY in meta else {}
+    return Table(columns={}, provenance=prov, path=str(p))

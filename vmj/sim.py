@@ -20,6 +20,7 @@ Camera conventions (see ``docs/simulation.md``):
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import tempfile
@@ -199,8 +200,10 @@ class Simulation:
             png = tmp / f"marker{k}.png"
             if not cv2.imwrite(str(png), marker_texture(mid, border)):
                 raise VmjError(f"could not write the texture of marker {mid}")
-            # corners in ArUco order (board x right, y down): TL, TR, BR, BL; texture v=1 is the top.
-            verts = [centre + half * (sx * bx + sy * by) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+            # corners in ArUco order (board x right, y down): TL, TR, BR, BL;
+            # texture v = 1 is the top row of the PNG.
+            signs = ((-1, -1), (1, -1), (1, 1), (-1, 1))
+            verts = [centre + half * (sx * bx + sy * by) for sx, sy in signs]
             obj = tmp / f"marker{k}.obj"
             lines = [f"v {v[0]:.17g} {v[1]:.17g} {v[2]:.17g}" for v in verts]
             lines += ["vt 0 1", "vt 1 1", "vt 1 0", "vt 0 0"]
@@ -241,10 +244,8 @@ class Simulation:
         self.close()
 
     def __del__(self) -> None:
-        try:
+        with contextlib.suppress(Exception):  # interpreter shutdown: pybullet may be gone
             self.close()
-        except Exception:  # interpreter shutdown: pybullet may be gone already
-            pass
 
     def _client(self) -> int:
         if self._cid < 0:

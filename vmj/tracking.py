@@ -90,7 +90,9 @@ def detect_corners(
     """
     img = np.asarray(gray)
     if img.ndim != 2 or img.dtype != np.uint8:
-        raise VmjError(f"expected a 2-D uint8 grayscale image, got {img.dtype} of shape {img.shape}")
+        raise VmjError(
+            f"expected a 2-D uint8 grayscale image, got {img.dtype} of shape {img.shape}"
+        )
     wanted = [int(i) for i in np.asarray(ids).ravel()]
     detector = _detector(dictionary) if isinstance(dictionary, str) else make_detector(dictionary)
     found, found_ids, _ = detector.detectMarkers(img)

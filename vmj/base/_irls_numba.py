@@ -3,8 +3,9 @@
 Imported lazily by :func:`vmj.base.irls.irls` (``backend="numba"``/``"auto"``) so
 that importing :mod:`vmj.base.irls` does not pay numba's import time.  The kernel is
 the same algorithm as the batched numpy backend, statement for statement (same
-sort-based medians, same fallbacks, same eigen pseudo-inverse), so the two agree to
-rounding; only the summation order differs.  ``cache=True`` keeps the compiled code
+sort-based medians, same fallbacks, same eigenvalue pseudo-inverse of the weighted
+normal equations, here by an in-register Jacobi eigen-solver instead of LAPACK), so
+the two agree to rounding.  ``cache=True`` keeps the compiled code
 in ``__pycache__`` (the first call in a fresh environment compiles, about a few s).
 """
 
@@ -85,6 +86,60 @@ def _mad(
 
 
 @njit(cache=True)
+def _jacobi_eigh(A: Array, V: Array, lam: Array) -> None:  # pragma: no cover - compiled
+    """Eigen-decomposition of the small symmetric ``A`` (destroyed) by cyclic Jacobi.
+
+    ``A = V diag(lam) V^T``; no allocation, no LAPACK call (numba's ``np.linalg.eigh``
+    costs tens of microseconds a call in wrappers, more than the whole iteration).
+    """
+    N = A.shape[0]
+    fro = 0.0
+    for i in range(N):
+        for j in range(N):
+            fro += A[i, j] * A[i, j]
+            V[i, j] = 1.0 if i == j else 0.0
+    thresh = 1e-17 * math.sqrt(fro)
+    for _ in range(60):
+        off = 0.0
+        for p in range(N):
+            for q in range(p + 1, N):
+                off += A[p, q] * A[p, q]
+        if math.sqrt(off) <= thresh:
+            break
+        for p in range(N - 1):
+            for q in range(p + 1, N):
+                apq = A[p, q]
+                if apq == 0.0:
+                    continue
+                tau = (A[q, q] - A[p, p]) / (2.0 * apq)
+                if tau >= 0.0:
+                    t = 1.0 / (tau + math.sqrt(1.0 + tau * tau))
+                else:
+                    t = -1.0 / (-tau + math.sqrt(1.0 + tau * tau))
+                c = 1.0 / math.sqrt(1.0 + t * t)
+                s = t * c
+                for k in range(N):  # A <- A J
+                    akp = A[k, p]
+                    akq = A[k, q]
+                    A[k, p] = c * akp - s * akq
+                    A[k, q] = s * akp + c * akq
+                for k in range(N):  # A <- J^T A
+                    apk = A[p, k]
+                    aqk = A[q, k]
+                    A[p, k] = c * apk - s * aqk
+                    A[q, k] = s * apk + c * aqk
+                A[p, q] = 0.0
+                A[q, p] = 0.0
+                for k in range(N):  # V <- V J
+                    vkp = V[k, p]
+                    vkq = V[k, q]
+                    V[k, p] = c * vkp - s * vkq
+                    V[k, q] = s * vkp + c * vkq
+    for i in range(N):
+        lam[i] = A[i, i]
+
+
+@njit(cache=True)
 def _wls(
     dQ: Array,
     dS: Array,
@@ -95,8 +150,11 @@ def _wls(
     G: Array,
     R: Array,
     J: Array,
+    V: Array,
+    lam: Array,
+    T: Array,
 ) -> tuple[int, float]:  # pragma: no cover - compiled
-    """J (M, N) <- min-norm weighted LS; returns (rank, cond)."""
+    """J (M, N) <- min-norm weighted LS; returns (rank, cond).  G, R, V, lam, T: workspace."""
     N = G.shape[0]
     M = R.shape[1]
     G[:, :] = 0.0
@@ -108,16 +166,22 @@ def _wls(
             continue
         for a in range(N):
             qa = wk * dQ[k, a]
-            for c in range(N):
+            for c in range(a, N):
                 G[a, c] += qa * dQ[k, c]
             for m in range(M):
                 R[a, m] += qa * dS[k, m]
-    lam, V = np.linalg.eigh(G)
-    lmax = lam[N - 1]
+    for a in range(N):
+        for c in range(a):
+            G[a, c] = G[c, a]
+    _jacobi_eigh(G, V, lam)
+    lmax = lam[0]
+    lmin = lam[0]
+    for i in range(1, N):
+        lmax = max(lmax, lam[i])
+        lmin = min(lmin, lam[i])
     cut = rcond * rcond * lmax
     rank = 0
     # T = diag(inv) V^T R  (N, M); J^T = V T
-    T = np.zeros((N, M))
     for i in range(N):
         if lam[i] > cut:
             rank += 1
@@ -127,16 +191,16 @@ def _wls(
                 for a in range(N):
                     acc += V[a, i] * R[a, m]
                 T[i, m] = inv * acc
+        else:
+            for m in range(M):
+                T[i, m] = 0.0
     for m in range(M):
         for a in range(N):
             acc = 0.0
             for i in range(N):
                 acc += V[a, i] * T[i, m]
             J[m, a] = acc
-    if rank == N:
-        cond = math.sqrt(lmax / lam[0])
-    else:
-        cond = math.inf
+    cond = math.sqrt(lmax / lmin) if rank == N else math.inf
     return rank, cond
 
 
@@ -244,8 +308,11 @@ def _kernel(
         G = np.empty((N, N))
         R = np.empty((N, M))
         J = np.empty((M, N))
+        V = np.empty((N, N))
+        lam = np.empty(N)
+        T = np.empty((N, M))
         for t in range(1, max_iter + 1):
-            rank, cond = _wls(Qb, Sb, vidx, n, w, rcond, G, R, J)
+            rank, cond = _wls(Qb, Sb, vidx, n, w, rcond, G, R, J, V, lam, T)
             for m in range(M):
                 for a in range(N):
                     J_out[b, m, a] = J[m, a]

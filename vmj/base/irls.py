@@ -184,7 +184,11 @@ def differences(q_c: Array, s_c: Array, q_nb: Array, s_nb: Array) -> tuple[Array
         raise VmjError("differences needs q_c (B,N), s_c (B,M), q_nb (B,K,N) and s_nb (B,K,M).")
     if q_nb.shape[0] != q_c.shape[0] or q_nb.shape[2] != q_c.shape[1]:
         raise VmjError(f"q_nb {q_nb.shape} does not match q_c {q_c.shape}.")
-    if s_nb.shape[:2] != q_nb.shape[:2] or s_nb.shape[2] != s_c.shape[1] or s_c.shape[0] != q_c.shape[0]:
+    if (
+        s_nb.shape[:2] != q_nb.shape[:2]
+        or s_nb.shape[2] != s_c.shape[1]
+        or s_c.shape[0] != q_c.shape[0]
+    ):
         raise VmjError(f"s_nb {s_nb.shape} / s_c {s_c.shape} do not match q_nb {q_nb.shape}.")
     return q_c[:, None, :] - q_nb, s_c[:, None, :] - s_nb
 
@@ -245,7 +249,9 @@ def _check_stack(
     else:
         valid = np.asarray(valid)
         if valid.shape != (B, K) or valid.dtype != np.bool_:
-            raise VmjError(f"valid must be a boolean ({B}, {K}) mask, got {valid.dtype} {valid.shape}.")
+            raise VmjError(
+                f"valid must be a boolean ({B}, {K}) mask, got {valid.dtype} {valid.shape}."
+            )
     if J0 is not None:
         J0 = np.asarray(J0, dtype=np.float64)
         if J0.shape != (B, M, N):
@@ -254,7 +260,7 @@ def _check_stack(
             raise VmjError("J0 contains NaN or infinite entries.")
         J0 = np.ascontiguousarray(J0)
     finite = np.isfinite(dQ).all(axis=2) & np.isfinite(dS).all(axis=2)
-    bad = (valid & ~finite).any(axis=1)
+    bad: BoolArray = np.asarray((valid & ~finite).any(axis=1), dtype=bool)
     flags = np.zeros(B, dtype=np.int64)
     flags[bad] |= F_NON_FINITE
     n_valid = valid.sum(axis=1)
@@ -384,7 +390,7 @@ def _initial_weights(
 
     Returns ``(w0, sigma, flags)``.
     """
-    B, K, N = dQ.shape
+    N = dQ.shape[2]
     x = np.sqrt(np.einsum("bkm,bkm->bk", dS, dS))
     sigma, med, zero = mad_scale(x, valid)
     flags = np.where(zero, F_ZERO_SCALE, 0).astype(np.int64)
@@ -491,7 +497,7 @@ def lls(
     scale (for information), ``iterations`` is 1, ``weights`` are 1 on valid rows.
     """
     dQ, dS, valid, _, flags = _check_stack(dQ, dS, valid, None)
-    B, K, N = dQ.shape
+    B, _, N = dQ.shape
     M = dS.shape[2]
     w = valid.astype(np.float64)
     x = np.sqrt(np.einsum("bkm,bkm->bk", dS, dS))
@@ -665,7 +671,7 @@ def irls_loop(
             cond_out[b] = sv[0] / sv[-1] if rank == N else np.inf
             w_out[b][v] = w
             sigma_out[b] = sig
-            if np.linalg.norm(J - J_prev) <= tol * max(np.linalg.norm(J), _TINY):
+            if float(np.linalg.norm(J - J_prev)) <= tol * max(float(np.linalg.norm(J)), _TINY):
                 conv_out[b] = True
                 break
             if t == max_iter:

@@ -22,8 +22,8 @@ from numpy.typing import ArrayLike, NDArray
 Array = NDArray[np.float64]
 
 __all__ = [
-    "NORMS",
     "L1",
+    "NORMS",
     "Cauchy",
     "GemanMcClure",
     "Huber",

@@ -33,9 +33,9 @@ def _root(
 
 
 def _register() -> None:
-    from vmj.cli import collect, corrupt, estimate, servo
+    from vmj.cli import collect, corrupt, estimate, report, servo
 
-    for module in (collect, corrupt, estimate, servo):
+    for module in (collect, corrupt, estimate, servo, report):
         module.register(app)
 
 
