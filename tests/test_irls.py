@@ -77,7 +77,7 @@ def assert_same_fit(a: Fit, b: Fit, rtol: float = 1e-9) -> None:
     np.testing.assert_allclose(a.J[ill] / scale[ill], b.J[ill] / scale[ill], rtol=0, atol=1e-2)
     # residual scale: sigma is a median of residual norms, ~30x more sensitive than J
     np.testing.assert_allclose(a.sigma, b.sigma, rtol=10 * rtol, equal_nan=True)
-    np.testing.assert_allclose(a.weights, b.weights, rtol=1e-7, atol=1e-9 * a.weights.max())
+    np.testing.assert_allclose(a.weights, b.weights, rtol=1e-7, atol=1e-8 * a.weights.max())
     finite = np.isfinite(b.cond)
     np.testing.assert_array_equal(finite, np.isfinite(a.cond))
     np.testing.assert_allclose(a.cond[finite & ~ill], b.cond[finite & ~ill], rtol=1e-6)

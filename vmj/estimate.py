@@ -22,6 +22,10 @@ from vmj.estimators import METHODS, method_norm
 
 Array = NDArray[np.float64]
 CHUNK = 1024
+# With backend "auto", the compiled kernel is used only when the batch is big enough
+# to repay loading numba (about 0.5 s of imports and cached-code loading per process):
+# at 1000 queries x K = 200 the numpy backend finishes the whole process sooner.
+NUMBA_MIN_WORK = 2_000_000  # queries x K per estimator
 
 
 @dataclass(frozen=True)
@@ -175,6 +179,9 @@ def run(
         valid_all = np.ones(idx_all.shape, dtype=bool)
     else:
         idx_all, valid_all = index.radius(q_c, opts.radius)
+    backend = opts.backend
+    if backend == "auto":
+        backend = "numba" if B * idx_all.shape[1] >= NUMBA_MIN_WORK else "numpy"
     fits: list[Fit] = []
     method_col: list[str] = []
     k_col: list[np.ndarray] = []
@@ -200,7 +207,7 @@ def run(
                         scale=opts.scale,  # type: ignore[arg-type]
                         tol=opts.tol,
                         max_iter=opts.max_iter,
-                        backend=opts.backend,  # type: ignore[arg-type]
+                        backend=backend,  # type: ignore[arg-type]
                     )
                 f.neighbours = np.where(valid[sl], idx[sl], -1)
                 parts.append(f)

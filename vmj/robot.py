@@ -161,7 +161,7 @@ def urdf(model: RobotModel, camera_T_tool: Array | None = None) -> str:
         f'<child link="frame{n}"/><origin xyz="{" ".join(map(_fmt, prev_xyz))}" '
         f'rpy="{" ".join(map(_fmt, prev_rpy))}"/></joint>'
     )
-    out.append(f'<link name="tool">{inertial(0.0)}{cyl(model.tool_d, 0.03, model.tool_d / 2)}</link>')
+    out.append(f'<link name="tool">{inertial(0.0)}{cyl(model.tool_d, 0.03, -model.tool_d / 2)}</link>')  # back to frame N
     out.append(
         f'<joint name="tool_fixed" type="fixed"><parent link="frame{n}"/><child link="tool"/>'
         f'<origin xyz="0 0 {_fmt(model.tool_d)}" rpy="0 0 0"/></joint>'

@@ -30,12 +30,15 @@ from typing import Any
 
 import cv2
 import numpy as np
-import pybullet as pb
 from numpy.typing import NDArray
 
 from vmj.errors import VmjError
+from vmj._quiet import stdout_to_stderr
 from vmj.robot import urdf
 from vmj.scene import Intrinsics, Scene
+
+with stdout_to_stderr():  # pybullet prints its build time on C-level stdout at import
+    import pybullet as pb
 
 Array = NDArray[np.float64]
 

@@ -149,12 +149,12 @@ def _wls(
     rcond: float,
     G: Array,
     R: Array,
-    J: Array,
+    Jt: Array,
     V: Array,
     lam: Array,
     T: Array,
 ) -> tuple[int, float]:  # pragma: no cover - compiled
-    """J (M, N) <- min-norm weighted LS; returns (rank, cond).  G, R, V, lam, T: workspace."""
+    """Jt = J^T (N, M) <- min-norm weighted LS; returns (rank, cond).  G, R, V, lam, T: work."""
     N = G.shape[0]
     M = R.shape[1]
     G[:, :] = 0.0
@@ -181,42 +181,48 @@ def _wls(
         lmin = min(lmin, lam[i])
     cut = rcond * rcond * lmax
     rank = 0
-    # T = diag(inv) V^T R  (N, M); J^T = V T
+    # T = diag(inv) V^T R  (N, M); Jt = J^T = V T  (N, M).  Inner loops run over the
+    # contiguous feature axis so that they vectorise.
     for i in range(N):
+        for m in range(M):
+            T[i, m] = 0.0
         if lam[i] > cut:
             rank += 1
+            for a in range(N):
+                v = V[a, i]
+                for m in range(M):
+                    T[i, m] += v * R[a, m]
             inv = 1.0 / lam[i]
             for m in range(M):
-                acc = 0.0
-                for a in range(N):
-                    acc += V[a, i] * R[a, m]
-                T[i, m] = inv * acc
-        else:
+                T[i, m] *= inv
+    for a in range(N):
+        for m in range(M):
+            Jt[a, m] = 0.0
+        for i in range(N):
+            v = V[a, i]
             for m in range(M):
-                T[i, m] = 0.0
-    for m in range(M):
-        for a in range(N):
-            acc = 0.0
-            for i in range(N):
-                acc += V[a, i] * T[i, m]
-            J[m, a] = acc
+                Jt[a, m] += v * T[i, m]
     cond = math.sqrt(lmax / lmin) if rank == N else math.inf
     return rank, cond
 
 
 @njit(cache=True)
 def _residuals(
-    dQ: Array, dS: Array, vidx: NDArray[np.int64], n: int, J: Array, e: Array
+    dQ: Array, dS: Array, vidx: NDArray[np.int64], n: int, Jt: Array, e: Array, r: Array
 ) -> None:  # pragma: no cover - compiled
-    M, N = J.shape
+    """e[k] = ||ds_k - J dq_k|| for the valid k; r (M,) is workspace."""
+    N, M = Jt.shape
     for j in range(n):
         k = vidx[j]
+        for m in range(M):
+            r[m] = dS[k, m]
+        for a in range(N):
+            qa = dQ[k, a]
+            for m in range(M):
+                r[m] -= qa * Jt[a, m]
         acc = 0.0
         for m in range(M):
-            r = dS[k, m]
-            for a in range(N):
-                r -= J[m, a] * dQ[k, a]
-            acc += r * r
+            acc += r[m] * r[m]
         e[k] = math.sqrt(acc)
 
 
@@ -273,14 +279,15 @@ def _kernel(
             flags |= F_ZERO_SCALE
         w = np.zeros(K)
         e = np.zeros(K)
-        Jp = np.zeros((M, N))
+        Jp = np.zeros((N, M))  # previous J, transposed
+        r = np.empty(M)
         Qb = dQ[b]
         Sb = dS[b]
         if has_J0:
             for m in range(M):
                 for a in range(N):
-                    Jp[m, a] = J0[b, m, a]
-            _residuals(Qb, Sb, vidx, n, Jp, e)
+                    Jp[a, m] = J0[b, m, a]
+            _residuals(Qb, Sb, vidx, n, Jp, e, r)
             if scale == 1:
                 sig_e, _, zero_e = _mad(e, vidx, n, buf)
                 if not zero_e:
@@ -307,15 +314,15 @@ def _kernel(
             flags |= F_INIT_DEGENERATE
         G = np.empty((N, N))
         R = np.empty((N, M))
-        J = np.empty((M, N))
+        Jt = np.empty((N, M))
         V = np.empty((N, N))
         lam = np.empty(N)
         T = np.empty((N, M))
         for t in range(1, max_iter + 1):
-            rank, cond = _wls(Qb, Sb, vidx, n, w, rcond, G, R, J, V, lam, T)
+            rank, cond = _wls(Qb, Sb, vidx, n, w, rcond, G, R, Jt, V, lam, T)
             for m in range(M):
                 for a in range(N):
-                    J_out[b, m, a] = J[m, a]
+                    J_out[b, m, a] = Jt[a, m]
             it_out[b] = t
             cond_out[b] = cond
             rank_out[b] = rank
@@ -324,17 +331,17 @@ def _kernel(
             sigma_out[b] = sigma
             d2 = 0.0
             n2 = 0.0
-            for m in range(M):
-                for a in range(N):
-                    d = J[m, a] - Jp[m, a]
+            for a in range(N):
+                for m in range(M):
+                    d = Jt[a, m] - Jp[a, m]
                     d2 += d * d
-                    n2 += J[m, a] * J[m, a]
+                    n2 += Jt[a, m] * Jt[a, m]
             if math.sqrt(d2) <= tol * max(math.sqrt(n2), _TINY):
                 conv_out[b] = True
                 break
             if t == max_iter:
                 break
-            _residuals(Qb, Sb, vidx, n, J, e)
+            _residuals(Qb, Sb, vidx, n, Jt, e, r)
             if scale == 1:
                 sig_e, _, zero_e = _mad(e, vidx, n, buf)
                 if not zero_e:
@@ -348,9 +355,9 @@ def _kernel(
             if not anyw:
                 flags |= F_ALL_WEIGHTS_ZERO
                 break
-            for m in range(M):
-                for a in range(N):
-                    Jp[m, a] = J[m, a]
+            for a in range(N):
+                for m in range(M):
+                    Jp[a, m] = Jt[a, m]
         flags_out[b] = flags
 
 

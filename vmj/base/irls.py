@@ -266,8 +266,11 @@ def _check_stack(
     n_valid = valid.sum(axis=1)
     flags[~bad & (n_valid < N)] |= F_TOO_FEW
     keep = valid & ~bad[:, None]
-    dQ = np.where(keep[..., None], dQ, 0.0)
-    dS = np.where(keep[..., None], dS, 0.0)
+    if keep.all():
+        dQ, dS = np.ascontiguousarray(dQ), np.ascontiguousarray(dS)
+    else:  # padded or non-finite rows -> 0 (a copy; the caller's arrays are untouched)
+        dQ = np.where(keep[..., None], dQ, 0.0)
+        dS = np.where(keep[..., None], dS, 0.0)
     return dQ, dS, valid, J0, flags
 
 

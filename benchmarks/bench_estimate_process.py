@@ -1,0 +1,84 @@
+"""The whole `vmj estimate` process vs a per-query loop and statsmodels RLM.
+
+    python benchmarks/bench_estimate_process.py [--quick]
+
+1000 queries, K = 200, P = 2000 (20 % Type-2 outliers), GM and BW.  The baselines
+are measured in the same run: (a) `irls_loop`, a straightforward per-query loop of
+the same algorithm with np.linalg.lstsq; (b) statsmodels RLM with TukeyBiweight
+fitted feature by feature (16 column fits per query), timed on a subset of the
+queries and scaled to 1000.  Then 1000 queries on a memory of 1,000,000 pairs.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def vmj(*args: str) -> float:
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "vmj", *args], check=True, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    quick = "--quick" in sys.argv
+    import warnings
+
+    from vmj import io
+    from vmj.base.irls import differences, irls_loop
+    from vmj.base.neighbours import NeighbourIndex
+    from vmj.base.norms import NORMS
+
+    with tempfile.TemporaryDirectory() as d:
+        D = Path(d)
+        vmj("collect", "--n", "2000", "--seed", "1", "--noise-px", "1", "-o", str(D / "m.parquet"), "-q")
+        vmj("corrupt", str(D / "m.parquet"), "--type", "mistracking", "--fraction", "0.2", "-o", str(D / "mc.parquet"), "-q")
+        vmj("collect", "--n", "1000", "--seed", "2", "--noise-px", "1", "--reference", "-o", str(D / "q.parquet"), "-q")
+        vmj("estimate", str(D / "mc.parquet"), "--queries", str(D / "q.parquet"), "--estimator", "irls-gm", "--k", "200", "-o", str(D / "warm.parquet"), "-q")  # fills numba's cache
+        proc = {}
+        for est in ("irls-gm", "irls-bw"):
+            proc[est] = min(
+                vmj("estimate", str(D / "mc.parquet"), "--queries", str(D / "q.parquet"), "--estimator", est, "--k", "200", "-o", str(D / "r.parquet"), "-q")
+                for _ in range(2)
+            )
+        startup = vmj("--version")
+        mem, qry = io.read_table(D / "mc.parquet"), io.read_table(D / "q.parquet")
+        idx, _ = NeighbourIndex(mem.q).knn(qry.q, 200)
+        dQ, dS = differences(qry.q, qry.s, mem.q[idx], mem.s[idx])
+        loop = {}
+        for est, norm in (("irls-gm", "gm"), ("irls-bw", "bw")):
+            t0 = time.perf_counter()
+            irls_loop(dQ, dS, NORMS[norm])
+            loop[est] = time.perf_counter() - t0
+        import statsmodels.api as sm
+
+        n_sub = 10 if quick else 30
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for b in range(n_sub):
+                for i in range(dS.shape[2]):
+                    sm.RLM(dS[b, :, i], dQ[b], M=sm.robust.norms.TukeyBiweight()).fit()
+        t_sm = (time.perf_counter() - t0) / n_sub * 1000
+        print("1000 queries, K=200, P=2000, N=4, M=16 (20 % Type-2 outliers)")
+        print(f"  interpreter + imports alone (vmj --version): {startup:.2f} s")
+        for est in ("irls-gm", "irls-bw"):
+            print(
+                f"  {est}: whole `vmj estimate` process {proc[est]:.2f} s | per-query loop {loop[est]:.2f} s "
+                f"({loop[est] / proc[est]:.1f}x) | statsmodels RLM (BW, 16 column fits/query, "
+                f"{n_sub} queries scaled to 1000) {t_sm:.1f} s ({t_sm / proc[est]:.0f}x)"
+            )
+        n_big = 200_000 if quick else 1_000_000
+        vmj("collect", "--n", str(n_big), "--seed", "5", "--noise-px", "1", "-o", str(D / "big.parquet"), "-q")
+        t = vmj("estimate", str(D / "big.parquet"), "--queries", str(D / "q.parquet"), "--estimator", "irls-gm", "--k", "200", "-o", str(D / "rb.parquet"), "-q")
+        print(f"  memory of {n_big:,} pairs: whole `vmj estimate` process, 1000 queries, irls-gm K=200: {t:.2f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,110 @@
+"""Figures like the paper's Figures 7 and 8 from one or more servo run logs.
+
+Panel (a): end-effector positioning error (mm) against time (s); panel (b): the
+image-space error ``||s - s*||`` (px, log scale).  One line per run; dashed
+vertical lines where outliers start and where a new leg starts (the arm put back
+at the start).  Rendered with matplotlib's Agg canvas (no display, no pyplot
+global state).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from vmj.errors import VmjError
+
+__all__ = ["RunCurve", "curve_from_table", "plot_runs"]
+
+
+@dataclass
+class RunCurve:
+    """What a figure needs from one run."""
+
+    label: str
+    t: np.ndarray
+    image_error_px: np.ndarray
+    position_error_m: np.ndarray
+    leg: np.ndarray | None = None
+    outlier_times: list[float] = field(default_factory=list)
+    status: str = ""
+
+
+def _servo_step(prov: Mapping[str, Any]) -> dict[str, Any]:
+    for step in reversed(prov.get("steps", [])):
+        if step.get("step") == "servo":
+            return dict(step)
+    return {}
+
+
+def curve_from_table(columns: Mapping[str, np.ndarray], prov: Mapping[str, Any], label: str | None = None) -> RunCurve:
+    """A :class:`RunCurve` from a run log's columns and provenance."""
+    for name in ("t", "image_error_px", "position_error_m"):
+        if name not in columns:
+            raise VmjError(f"not a servo run log: column {name!r} is missing")
+    step = _servo_step(prov)
+    opts = step.get("options", {})
+    outlier_times = []
+    for text in opts.get("outliers", []):
+        try:
+            outlier_times.append(int(str(text).rsplit("@", 1)[1]) / 60.0)
+        except (IndexError, ValueError):
+            continue
+    if label is None:
+        est = columns.get("estimator")
+        label = str(est[0]) if est is not None and len(est) else "run"
+    return RunCurve(
+        label=label,
+        t=np.asarray(columns["t"], dtype=np.float64),
+        image_error_px=np.asarray(columns["image_error_px"], dtype=np.float64),
+        position_error_m=np.asarray(columns["position_error_m"], dtype=np.float64),
+        leg=np.asarray(columns["leg"]) if "leg" in columns else None,
+        outlier_times=outlier_times,
+        status=str(step.get("result", {}).get("status", "")),
+    )
+
+
+def plot_runs(
+    curves: Sequence[RunCurve],
+    path: str | os.PathLike[str],
+    title: str | None = None,
+    dpi: int = 100,
+) -> None:
+    """Write the two-panel PNG of ``curves`` to ``path``."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    if not curves:
+        raise VmjError("no run to plot")
+    fig = Figure(figsize=(7.0, 5.6))
+    FigureCanvasAgg(fig)
+    ax_p, ax_i = fig.subplots(2, 1, sharex=True)
+    marks: set[float] = set()
+    for c in curves:
+        label = f"{c.label} ({c.status})" if c.status else c.label
+        (line,) = ax_p.plot(c.t, 1e3 * c.position_error_m, lw=1.4, label=label)
+        ax_i.plot(c.t, np.maximum(c.image_error_px, 1e-3), lw=1.4, color=line.get_color())
+        marks.update(c.outlier_times)
+        if c.leg is not None and c.leg.size > 1:
+            for i in np.flatnonzero(np.diff(c.leg) != 0):
+                marks.add(float(c.t[i + 1]))
+    for x in sorted(marks):
+        for ax in (ax_p, ax_i):
+            ax.axvline(x, color="0.5", ls="--", lw=0.8)
+    ax_p.set_ylabel("end-effector error (mm)")
+    ax_p.set_title("(a) end-effector positioning error", fontsize=10)
+    ax_i.set_yscale("log")
+    ax_i.set_ylabel("||s - s*|| (px)")
+    ax_i.set_xlabel("time (s)")
+    ax_i.set_title("(b) image-space error", fontsize=10)
+    for ax in (ax_p, ax_i):
+        ax.grid(True, alpha=0.3)
+    ax_p.legend(fontsize=8, loc="upper right")
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(os.fspath(path), dpi=dpi, format="png")
