@@ -17,8 +17,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 
 def vmj(*args: str) -> float:
     t0 = time.perf_counter()

@@ -88,7 +88,7 @@ def _bad(tmp_path: Path, name: str, cols: dict[str, np.ndarray]) -> Path:
 
 def test_error_paths(tmp_path: Path, vmj) -> None:  # type: ignore[no-untyped-def]
     mem, qry, _ = _linear_files(tmp_path, 4, 16)
-    mem6, qry6, _ = _linear_files(tmp_path, 6, 16)
+    mem6, _, _ = _linear_files(tmp_path, 6, 16)
     mem4x10, _, _ = _linear_files(tmp_path, 4, 10)
     t = io.read_table(mem)
     q_nan = t.q.copy()

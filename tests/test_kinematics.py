@@ -117,13 +117,12 @@ def test_orthogonal_reference_equals_exact(rng: np.random.Generator, scene: Scen
 
 def test_orthogonal_reference_is_one_sided_at_the_view_border(scene: Scene) -> None:
     # find a configuration where a marker leaves the view under a small joint motion
-    lo, hi = scene.region
     q0 = np.array(scene.nominal)
     h = 0.005
     for q1 in np.linspace(q0[0], q0[0] + 0.5, 2001):
         q = q0.copy()
         q[0] = q1
-        v_plus = visibility(scene, q + [h, 0, 0, 0])[0]
+        v_plus = visibility(scene, q + np.array([h, 0, 0, 0]))[0]
         v_here = visibility(scene, q)[0]
         if v_here.all() and not v_plus.all():
             break

@@ -198,7 +198,7 @@ def orthogonal_motion_jacobian(source: SourceFn, q: Array, h: float) -> Array:
 
 def _displaced(q: Array, h: float) -> Array:
     """``q + h e_j`` for every row and joint, then ``q - h e_j``: ``(2 N P, N)``."""
-    P, N = q.shape
+    N = q.shape[1]
     steps = np.eye(N) * h
     plus = (q[:, None, :] + steps[None]).reshape(-1, N)
     minus = (q[:, None, :] - steps[None]).reshape(-1, N)

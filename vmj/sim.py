@@ -32,8 +32,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from vmj.errors import VmjError
 from vmj._quiet import stdout_to_stderr
+from vmj.errors import VmjError
 from vmj.robot import urdf
 from vmj.scene import Intrinsics, Scene
 

@@ -56,7 +56,7 @@ def ibvs_velocity(J: Array, error: Array, gain: float, rcond: float = RCOND) -> 
     smax = float(S[0]) if S.size else 0.0
     if smax <= 0.0:
         return np.zeros(n), float("inf")
-    keep = S > rcond * smax
+    keep = rcond * smax < S
     inv = np.where(keep, 1.0 / np.where(keep, S, 1.0), 0.0)
     dq = -gain * (Vt.T @ (inv * (U.T @ error)))
     smin = float(S[-1]) if S.size == n else 0.0

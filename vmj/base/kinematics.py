@@ -114,10 +114,10 @@ def dh_pose_soa(
         c1 = (-st * ca, ct * ca, sa)
         c2 = (st * sa, -ct * sa, ca)
         off = (a[i] * ct, a[i] * st, d[i])
-        t = t + sum(R[:, j] * off[j] for j in range(3))  # type: ignore[assignment]
+        t = t + sum(R[:, j] * off[j] for j in range(3))
         R = np.stack(
             [sum(R[:, j] * col[j] for j in range(3)) for col in (c0, c1, c2)], axis=1
-        )  # type: ignore[assignment]
+        )
     if T_end is not None:
         t = t + np.einsum("ijp,j->ip", R, T_end[:3, 3])
         R = np.einsum("ijp,jk->ikp", R, T_end[:3, :3])

@@ -43,7 +43,7 @@ def load_memory(path: Path, scene: Scene) -> tuple[tuple[np.ndarray, np.ndarray]
 
     t = io.read_table(path, kind="visual-motor memory")
     N, M = t.n_joints, t.n_features
-    if N != scene.n_joints or M != scene.n_features:
+    if scene.n_joints != N or scene.n_features != M:
         raise VmjError(
             f"{path}: the memory has N={N} joints and M={M} features but the scene has "
             f"N={scene.n_joints} and M={scene.n_features}"
@@ -214,7 +214,14 @@ def servo_stats_command(
     from vmj import io
     from vmj.collect import CollectOptions, collect
     from vmj.servo import ServoOptions
-    from vmj.servo_stats import StatsOptions, markdown_table, parse_conditions, run_stats, summarise, trial_columns
+    from vmj.servo_stats import (
+        StatsOptions,
+        markdown_table,
+        parse_conditions,
+        run_stats,
+        summarise,
+        trial_columns,
+    )
 
     names = tuple(x.strip().lower() for x in estimators.split(",") if x.strip())
     opts = StatsOptions(
