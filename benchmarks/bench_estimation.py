@@ -22,6 +22,7 @@ import tempfile
 import time
 import warnings
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -140,12 +141,12 @@ def main() -> None:
     fits: dict[str, Fit] = {}
     for key in ("gm", "bw"):
         times[f"numpy {key}"], fits[f"numpy {key}"] = timed(
-            lambda key=key: irls(dQ, dS, key, backend="numpy"), repeat=2
+            partial(irls, dQ, dS, key, backend="numpy"), repeat=2
         )
         times[f"numba {key}"], fits[f"numba {key}"] = timed(
-            lambda key=key: irls(dQ, dS, key, backend="numba"), repeat=3
+            partial(irls, dQ, dS, key, backend="numba"), repeat=3
         )
-        t_loop, fits[f"loop {key}"] = timed(lambda key=key: irls_loop(dQ[:n_loop], dS[:n_loop], key))
+        t_loop, fits[f"loop {key}"] = timed(partial(irls_loop, dQ[:n_loop], dS[:n_loop], key))
         times[f"loop {key}"] = t_loop * B / n_loop
     times["lls"], fits["lls"] = timed(lambda: lls(dQ, dS), repeat=3)
     t_sm, (J_sm, n_warn) = timed(lambda: statsmodels_fit(dQ[:n_sm], dS[:n_sm]))
@@ -192,6 +193,13 @@ def main() -> None:
         "  error vs exact Jacobian, median |J - J_true|/|J_true|: "
         + ", ".join(f"{k.split()[-1].upper()} {np.median(v):.2%}" for k, v in errs.items())
     )
+    for key in ("gm", "bw"):
+        t_res, f_res = timed(partial(irls, dQ, dS, key, scale="residual", backend="numba"))
+        e_res = np.linalg.norm(f_res.J - J_ref, axis=(1, 2)) / ref
+        print(
+            f"  {key} with scale='residual' (numba): {t_res:.3f} s, {it_stats(f_res)}, "
+            f"median error vs exact {np.median(e_res):.2%}"
+        )
     counts = np.bincount(fits["numpy gm"].status, minlength=8)
     print(f"  GM status counts {counts.tolist()}\n")
 

@@ -408,7 +408,7 @@ def test_bad_arguments_raise_vmj_error() -> None:
     with pytest.raises(VmjError, match="stacks"):
         irls(dQ, dS[:, :-1], "gm")
     with pytest.raises(VmjError, match="valid"):
-        irls(dQ, dS, "gm", valid=np.ones((2, K)))
+        irls(dQ, dS, "gm", valid=np.ones((2, K)))  # type: ignore[arg-type]
     with pytest.raises(VmjError, match="J0"):
         irls(dQ, dS, "gm", J0=np.zeros((2, N, M)))
 
