@@ -136,7 +136,7 @@ class ServoOptions:
     alpha: float = 1.0
     rho: float = 0.99
     warm_start: bool = True
-    diverge_window: int = 30
+    diverge_window: int = 10
     diverge_ratio: float = 2.0
     diverge_margin_px: float = 5.0
     detect_divergence: bool = True
@@ -146,7 +146,9 @@ class ServoOptions:
 
     def validate(self, n_joints: int | None = None) -> None:
         if self.estimator not in ESTIMATORS:
-            raise VmjError(f"unknown --estimator {self.estimator!r}; choose one of {', '.join(ESTIMATORS)}")
+            raise VmjError(
+                f"unknown --estimator {self.estimator!r}; choose one of {', '.join(ESTIMATORS)}"
+            )
         if self.source not in SOURCES:
             raise VmjError(f"unknown --source {self.source!r}; choose one of {', '.join(SOURCES)}")
         if int(self.k) != self.k or self.k < 1 or (n_joints is not None and self.k < n_joints + 1):
@@ -220,7 +222,9 @@ class JacobianSource(Protocol):
     @property
     def memory_size(self) -> int: ...
 
-    def corrupt_memory(self, spec: OutlierSpec, rng: np.random.Generator, shift_px: float) -> int: ...
+    def corrupt_memory(
+        self, spec: OutlierSpec, rng: np.random.Generator, shift_px: float
+    ) -> int: ...
 
 
 def probe_motions(q: Array, h: float, lower: Array, upper: Array) -> tuple[Array, Array]:
@@ -231,7 +235,9 @@ def probe_motions(q: Array, h: float, lower: Array, upper: Array) -> tuple[Array
     return plus, minus
 
 
-def _orthogonal_jacobian(q: Array, s_plus: Array, s_minus: Array, plus: Array, minus: Array) -> Array:
+def _orthogonal_jacobian(
+    q: Array, s_plus: Array, s_minus: Array, plus: Array, minus: Array
+) -> Array:
     """Central differences ``(s(q + h e_j) - s(q - h e_j)) / (q+_j - q-_j)`` ``(M, N)``."""
     width = np.diag(plus) - np.diag(minus)
     return ((s_plus - s_minus) / width[:, None]).T
@@ -264,30 +270,31 @@ class MemorySource:
         self.probe_step = probe_step
         self.lower, self.upper = lower, upper
         self.warm_start = warm_start and method != "lls"
-        self.est = LocalJacobianEstimator(method, k=self.k, tol=tol, max_iter=max_iter, backend=backend)
+        self.est = LocalJacobianEstimator(
+            method, k=self.k, tol=tol, max_iter=max_iter, backend=backend
+        )
         self.J_prev: Array | None = None
         self._fitted = False
 
     def start(self, q: Array, s: Array, probe: Callable[[Array], Array]) -> int:
-        n_probe = 0
-        if self.memory is not None and self.memory[0].shape[0] > 0:
+        N = q.size
+        if self.memory is not None:
             Q, S = self.memory
-            self.est.k = min(self.k, Q.shape[0])
-            self.est.fit(Q, S)
-            self._fitted = True
-        if not self._fitted or self.est.memory_size_ < q.size + 1:
+        else:
+            Q, S = np.empty((0, N)), np.empty((0, s.size))
+        n_probe = 0
+        if Q.shape[0] < N + 1:
+            # too small to estimate from: orthogonal motions about the start (and the start)
             plus, minus = probe_motions(q, self.probe_step, self.lower, self.upper)
             rows = np.concatenate([plus, minus])
-            s_rows = probe(rows)
-            Q = np.concatenate([rows, q[None, :]])
-            S = np.concatenate([s_rows, s[None, :]])
-            if self._fitted:
-                self.est.partial_fit(Q, S)
-            else:
-                self.est.k = min(self.k, Q.shape[0])
-                self.est.fit(Q, S)
-                self._fitted = True
+            Q = np.concatenate([Q, rows, q[None, :]])
+            S = np.concatenate([S, probe(rows), s[None, :]])
             n_probe = rows.shape[0]
+        self.est.k = min(self.k, Q.shape[0])
+        self.est.fit(Q, S)
+        self._fitted = True
+        # load the compiled kernel now, outside the timed loop (the result is discarded)
+        self.est.predict(q[None, :], s[None, :])
         return n_probe
 
     @property
@@ -421,7 +428,9 @@ def make_jacobian_source(
             backend=opts.backend,
         )
     if opts.estimator in ("broyden", "rls"):
-        return SecantSource(opts.estimator == "rls", opts.alpha, opts.rho, opts.probe_step, lower, upper)
+        return SecantSource(
+            opts.estimator == "rls", opts.alpha, opts.rho, opts.probe_step, lower, upper
+        )
     if opts.estimator == "analytic":
         return AnalyticSource(scene)
     raise VmjError(f"unknown --estimator {opts.estimator!r}; choose one of {', '.join(ESTIMATORS)}")
@@ -431,7 +440,10 @@ def make_jacobian_source(
 
 
 def draw_start_goal(
-    scene: Scene, rng: np.random.Generator, need_start: bool = True, need_goal: bool = True,
+    scene: Scene,
+    rng: np.random.Generator,
+    need_start: bool = True,
+    need_goal: bool = True,
     max_tries: int = 1000,
 ) -> tuple[Array, Array]:
     """Start and goal uniformly from the babbling region, both seeing every marker.
@@ -563,11 +575,17 @@ def servo(
                 f"but the scene has N={N} and M={M}"
             )
         if Qm.shape[0] != Sm.shape[0]:
-            raise VmjError(f"the memory has {Qm.shape[0]} joint rows but {Sm.shape[0]} feature rows")
+            raise VmjError(
+                f"the memory has {Qm.shape[0]} joint rows but {Sm.shape[0]} feature rows"
+            )
         if not np.all(np.isfinite(Sm)):
             raise VmjError("the memory's features contain NaN or inf")
         memory = (Qm.copy(), Sm.copy())
-    source = jacobian_source if jacobian_source is not None else make_jacobian_source(scene, opts, memory)
+    source = (
+        jacobian_source
+        if jacobian_source is not None
+        else make_jacobian_source(scene, opts, memory)
+    )
 
     with contextlib.ExitStack() as stack:
         stack.enter_context(single_threaded_kernels())
@@ -682,8 +700,12 @@ def servo(
             for spec in active:
                 if rng_outlier.random() < spec.fraction:
                     c = corrupt_rows(
-                        s_seen[None, :], vis[None, :], np.zeros(1, dtype=np.int64),
-                        KINDS[spec.kind], rng_outlier, opts.shift_px,
+                        s_seen[None, :],
+                        vis[None, :],
+                        np.zeros(1, dtype=np.int64),
+                        KINDS[spec.kind],
+                        rng_outlier,
+                        opts.shift_px,
                     )
                     s_seen = c.s[0]
                     log_out[step] = True
@@ -760,4 +782,6 @@ def servo(
         "steps_per_s": n / loop_time if loop_time > 0 else float("inf"),
         "estimator_ms_per_step": 1e3 * est_time / max(n_commands, 1),
     }
-    return ServoResult(log=log, summary=summary, start=q0, goal=q_goal, s_goal=s_goal, timing=timing)
+    return ServoResult(
+        log=log, summary=summary, start=q0, goal=q_goal, s_goal=s_goal, timing=timing
+    )

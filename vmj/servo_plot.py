@@ -1,10 +1,10 @@
 """Figures like the paper's Figures 7 and 8 from one or more servo run logs.
 
 Panel (a): end-effector positioning error (mm) against time (s); panel (b): the
-image-space error ``||s - s*||`` (px, log scale).  One line per run; dashed
-vertical lines where outliers start and where a new leg starts (the arm put back
-at the start).  Rendered with matplotlib's Agg canvas (no display, no pyplot
-global state).
+image-space error ``||s - s*||`` (px, log scale).  One line per run; dashed grey
+vertical lines where outliers start, dotted ones in the run's colour where a new leg
+starts (the arm put back at the start).  Rendered with matplotlib's Agg canvas (no
+display, no pyplot global state).
 """
 
 from __future__ import annotations
@@ -41,7 +41,9 @@ def _servo_step(prov: Mapping[str, Any]) -> dict[str, Any]:
     return {}
 
 
-def curve_from_table(columns: Mapping[str, np.ndarray], prov: Mapping[str, Any], label: str | None = None) -> RunCurve:
+def curve_from_table(
+    columns: Mapping[str, np.ndarray], prov: Mapping[str, Any], label: str | None = None
+) -> RunCurve:
     """A :class:`RunCurve` from a run log's columns and provenance."""
     for name in ("t", "image_error_px", "position_error_m"):
         if name not in columns:
@@ -83,18 +85,25 @@ def plot_runs(
     fig = Figure(figsize=(7.0, 5.6))
     FigureCanvasAgg(fig)
     ax_p, ax_i = fig.subplots(2, 1, sharex=True)
-    marks: set[float] = set()
+    outlier_marks: set[float] = set()
     for c in curves:
         label = f"{c.label} ({c.status})" if c.status else c.label
         (line,) = ax_p.plot(c.t, 1e3 * c.position_error_m, lw=1.4, label=label)
-        ax_i.plot(c.t, np.maximum(c.image_error_px, 1e-3), lw=1.4, color=line.get_color())
-        marks.update(c.outlier_times)
+        colour = line.get_color()
+        ax_i.plot(c.t, np.maximum(c.image_error_px, 1e-3), lw=1.4, color=colour)
+        outlier_marks.update(c.outlier_times)
         if c.leg is not None and c.leg.size > 1:
+            # a new leg: the arm is put back at the start (dotted, in the run's colour)
             for i in np.flatnonzero(np.diff(c.leg) != 0):
-                marks.add(float(c.t[i + 1]))
-    for x in sorted(marks):
+                for ax in (ax_p, ax_i):
+                    ax.axvline(float(c.t[i + 1]), color=colour, ls=":", lw=0.9)
+    for x in sorted(outlier_marks):
         for ax in (ax_p, ax_i):
-            ax.axvline(x, color="0.5", ls="--", lw=0.8)
+            ax.axvline(x, color="0.4", ls="--", lw=0.9)
+        ax_p.annotate(
+            "outliers on", (x, 1.0), xycoords=("data", "axes fraction"),
+            xytext=(3, -12), textcoords="offset points", fontsize=8, color="0.3",
+        )  # fmt: skip
     ax_p.set_ylabel("end-effector error (mm)")
     ax_p.set_title("(a) end-effector positioning error", fontsize=10)
     ax_i.set_yscale("log")

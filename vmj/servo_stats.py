@@ -16,7 +16,7 @@ import multiprocessing
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -69,7 +69,7 @@ class StatsOptions:
     conditions: tuple[tuple[OutlierSpec, ...], ...] = ((), (OutlierSpec("occlusion", 0.3, 0),))
     seed: int = 0
     jobs: int = 1
-    base: ServoOptions = ServoOptions()
+    base: ServoOptions = field(default_factory=ServoOptions)
 
     def validate(self, n_joints: int) -> None:
         if self.trials < 1:
@@ -91,7 +91,11 @@ class StatsOptions:
             "estimators": list(self.estimators),
             "conditions": [condition_name(c) for c in self.conditions],
             "seed": self.seed,
-            "servo_options": {k: v for k, v in self.base.to_dict().items() if k not in ("estimator", "outliers", "seed")},
+            "servo_options": {
+                k: v
+                for k, v in self.base.to_dict().items()
+                if k not in ("estimator", "outliers", "seed")
+            },
         }
 
 
@@ -110,7 +114,9 @@ def _run_task(task: Task) -> dict[str, Any]:
     memory = _W["memory"]
     opts: StatsOptions = _W["opts"]
     est, ci, trial = task
-    run_opts = replace(opts.base, estimator=est, outliers=opts.conditions[ci], seed=trial_seed(opts.seed, trial))
+    run_opts = replace(
+        opts.base, estimator=est, outliers=opts.conditions[ci], seed=trial_seed(opts.seed, trial)
+    )
     r = servo(scene, run_opts, memory=memory)
     s = r.summary
     return {
@@ -122,6 +128,8 @@ def _run_task(task: Task) -> dict[str, Any]:
         "status": s["status"],
         "converged": s["status"] == "converged",
         "steps": s["steps"],
+        "first_leg_steps": s["leg_steps"][0] if s["leg_steps"] else -1,
+        "last_leg_steps": s["leg_steps"][-1] if len(s["leg_steps"]) == run_opts.legs else -1,
         "initial_image_error_px": s["initial_image_error_px"],
         "final_image_error_px": s["final_image_error_px"],
         "final_position_error_m": s["final_position_error_m"],
@@ -139,7 +147,10 @@ def run_stats(
     """Every trial of the grid, sorted by (estimator order, condition, trial)."""
     opts.validate(scene.n_joints)
     tasks: list[Task] = [
-        (e, ci, i) for e in opts.estimators for ci in range(len(opts.conditions)) for i in range(opts.trials)
+        (e, ci, i)
+        for e in opts.estimators
+        for ci in range(len(opts.conditions))
+        for i in range(opts.trials)
     ]
     results: list[dict[str, Any]] = []
     if opts.jobs == 1:
@@ -158,9 +169,14 @@ def run_stats(
         os.environ["NUMBA_NUM_THREADS"] = "1"  # one core per worker process
         try:
             with ProcessPoolExecutor(
-                max_workers=opts.jobs, mp_context=ctx, initializer=_init, initargs=(scene, memory, opts)
+                max_workers=opts.jobs,
+                mp_context=ctx,
+                initializer=_init,
+                initargs=(scene, memory, opts),
             ) as pool:
-                for res in pool.map(_run_task, tasks, chunksize=max(1, len(tasks) // (8 * opts.jobs))):
+                for res in pool.map(
+                    _run_task, tasks, chunksize=max(1, len(tasks) // (8 * opts.jobs))
+                ):
                     results.append(res)
                     if progress is not None:
                         progress(1)
@@ -179,7 +195,14 @@ def trial_columns(results: Sequence[dict[str, Any]], n_joints: int) -> dict[str,
     cols: dict[str, np.ndarray] = {}
     for key in ("estimator", "condition", "status"):
         cols[key] = np.array([r[key] for r in results], dtype=object)
-    for key in ("trial", "trial_seed", "steps", "condition_index"):
+    for key in (
+        "trial",
+        "trial_seed",
+        "steps",
+        "condition_index",
+        "first_leg_steps",
+        "last_leg_steps",
+    ):
         cols[key] = np.array([r[key] for r in results], dtype=np.int64)
     cols["converged"] = np.array([r["converged"] for r in results], dtype=bool)
     for key in ("initial_image_error_px", "final_image_error_px", "final_position_error_m"):
@@ -190,6 +213,11 @@ def trial_columns(results: Sequence[dict[str, Any]], n_joints: int) -> dict[str,
     return cols
 
 
+def _median(values: Sequence[int]) -> float:
+    v = [x for x in values if x >= 0]
+    return float(np.median(v)) if v else float("nan")
+
+
 def summarise(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per (estimator, condition): success rate and median steps to converge."""
     groups: dict[tuple[str, int], list[dict[str, Any]]] = {}
@@ -198,14 +226,20 @@ def summarise(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     rows = []
     for (est, _ci), rs in groups.items():
         conv = [r for r in rs if r["converged"]]
-        counts = {st: sum(r["status"] == st for r in rs) for st in ("converged", "diverged", "lost", "max_steps")}
+        counts = {
+            st: sum(r["status"] == st for r in rs)
+            for st in ("converged", "diverged", "lost", "max_steps")
+        }
         rows.append(
             {
                 "estimator": est,
                 "condition": rs[0]["condition"],
+                "condition_index": rs[0]["condition_index"],
                 "trials": len(rs),
                 "success_rate": len(conv) / len(rs),
-                "median_steps": float(np.median([r["steps"] for r in conv])) if conv else float("nan"),
+                "median_steps": _median([r["steps"] for r in conv]),
+                "median_first_leg_steps": _median([r["first_leg_steps"] for r in conv]),
+                "median_last_leg_steps": _median([r["last_leg_steps"] for r in conv]),
                 "median_final_position_error_mm": float(
                     1e3 * np.median([r["final_position_error_m"] for r in rs])
                 ),
@@ -215,19 +249,34 @@ def summarise(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
-    """The summary rows as a Markdown table (conditions grouped)."""
+def markdown_table(rows: Sequence[dict[str, Any]], legs: int = 1) -> str:
+    """The summary rows as a Markdown table (grouped by condition, in the given order).
+
+    With ``legs > 1`` two more columns give the median steps of the first and the
+    last leg (over the converged trials).
+    """
+
+    def num(x: float) -> str:
+        return "-" if np.isnan(x) else f"{x:.0f}"
+
+    extra_head = " median steps, leg 1 | median steps, last leg |" if legs > 1 else ""
     head = (
-        "| condition | estimator | trials | success | median steps to converge | "
-        "converged / diverged / lost / max_steps | median final position error (mm) |\n"
-        "|---|---|---:|---:|---:|---|---:|\n"
+        "| condition | estimator | trials | success | median steps to converge |"
+        f"{extra_head} converged / diverged / lost / max_steps | "
+        "median final position error (mm) |\n"
+        f"|---|---|---:|---:|---:|{'---:|---:|' if legs > 1 else ''}---|---:|\n"
     )
     body = []
-    for r in sorted(rows, key=lambda r: (r["condition"] != "none", r["condition"])):
-        med = "-" if np.isnan(r["median_steps"]) else f"{r['median_steps']:.0f}"
+    for r in sorted(rows, key=lambda r: int(r.get("condition_index", 0))):
+        extra = (
+            f" {num(r['median_first_leg_steps'])} | {num(r['median_last_leg_steps'])} |"
+            if legs > 1
+            else ""
+        )
         body.append(
-            f"| {r['condition']} | {r['estimator']} | {r['trials']} | {100 * r['success_rate']:.0f} % | "
-            f"{med} | {r['converged']} / {r['diverged']} / {r['lost']} / {r['max_steps']} | "
+            f"| {r['condition']} | {r['estimator']} | {r['trials']} | "
+            f"{100 * r['success_rate']:.0f} % | {num(r['median_steps'])} |{extra} "
+            f"{r['converged']} / {r['diverged']} / {r['lost']} / {r['max_steps']} | "
             f"{r['median_final_position_error_mm']:.2f} |"
         )
     return head + "\n".join(body) + "\n"

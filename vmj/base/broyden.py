@@ -61,7 +61,9 @@ def rls_update(
     P = np.asarray(P, dtype=np.float64)
     dq = np.asarray(dq, dtype=np.float64)
     ds = np.asarray(ds, dtype=np.float64)
-    if not np.linalg.norm(dq) > min_step or not (np.all(np.isfinite(dq)) and np.all(np.isfinite(ds))):
+    if not np.linalg.norm(dq) > min_step or not (
+        np.all(np.isfinite(dq)) and np.all(np.isfinite(ds))
+    ):
         return J.copy(), P.copy()
     Pdq = P @ dq
     g = Pdq / (rho + float(dq @ Pdq))

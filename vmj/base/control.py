@@ -9,12 +9,18 @@ Pure functions on arrays (no I/O).  One control period:
 3. the joint limits: ``q_next = clip(q + dq, lower, upper)``, so no commanded
    configuration is ever outside the limits.
 
-Divergence (:func:`is_diverging`): with image errors ``e_0 .. e_t`` and a window of
-``W`` steps, the run diverges at step ``t >= W`` when the median of the last ``W``
-errors exceeds ``ratio * min(e_0 .. e_{t-W}) + margin``: the error has been well
-above the best it ever reached for a whole window.  A transient bump shorter than
-about ``W / 2`` steps does not trigger it, and neither does a run that is merely
-stuck (a local minimum keeps the error near its best).
+Divergence (:func:`is_diverging`), with image errors ``e_0 .. e_t``, a window of
+``W`` steps and a margin ``m`` (px): the run diverges at step ``t >= W`` when either
+
+- *rising*: the error went up in at least 80 % of the last ``W`` steps and
+  ``e_t > e_{t-W} + m`` (a consistent climb, e.g. a wrong-sign Jacobian), or
+- *above best*: the median of the last ``W`` errors exceeds
+  ``ratio * min(e_0 .. e_{t-W}) + m`` (the error has stayed well above the best it
+  ever reached, e.g. a growing oscillation).
+
+A run that is merely stuck (a local minimum) keeps its error near its best and
+does not trigger either rule; the margin keeps pixel noise near convergence from
+triggering them.
 """
 
 from __future__ import annotations
@@ -37,6 +43,10 @@ __all__ = [
 
 #: relative singular-value cutoff of the pseudo-inverse in eq. (4)
 RCOND = 1e-6
+#: rising rule: the error went up in at least this fraction of the window's steps ...
+RISE_FRACTION = 0.8
+#: ... and ended the window above this multiple of where it started, plus the margin
+RISE_GROWTH = 1.0
 
 
 def ibvs_velocity(J: Array, error: Array, gain: float, rcond: float = RCOND) -> tuple[Array, float]:
@@ -113,17 +123,21 @@ def is_diverging(errors: Array, window: int, ratio: float, margin: float) -> boo
     t = e.size - 1
     if window < 1 or t < window:
         return False
+    seg = e[t - window :]  # window + 1 errors: e_{t-W} .. e_t
+    n_up = int(np.count_nonzero(np.diff(seg) > 0))
+    rising = (
+        n_up >= int(np.ceil(RISE_FRACTION * window)) and seg[-1] > RISE_GROWTH * seg[0] + margin
+    )
     best = float(np.min(e[: t - window + 1]))
-    recent = float(np.median(e[t - window + 1 :]))
-    return recent > ratio * best + margin
+    above_best = float(np.median(seg[1:])) > ratio * best + margin
+    return bool(rising or above_best)
 
 
 class DivergenceMonitor:
     """:func:`is_diverging` incrementally: ``push(e)`` each step returns the verdict.
 
-    Keeps the running minimum of the errors older than the window and a ring of the
-    last ``window`` errors; equal to :func:`is_diverging` on the full history.
-    ``reset()`` forgets the history (a new leg of the run).
+    Equal to :func:`is_diverging` on the history since the last ``reset()`` (a new
+    leg of the run forgets the old one).
     """
 
     def __init__(self, window: int, ratio: float, margin: float) -> None:
@@ -132,21 +146,27 @@ class DivergenceMonitor:
         self.window = int(window)
         self.ratio = float(ratio)
         self.margin = float(margin)
-        self._ring = np.empty(self.window + 1)
         self.reset()
 
     def reset(self) -> None:
-        self._n = 0
+        self._hist: list[float] = []
         self._best = float("inf")
 
     def push(self, error: float) -> bool:
+        h = self._hist
+        h.append(float(error))
         w = self.window
-        ring = self._ring
-        ring[self._n % (w + 1)] = error
-        self._n += 1
-        if self._n <= w:
+        t = len(h) - 1
+        if t < w:
             return False
-        # the error that just left the window (index n - 1 - w) joins the "before" part
-        self._best = min(self._best, float(ring[(self._n - 1 - w) % (w + 1)]))
-        recent = float(np.median(np.delete(ring, (self._n - 1 - w) % (w + 1))))
-        return recent > self.ratio * self._best + self.margin
+        # e_{t-W} has just joined the part before the window
+        self._best = min(self._best, h[t - w])
+        seg = np.asarray(h[t - w :])
+        n_up = int(np.count_nonzero(np.diff(seg) > 0))
+        rising = (
+            n_up >= int(np.ceil(RISE_FRACTION * w)) and seg[-1] > RISE_GROWTH * seg[0] + self.margin
+        )
+        above_best = float(np.median(seg[1:])) > self.ratio * self._best + self.margin
+        if len(h) > 4 * w:
+            del h[: len(h) - w - 1]  # only the last window + 1 are needed (best is kept)
+        return bool(rising or above_best)

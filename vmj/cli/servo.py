@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shlex
 import time
 from pathlib import Path
 from typing import Annotated, Any
@@ -37,7 +38,9 @@ def _memory_scene(prov: dict[str, Any]) -> dict[str, Any] | None:
     return None
 
 
-def load_memory(path: Path, scene: Scene) -> tuple[tuple[np.ndarray, np.ndarray], dict[str, Any], str]:
+def load_memory(
+    path: Path, scene: Scene
+) -> tuple[tuple[np.ndarray, np.ndarray], dict[str, Any], str]:
     """Read a memory file; its N, M (and recorded scene, if any) must match ``scene``."""
     from vmj import io
 
@@ -55,7 +58,10 @@ def load_memory(path: Path, scene: Scene) -> tuple[tuple[np.ndarray, np.ndarray]
         ours = _jsonable(scene.to_dict())
         for key in _SCENE_KEYS:
             if key in recorded and recorded[key] != ours.get(key):
-                raise VmjError(f"{path}: the memory was collected with a different {key.replace('_', ' ')} than this scene's")
+                raise VmjError(
+                    f"{path}: the memory was collected with a different "
+                    f"{key.replace('_', ' ')} than this scene's"
+                )
     return (t.q, S), t.provenance, io.file_hash(path)
 
 
@@ -71,44 +77,122 @@ def _summary_line(path: Path | None, summary: dict[str, Any], timing: dict[str, 
     return (
         f"servo {summary['estimator']}: {summary['status']} after {summary['steps']} steps"
         f"{leg_text} ({summary['steps'] / 60.0:.2f} s at 60 Hz); image error "
-        f"{summary['initial_image_error_px']:.1f} -> {summary['final_image_error_px']:.2f} px, position error "
-        f"{1e3 * summary['final_position_error_m']:.2f} mm; memory {summary['memory_size_start']} -> "
+        f"{summary['initial_image_error_px']:.1f} -> {summary['final_image_error_px']:.2f} px, "
+        f"position error {1e3 * summary['final_position_error_m']:.2f} mm; "
+        f"memory {summary['memory_size_start']} -> "
         f"{summary['memory_size_end']} pairs; {timing['steps_per_s']:.0f} steps/s, estimator "
         f"{timing['estimator_ms_per_step']:.3f} ms/step" + (f"; wrote {path}" if path else "")
     )
 
 
 def servo_command(
-    output: Annotated[Path, typer.Option("-o", "--output", help="Run log to write (Parquet, one row per step).")],
-    memory: Annotated[Path | None, typer.Option("--memory", help="Starting visual-motor memory (Parquet); default: empty.")] = None,
-    estimator: Annotated[str, typer.Option(help="lls, irls-ls, irls-l1, irls-huber, irls-bw, irls-gm, irls-cauchy, broyden, rls or analytic.")] = "irls-gm",
-    k: Annotated[int, typer.Option("--k", help="Nearest neighbours K (min(K, memory size) are used).")] = 200,
-    steps: Annotated[int, typer.Option(help="Most control steps (the run ends early when it converges).")] = 400,
-    seed: Annotated[int, typer.Option(help="Seed of every random draw (start/goal, noise, outliers).")] = 0,
-    start: Annotated[str | None, typer.Option(help="Start joint vector (comma list, rad); default: drawn from the region.")] = None,
-    goal: Annotated[str | None, typer.Option(help="Goal joint vector (comma list, rad); default: drawn from the region.")] = None,
-    outliers: Annotated[str | None, typer.Option(help="KIND:FRACTION@STEP, e.g. occlusion:0.3@60 or mistracking:0.2@0 (comma list).")] = None,
-    shift_px: Annotated[float, typer.Option("--shift-px", help="Mistracking displacement (px).")] = 100.0,
+    output: Annotated[
+        Path, typer.Option("-o", "--output", help="Run log to write (Parquet, one row per step).")
+    ],
+    memory: Annotated[
+        Path | None,
+        typer.Option("--memory", help="Starting visual-motor memory (Parquet); default: empty."),
+    ] = None,
+    estimator: Annotated[
+        str,
+        typer.Option(
+            help="lls, irls-ls, irls-l1, irls-huber, irls-bw, irls-gm, irls-cauchy, "
+            "broyden, rls or analytic."
+        ),
+    ] = "irls-gm",
+    k: Annotated[
+        int, typer.Option("--k", help="Nearest neighbours K (min(K, memory size) are used).")
+    ] = 200,
+    steps: Annotated[
+        int, typer.Option(help="Most control steps (the run ends early when it converges).")
+    ] = 400,
+    seed: Annotated[
+        int, typer.Option(help="Seed of every random draw (start/goal, noise, outliers).")
+    ] = 0,
+    start: Annotated[
+        str | None,
+        typer.Option(help="Start joint vector (comma list, rad); default: drawn from the region."),
+    ] = None,
+    goal: Annotated[
+        str | None,
+        typer.Option(help="Goal joint vector (comma list, rad); default: drawn from the region."),
+    ] = None,
+    outliers: Annotated[
+        str | None,
+        typer.Option(
+            help="KIND:FRACTION@STEP, e.g. occlusion:0.3@60 or mistracking:0.2@0 (comma list)."
+        ),
+    ] = None,
+    shift_px: Annotated[
+        float, typer.Option("--shift-px", help="Mistracking displacement (px).")
+    ] = 100.0,
     gain: Annotated[float, typer.Option(help="lambda of eq. (4).")] = 0.3,
-    max_step: Annotated[float, typer.Option("--max-step", help="Per-step clamp on max|dq_j| (rad).")] = 0.02,
-    threshold_px: Annotated[float, typer.Option("--threshold-px", help="Converged when ||s - s*|| is below this (px).")] = 1.0,
-    source: Annotated[str, typer.Option(help="Features: geometric or image (render + ArUco tracking).")] = "geometric",
-    noise_px: Annotated[float, typer.Option("--noise-px", help="Gaussian pixel noise (std, px).")] = 0.0,
-    legs: Annotated[int, typer.Option(help="Servo start->goal this many times; after each convergence the arm is put back at the start.")] = 1,
-    probe_step: Annotated[float, typer.Option("--probe-step", help="Orthogonal probing motion (rad): initial J of broyden/rls, and an empty memory.")] = 0.01,
+    max_step: Annotated[
+        float, typer.Option("--max-step", help="Per-step clamp on max|dq_j| (rad).")
+    ] = 0.02,
+    threshold_px: Annotated[
+        float, typer.Option("--threshold-px", help="Converged when ||s - s*|| is below this (px).")
+    ] = 1.0,
+    source: Annotated[
+        str, typer.Option(help="Features: geometric or image (render + ArUco tracking).")
+    ] = "geometric",
+    noise_px: Annotated[
+        float, typer.Option("--noise-px", help="Gaussian pixel noise (std, px).")
+    ] = 0.0,
+    legs: Annotated[
+        int,
+        typer.Option(
+            help="Servo start->goal this many times; after each convergence the arm "
+            "is put back at the start."
+        ),
+    ] = 1,
+    probe_step: Annotated[
+        float,
+        typer.Option(
+            "--probe-step",
+            help="Orthogonal probing motion (rad): initial J of broyden/rls, and an empty memory.",
+        ),
+    ] = 0.01,
     alpha: Annotated[float, typer.Option(help="Broyden step alpha in (0, 1].")] = 1.0,
     rho: Annotated[float, typer.Option(help="RLS forgetting factor in (0, 1].")] = 0.99,
-    warm_start: Annotated[bool, typer.Option("--warm-start/--no-warm-start", help="IRLS starts from the previous step's J.")] = True,
-    diverge_window: Annotated[int, typer.Option("--diverge-window", help="Divergence window W (steps).")] = 30,
-    diverge_ratio: Annotated[float, typer.Option("--diverge-ratio", help="Diverged when the window's median error > ratio * best earlier error + margin.")] = 2.0,
-    diverge_margin_px: Annotated[float, typer.Option("--diverge-margin-px", help="Margin of the divergence test (px).")] = 5.0,
-    detect_divergence: Annotated[bool, typer.Option("--detect-divergence/--no-detect-divergence", help="End diverging runs early.")] = True,
-    nominal: Annotated[str | None, typer.Option(help="Nominal pose of the region start/goal are drawn from (comma list).")] = None,
-    half_width: Annotated[str | None, typer.Option(help="Half-widths of that region (comma list, rad).")] = None,
-    plot: Annotated[Path | None, typer.Option("--plot", help="Also draw the Figure 7/8 style PNG of this run.")] = None,
+    warm_start: Annotated[
+        bool,
+        typer.Option(
+            "--warm-start/--no-warm-start", help="IRLS starts from the previous step's J."
+        ),
+    ] = True,
+    diverge_window: Annotated[
+        int, typer.Option("--diverge-window", help="Divergence window W (steps).")
+    ] = 10,
+    diverge_ratio: Annotated[
+        float,
+        typer.Option(
+            "--diverge-ratio",
+            help="Diverged when the window's median error > ratio * best earlier error + margin.",
+        ),
+    ] = 2.0,
+    diverge_margin_px: Annotated[
+        float, typer.Option("--diverge-margin-px", help="Margin of the divergence test (px).")
+    ] = 5.0,
+    detect_divergence: Annotated[
+        bool,
+        typer.Option(
+            "--detect-divergence/--no-detect-divergence", help="End diverging runs early."
+        ),
+    ] = True,
+    nominal: Annotated[
+        str | None,
+        typer.Option(help="Nominal pose of the region start/goal are drawn from (comma list)."),
+    ] = None,
+    half_width: Annotated[
+        str | None, typer.Option(help="Half-widths of that region (comma list, rad).")
+    ] = None,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Also draw the Figure 7/8 style PNG of this run.")
+    ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No summary on stderr.")] = False,
 ) -> None:
-    """Closed-loop uncalibrated visual servoing (eq. 4) with the online visual-motor memory."""
+    """Closed-loop uncalibrated visual servoing with the online visual-motor memory (equation 4)."""
     from vmj import io
     from vmj.servo import ServoOptions, parse_outliers, servo
 
@@ -148,7 +232,9 @@ def servo_command(
         mem, mem_prov, digest = load_memory(memory, scene)
         parents.append(mem_prov)
         inputs["memory"] = {"path": str(memory), "hash": digest, "pairs": int(mem[0].shape[0])}
-    with progress_bar(f"servo ({source})", steps + 1, enabled=not quiet and source == "image") as advance:
+    with progress_bar(
+        f"servo ({source})", steps + 1, enabled=not quiet and source == "image"
+    ) as advance:
         result = servo(scene, opts, q_start, q_goal, mem, progress=advance)
     step = {
         "step": "servo",
@@ -170,7 +256,9 @@ def servo_command(
 def servo_plot_command(
     runs: Annotated[list[Path], typer.Argument(help="Run logs written by vmj servo.")],
     output: Annotated[Path, typer.Option("-o", "--output", help="PNG to write.")],
-    labels: Annotated[str | None, typer.Option(help="Comma list of line labels (default: the estimators).")] = None,
+    labels: Annotated[
+        str | None, typer.Option(help="Comma list of line labels (default: the estimators).")
+    ] = None,
     title: Annotated[str | None, typer.Option(help="Figure title.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
@@ -185,25 +273,55 @@ def servo_plot_command(
     curves = []
     for i, path in enumerate(runs):
         t = io.read_table(path, kind="servo run log")
-        curves.append(curve_from_table(t.columns, t.provenance, None if names is None else names[i]))
+        curves.append(
+            curve_from_table(t.columns, t.provenance, None if names is None else names[i])
+        )
     plot_runs(curves, output, title=title)
     info(f"wrote {output}: {len(curves)} run(s)", quiet)
 
 
 def servo_stats_command(
     output: Annotated[Path, typer.Option("-o", "--output", help="Per-trial results (Parquet).")],
-    table: Annotated[Path | None, typer.Option("--table", help="Markdown table to write (e.g. docs/servo-stats.md).")] = None,
-    trials: Annotated[int, typer.Option(help="Random start/goal pairs per estimator and condition.")] = 50,
-    estimators: Annotated[str, typer.Option(help="Comma list of estimators.")] = "lls,irls-gm,irls-bw,broyden,analytic",
-    conditions: Annotated[str, typer.Option(help="Outlier conditions separated by ';' ('none' = clean).")] = "none;occlusion:0.3@0",
-    memory: Annotated[Path | None, typer.Option("--memory", help="Starting memory (Parquet); default: babble --memory-n pairs.")] = None,
-    memory_n: Annotated[int, typer.Option("--memory-n", help="Pairs to babble (uniform) when no --memory is given; 0 = empty.")] = 2000,
-    memory_half_width: Annotated[str | None, typer.Option("--memory-half-width", help="Half-widths of the babbling box of that memory (default: the region's).")] = None,
+    table: Annotated[
+        Path | None,
+        typer.Option("--table", help="Markdown table to write (e.g. docs/servo-stats.md)."),
+    ] = None,
+    trials: Annotated[
+        int, typer.Option(help="Random start/goal pairs per estimator and condition.")
+    ] = 50,
+    estimators: Annotated[
+        str, typer.Option(help="Comma list of estimators.")
+    ] = "lls,irls-gm,irls-bw,broyden,analytic",
+    conditions: Annotated[
+        str, typer.Option(help="Outlier conditions separated by ';' ('none' = clean).")
+    ] = "none;occlusion:0.3@0",
+    memory: Annotated[
+        Path | None,
+        typer.Option(
+            "--memory", help="Starting memory (Parquet); default: babble --memory-n pairs."
+        ),
+    ] = None,
+    memory_n: Annotated[
+        int,
+        typer.Option(
+            "--memory-n", help="Pairs to babble (uniform) when no --memory is given; 0 = empty."
+        ),
+    ] = 2000,
+    memory_half_width: Annotated[
+        str | None,
+        typer.Option(
+            "--memory-half-width",
+            help="Half-widths of the babbling box of that memory (default: the region's).",
+        ),
+    ] = None,
     k: Annotated[int, typer.Option("--k")] = 200,
     steps: Annotated[int, typer.Option(help="Most steps per trial.")] = 400,
     gain: Annotated[float, typer.Option(help="lambda of eq. (4).")] = 0.3,
     max_step: Annotated[float, typer.Option("--max-step", help="Per-step clamp (rad).")] = 0.02,
     threshold_px: Annotated[float, typer.Option("--threshold-px")] = 1.0,
+    legs: Annotated[
+        int, typer.Option(help="Legs per trial (start -> goal, put back, again; see vmj servo).")
+    ] = 1,
     seed: Annotated[int, typer.Option(help="Seed of the trials (and of the babbled memory).")] = 0,
     jobs: Annotated[int, typer.Option(help="Worker processes (results do not depend on it).")] = 2,
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
@@ -230,7 +348,9 @@ def servo_stats_command(
         conditions=parse_conditions(conditions),
         seed=seed,
         jobs=jobs,
-        base=ServoOptions(k=k, steps=steps, gain=gain, max_step=max_step, threshold_px=threshold_px),
+        base=ServoOptions(
+            k=k, steps=steps, gain=gain, max_step=max_step, threshold_px=threshold_px, legs=legs
+        ),
     )
     scene = _scene(None, None)
     opts.validate(scene.n_joints)
@@ -270,27 +390,40 @@ def servo_stats_command(
         "summary": rows,
     }
     io.write_table(output, trial_columns(results, scene.n_joints), io.provenance(step, parents))
-    text = markdown_table(rows)
+    text = markdown_table(rows, legs=legs)
     if table is not None:
         mem_text = (
-            f"memory {memory}" if memory is not None
-            else f"{memory_n} babbled pairs (seed {seed})" if memory_n > 0 else "an empty memory"
+            f"memory {memory}"
+            if memory is not None
+            else f"{memory_n} babbled pairs (seed {seed})"
+            if memory_n > 0
+            else "an empty memory"
         )
         so = replace(opts.base)
         header = (
             "# Servo statistics\n\n"
-            f"{trials} random start/goal pairs (seed {seed}) per estimator and condition, drawn from the "
-            f"babbling region; {mem_text}; K = {so.k}, gain {so.gain}, clamp {so.max_step} rad/step, "
-            f"converged below {so.threshold_px} px, at most {so.steps} steps. Success = converged. "
+            f"{trials} random start/goal pairs (seed {seed}) per estimator and condition, "
+            f"drawn from the babbling region; {mem_text}; K = {so.k}, gain {so.gain}, "
+            f"clamp {so.max_step} rad/step, "
+            f"converged below {so.threshold_px} px, at most {so.steps} steps"
+            + (
+                f", {so.legs} legs per trial (success = every leg converged)"
+                if so.legs > 1
+                else ". Success = converged"
+            )
+            + ". "
             "Median steps over the converged trials.\n\n"
-            f"Produced by: `{' '.join(io.command_line())}`\n\n"
+            f"Produced by: `{shlex.join(io.command_line())}`\n\n"
         )
         from vmj.io import atomic_path
 
         with atomic_path(table) as tmp:
             tmp.write_text(header + text)
     info(text.rstrip("\n"), quiet)
-    info(f"wrote {output} ({len(results)} trials, {dt:.1f} s)" + (f" and {table}" if table else ""), quiet)
+    info(
+        f"wrote {output} ({len(results)} trials, {dt:.1f} s)" + (f" and {table}" if table else ""),
+        quiet,
+    )
 
 
 def register(app: typer.Typer) -> None:
