@@ -15,7 +15,7 @@ from vmj.collect import CollectOptions, collect
 from vmj.errors import VmjError
 from vmj.features import geometric_features
 from vmj.robot import WAM4
-from vmj.scene import Scene, default_scene
+from vmj.scene import Scene
 from vmj.servo import (
     AnalyticSource,
     Estimate,
@@ -33,11 +33,6 @@ LOG_COLUMNS = {
     "step", "t", "leg", "image_error_px", "position_error_m", "cond", "memory_size",
     "estimator", "n_inliers", "iterations", "status", "n_visible", "outlier",
 }  # fmt: skip
-
-
-@pytest.fixture(scope="module")
-def scene() -> Scene:
-    return default_scene()
 
 
 @pytest.fixture(scope="module")
@@ -481,3 +476,11 @@ def test_stats_with_legs(scene: Scene) -> None:
     assert all(r["steps"] == r["first_leg_steps"] + r["last_leg_steps"] for r in results)
     table = markdown_table(summarise(results), legs=2)
     assert "median steps, leg 1 | median steps, last leg |" in table
+
+
+def test_legs_left_when_steps_run_out(scene: Scene) -> None:
+    full = servo(scene, ServoOptions(estimator="analytic", seed=1, legs=2))
+    first = full.summary["leg_steps"][0]
+    cut = servo(scene, ServoOptions(estimator="analytic", seed=1, legs=2, steps=first))
+    assert cut.summary["leg_steps"] == [first]
+    assert cut.status == "max_steps"

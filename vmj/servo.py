@@ -674,7 +674,9 @@ def servo(
                 break
             if err < opts.threshold_px and bool(np.all(vis[vis_goal])):
                 leg_steps.append(step - leg_start_step)
-                if leg + 1 < opts.legs and step < opts.steps:
+                if leg + 1 < opts.legs:
+                    if step == opts.steps:
+                        break  # legs left but no steps: max_steps
                     # the arm is put back at the start; the memory keeps what it learned
                     leg += 1
                     leg_start_step = step + 1
