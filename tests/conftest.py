@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from vmj.cli import main
-from vmj.scene import Scene, default_scene
+from vmj.sim.scene import Scene, default_scene
 
 
 @pytest.fixture(scope="session")

@@ -7,7 +7,7 @@ import sys
 import typer
 
 from vmj import __version__
-from vmj.io import set_command_line
+from vmj.data.io import set_command_line
 
 app = typer.Typer(
     name="vmj",

@@ -12,7 +12,7 @@ import typer
 
 from vmj.cli._common import handle_errors, info, parse_floats, progress_bar
 from vmj.errors import VmjError
-from vmj.scene import DEFAULT_HALF_WIDTH, Intrinsics, Scene, default_scene
+from vmj.sim.scene import DEFAULT_HALF_WIDTH, Intrinsics, Scene, default_scene
 
 
 def build_scene(
@@ -82,8 +82,8 @@ def collect_command(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress or summary on stderr.")] = False,
 ) -> None:
     """Babble the simulated eye-in-hand 4-DOF WAM into a Parquet visual-motor memory."""
-    from vmj import io
-    from vmj.collect import CollectOptions, collect
+    from vmj.data import io
+    from vmj.sim.babble import CollectOptions, collect
 
     opts = CollectOptions(
         n=n,

@@ -21,8 +21,8 @@ def corrupt_command(
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Inject outliers: one marker in each of round(F * P) random rows."""
-    from vmj import io
-    from vmj.corrupt import corrupt_table
+    from vmj.data import io
+    from vmj.data.corrupt import corrupt_table
 
     io.check_writable(output)
     table = io.read_table(input)

@@ -27,10 +27,10 @@ def estimate_command(
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Estimate the Jacobian at every query with every estimator and K; score against J_ref."""
-    from vmj import io
+    from vmj.data import io
     from vmj.errors import VmjError
-    from vmj.estimate import EstimateOptions, run, summary
-    from vmj.estimators import parse_methods
+    from vmj.estimation.batch import EstimateOptions, run, summary
+    from vmj.estimation.estimator import parse_methods
 
     methods = tuple(parse_methods(estimator))
     if radius is not None and k is not None:

@@ -19,9 +19,9 @@ def report_command(
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Aggregate a sweep of vmj estimate results into figures and a Markdown table."""
-    from vmj import io
+    from vmj.data import io
     from vmj.errors import VmjError
-    from vmj.report import claims, load_sweep, plot_sweep, table_markdown
+    from vmj.report.sweep import claims, load_sweep, plot_sweep, table_markdown
 
     if figure is None and markdown is None:
         raise VmjError("nothing to do: give --figure and/or --markdown")

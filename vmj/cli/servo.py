@@ -13,7 +13,7 @@ import typer
 
 from vmj.cli._common import handle_errors, info, parse_floats, progress_bar
 from vmj.errors import VmjError
-from vmj.scene import Scene
+from vmj.sim.scene import Scene
 
 _SCENE_KEYS = ("robot", "intrinsics", "camera_mount", "markers")
 
@@ -42,7 +42,7 @@ def load_memory(
     path: Path, scene: Scene
 ) -> tuple[tuple[np.ndarray, np.ndarray], dict[str, Any], str]:
     """Read a memory file; its N, M (and recorded scene, if any) must match ``scene``."""
-    from vmj import io
+    from vmj.data import io
 
     t = io.read_table(path, kind="visual-motor memory")
     N, M = t.n_joints, t.n_features
@@ -193,8 +193,8 @@ def servo_command(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No summary on stderr.")] = False,
 ) -> None:
     """Closed-loop uncalibrated visual servoing with the online visual-motor memory (equation 4)."""
-    from vmj import io
-    from vmj.servo import ServoOptions, parse_outliers, servo
+    from vmj.data import io
+    from vmj.servo.loop import ServoOptions, parse_outliers, servo
 
     opts = ServoOptions(
         estimator=estimator.strip().lower(),
@@ -247,7 +247,7 @@ def servo_command(
     }
     io.write_table(output, result.log, io.provenance(step, parents))
     if plot is not None:
-        from vmj.servo_plot import curve_from_table, plot_runs
+        from vmj.report.servo_plot import curve_from_table, plot_runs
 
         plot_runs([curve_from_table(result.log, io.provenance(step))], plot)
     info(_summary_line(output, result.summary, result.timing), quiet)
@@ -263,8 +263,8 @@ def servo_plot_command(
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """Figures like the paper's 7 and 8: end-effector and image error against time."""
-    from vmj import io
-    from vmj.servo_plot import curve_from_table, plot_runs
+    from vmj.data import io
+    from vmj.report.servo_plot import curve_from_table, plot_runs
 
     names = [x.strip() for x in labels.split(",")] if labels else None
     if names is not None and len(names) != len(runs):
@@ -329,10 +329,10 @@ def servo_stats_command(
     """Success rate and median steps over random start/goal pairs, per estimator and condition."""
     from dataclasses import replace
 
-    from vmj import io
-    from vmj.collect import CollectOptions, collect
-    from vmj.servo import ServoOptions
-    from vmj.servo_stats import (
+    from vmj.data import io
+    from vmj.sim.babble import CollectOptions, collect
+    from vmj.servo.loop import ServoOptions
+    from vmj.servo.stats import (
         StatsOptions,
         markdown_table,
         parse_conditions,
@@ -415,7 +415,7 @@ def servo_stats_command(
             "Median steps over the converged trials.\n\n"
             f"Produced by: `{shlex.join(io.command_line())}`\n\n"
         )
-        from vmj.io import atomic_path
+        from vmj.data.io import atomic_path
 
         with atomic_path(table) as tmp:
             tmp.write_text(header + text)

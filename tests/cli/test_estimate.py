@@ -1,0 +1,128 @@
+"""`vmj estimate`: long-form results, any N and M, error paths."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vmj.data import io
+
+
+def _linear_files(tmp_path: Path, N: int, M: int, P: int = 400, B: int = 30, seed: int = 0) -> tuple[Path, Path, np.ndarray]:
+    """A memory and scored queries of an exactly linear map s = A q + b (any N, M)."""
+    rng = np.random.default_rng(seed)
+    A = rng.normal(0, 300, size=(M, N))
+    b = rng.uniform(100, 400, size=M)
+    Q = rng.uniform(-0.1, 0.1, size=(P, N))
+    Qc = rng.uniform(-0.05, 0.05, size=(B, N))
+    mem, qry = tmp_path / f"mem{N}x{M}.parquet", tmp_path / f"qry{N}x{M}.parquet"
+    io.write_table(mem, io.visual_motor_columns(Q, Q @ A.T + b), {})
+    io.write_table(qry, io.visual_motor_columns(Qc, Qc @ A.T + b, J=np.broadcast_to(A, (B, M, N)).copy()), {})
+    return mem, qry, A
+
+
+@pytest.mark.parametrize(("N", "M"), [(4, 16), (6, 10), (2, 3)])
+def test_exact_recovery_for_any_n_and_m(tmp_path: Path, vmj, N: int, M: int) -> None:  # type: ignore[no-untyped-def]
+    mem, qry, A = _linear_files(tmp_path, N, M)
+    out = tmp_path / "r.parquet"
+    r = vmj("estimate", mem, "--queries", qry, "--estimator", "lls,irls-gm,irls-bw,irls-huber,irls-cauchy,irls-l1,irls-ls",
+            "--k", f"{N + 4},50", "-o", out, "--save-jacobians")
+    assert r.code == 0, r.err
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(out).to_pydict()
+    assert {"query", "estimator", "k", "error", "iterations", "converged", "status"} <= set(t)
+    assert len(t["query"]) == 7 * 2 * 30
+    assert max(t["error"]) < 1e-6 * np.linalg.norm(A)
+    assert set(t["status"]) == {"ok"}
+    J = np.column_stack([t[f"J_{i}_{j}"] for i in range(M) for j in range(N)]).reshape(-1, M, N)
+    np.testing.assert_allclose(J, np.broadcast_to(A, J.shape), atol=1e-6 * np.abs(A).max())
+    assert "mean error" in r.err  # the summary table
+
+
+def test_unscored_queries_have_no_error_column(tmp_path: Path, vmj) -> None:  # type: ignore[no-untyped-def]
+    mem, qry, _ = _linear_files(tmp_path, 4, 16)
+    t = io.read_table(qry)
+    plain = tmp_path / "plain.parquet"
+    io.write_table(plain, io.visual_motor_columns(t.q, t.s), {})
+    out = tmp_path / "r.parquet"
+    r = vmj("estimate", mem, "--queries", plain, "--estimator", "irls-gm", "--k", 40, "-o", out)
+    assert r.code == 0, r.err
+    import pyarrow.parquet as pq
+
+    assert "error" not in pq.read_schema(out).names
+
+
+def test_results_are_deterministic(tmp_path: Path, vmj) -> None:  # type: ignore[no-untyped-def]
+    mem = tmp_path / "m.parquet"
+    qry = tmp_path / "q.parquet"
+    assert vmj("collect", "--n", 600, "--seed", 1, "--noise-px", 0.5, "-o", mem).code == 0
+    assert vmj("collect", "--n", 50, "--seed", 2, "--reference", "-o", qry).code == 0
+    out = tmp_path / "r.parquet"
+    args = ("estimate", mem, "--queries", qry, "--estimator", "lls,irls-gm", "--k", 100, "-o", out, "-q")
+    assert vmj(*args).code == 0
+    first = out.read_bytes()
+    assert vmj(*args).code == 0
+    assert out.read_bytes() == first
+
+
+def test_radius_neighbourhoods(tmp_path: Path, vmj) -> None:  # type: ignore[no-untyped-def]
+    mem, qry, A = _linear_files(tmp_path, 4, 16)
+    out = tmp_path / "r.parquet"
+    r = vmj("estimate", mem, "--queries", qry, "--estimator", "lls,irls-gm", "--radius", 0.1, "-o", out)
+    assert r.code == 0, r.err
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(out).to_pydict()
+    assert set(t["k"]) == {-1} and max(t["error"]) < 1e-6 * np.linalg.norm(A)
+    assert min(t["n_neighbours"]) > 4
+
+
+def _bad(tmp_path: Path, name: str, cols: dict[str, np.ndarray]) -> Path:
+    p = tmp_path / name
+    io.write_table(p, cols, {})
+    return p
+
+
+def test_error_paths(tmp_path: Path, vmj) -> None:  # type: ignore[no-untyped-def]
+    mem, qry, _ = _linear_files(tmp_path, 4, 16)
+    mem6, _, _ = _linear_files(tmp_path, 6, 16)
+    mem4x10, _, _ = _linear_files(tmp_path, 4, 10)
+    t = io.read_table(mem)
+    q_nan = t.q.copy()
+    q_nan[3, 1] = np.nan
+    s_inf = t.s.copy()
+    s_inf[5, 2] = np.inf
+    junk = tmp_path / "junk.parquet"
+    junk.write_text("hello")
+    cases = [
+        ((mem6, "--queries", qry), "N=6 joints but the queries have N=4"),
+        ((mem4x10, "--queries", qry), "M=10 features but the queries have M=16"),
+        ((mem, "--queries", qry, "--k", 401), "larger than the memory"),
+        ((mem, "--queries", qry, "--k", 3), "smaller than N=4"),
+        ((_bad(tmp_path, "qnan.parquet", io.visual_motor_columns(q_nan, t.s)), "--queries", qry), "NaN or inf"),
+        ((_bad(tmp_path, "sinf.parquet", io.visual_motor_columns(t.q, s_inf)), "--queries", qry), "NaN or inf"),
+        ((_bad(tmp_path, "nos.parquet", {"q_0": t.q[:, 0]}), "--queries", qry), "no feature columns"),
+        ((junk, "--queries", qry), "not a readable Parquet file"),
+        ((mem, "--queries", tmp_path / "missing.parquet"), "no such file"),
+        ((mem, "--queries", qry, "--estimator", "irls-magic"), "unknown method"),
+        ((mem, "--queries", qry, "--k", 10, "--radius", 0.1), "either --k or --radius"),
+        ((mem, "--queries", qry, "--radius", -1), "--radius must be > 0"),
+        ((mem, "--queries", qry, "--max-iter", 0), "--max-iter"),
+        ((mem, "--queries", qry, "--init", "magic"), "--init"),
+    ]
+    out = tmp_path / "out.parquet"
+    for args, message in cases:
+        r = vmj("estimate", *args, "-o", out)
+        assert r.code == 2, (args, r.err)
+        assert message in r.err, (message, r.err)
+        assert len(r.err.strip().splitlines()) == 1 and "Traceback" not in r.err
+        assert not out.exists()
+    # a reference with the wrong number of J columns
+    bad_ref = io.read_table(qry)
+    cols = dict(bad_ref.columns)
+    del cols["J_15_3"]
+    r = vmj("estimate", mem, "--queries", _bad(tmp_path, "badref.parquet", cols), "-o", out)
+    assert r.code == 2 and "J_15_3 is missing" in r.err

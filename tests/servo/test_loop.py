@@ -1,0 +1,486 @@
+"""The closed loop (vmj.servo), its statistics, its figures and the CLI commands."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from vmj.data import io
+from vmj.cli import main
+from vmj.sim.babble import CollectOptions, collect
+from vmj.errors import VmjError
+from vmj.sim.features import geometric_features
+from vmj.sim.robot import WAM4
+from vmj.sim.scene import Scene
+from vmj.servo.loop import (
+    AnalyticSource,
+    Estimate,
+    OutlierSpec,
+    ServoOptions,
+    parse_outliers,
+    servo,
+)
+from vmj.report.servo_plot import curve_from_table, plot_runs
+from vmj.servo.stats import StatsOptions, markdown_table, run_stats, summarise, trial_seed
+
+Array = np.ndarray
+
+LOG_COLUMNS = {
+    "step", "t", "leg", "image_error_px", "position_error_m", "cond", "memory_size",
+    "estimator", "n_inliers", "iterations", "status", "n_visible", "outlier",
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def memory(scene: Scene) -> tuple[Array, Array]:
+    data = collect(scene, CollectOptions(n=500, seed=3))
+    return data["q"], data["s"]
+
+
+def _within_limits(scene: Scene, q: Array) -> bool:
+    return bool(np.all(q >= scene.robot.lower_array) and np.all(q <= scene.robot.upper_array))
+
+
+def _q(log: dict[str, Array], n: int = 4) -> Array:
+    return np.column_stack([log[f"q_{j}"] for j in range(n)])
+
+
+# ----------------------------------------------------------------------------- parsing
+
+
+def test_parse_outliers() -> None:
+    assert parse_outliers(None) == ()
+    assert parse_outliers("none") == ()
+    assert parse_outliers("occlusion:0.3@60") == (OutlierSpec("occlusion", 0.3, 60),)
+    two = parse_outliers("occlusion:0.3@60, mistracking:0.1@0")
+    assert two[1] == OutlierSpec("mistracking", 0.1, 0)
+    for bad in (
+        "occlusion",
+        "occlusion:0.3",
+        "occlusion:x@1",
+        "smudge:0.3@1",
+        "occlusion:1.5@0",
+        "occlusion:0.3@-1",
+    ):
+        with pytest.raises(VmjError, match="--outliers"):
+            parse_outliers(bad)
+
+
+# ----------------------------------------------------------------------------- convergence
+
+
+def test_analytic_loop_converges(scene: Scene) -> None:
+    r = servo(scene, ServoOptions(estimator="analytic", seed=1))
+    assert r.status == "converged"
+    log = r.log
+    assert log["image_error_px"][-1] < 1.0
+    assert log["image_error_px"][0] > 100  # it really had somewhere to go
+    assert log["position_error_m"][-1] < 1e-3 < log["position_error_m"][0]
+    assert _within_limits(scene, _q(log))
+    # s* taught by showing: the tracked features at the goal
+    s_goal, _ = geometric_features(scene, r.goal[None])
+    np.testing.assert_array_equal(r.s_goal, s_goal[0])
+
+
+def test_log_columns(scene: Scene, memory: tuple[Array, Array]) -> None:
+    r = servo(scene, ServoOptions(estimator="irls-gm", seed=2, steps=50), memory=memory)
+    log = r.log
+    N, M = scene.n_joints, scene.n_features
+    expected = LOG_COLUMNS | {f"q_{j}" for j in range(N)} | {f"s_{i}" for i in range(M)}
+    assert expected <= set(log)
+    n = len(log["step"])
+    assert all(len(v) == n for v in log.values())
+    np.testing.assert_array_equal(log["step"], np.arange(n))
+    np.testing.assert_allclose(log["t"], np.arange(n) / 60.0)
+    assert set(log["estimator"]) == {"irls-gm"}
+    # one row per step; the last (terminal) row has no estimate
+    assert log["status"][-1] == -1 and np.all(log["status"][:-1] >= 0)
+    assert np.all(log["n_inliers"][:-1] > 0) and np.all(log["n_inliers"][:-1] <= 200)
+    np.testing.assert_array_equal(log["memory_size"], 500 + np.arange(n))
+    # image_error_px is ||s - s*|| (all markers visible here)
+    s = np.column_stack([log[f"s_{i}"] for i in range(M)])
+    np.testing.assert_allclose(log["image_error_px"], np.linalg.norm(s - r.s_goal, axis=1))
+    # position error: tool origins now and at the goal
+    p = WAM4.tool_pose(_q(log))[:, :3, 3]
+    g = WAM4.tool_pose(r.goal[None])[0, :3, 3]
+    np.testing.assert_allclose(log["position_error_m"], np.linalg.norm(p - g, axis=1))
+    # the written file round-trips
+    assert np.all(np.isfinite(log["cond"][:-1]))
+
+
+@pytest.mark.parametrize("estimator", ["irls-gm", "lls", "irls-bw", "broyden", "rls"])
+def test_estimator_loop_converges_without_outliers(
+    scene: Scene, memory: tuple[Array, Array], estimator: str
+) -> None:
+    r = servo(scene, ServoOptions(estimator=estimator, seed=4), memory=memory)
+    assert r.status == "converged", r.summary
+    assert r.summary["final_image_error_px"] < 1.0
+    assert r.summary["initial_image_error_px"] > 100
+
+
+def test_empty_memory_probes_orthogonal_motions(scene: Scene) -> None:
+    r = servo(scene, ServoOptions(estimator="irls-gm", seed=5))
+    assert r.summary["probing_frames"] == 2 * scene.n_joints
+    assert r.log["memory_size"][0] == 2 * scene.n_joints + 1
+    assert r.status == "converged"
+    # a memory smaller than N + 1 is topped up the same way
+    q_small = np.array([scene.nominal, scene.nominal])
+    small = (q_small, geometric_features(scene, q_small)[0])
+    r2 = servo(scene, ServoOptions(estimator="lls", seed=5), memory=small)
+    assert r2.log["memory_size"][0] == 2 + 2 * scene.n_joints + 1
+    assert r2.status == "converged"
+
+
+def test_legs_put_the_arm_back(scene: Scene, memory: tuple[Array, Array]) -> None:
+    r = servo(scene, ServoOptions(estimator="lls", seed=6, legs=2), memory=memory)
+    assert r.status == "converged"
+    assert len(r.summary["leg_steps"]) == 2
+    leg = r.log["leg"]
+    first = int(np.argmax(leg == 1))
+    np.testing.assert_array_equal(_q(r.log)[first], r.start)
+    assert r.log["image_error_px"][first - 1] < 1.0 < r.log["image_error_px"][first]
+
+
+# ----------------------------------------------------------------------------- safety
+
+
+def test_joint_limits_are_never_exceeded(scene: Scene) -> None:
+    """Limit on joint 1 at 0.6; the goal (taught with the full arm) lies beyond it."""
+    robot = replace(WAM4, upper=(2.6, 0.6, 2.8, 3.1))
+    tight = replace(scene, robot=robot)
+    start = np.array([0.0, 0.595, 0.0, 1.3])
+    goal = np.array([0.02, 0.64, -0.02, 1.32])
+    s_goal = geometric_features(scene, goal[None])[0][0]
+    r = servo(
+        tight,
+        ServoOptions(estimator="analytic", steps=80, max_step=0.05, gain=0.8),
+        start,
+        goal,
+        s_goal=s_goal,
+    )
+    q = _q(r.log)
+    assert _within_limits(tight, q)
+    assert q[:, 1].max() == 0.6  # it pushed right up to the limit ...
+    assert r.log["limited"].any()  # ... and the limit cut the command
+    assert r.status != "converged"
+    # a goal outside the limits cannot be taught by showing
+    with pytest.raises(VmjError, match="outside its limits"):
+        servo(tight, ServoOptions(estimator="analytic"), start, goal)
+
+
+def test_limits_under_aggressive_gains(scene: Scene, memory: tuple[Array, Array]) -> None:
+    for seed in range(3):
+        r = servo(
+            scene,
+            ServoOptions(estimator="lls", seed=seed, gain=3.0, max_step=0.5, steps=30),
+            memory=memory,
+        )
+        assert _within_limits(scene, _q(r.log))
+
+
+class WrongSign(AnalyticSource):
+    """The exact Jacobian with its sign flipped: drives the arm away from the goal."""
+
+    def step(self, q: Array, s_query: Array, s_seen: Array) -> Estimate:
+        return Estimate(J=-super().step(q, s_query, s_seen).J)
+
+
+def test_divergence_ends_the_run(scene: Scene) -> None:
+    opts = ServoOptions(estimator="analytic", seed=7, max_step=0.005)
+    r = servo(scene, opts, jacobian_source=WrongSign(scene))
+    assert r.status == "diverged"
+    e = r.log["image_error_px"]
+    assert e[-1] > e[0] + 5
+    assert len(e) == opts.diverge_window + 1  # caught at the first full window
+    # without the detector the same run goes on until the markers are gone
+    r2 = servo(scene, replace(opts, detect_divergence=False), jacobian_source=WrongSign(scene))
+    assert r2.status in ("lost", "max_steps") and len(r2.log["step"]) > len(e)
+
+
+def test_lost_markers_hold_the_arm(scene: Scene) -> None:
+    calls = {"n": 0}
+
+    def flaky(q: Array) -> tuple[Array, Array]:
+        calls["n"] += 1
+        s, vis = geometric_features(scene, q)
+        if calls["n"] > 6:  # goal, start, then steps 1..4 are seen; step 5 is blank
+            return np.zeros_like(s), np.zeros_like(vis)
+        return s, vis
+
+    r = servo(scene, ServoOptions(estimator="analytic", seed=8), features=flaky)
+    assert r.status == "lost"
+    assert r.summary["steps"] == 5  # commands at steps 0..4, none at the lost frame
+    assert len(r.log["step"]) == 6
+    assert r.log["n_visible"][-1] == 0
+    assert np.all(r.log["dq_0"][-1:] == 0) and r.log["status"][-1] == -1
+
+
+def test_lost_when_the_start_sees_no_marker(scene: Scene) -> None:
+    start = np.array(scene.nominal) + np.array([0.6, 0.0, 0.0, 0.0])
+    assert not geometric_features(scene, start[None])[1].any()
+    r = servo(scene, ServoOptions(estimator="analytic"), start, np.array(scene.nominal))
+    assert r.status == "lost" and r.summary["steps"] == 0
+
+
+# ----------------------------------------------------------------------------- outliers
+
+
+def test_outliers_corrupt_only_the_estimators_view(
+    scene: Scene, memory: tuple[Array, Array]
+) -> None:
+    opts = ServoOptions(
+        estimator="irls-gm", seed=9, outliers=parse_outliers("occlusion:0.3@2"), steps=60
+    )
+    r = servo(scene, opts, memory=memory)
+    # at step 2 the memory holds 500 + 2 pairs; round(0.3 * 502) of them are corrupted
+    assert r.summary["corrupted_memory_rows"] == int(np.floor(0.3 * 502 + 0.5))
+    flagged = r.log["outlier"][:-1]
+    assert not flagged[:2].any()
+    assert 0.1 < flagged[2:].mean() < 0.5
+    # the log (and the control error) carry the tracked, clean features
+    s = np.column_stack([r.log[f"s_{i}"] for i in range(16)])
+    np.testing.assert_array_equal(s, geometric_features(scene, _q(r.log))[0])
+    assert r.status == "converged"
+
+
+def test_outliers_hurt_lls_more_than_irls_gm(scene: Scene) -> None:
+    """The Fig. 8 effect: 30 % Type-1 outliers, a small memory from a wide babbling box."""
+    nom = np.array(scene.nominal)
+    half = 2 * np.array([0.06, 0.045, 0.06, 0.045])
+    data = collect(scene.with_region(nom - half, nom + half), CollectOptions(n=300, seed=1))
+    mem = (data["q"], data["s"])
+    base = ServoOptions(
+        gain=0.05, max_step=0.005, steps=400, outliers=parse_outliers("occlusion:0.3@60")
+    )
+    gm = servo(scene, replace(base, estimator="irls-gm", seed=0), memory=mem)
+    lls = servo(scene, replace(base, estimator="lls", seed=0), memory=mem)
+    assert gm.status == "converged"
+    assert lls.status != "converged"
+    assert lls.summary["final_position_error_m"] > 5 * gm.summary["final_position_error_m"]
+
+
+def test_mistracking_run(scene: Scene, memory: tuple[Array, Array]) -> None:
+    opts = ServoOptions(
+        estimator="irls-gm", seed=10, outliers=parse_outliers("mistracking:0.3@0"), shift_px=100.0
+    )
+    r = servo(scene, opts, memory=memory)
+    assert r.summary["corrupted_memory_rows"] == 150
+    assert r.status == "converged"
+
+
+def test_determinism(scene: Scene, memory: tuple[Array, Array]) -> None:
+    opts = ServoOptions(
+        estimator="irls-gm",
+        seed=11,
+        steps=40,
+        noise_px=0.3,
+        outliers=parse_outliers("occlusion:0.3@5"),
+    )
+    a = servo(scene, opts, memory=memory).log
+    b = servo(scene, opts, memory=memory).log
+    assert a.keys() == b.keys()
+    for key in a:
+        if a[key].dtype == object:
+            assert list(a[key]) == list(b[key])
+        else:
+            np.testing.assert_array_equal(a[key], b[key])
+    c = servo(scene, replace(opts, seed=12), memory=memory).log
+    assert not np.array_equal(a["q_0"][:5], c["q_0"][:5])
+
+
+def test_memory_shape_mismatch(scene: Scene) -> None:
+    with pytest.raises(VmjError, match="N=3 joints"):
+        servo(scene, ServoOptions(), memory=(np.zeros((10, 3)), np.zeros((10, 16))))
+    with pytest.raises(VmjError, match="unknown --estimator"):
+        servo(scene, ServoOptions(estimator="magic"))
+
+
+def test_image_source_loop(scene: Scene) -> None:
+    r = servo(scene, ServoOptions(estimator="analytic", seed=1, source="image", steps=60))
+    assert r.status == "converged"
+    assert r.summary["final_image_error_px"] < 1.0
+
+
+# ----------------------------------------------------------------------------- stats, plots
+
+
+def test_stats_are_paired_and_independent_of_jobs(
+    scene: Scene, memory: tuple[Array, Array]
+) -> None:
+    opts = StatsOptions(
+        trials=2,
+        estimators=("analytic", "lls"),
+        conditions=((), parse_outliers("occlusion:0.3@0")),
+        seed=5,
+        base=ServoOptions(steps=60),
+    )
+    one = run_stats(scene, memory, opts)
+    two = run_stats(scene, memory, replace(opts, jobs=2))
+    assert one == two
+    assert len(one) == 8
+    assert one[0]["trial_seed"] == trial_seed(5, 0)
+    # every estimator and condition sees the same start/goal pairs
+    starts = {(r["trial"], tuple(r["start"])) for r in one}
+    assert len(starts) == 2
+    rows = summarise(one)
+    assert {(r["estimator"], r["condition"]) for r in rows} == {
+        ("analytic", "none"), ("lls", "none"),
+        ("analytic", "occlusion:0.3@0"), ("lls", "occlusion:0.3@0"),
+    }  # fmt: skip
+    table = markdown_table(rows)
+    assert "| none | analytic | 2 | 100 % |" in table
+
+
+def test_plot_runs(tmp_path: Path, scene: Scene) -> None:
+    r = servo(
+        scene,
+        ServoOptions(
+            estimator="analytic", seed=1, legs=2, outliers=parse_outliers("occlusion:0.3@5")
+        ),
+    )
+    prov = {
+        "steps": [
+            {"step": "servo", "options": {"outliers": ["occlusion:0.3@5"]}, "result": r.summary}
+        ]
+    }
+    curve = curve_from_table(r.log, prov)
+    assert curve.label == "analytic" and curve.outlier_times == [5 / 60.0]
+    out = tmp_path / "fig.png"
+    plot_runs([curve, curve_from_table(r.log, prov, label="again")], out, title="test")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(VmjError, match="not a servo run log"):
+        curve_from_table({"t": np.zeros(2)}, {})
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def _write_memory(path: Path, scene: Scene, n_joints: int | None = None) -> None:
+    data = collect(scene, CollectOptions(n=300, seed=1))
+    q = data["q"] if n_joints is None else data["q"][:, :n_joints]
+    io.write_table(
+        path,
+        io.visual_motor_columns(q, data["s"]),
+        io.provenance({"step": "collect", "scene": scene.to_dict()}),
+    )
+
+
+def _one_error_line(capsys: Any) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith("vmj: error:")
+    return err[0]
+
+
+def test_cli_servo_writes_a_log(tmp_path: Path, scene: Scene, capsys: Any) -> None:
+    mem = tmp_path / "memory.parquet"
+    _write_memory(mem, scene)
+    out = tmp_path / "run.parquet"
+    png = tmp_path / "run.png"
+    rc = main(["servo", "--memory", str(mem), "--estimator", "irls-gm", "--k", "200",
+               "--steps", "400", "--seed", "1", "--outliers", "occlusion:0.3@60",
+               "-o", str(out), "--plot", str(png)])  # fmt: skip
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "servo irls-gm: converged" in err
+    t = io.read_table(out)
+    assert set(t.columns) >= LOG_COLUMNS
+    step = t.provenance["steps"][-1]
+    assert step["step"] == "servo" and step["result"]["status"] == "converged"
+    assert step["inputs"]["memory"]["hash"] == io.file_hash(mem)
+    assert t.provenance["steps"][0]["step"] == "collect"
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    # servo-plot over the written log
+    fig = tmp_path / "fig.png"
+    assert main(["servo-plot", str(out), str(out), "--labels", "a,b", "-o", str(fig), "-q"]) == 0
+    assert fig.stat().st_size > 1000
+
+
+def test_cli_start_goal_and_estimator_names(tmp_path: Path, capsys: Any) -> None:
+    out = tmp_path / "run.parquet"
+    rc = main(["servo", "--estimator", "analytic", "--start", "0,0.6,0,1.3",
+               "--goal", "0.03,0.62,-0.02,1.31",
+               "-o", str(out), "-q"])  # fmt: skip
+    assert rc == 0
+    t = io.read_table(out)
+    np.testing.assert_allclose(t.q[0], [0, 0.6, 0, 1.3])
+    assert t.provenance["steps"][-1]["result"]["status"] == "converged"
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["--outliers", "occlusion:lots@60"], "--outliers"),
+        (["--outliers", "glare:0.3@60"], "unknown kind"),
+        (["--estimator", "magic"], "unknown --estimator"),
+        (["--goal", "0,2.5,0,1.3"], "outside its limits"),
+        (["--start", "0,0.6"], "expected 4 values"),
+        (["--gain", "-1"], "--gain"),
+    ],
+)
+def test_cli_errors_are_one_line(tmp_path: Path, capsys: Any, args: list[str], match: str) -> None:
+    rc = main(["servo", "-o", str(tmp_path / "run.parquet"), *args])
+    assert rc == 2
+    assert match in _one_error_line(capsys)
+    assert not (tmp_path / "run.parquet").exists()
+
+
+def test_cli_memory_mismatch(tmp_path: Path, scene: Scene, capsys: Any) -> None:
+    mem = tmp_path / "m3.parquet"
+    _write_memory(mem, scene, n_joints=3)
+    rc = main(["servo", "--memory", str(mem), "-o", str(tmp_path / "run.parquet")])
+    assert rc == 2
+    assert "N=3 joints" in _one_error_line(capsys)
+    rc = main(
+        [
+            "servo",
+            "--memory",
+            str(tmp_path / "missing.parquet"),
+            "-o",
+            str(tmp_path / "run.parquet"),
+        ]
+    )
+    assert rc == 2
+    assert "no such file" in _one_error_line(capsys)
+
+
+def test_cli_servo_stats_tiny(tmp_path: Path, capsys: Any) -> None:
+    out = tmp_path / "stats.parquet"
+    md = tmp_path / "stats.md"
+    rc = main(["servo-stats", "--trials", "2", "--estimators", "analytic,broyden",
+               "--conditions", "none", "--memory-n", "0", "--steps", "80", "--jobs", "1",
+               "-o", str(out), "--table", str(md), "-q"])  # fmt: skip
+    assert rc == 0
+    import pyarrow.parquet as pq  # a results table, not a visual-motor file
+
+    table = pq.read_table(out).to_pydict()
+    assert len(table["status"]) == 4 and set(table["estimator"]) == {"analytic", "broyden"}
+    text = md.read_text()
+    assert text.startswith("# Servo statistics") and "| none | broyden | 2 |" in text
+    rc = main(["servo-stats", "--estimators", "lls,magic", "-o", str(out)])
+    assert rc == 2
+    assert "magic" in _one_error_line(capsys)
+
+
+def test_stats_with_legs(scene: Scene) -> None:
+    opts = StatsOptions(
+        trials=2, estimators=("analytic",), conditions=((),), base=ServoOptions(steps=100, legs=2)
+    )
+    results = run_stats(scene, None, opts)
+    assert all(r["converged"] for r in results)
+    assert all(r["first_leg_steps"] > 0 and r["last_leg_steps"] > 0 for r in results)
+    assert all(r["steps"] == r["first_leg_steps"] + r["last_leg_steps"] for r in results)
+    table = markdown_table(summarise(results), legs=2)
+    assert "median steps, leg 1 | median steps, last leg |" in table
+
+
+def test_legs_left_when_steps_run_out(scene: Scene) -> None:
+    full = servo(scene, ServoOptions(estimator="analytic", seed=1, legs=2))
+    first = full.summary["leg_steps"][0]
+    cut = servo(scene, ServoOptions(estimator="analytic", seed=1, legs=2, steps=first))
+    assert cut.summary["leg_steps"] == [first]
+    assert cut.status == "max_steps"

@@ -1,1 +1,0 @@
-"""Pure ndarray kernels: no I/O, no printing, no global state."""

@@ -1,0 +1,205 @@
+"""The geometric feature source and the exact visual-motor Jacobian.
+
+``s = F(q)``: pixel coordinates (u_0, v_0, u_1, v_1, ...) of the marker centres,
+from vectorised forward kinematics and exact pinhole projection.  A marker is
+visible when it is in front of the camera and all four of its corners project
+inside the image (the condition under which the image source can detect it).
+Lost markers have ``visible = False`` and both coordinates 0 (the paper's
+convention for Type-1 outliers).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vmj.sim.camera import projection_jacobian_wrt_joints
+from vmj.sim.kinematics import dh_pose_soa
+from vmj.sim.scene import Scene
+
+Array = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+FeatureFn = Callable[[Array], Array]
+SourceFn = Callable[[Array], tuple[Array, BoolArray]]
+
+
+def _in_image(u: Array, v: Array, z: Array, width: int, height: int) -> BoolArray:
+    with np.errstate(invalid="ignore"):
+        return (z > 0) & (u >= 0) & (u <= width - 1) & (v >= 0) & (v <= height - 1)
+
+
+def _camera_points(scene: Scene, q: Array, points: Array) -> tuple[Array, Array, Array]:
+    """Camera-frame coordinates ``x, y, z`` ``(P, L)`` of world points ``(L, 3)``.
+
+    Struct-of-arrays forward kinematics and one GEMM for all poses and points.
+    """
+    robot = scene.robot
+    T_end = np.eye(4)
+    T_end[2, 3] = robot.tool_d
+    T_end = T_end @ scene.T_tool_cam
+    theta = q + np.asarray(robot.theta_offset)
+    R, t = dh_pose_soa(theta, np.asarray(robot.d), np.asarray(robot.a), np.asarray(robot.alpha), T_end)
+    P, L = q.shape[0], points.shape[0]
+    A = np.empty((P, 3, 4))
+    A[:, :, :3] = np.transpose(R, (2, 1, 0))  # rows: camera axes in world
+    A[:, :, 3] = -np.einsum("jip,jp->pi", R, t)
+    Xh = np.vstack([points.T, np.ones(L)])
+    pc = (A.reshape(P * 3, 4) @ Xh).reshape(P, 3, L)
+    return pc[:, 0], pc[:, 1], pc[:, 2]
+
+
+def _project_visible(scene: Scene, q: Array) -> tuple[Array, Array, BoolArray]:
+    """Centre pixels ``u, v`` ``(P, L)`` and full-marker visibility ``(P, L)``.
+
+    A marker is visible when its centre is in front of the camera and its four
+    corners project inside the image.  Projecting the corners of every marker
+    would cost four times the centres, so they are projected only where the
+    answer is in doubt: a corner lies within ``f h (z + |x|) / (z (z - h))`` px of
+    the centre's image (``h`` the half-diagonal, ``x, y, z`` the centre in the
+    camera frame), so a centre farther than that from every border is visible
+    and one outside the image is not.
+    """
+    assert scene.markers is not None
+    intr = scene.intrinsics
+    markers = scene.markers
+    x, y, z = _camera_points(scene, q, markers.centres_array)
+    h = markers.size / np.sqrt(2.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_z = 1.0 / z
+        u = intr.fx * x * inv_z + intr.cx
+        v = intr.fy * y * inv_z + intr.cy
+        zh = np.where(z > h, z - h, np.nan)
+        ru = intr.fx * h * (z + np.abs(x)) / (z * zh)
+        rv = intr.fy * h * (z + np.abs(y)) / (z * zh)
+    W, H = intr.width - 1, intr.height - 1
+    with np.errstate(invalid="ignore"):
+        sure = (z > h) & (u - ru >= 0) & (u + ru <= W) & (v - rv >= 0) & (v + rv <= H)
+    centre_in = _in_image(u, v, z, intr.width, intr.height)
+    doubt = centre_in & ~sure
+    vis = sure.copy()
+    rows = np.flatnonzero(doubt.any(axis=1))
+    if rows.size:
+        L = markers.n
+        cx_, cy_, cz_ = _camera_points(scene, q[rows], markers.corners().reshape(-1, 3))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cu = intr.fx * cx_ / cz_ + intr.cx
+            cv = intr.fy * cy_ / cz_ + intr.cy
+        ok = _in_image(cu, cv, cz_, intr.width, intr.height).reshape(rows.size, L, 4).all(axis=-1)
+        vis[rows] = np.where(doubt[rows], ok & (z[rows] > 0), vis[rows])
+    return u, v, vis
+
+
+def _visibility_by_corners(scene: Scene, q: Array) -> BoolArray:
+    """The visibility rule evaluated on every corner (the slow, obvious way; tests)."""
+    assert scene.markers is not None
+    intr = scene.intrinsics
+    L = scene.markers.n
+    x, y, z = _camera_points(scene, q, scene.markers.corners().reshape(-1, 3))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = intr.fx * x / z + intr.cx
+        v = intr.fy * y / z + intr.cy
+    _, _, zc = _camera_points(scene, q, scene.markers.centres_array)
+    ok = _in_image(u, v, z, intr.width, intr.height).reshape(q.shape[0], L, 4).all(axis=-1)
+    return ok & (zc > 0)
+
+
+def visibility(scene: Scene, q: Array) -> BoolArray:
+    """``(P, L)``: marker fully in view (all four corners inside the image, in front)."""
+    q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+    return _project_visible(scene, q)[2]
+
+
+def geometric_features(
+    scene: Scene,
+    q: Array,
+    noise_px: float = 0.0,
+    rng: np.random.Generator | None = None,
+) -> tuple[Array, BoolArray]:
+    """Features ``(P, 2L)`` and visibility ``(P, L)`` for joint rows ``q`` ``(P, N)``.
+
+    Gaussian noise of standard deviation ``noise_px`` is added to visible markers
+    (drawn from ``rng`` for every coordinate, visible or not, so that the noise of
+    one row does not depend on which markers another row sees).
+    """
+    q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+    u, v, vis = _project_visible(scene, q)
+    P, L = vis.shape
+    s = np.empty((P, 2 * L))
+    s[:, 0::2] = u
+    s[:, 1::2] = v
+    if noise_px > 0:
+        if rng is None:
+            raise ValueError("noise_px > 0 needs an rng")
+        s += rng.normal(0.0, noise_px, size=s.shape)
+    s[~np.repeat(vis, 2, axis=1)] = 0.0
+    return s, vis
+
+
+def exact_jacobian(scene: Scene, q: Array) -> Array:
+    """Analytic ``J = ds/dq`` ``(P, 2L, N)`` of the noise-free geometric source.
+
+    Rows of markers that are not visible are 0 (their features are held at 0).
+    """
+    assert scene.markers is not None
+    q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+    frames = scene.robot.frames(q)
+    n = scene.n_joints
+    axes = frames[:, :n, :3, 2]
+    origins = frames[:, :n, :3, 3]
+    T = frames[:, -1] @ scene.T_tool_cam
+    intr = scene.intrinsics
+    J = projection_jacobian_wrt_joints(T, axes, origins, scene.markers.centres_array, intr.fx, intr.fy)
+    vis = visibility(scene, q)
+    return np.where(np.repeat(vis, 2, axis=1)[..., None], J, 0.0)
+
+
+def central_difference_jacobian(features: FeatureFn, q: Array, h: float) -> Array:
+    """``(P, M, N)`` by orthogonal motions of each joint: ``(F(q + h e_j) - F(q - h e_j)) / 2h``.
+
+    ``features`` maps ``(B, N)`` joint rows to ``(B, M)`` features; all ``2 N P``
+    displaced configurations go through it in one call.
+    """
+    q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+    P, N = q.shape
+    s = features(_displaced(q, h))
+    M = s.shape[1]
+    sp = s[: P * N].reshape(P, N, M)
+    sm = s[P * N :].reshape(P, N, M)
+    return np.swapaxes((sp - sm) / (2 * h), 1, 2)
+
+
+def orthogonal_motion_jacobian(source: SourceFn, q: Array, h: float) -> Array:
+    """Reference ``J`` ``(P, M, N)`` by small orthogonal motions, as on a real arm.
+
+    Central differences where the marker is seen at ``q + h e_j`` and ``q - h e_j``;
+    a one-sided difference from ``q`` where it is seen on one side only (a marker
+    leaving the view must not produce a jump of hundreds of px / h); 0 where it is
+    seen on neither side (like :func:`exact_jacobian` for an invisible marker).
+    """
+    q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+    P, N = q.shape
+    s_all, vis_all = source(np.concatenate([q, _displaced(q, h)]))
+    L = vis_all.shape[1]
+    M = s_all.shape[1]
+    s0, v0 = s_all[:P], vis_all[:P]
+    sp = s_all[P : P + P * N].reshape(P, N, M)
+    sm = s_all[P + P * N :].reshape(P, N, M)
+    vp = np.repeat(vis_all[P : P + P * N].reshape(P, N, L), 2, axis=2)
+    vm = np.repeat(vis_all[P + P * N :].reshape(P, N, L), 2, axis=2)
+    v0f = np.repeat(v0, 2, axis=1)[:, None, :]
+    central = (sp - sm) / (2 * h)
+    forward = (sp - s0[:, None, :]) / h
+    backward = (s0[:, None, :] - sm) / h
+    J = np.where(vp & vm, central, np.where(vp & v0f, forward, np.where(vm & v0f, backward, 0.0)))
+    return np.swapaxes(J, 1, 2)
+
+
+def _displaced(q: Array, h: float) -> Array:
+    """``q + h e_j`` for every row and joint, then ``q - h e_j``: ``(2 N P, N)``."""
+    N = q.shape[1]
+    steps = np.eye(N) * h
+    plus = (q[:, None, :] + steps[None]).reshape(-1, N)
+    minus = (q[:, None, :] - steps[None]).reshape(-1, N)
+    return np.concatenate([plus, minus])

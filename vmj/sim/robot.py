@@ -1,0 +1,180 @@
+"""The simulated arm: a 4-DOF Barrett WAM described by its DH table.
+
+Numbers from ``shared/facts/wam4-and-camera.md`` (Barrett WAM user manual, "4-DOF
+WAM frame parameters with blank outer link installed").  The tool row uses the
+manual's d = 0.35 m (libbarrett's configuration says 0.36 m); it is named once,
+in :data:`WAM4_TOOL_D`.
+
+Frame 0 (the joint-1/joint-2 origin) is the world frame of the simulation; the
+mounting plate lies :data:`WAM4_BASE_HEIGHT` below it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vmj.sim.kinematics import chain, dh_transforms
+
+Array = NDArray[np.float64]
+
+WAM4_TOOL_D = 0.35
+WAM4_BASE_HEIGHT = 0.346
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """A serial arm of revolute joints in standard DH form, plus a fixed tool offset."""
+
+    name: str
+    a: tuple[float, ...]
+    alpha: tuple[float, ...]
+    d: tuple[float, ...]
+    theta_offset: tuple[float, ...]
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    tool_d: float
+    masses: tuple[float, ...] = field(default=())
+    base_height: float = 0.0
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.a)
+
+    @property
+    def lower_array(self) -> Array:
+        return np.asarray(self.lower, dtype=np.float64)
+
+    @property
+    def upper_array(self) -> Array:
+        return np.asarray(self.upper, dtype=np.float64)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "convention": "standard DH: T_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i)",
+            "a": list(self.a),
+            "alpha": list(self.alpha),
+            "d": list(self.d),
+            "theta_offset": list(self.theta_offset),
+            "lower": list(self.lower),
+            "upper": list(self.upper),
+            "tool_d": self.tool_d,
+            "base_height": self.base_height,
+        }
+
+    def within_limits(self, q: Array, tol: float = 0.0) -> NDArray[np.bool_]:
+        """Row-wise: every joint inside ``[lower - tol, upper + tol]``."""
+        q = np.atleast_2d(q)
+        return np.all((q >= self.lower_array - tol) & (q <= self.upper_array + tol), axis=-1)
+
+    def clip(self, q: Array) -> Array:
+        return np.clip(q, self.lower_array, self.upper_array)
+
+    def frames(self, q: Array) -> Array:
+        """World poses of frames 0..N and the tool frame: ``(P, N + 2, 4, 4)``."""
+        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        if q.shape[-1] != self.n_joints:
+            raise ValueError(f"expected {self.n_joints} joint angles, got {q.shape[-1]}")
+        theta = q + np.asarray(self.theta_offset)
+        T = dh_transforms(theta, np.asarray(self.d), np.asarray(self.a), np.asarray(self.alpha))
+        frames = chain(T)
+        tool = np.eye(4)
+        tool[2, 3] = self.tool_d
+        return np.concatenate([frames, (frames[:, -1] @ tool)[:, None]], axis=1)
+
+    def tool_pose(self, q: Array) -> Array:
+        """World pose of the tool (flange) frame: ``(P, 4, 4)``."""
+        return self.frames(q)[:, -1]
+
+
+WAM4 = RobotModel(
+    name="barrett-wam-4dof",
+    a=(0.0, 0.0, 0.045, -0.045),
+    alpha=(-np.pi / 2, np.pi / 2, -np.pi / 2, np.pi / 2),
+    d=(0.0, 0.0, 0.55, 0.0),
+    theta_offset=(0.0, 0.0, 0.0, 0.0),
+    lower=(-2.6, -2.0, -2.8, -0.9),
+    upper=(2.6, 2.0, 2.8, 3.1),
+    tool_d=WAM4_TOOL_D,
+    masses=(10.7677, 3.8749, 1.8023, 1.0651),
+    base_height=WAM4_BASE_HEIGHT,
+)
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.10g}"
+
+
+def urdf(model: RobotModel, camera_T_tool: Array | None = None) -> str:
+    """A URDF of ``model`` generated from its DH table.
+
+    Link ``link{i}`` carries DH frame ``i``'s rotating part: joint ``j{i}`` (axis z)
+    sits at frame ``i - 1`` and the fixed part ``Tz(d) Tx(a) Rx(alpha)`` of row ``i``
+    is the origin of the next joint.  Fixed links ``tool`` and (optionally)
+    ``camera`` follow.  World = frame 0; a pedestal reaches down to the mounting plate.
+    """
+    n = model.n_joints
+    masses = model.masses or (1.0,) * n
+    out = [f'<?xml version="1.0"?>\n<robot name="{model.name}">']
+
+    def inertial(mass: float) -> str:
+        i = _fmt(max(mass, 1e-3) * 0.01)
+        return (
+            f'<inertial><mass value="{_fmt(max(mass, 1e-3))}"/><origin xyz="0 0 0"/>'
+            f'<inertia ixx="{i}" ixy="0" ixz="0" iyy="{i}" iyz="0" izz="{i}"/></inertial>'
+        )
+
+    def cyl(length: float, radius: float, z0: float) -> str:
+        return (
+            f'<visual><origin xyz="0 0 {_fmt(z0)}"/><geometry>'
+            f'<cylinder length="{_fmt(length)}" radius="{_fmt(radius)}"/></geometry>'
+            '<material name="grey"><color rgba="0.6 0.6 0.6 1"/></material></visual>'
+        )
+
+    h = model.base_height
+    out.append(f'<link name="link0">{inertial(0.0)}{cyl(h, 0.08, -h / 2) if h > 0 else ""}</link>')
+    prev_xyz, prev_rpy = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    for i in range(n):
+        # link i: visual along the row's d offset (in the rotating frame)
+        vis = cyl(model.d[i], 0.04, model.d[i] / 2) if model.d[i] > 0 else ""
+        out.append(f'<link name="link{i + 1}">{inertial(masses[i])}{vis}</link>')
+        out.append(
+            f'<joint name="j{i + 1}" type="revolute">'
+            f'<parent link="link{i}"/><child link="link{i + 1}"/>'
+            f'<origin xyz="{" ".join(map(_fmt, prev_xyz))}" rpy="{" ".join(map(_fmt, prev_rpy))}"/>'
+            '<axis xyz="0 0 1"/>'
+            f'<limit lower="{_fmt(model.lower[i])}" upper="{_fmt(model.upper[i])}" '
+            'effort="100" velocity="3"/></joint>'
+        )
+        if model.theta_offset[i] != 0.0:
+            raise ValueError("URDF export supports zero theta offsets only")
+        # the fixed part of row i: Tz(d) Tx(a) Rx(alpha) -> xyz (a, 0, d), rpy (alpha, 0, 0)
+        prev_xyz = (model.a[i], 0.0, model.d[i])
+        prev_rpy = (model.alpha[i], 0.0, 0.0)
+    out.append(f'<link name="frame{n}">{inertial(0.0)}</link>')
+    out.append(
+        f'<joint name="frame{n}_fixed" type="fixed"><parent link="link{n}"/>'
+        f'<child link="frame{n}"/><origin xyz="{" ".join(map(_fmt, prev_xyz))}" '
+        f'rpy="{" ".join(map(_fmt, prev_rpy))}"/></joint>'
+    )
+    out.append(f'<link name="tool">{inertial(0.0)}{cyl(model.tool_d, 0.03, -model.tool_d / 2)}</link>')  # back to frame N
+    out.append(
+        f'<joint name="tool_fixed" type="fixed"><parent link="frame{n}"/><child link="tool"/>'
+        f'<origin xyz="0 0 {_fmt(model.tool_d)}" rpy="0 0 0"/></joint>'
+    )
+    if camera_T_tool is not None:
+        from vmj.sim.kinematics import matrix_to_rpy
+
+        xyz = camera_T_tool[:3, 3]
+        rpy = matrix_to_rpy(camera_T_tool[:3, :3])
+        out.append(f'<link name="camera">{inertial(0.0)}</link>')
+        out.append(
+            '<joint name="camera_fixed" type="fixed"><parent link="tool"/><child link="camera"/>'
+            f'<origin xyz="{" ".join(map(_fmt, xyz))}" rpy="{" ".join(map(_fmt, rpy))}"/></joint>'
+        )
+    out.append("</robot>\n")
+    return "\n".join(out)
