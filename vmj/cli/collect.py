@@ -3,54 +3,17 @@
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 
 from vmj.cli._common import handle_errors, info, parse_floats, progress_bar
-from vmj.errors import VmjError
-from vmj.sim.scene import DEFAULT_HALF_WIDTH, Intrinsics, Scene, default_scene
+from vmj.sim.scene import build_scene, default_scene
+
+N_JOINTS = default_scene().n_joints
 
 
-def build_scene(
-    nominal: str | None,
-    half_width: str | None,
-    width: int,
-    height: int,
-    fx: float,
-    fy: float,
-    cx: float | None,
-    cy: float | None,
-) -> Scene:
-    if width <= 0 or height <= 0 or fx <= 0 or fy <= 0:
-        raise VmjError("camera --width, --height, --fx and --fy must be positive")
-    intr = Intrinsics(
-        width=width,
-        height=height,
-        fx=fx,
-        fy=fy,
-        cx=width / 2 if cx is None else cx,
-        cy=height / 2 if cy is None else cy,
-    )
-    scene = default_scene(intrinsics=intr)
-    n = scene.n_joints
-    nom = parse_floats(nominal, "--nominal", n)
-    half = parse_floats(half_width, "--half-width", n)
-    if nom is None and half is None:
-        return scene
-    nom = np.asarray(scene.nominal) if nom is None else nom
-    half = np.asarray(DEFAULT_HALF_WIDTH) if half is None else half
-    if np.any(half < 0):
-        raise VmjError("--half-width values must be >= 0")
-    lo, hi = nom - half, nom + half
-    robot = scene.robot
-    if np.any(hi < robot.lower_array) or np.any(lo > robot.upper_array):
-        raise VmjError("the babbling region lies outside the joint limits")
-    lo, hi = np.maximum(lo, robot.lower_array), np.minimum(hi, robot.upper_array)
-    return replace(scene, nominal=tuple(map(float, nom))).with_region(lo, hi)
 
 
 def collect_command(
@@ -99,7 +62,11 @@ def collect_command(
     )
     opts.validate()
     io.check_writable(output)
-    scene = build_scene(nominal, half_width, width, height, fx, fy, cx, cy)
+    scene = build_scene(
+        parse_floats(nominal, "--nominal", N_JOINTS),
+        parse_floats(half_width, "--half-width", N_JOINTS),
+        width=width, height=height, fx=fx, fy=fy, cx=cx, cy=cy,
+    )
     t0 = time.perf_counter()
     with progress_bar(f"collect ({source})", n, enabled=not quiet and (source == "image" or n >= 200_000)) as advance:
         data = collect(scene, opts, progress=advance)

@@ -2,73 +2,26 @@
 
 from __future__ import annotations
 
-import json
 import shlex
 import time
 from pathlib import Path
 from typing import Annotated, Any
 
-import numpy as np
 import typer
 
 from vmj.cli._common import handle_errors, info, parse_floats, progress_bar
+from vmj.data.memory import load_memory
 from vmj.errors import VmjError
 from vmj.sim.scene import Scene
 
-_SCENE_KEYS = ("robot", "intrinsics", "camera_mount", "markers")
-
-
-def _jsonable(d: Any) -> Any:
-    """``d`` as it reads back from the JSON provenance (tuples -> lists, numpy -> Python)."""
-
-    def default(o: Any) -> Any:
-        if isinstance(o, np.generic):
-            return o.item()
-        if isinstance(o, np.ndarray):
-            return o.tolist()
-        raise TypeError(type(o).__name__)
-
-    return json.loads(json.dumps(d, default=default))
-
-
-def _memory_scene(prov: dict[str, Any]) -> dict[str, Any] | None:
-    for step in reversed(prov.get("steps", [])):
-        if isinstance(step, dict) and isinstance(step.get("scene"), dict):
-            return dict(step["scene"])
-    return None
-
-
-def load_memory(
-    path: Path, scene: Scene
-) -> tuple[tuple[np.ndarray, np.ndarray], dict[str, Any], str]:
-    """Read a memory file; its N, M (and recorded scene, if any) must match ``scene``."""
-    from vmj.data import io
-
-    t = io.read_table(path, kind="visual-motor memory")
-    N, M = t.n_joints, t.n_features
-    if scene.n_joints != N or scene.n_features != M:
-        raise VmjError(
-            f"{path}: the memory has N={N} joints and M={M} features but the scene has "
-            f"N={scene.n_joints} and M={scene.n_features}"
-        )
-    S = t.s
-    io.check_finite(S, f"{path}: feature columns s_*")
-    recorded = _memory_scene(t.provenance)
-    if recorded is not None:
-        ours = _jsonable(scene.to_dict())
-        for key in _SCENE_KEYS:
-            if key in recorded and recorded[key] != ours.get(key):
-                raise VmjError(
-                    f"{path}: the memory was collected with a different "
-                    f"{key.replace('_', ' ')} than this scene's"
-                )
-    return (t.q, S), t.provenance, io.file_hash(path)
-
 
 def _scene(nominal: str | None, half_width: str | None) -> Scene:
-    from vmj.cli.collect import build_scene
+    from vmj.cli.collect import N_JOINTS
+    from vmj.sim.scene import build_scene
 
-    return build_scene(nominal, half_width, 640, 480, 800.0, 800.0, None, None)
+    return build_scene(
+        parse_floats(nominal, "--nominal", N_JOINTS), parse_floats(half_width, "--half-width", N_JOINTS)
+    )
 
 
 def _summary_line(path: Path | None, summary: dict[str, Any], timing: dict[str, float]) -> str:
@@ -330,7 +283,6 @@ def servo_stats_command(
     from dataclasses import replace
 
     from vmj.data import io
-    from vmj.sim.babble import CollectOptions, collect
     from vmj.servo.loop import ServoOptions
     from vmj.servo.stats import (
         StatsOptions,
@@ -340,6 +292,8 @@ def servo_stats_command(
         summarise,
         trial_columns,
     )
+    from vmj.sim.babble import CollectOptions, collect
+    from vmj.sim.scene import build_scene
 
     names = tuple(x.strip().lower() for x in estimators.split(",") if x.strip())
     opts = StatsOptions(
@@ -369,7 +323,7 @@ def servo_stats_command(
         if memory_half_width is not None:
             half = parse_floats(memory_half_width, "--memory-half-width", scene.n_joints)
             assert half is not None
-            babble = _scene(None, ",".join(map(str, half)))
+            babble = build_scene(None, half)
         data = collect(babble, CollectOptions(n=memory_n, seed=seed))
         mem = (data["q"], data["s"])
         inputs["memory"] = {"babbled": memory_n, "seed": seed, "region": babble.to_dict()["region"]}

@@ -14,11 +14,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from vmj.errors import VmjError
 from vmj.sim.kinematics import transform
 from vmj.sim.robot import WAM4, RobotModel
 
 Array = NDArray[np.float64]
 
+
+#: the camera's frame rate (Hz): one control step or babbling step per frame
+CAMERA_HZ = 60.0
+#: feature sources: exact projection, or rendering + ArUco tracking
+SOURCES = ("geometric", "image")
 
 @dataclass(frozen=True)
 class Intrinsics:
@@ -204,3 +210,48 @@ def default_scene(**overrides: Any) -> Scene:
         region_upper=tuple(map(float, np.minimum(nominal + half, WAM4.upper_array))),
     )
     return replace(scene, **{k: v for k, v in overrides.items() if k != "nominal"})
+
+
+def build_scene(
+    nominal: Array | None = None,
+    half_width: Array | None = None,
+    *,
+    width: int = 640,
+    height: int = 480,
+    fx: float = 800.0,
+    fy: float = 800.0,
+    cx: float | None = None,
+    cy: float | None = None,
+) -> Scene:
+    """The default scene with other intrinsics and another babbling box.
+
+    The box is ``nominal +- half_width`` (each defaulting to the default scene's),
+    clipped to the joint limits; a box wholly outside them is an error.
+    """
+    if width <= 0 or height <= 0 or fx <= 0 or fy <= 0:
+        raise VmjError("camera width, height, fx and fy must be positive")
+    intr = Intrinsics(
+        width=width,
+        height=height,
+        fx=fx,
+        fy=fy,
+        cx=width / 2 if cx is None else cx,
+        cy=height / 2 if cy is None else cy,
+    )
+    scene = default_scene(intrinsics=intr)
+    if nominal is None and half_width is None:
+        return scene
+    n = scene.n_joints
+    for name, v in (("nominal", nominal), ("half_width", half_width)):
+        if v is not None and (np.asarray(v).shape != (n,) or not np.all(np.isfinite(v))):
+            raise VmjError(f"{name}: expected {n} finite values, got {np.asarray(v).size}")
+    nom = np.asarray(scene.nominal if nominal is None else nominal, dtype=np.float64)
+    half = np.asarray(DEFAULT_HALF_WIDTH if half_width is None else half_width, dtype=np.float64)
+    if np.any(half < 0):
+        raise VmjError("half-width values must be >= 0")
+    lo, hi = nom - half, nom + half
+    robot = scene.robot
+    if np.any(hi < robot.lower_array) or np.any(lo > robot.upper_array):
+        raise VmjError("the babbling region lies outside the joint limits")
+    lo, hi = np.maximum(lo, robot.lower_array), np.minimum(hi, robot.upper_array)
+    return replace(scene, nominal=tuple(map(float, nom))).with_region(lo, hi)
