@@ -32,6 +32,7 @@ __all__ = [
     "Constraint",
     "InstanceOf",
     "Interval",
+    "SEED",
     "OneOf",
     "Table",
     "check",
@@ -130,6 +131,9 @@ class InstanceOf:
 Constraint = Interval | OneOf | InstanceOf | None
 #: parameter name -> the constraints it may satisfy (any one of them)
 Table = Mapping[str, Sequence[Constraint]]
+
+#: rules shared by several layers (a seed is a seed wherever it is given)
+SEED: Sequence[Constraint] = (Interval(int, 0, None),)
 
 
 def _num(x: float | None) -> str:
