@@ -1,4 +1,7 @@
-"""Sessions: tests, lint, typecheck, bench, reproduce, demo.  ``nox -l`` lists them."""
+"""Sessions: tests, lint, typecheck (the default), demo, bench, reproduce, servo_stats.
+
+``nox -l`` lists them; ``nox -s NAME`` runs one.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +13,12 @@ nox.options.reuse_existing_virtualenvs = True
 
 PY = "3.11"
 
+# Tool versions, pinned so that every machine lints and type-checks alike.
+RUFF = "ruff==0.17.7"
+MYPY = "mypy==2.4.1"
+PANDAS_STUBS = "pandas-stubs==3.1.2.261202"
+LINTED = ("vmj", "tests", "benchmarks", "noxfile.py")
+
 
 @nox.session(python=PY)
 def tests(session: nox.Session) -> None:
@@ -20,14 +29,17 @@ def tests(session: nox.Session) -> None:
 
 @nox.session(python=PY)
 def lint(session: nox.Session) -> None:
-    session.install("ruff")
-    session.run("ruff", "check", "vmj", "tests", "benchmarks", "noxfile.py")
+    """``ruff check`` (line length 100 enforced) and ``ruff format --check``."""
+    session.install(RUFF)
+    session.run("ruff", "check", *LINTED)
+    session.run("ruff", "format", "--check", *LINTED)
 
 
 @nox.session(python=PY)
 def typecheck(session: nox.Session) -> None:
-    session.install("-e", ".[dev]")
-    session.run("mypy")
+    """``mypy`` in strict mode over the package and the tests (see pyproject.toml)."""
+    session.install("-e", ".[test]", MYPY, PANDAS_STUBS)
+    session.run("mypy", *session.posargs)
 
 
 @nox.session(python=PY)

@@ -24,26 +24,36 @@ def vmj(*args: str) -> float:
     return time.perf_counter() - t0
 
 
+def estimate(memory: Path, queries: Path, estimator: str, out: Path) -> float:
+    """Seconds of one whole ``vmj estimate`` process (K = 200)."""
+    files = [str(memory), "--queries", str(queries), "-o", str(out)]
+    return vmj("estimate", *files, "--estimator", estimator, "--k", "200", "-q")
+
+
 def main() -> None:
     quick = "--quick" in sys.argv
     import warnings
 
-    from vmj import io
-    from vmj.base.irls import differences, irls_loop
-    from vmj.base.neighbours import NeighbourIndex
-    from vmj.base.norms import NORMS
+    from vmj.data import io
+    from vmj.estimation.irls import differences
+    from vmj.estimation.neighbours import NeighbourIndex
+    from vmj.estimation.norms import NORMS
+    from vmj.estimation.reference import irls_loop
 
     with tempfile.TemporaryDirectory() as d:
         D = Path(d)
-        vmj("collect", "--n", "2000", "--seed", "1", "--noise-px", "1", "-o", str(D / "m.parquet"), "-q")
-        vmj("corrupt", str(D / "m.parquet"), "--type", "mistracking", "--fraction", "0.2", "-o", str(D / "mc.parquet"), "-q")
-        vmj("collect", "--n", "1000", "--seed", "2", "--noise-px", "1", "--reference", "-o", str(D / "q.parquet"), "-q")
-        vmj("estimate", str(D / "mc.parquet"), "--queries", str(D / "q.parquet"), "--estimator", "irls-gm", "--k", "200", "-o", str(D / "warm.parquet"), "-q")  # fills numba's cache
+        noisy = ("--noise-px", "1", "-q")
+        vmj("collect", "--n", "2000", "--seed", "1", *noisy, "-o", str(D / "m.parquet"))
+        mistrack = ("--type", "mistracking", "--fraction", "0.2")
+        vmj("corrupt", str(D / "m.parquet"), *mistrack, "-o", str(D / "mc.parquet"), "-q")
+        reference = ("--reference", "-o", str(D / "q.parquet"))
+        vmj("collect", "--n", "1000", "--seed", "2", *noisy, *reference)
+        # fills numba's cache
+        estimate(D / "mc.parquet", D / "q.parquet", "irls-gm", D / "warm.parquet")
         proc = {}
         for est in ("irls-gm", "irls-bw"):
             proc[est] = min(
-                vmj("estimate", str(D / "mc.parquet"), "--queries", str(D / "q.parquet"), "--estimator", est, "--k", "200", "-o", str(D / "r.parquet"), "-q")
-                for _ in range(2)
+                estimate(D / "mc.parquet", D / "q.parquet", est, D / "r.parquet") for _ in range(2)
             )
         startup = vmj("--version")
         mem, qry = io.read_table(D / "mc.parquet"), io.read_table(D / "q.parquet")
@@ -68,14 +78,18 @@ def main() -> None:
         print(f"  interpreter + imports alone (vmj --version): {startup:.2f} s")
         for est in ("irls-gm", "irls-bw"):
             print(
-                f"  {est}: whole `vmj estimate` process {proc[est]:.2f} s | per-query loop {loop[est]:.2f} s "
-                f"({loop[est] / proc[est]:.1f}x) | statsmodels RLM (BW, 16 column fits/query, "
-                f"{n_sub} queries scaled to 1000) {t_sm:.1f} s ({t_sm / proc[est]:.0f}x)"
+                f"  {est}: whole `vmj estimate` process {proc[est]:.2f} s"
+                f" | per-query loop {loop[est]:.2f} s ({loop[est] / proc[est]:.1f}x)"
+                f" | statsmodels RLM (BW, 16 column fits/query, {n_sub} queries scaled to 1000)"
+                f" {t_sm:.1f} s ({t_sm / proc[est]:.0f}x)"
             )
         n_big = 200_000 if quick else 1_000_000
-        vmj("collect", "--n", str(n_big), "--seed", "5", "--noise-px", "1", "-o", str(D / "big.parquet"), "-q")
-        t = vmj("estimate", str(D / "big.parquet"), "--queries", str(D / "q.parquet"), "--estimator", "irls-gm", "--k", "200", "-o", str(D / "rb.parquet"), "-q")
-        print(f"  memory of {n_big:,} pairs: whole `vmj estimate` process, 1000 queries, irls-gm K=200: {t:.2f} s")
+        vmj("collect", "--n", str(n_big), "--seed", "5", *noisy, "-o", str(D / "big.parquet"))
+        t = estimate(D / "big.parquet", D / "q.parquet", "irls-gm", D / "rb.parquet")
+        print(
+            f"  memory of {n_big:,} pairs: whole `vmj estimate` process, 1000 queries,"
+            f" irls-gm K=200: {t:.2f} s"
+        )
 
 
 if __name__ == "__main__":

@@ -2,8 +2,8 @@
 
     .venv/bin/python benchmarks/bench_estimation.py [--quick]
 
-Workload: the built-in WAM scene (vmj.scene.default_scene), joint samples uniform in
-its babbling region, features from vmj.features.geometric_features (0.5 px noise),
+Workload: the built-in WAM scene (vmj.sim.scene.default_scene), joint samples uniform in
+its babbling region, features from vmj.sim.features.geometric_features (0.5 px noise),
 a memory of P = 2000 pairs with 20 % Type-2 outliers (one marker moved 100 px),
 1000 queries, K = 200 nearest neighbours.  Times: batched numpy and the fused numba
 kernel (after a warm-up; the first call and a cold compile are timed separately),
@@ -28,10 +28,12 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from vmj.base.irls import Fit, differences, irls, irls_loop, lls
-from vmj.base.neighbours import GrowingIndex, NeighbourIndex
-from vmj.features import exact_jacobian, geometric_features
-from vmj.scene import default_scene
+from vmj.estimation.irls import differences, irls, lls
+from vmj.estimation.neighbours import GrowingIndex, NeighbourIndex
+from vmj.estimation.reference import irls_loop
+from vmj.estimation.result import Fit
+from vmj.sim.features import exact_jacobian, geometric_features
+from vmj.sim.scene import default_scene
 
 SEED = 20100503
 
@@ -99,7 +101,7 @@ def cold_compile_seconds() -> float:
     """First numba call in a fresh process with an empty cache (compile included)."""
     code = (
         "import time, numpy as np\n"
-        "from vmj.base.irls import irls\n"
+        "from vmj.estimation.irls import irls\n"
         "r = np.random.default_rng(0)\n"
         "dQ = r.normal(size=(4, 30, 4)); dS = r.normal(size=(4, 30, 16))\n"
         "t = time.perf_counter(); irls(dQ, dS, 'gm', backend='numba')\n"
@@ -115,6 +117,61 @@ def cold_compile_seconds() -> float:
 
 def row(name: str, seconds: float, note: str = "") -> None:
     print(f"  {name:<44s} {seconds:9.3f} s  {note}")
+
+
+def large_memory(big_P: int, B: int, K: int) -> None:
+    """A static memory of ``big_P`` pairs: build, knn, differences and IRLS, timed apart."""
+    print(f"large memory: P = {big_P:,}, {B} queries, K = {K}")
+    t, wb = timed(lambda: workload(big_P, B, np.random.default_rng(SEED + 1)))
+    row("generate memory (geometric features)", t)
+    t_build, big = timed(lambda: NeighbourIndex(wb["Q"]))
+    t_knn, (idx, _) = timed(lambda: big.knn(wb["q_c"], K), repeat=2)
+    t_gather, (dQb, dSb) = timed(
+        lambda: differences(wb["q_c"], wb["s_c"], wb["Q"][idx], wb["S"][idx])
+    )
+    t_irls, fb = timed(lambda: irls(dQb, dSb, "gm", backend="numba"), repeat=2)
+    row("index build (cKDTree)", t_build)
+    row(f"knn, {B} queries x {K}", t_knn)
+    row("gather + differences", t_gather)
+    row("IRLS GM (numba)", t_irls, it_stats(fb))
+    row("total", t_build + t_knn + t_gather + t_irls)
+    print()
+
+
+def growing_index(K: int, quick: bool) -> None:
+    """The servo loop's memory: append one pair and query it every step."""
+    P0, steps = 100_000, 3000 if not quick else 1500
+    print(f"growing memory (servo loop): P = {P0:,} growing by one pair a step, knn K = {K}")
+    g_rng = np.random.default_rng(SEED + 2)
+    base = g_rng.uniform(-1, 1, size=(P0, 4))
+    grow = GrowingIndex(4, capacity=2 * P0, rebuild_every=1024)
+    grow.extend(base)
+    walk = np.cumsum(g_rng.normal(0, 0.01, size=(steps, 4)), axis=0)
+    lat = np.empty(steps)
+    for i in range(steps):
+        t = time.perf_counter()
+        grow.extend(walk[i])
+        grow.knn(walk[i], K)
+        lat[i] = time.perf_counter() - t
+    n_rb = 20
+    rb = np.empty(n_rb)
+    data = np.vstack([base, walk])
+    for i in range(n_rb):
+        t = time.perf_counter()
+        tree = cKDTree(data[: P0 + i + 1], balanced_tree=False)
+        tree.query(walk[i], k=K)
+        rb[i] = time.perf_counter() - t
+    ms = 1e3
+    print(
+        f"  GrowingIndex (append + knn) per step: median {np.median(lat) * ms:.3f} ms, "
+        f"p95 {np.percentile(lat, 95) * ms:.3f} ms, max {lat.max() * ms:.1f} ms "
+        f"(a rebuild), mean {lat.mean() * ms:.3f} ms over {steps} steps, "
+        f"{grow.n_rebuilds - 1} rebuilds"
+    )
+    print(
+        f"  rebuild a cKDTree every step + knn: median {np.median(rb) * ms:.1f} ms "
+        f"({np.median(rb) / np.median(lat):.0f}x the growing index median)"
+    )
 
 
 def main() -> None:
@@ -158,8 +215,16 @@ def main() -> None:
         loop = times[f"loop {key}"]
         note = "" if n_loop == B else f"(loop timed on {n_loop} queries, x{B // n_loop})"
         row(f"{label}: per-query loop (lstsq)", loop, note)
-        row(f"{label}: batched numpy", times[f"numpy {key}"], f"{loop / times[f'numpy {key}']:.1f}x loop")
-        row(f"{label}: numba fused kernel", times[f"numba {key}"], f"{loop / times[f'numba {key}']:.1f}x loop")
+        row(
+            f"{label}: batched numpy",
+            times[f"numpy {key}"],
+            f"{loop / times[f'numpy {key}']:.1f}x loop",
+        )
+        row(
+            f"{label}: numba fused kernel",
+            times[f"numba {key}"],
+            f"{loop / times[f'numba {key}']:.1f}x loop",
+        )
     row(
         "statsmodels RLM Tukey, 16 column fits/query",
         times["statsmodels"],
@@ -188,7 +253,10 @@ def main() -> None:
     rel_sm = np.linalg.norm(J_sm - J_bw, axis=(1, 2)) / np.linalg.norm(J_bw, axis=(1, 2))
     print(f"  statsmodels (per column) vs row-weighted BW: median |dJ|/|J| {np.median(rel_sm):.1%}")
     ref = np.linalg.norm(J_ref, axis=(1, 2))
-    errs = {k: np.linalg.norm(fits[k].J - J_ref, axis=(1, 2)) / ref for k in ("lls", "numpy gm", "numpy bw")}
+    errs = {
+        k: np.linalg.norm(fits[k].J - J_ref, axis=(1, 2)) / ref
+        for k in ("lls", "numpy gm", "numpy bw")
+    }
     print(
         "  error vs exact Jacobian, median |J - J_true|/|J_true|: "
         + ", ".join(f"{k.split()[-1].upper()} {np.median(v):.2%}" for k, v in errs.items())
@@ -203,56 +271,8 @@ def main() -> None:
     counts = np.bincount(fits["numpy gm"].status, minlength=8)
     print(f"  GM status counts {counts.tolist()}\n")
 
-    # ---------------------------------------------------------------- large memory
-    print(f"large memory: P = {big_P:,}, {B} queries, K = {K}")
-    t, wb = timed(lambda: workload(big_P, B, np.random.default_rng(SEED + 1)))
-    row("generate memory (geometric features)", t)
-    t_build, big = timed(lambda: NeighbourIndex(wb["Q"]))
-    t_knn, (idx, _) = timed(lambda: big.knn(wb["q_c"], K), repeat=2)
-    t_gather, (dQb, dSb) = timed(
-        lambda: differences(wb["q_c"], wb["s_c"], wb["Q"][idx], wb["S"][idx])
-    )
-    t_irls, fb = timed(lambda: irls(dQb, dSb, "gm", backend="numba"), repeat=2)
-    row("index build (cKDTree)", t_build)
-    row(f"knn, {B} queries x {K}", t_knn)
-    row("gather + differences", t_gather)
-    row("IRLS GM (numba)", t_irls, it_stats(fb))
-    row("total", t_build + t_knn + t_gather + t_irls)
-    print()
-
-    # ---------------------------------------------------------------- growing index
-    P0, steps = 100_000, 3000 if not args.quick else 1500
-    print(f"growing memory (servo loop): P = {P0:,} growing by one pair a step, knn K = {K}")
-    g_rng = np.random.default_rng(SEED + 2)
-    base = g_rng.uniform(-1, 1, size=(P0, 4))
-    grow = GrowingIndex(4, capacity=2 * P0, rebuild_every=1024)
-    grow.extend(base)
-    walk = np.cumsum(g_rng.normal(0, 0.01, size=(steps, 4)), axis=0)
-    lat = np.empty(steps)
-    for i in range(steps):
-        t = time.perf_counter()
-        grow.extend(walk[i])
-        grow.knn(walk[i], K)
-        lat[i] = time.perf_counter() - t
-    n_rb = 20
-    rb = np.empty(n_rb)
-    data = np.vstack([base, walk])
-    for i in range(n_rb):
-        t = time.perf_counter()
-        tree = cKDTree(data[: P0 + i + 1], balanced_tree=False)
-        tree.query(walk[i], k=K)
-        rb[i] = time.perf_counter() - t
-    ms = 1e3
-    print(
-        f"  GrowingIndex (append + knn) per step: median {np.median(lat) * ms:.3f} ms, "
-        f"p95 {np.percentile(lat, 95) * ms:.3f} ms, max {lat.max() * ms:.1f} ms "
-        f"(a rebuild), mean {lat.mean() * ms:.3f} ms over {steps} steps, "
-        f"{grow.n_rebuilds - 1} rebuilds"
-    )
-    print(
-        f"  rebuild a cKDTree every step + knn: median {np.median(rb) * ms:.1f} ms "
-        f"({np.median(rb) / np.median(lat):.0f}x the growing index median)"
-    )
+    large_memory(big_P, B, K)
+    growing_index(K, quick=args.quick)
 
 
 if __name__ == "__main__":

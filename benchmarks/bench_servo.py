@@ -10,7 +10,7 @@
    same index with a cold IRLS, and rebuilding a k-d tree every step (cold IRLS); then
    the same with 30 % Type-1 outliers in the memory.
    Target: median <= 1 ms.
-2. Whole closed loops (geometric source): steps/s of ``vmj.servo.servo`` for each
+2. Whole closed loops (geometric source): steps/s of ``vmj.servo.loop.servo`` for each
    Jacobian source, with the 100k memory and a 2,000-pair memory.  Target >= 500.
 3. The image loop (rendered frames + ArUco tracking): steps/s, reported.
 
@@ -27,14 +27,17 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from vmj.base.corrupt import OCCLUSION, corrupt_fraction
-from vmj.base.irls import irls
-from vmj.base.norms import NORMS
-from vmj.collect import CollectOptions, collect
-from vmj.estimators import LocalJacobianEstimator
-from vmj.features import geometric_features
-from vmj.scene import default_scene
-from vmj.servo import ServoOptions, make_jacobian_source, servo, single_threaded_kernels
+from vmj.data.outliers import OCCLUSION, corrupt_fraction
+from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.estimation.irls import irls
+from vmj.estimation.norms import NORMS
+from vmj.estimation.params import resolve_backend
+from vmj.servo.loop import servo, single_threaded_kernels
+from vmj.servo.options import ServoOptions
+from vmj.servo.sources import make_jacobian_source
+from vmj.sim.babble import CollectOptions, collect
+from vmj.sim.features import geometric_features
+from vmj.sim.scene import default_scene
 
 
 def _walk(lo: np.ndarray, hi: np.ndarray, steps: int, rng: np.random.Generator) -> np.ndarray:
@@ -56,9 +59,10 @@ def latency(P: int, steps: int, k: int) -> dict[str, Any]:
     walk = _walk(lo, hi, steps, rng)
     s_walk, _ = geometric_features(scene, walk)
     out: dict[str, Any] = {}
+    backend = resolve_backend("auto", 0, online=True)  # the kernel the servo loop uses
 
     def stream(mem_s: np.ndarray, warm: bool, n: int) -> tuple[np.ndarray, np.ndarray]:
-        est = LocalJacobianEstimator("irls-gm", k=k).fit(Q, mem_s)
+        est = LocalJacobianEstimator("irls-gm", k=k, backend=backend).fit(Q, mem_s)
         est.predict(walk[:1], s_walk[:1])  # compile / load the kernel
         times, iters = [], []
         J = None
@@ -89,7 +93,8 @@ def latency(P: int, steps: int, k: int) -> dict[str, Any]:
             t0 = time.perf_counter()
             qc, sc = walk[t : t + 1], s_walk[t : t + 1]
             _, idx = cKDTree(Qg).query(qc, k=k)
-            fit = irls(qc[:, None, :] - Qg[idx], sc[:, None, :] - Sg[idx], NORMS["gm"])
+            dQ, dS = qc[:, None, :] - Qg[idx], sc[:, None, :] - Sg[idx]
+            fit = irls(dQ, dS, NORMS["gm"], backend=backend)
             Qg = np.vstack([Qg, qc])
             Sg = np.vstack([Sg, sc])
             times.append(time.perf_counter() - t0)

@@ -1,4 +1,9 @@
+"""Fixtures shared by every test: the default scene, a seeded generator, the CLI."""
+
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import pytest
@@ -17,14 +22,24 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
 
 
+@dataclass(frozen=True)
 class CliResult:
-    def __init__(self, code: int, out: str, err: str) -> None:
-        self.code, self.out, self.err = code, out, err
+    """What one in-process ``vmj`` run gave: exit code, stdout, stderr."""
+
+    code: int
+    out: str
+    err: str
+
+
+class RunVmj(Protocol):
+    """The ``vmj`` fixture: ``vmj("collect", "--n", 10, ...)``; arguments go through ``str``."""
+
+    def __call__(self, *args: object) -> CliResult: ...
 
 
 @pytest.fixture
-def vmj(capsys: pytest.CaptureFixture[str]):  # type: ignore[no-untyped-def]
-    """Run ``vmj ARGS`` in-process through the real entry point."""
+def vmj(capsys: pytest.CaptureFixture[str]) -> RunVmj:
+    """Run ``vmj ARGS`` in-process through the real entry point (:func:`vmj.cli.main`)."""
 
     def run(*args: object) -> CliResult:
         code = main([str(a) for a in args])

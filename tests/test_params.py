@@ -69,7 +69,7 @@ def test_check_message_and_cli_wording() -> None:
 def test_validate_table_order_and_unknown_names() -> None:
     table: Table = {"a": [Interval(int, 0, None)], "b": [OneOf("x", "y")]}
     validate({"a": 3, "b": "y"}, table)
-    with pytest.raises(ParameterError, match="^a must"):
+    with pytest.raises(ParameterError, match=r"^a must"):
         validate({"b": "z", "a": -1}, table)
     with pytest.raises(VmjError, match="unknown parameter 'c'"):
         validate({"a": 1, "c": 2}, table)

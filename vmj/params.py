@@ -29,10 +29,10 @@ from typing import Any, Literal
 from vmj.errors import ParameterError, VmjError
 
 __all__ = [
+    "SEED",
     "Constraint",
     "InstanceOf",
     "Interval",
-    "SEED",
     "OneOf",
     "Table",
     "check",
@@ -75,13 +75,13 @@ class Interval:
         x = float(value)
         if not math.isfinite(x):
             return False
-        if self.left is not None:
-            if x < self.left or (x == self.left and self.closed in ("right", "neither")):
-                return False
-        if self.right is not None:
-            if x > self.right or (x == self.right and self.closed in ("left", "neither")):
-                return False
-        return True
+        left_out = self.left is not None and (
+            x < self.left or (x == self.left and self.closed in ("right", "neither"))
+        )
+        right_out = self.right is not None and (
+            x > self.right or (x == self.right and self.closed in ("left", "neither"))
+        )
+        return not (left_out or right_out)
 
     def __str__(self) -> str:
         what = "an integer" if self.kind is int else "a finite number"
@@ -94,7 +94,8 @@ class Interval:
             return f"{what} {'>=' if left_in else '>'} {_num(lo)}"
         if lo is None:
             return f"{what} {'<=' if right_in else '<'} {_num(hi)}"
-        return f"{what} in {'[' if left_in else '('}{_num(lo)}, {_num(hi)}{']' if right_in else ')'}"
+        lb, rb = "[" if left_in else "(", "]" if right_in else ")"
+        return f"{what} in {lb}{_num(lo)}, {_num(hi)}{rb}"
 
 
 @dataclass(frozen=True)

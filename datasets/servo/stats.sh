@@ -5,6 +5,6 @@
 # datasets/servo/README.md first; see that recipe.
 set -euo pipefail
 mkdir -p out/servo
-vmj servo-stats --trials 50 --estimators lls,irls-gm,irls-bw,broyden,analytic \
+vmj servo-stats --trials 50 --estimator lls,irls-gm,irls-bw,broyden,analytic \
   --conditions "none;occlusion:0.3@0;mistracking:0.3@0" --memory-n 2000 --seed 0 --jobs "${JOBS:-2}" \
   -o out/servo/stats.parquet --table docs/servo-stats.md

@@ -1,16 +1,24 @@
-"""`vmj estimate`: long-form results, any N and M, error paths."""
+"""`vmj estimate`: long-form results, any N and M, options, error paths."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
+from tests.conftest import RunVmj
+from vmj._types import Array
 from vmj.data import io
 
+ALL = "lls,irls-gm,irls-bw,irls-huber,irls-cauchy,irls-l1,irls-ls"
 
-def _linear_files(tmp_path: Path, N: int, M: int, P: int = 400, B: int = 30, seed: int = 0) -> tuple[Path, Path, np.ndarray]:
+
+def _linear_files(
+    tmp_path: Path, N: int, M: int, P: int = 400, B: int = 30, seed: int = 0
+) -> tuple[Path, Path, Array]:
     """A memory and scored queries of an exactly linear map s = A q + b (any N, M)."""
     rng = np.random.default_rng(seed)
     A = rng.normal(0, 300, size=(M, N))
@@ -19,19 +27,26 @@ def _linear_files(tmp_path: Path, N: int, M: int, P: int = 400, B: int = 30, see
     Qc = rng.uniform(-0.05, 0.05, size=(B, N))
     mem, qry = tmp_path / f"mem{N}x{M}.parquet", tmp_path / f"qry{N}x{M}.parquet"
     io.write_table(mem, io.visual_motor_columns(Q, Q @ A.T + b), {})
-    io.write_table(qry, io.visual_motor_columns(Qc, Qc @ A.T + b, J=np.broadcast_to(A, (B, M, N)).copy()), {})
+    J = np.broadcast_to(A, (B, M, N)).copy()
+    io.write_table(qry, io.visual_motor_columns(Qc, Qc @ A.T + b, J=J), {})
     return mem, qry, A
 
 
+def _options(path: Path) -> dict[str, object]:
+    """The options the results file records (a results file is not a visual-motor table)."""
+    provenance = json.loads(pq.read_schema(path).metadata[b"vmj"])
+    options = provenance["steps"][-1]["options"]
+    assert isinstance(options, dict)
+    return options
+
+
 @pytest.mark.parametrize(("N", "M"), [(4, 16), (6, 10), (2, 3)])
-def test_exact_recovery_for_any_n_and_m(tmp_path: Path, vmj, N: int, M: int) -> None:  # type: ignore[no-untyped-def]
+def test_exact_recovery_for_any_n_and_m(tmp_path: Path, vmj: RunVmj, N: int, M: int) -> None:
     mem, qry, A = _linear_files(tmp_path, N, M)
     out = tmp_path / "r.parquet"
-    r = vmj("estimate", mem, "--queries", qry, "--estimator", "lls,irls-gm,irls-bw,irls-huber,irls-cauchy,irls-l1,irls-ls",
-            "--k", f"{N + 4},50", "-o", out, "--save-jacobians")
+    r = vmj("estimate", mem, "--queries", qry, "--estimator", ALL, "--k", f"{N + 4},50",
+            "-o", out, "--save-jacobians")  # fmt: skip
     assert r.code == 0, r.err
-    import pyarrow.parquet as pq
-
     t = pq.read_table(out).to_pydict()
     assert {"query", "estimator", "k", "error", "iterations", "converged", "status"} <= set(t)
     assert len(t["query"]) == 7 * 2 * 30
@@ -42,7 +57,7 @@ def test_exact_recovery_for_any_n_and_m(tmp_path: Path, vmj, N: int, M: int) -> 
     assert "mean error" in r.err  # the summary table
 
 
-def test_unscored_queries_have_no_error_column(tmp_path: Path, vmj) -> None:  # type: ignore[no-untyped-def]
+def test_unscored_queries_have_no_error_column(tmp_path: Path, vmj: RunVmj) -> None:
     mem, qry, _ = _linear_files(tmp_path, 4, 16)
     t = io.read_table(qry)
     plain = tmp_path / "plain.parquet"
@@ -50,34 +65,58 @@ def test_unscored_queries_have_no_error_column(tmp_path: Path, vmj) -> None:  # 
     out = tmp_path / "r.parquet"
     r = vmj("estimate", mem, "--queries", plain, "--estimator", "irls-gm", "--k", 40, "-o", out)
     assert r.code == 0, r.err
-    import pyarrow.parquet as pq
-
     assert "error" not in pq.read_schema(out).names
 
 
-def test_results_are_deterministic(tmp_path: Path, vmj) -> None:  # type: ignore[no-untyped-def]
+def test_results_are_deterministic(tmp_path: Path, vmj: RunVmj) -> None:
     mem = tmp_path / "m.parquet"
     qry = tmp_path / "q.parquet"
     assert vmj("collect", "--n", 600, "--seed", 1, "--noise-px", 0.5, "-o", mem).code == 0
     assert vmj("collect", "--n", 50, "--seed", 2, "--reference", "-o", qry).code == 0
     out = tmp_path / "r.parquet"
-    args = ("estimate", mem, "--queries", qry, "--estimator", "lls,irls-gm", "--k", 100, "-o", out, "-q")
-    assert vmj(*args).code == 0
+    args = ("estimate", mem, "--queries", qry, "--estimator", "lls,irls-gm", "--k", 100, "-o", out)
+    assert vmj(*args, "-q").code == 0
     first = out.read_bytes()
-    assert vmj(*args).code == 0
+    assert vmj(*args, "-q").code == 0
     assert out.read_bytes() == first
 
 
-def test_radius_neighbourhoods(tmp_path: Path, vmj) -> None:  # type: ignore[no-untyped-def]
+def test_radius_neighbourhoods(tmp_path: Path, vmj: RunVmj) -> None:
     mem, qry, A = _linear_files(tmp_path, 4, 16)
     out = tmp_path / "r.parquet"
-    r = vmj("estimate", mem, "--queries", qry, "--estimator", "lls,irls-gm", "--radius", 0.1, "-o", out)
+    r = vmj("estimate", mem, "--queries", qry, "--estimator", "lls,irls-gm", "--radius", 0.1,
+            "-o", out)  # fmt: skip
     assert r.code == 0, r.err
-    import pyarrow.parquet as pq
-
     t = pq.read_table(out).to_pydict()
     assert set(t["k"]) == {-1} and max(t["error"]) < 1e-6 * np.linalg.norm(A)
     assert min(t["n_neighbours"]) > 4
+    assert _options(out)["ks"] == [] and _options(out)["radius"] == 0.1
+    both = tmp_path / "both.parquet"
+    r = vmj("estimate", mem, "--queries", qry, "--k", 10, "--radius", 0.1, "-o", both)
+    assert r.code == 2 and "exactly one of" in r.err and len(r.err.strip().splitlines()) == 1
+    assert not both.exists()
+
+
+def test_defaults_and_options_reach_the_run(tmp_path: Path, vmj: RunVmj) -> None:
+    mem, qry, _ = _linear_files(tmp_path, 4, 16)
+    out = tmp_path / "r.parquet"
+    assert vmj("estimate", mem, "--queries", qry, "-o", out, "-q").code == 0
+    assert _options(out) == {
+        "methods": ["lls", "irls-gm", "irls-bw"], "ks": [100, 200], "radius": None,
+        "tol": 1e-6, "max_iter": 100, "init": "centred", "scale": "fixed", "backend": "auto",
+    }  # fmt: skip
+    r = vmj("estimate", mem, "--queries", qry, "--estimator", " irls-bw , lls", "--k", "30, 60",
+            "--tol", 1e-3, "--max-iter", 2, "--init", "ones", "--scale", "residual",
+            "--backend", "numpy", "-o", out, "-q")  # fmt: skip
+    assert r.code == 0, r.err
+    assert _options(out) == {
+        "methods": ["irls-bw", "lls"], "ks": [30, 60], "radius": None,
+        "tol": 1e-3, "max_iter": 2, "init": "ones", "scale": "residual", "backend": "numpy",
+    }  # fmt: skip
+    t = pq.read_table(out).to_pydict()
+    assert len(t["query"]) == 2 * 2 * 30
+    irls = [i for e, i in zip(t["estimator"], t["iterations"], strict=True) if e == "irls-bw"]
+    assert max(irls) <= 2
 
 
 def _bad(tmp_path: Path, name: str, cols: dict[str, np.ndarray]) -> Path:
@@ -86,7 +125,10 @@ def _bad(tmp_path: Path, name: str, cols: dict[str, np.ndarray]) -> Path:
     return p
 
 
-def test_error_paths(tmp_path: Path, vmj) -> None:  # type: ignore[no-untyped-def]
+HELP = "(see 'vmj estimate --help')"
+
+
+def test_error_paths(tmp_path: Path, vmj: RunVmj) -> None:
     mem, qry, _ = _linear_files(tmp_path, 4, 16)
     mem6, _, _ = _linear_files(tmp_path, 6, 16)
     mem4x10, _, _ = _linear_files(tmp_path, 4, 10)
@@ -97,22 +139,40 @@ def test_error_paths(tmp_path: Path, vmj) -> None:  # type: ignore[no-untyped-de
     s_inf[5, 2] = np.inf
     junk = tmp_path / "junk.parquet"
     junk.write_text("hello")
-    cases = [
+    qnan = _bad(tmp_path, "qnan.parquet", io.visual_motor_columns(q_nan, t.s))
+    sinf = _bad(tmp_path, "sinf.parquet", io.visual_motor_columns(t.q, s_inf))
+    nos = _bad(tmp_path, "nos.parquet", {"q_0": t.q[:, 0]})
+    cases: list[tuple[tuple[object, ...], str]] = [
         ((mem6, "--queries", qry), "N=6 joints but the queries have N=4"),
         ((mem4x10, "--queries", qry), "M=10 features but the queries have M=16"),
-        ((mem, "--queries", qry, "--k", 401), "larger than the memory"),
-        ((mem, "--queries", qry, "--k", 3), "smaller than N=4"),
-        ((_bad(tmp_path, "qnan.parquet", io.visual_motor_columns(q_nan, t.s)), "--queries", qry), "NaN or inf"),
-        ((_bad(tmp_path, "sinf.parquet", io.visual_motor_columns(t.q, s_inf)), "--queries", qry), "NaN or inf"),
-        ((_bad(tmp_path, "nos.parquet", {"q_0": t.q[:, 0]}), "--queries", qry), "no feature columns"),
+        ((mem, "--queries", qry, "--k", 401),
+         "--k must be at most 400, the number of pairs in the memory, got 401"),
+        ((mem, "--queries", qry, "--k", 3), "--k must be at least 4, the number of joints"),
+        ((qnan, "--queries", qry), "NaN or inf"),
+        ((sinf, "--queries", qry), "NaN or inf"),
+        ((nos, "--queries", qry), "no feature columns"),
         ((junk, "--queries", qry), "not a readable Parquet file"),
         ((mem, "--queries", tmp_path / "missing.parquet"), "no such file"),
-        ((mem, "--queries", qry, "--estimator", "irls-magic"), "unknown method"),
-        ((mem, "--queries", qry, "--k", 10, "--radius", 0.1), "either --k or --radius"),
-        ((mem, "--queries", qry, "--radius", -1), "--radius must be > 0"),
-        ((mem, "--queries", qry, "--max-iter", 0), "--max-iter"),
-        ((mem, "--queries", qry, "--init", "magic"), "--init"),
-    ]
+        ((mem, "--queries", qry, "--estimator", "irls-magic"),
+         "--estimator must be one of lls, irls-ls, irls-l1, irls-huber, irls-bw, irls-gm, "
+         "irls-cauchy, got 'irls-magic'"),
+        ((mem, "--queries", qry, "--radius", -1),
+         "--radius must be a finite number > 0 or None, got -1.0"),
+        ((mem, "--queries", qry, "--tol", -1), "--tol must be a finite number >= 0, got -1.0"),
+        ((mem, "--queries", qry, "--max-iter", 0), "--max-iter must be an integer >= 1, got 0"),
+        ((mem, "--queries", qry, "--init", "magic"), "Invalid value for '--init'"),
+        ((mem, "--queries", qry, "--backend", "gpu"), "Invalid value for '--backend'"),
+        ((mem, "--queries", qry, "--k", "100,,200"), f"--k: empty item in '100,,200' {HELP}"),
+        ((mem, "--queries", qry, "--k", ""),
+         f"--k: expected a comma list, got an empty string {HELP}"),
+        ((mem, "--queries", qry, "--k", "50,x"),
+         f"--k: expected comma-separated integers, got '50,x' {HELP}"),
+        ((mem, "--queries", qry, "--k", "50,50"), f"--k: '50' given twice in '50,50' {HELP}"),
+        ((mem, "--queries", qry, "--estimator", "lls,"),
+         f"--estimator: empty item in 'lls,' {HELP}"),
+        ((mem, "--queries", qry, "--estimator", "lls,lls"),
+         f"--estimator: 'lls' given twice in 'lls,lls' {HELP}"),
+    ]  # fmt: skip
     out = tmp_path / "out.parquet"
     for args, message in cases:
         r = vmj("estimate", *args, "-o", out)
@@ -121,8 +181,7 @@ def test_error_paths(tmp_path: Path, vmj) -> None:  # type: ignore[no-untyped-de
         assert len(r.err.strip().splitlines()) == 1 and "Traceback" not in r.err
         assert not out.exists()
     # a reference with the wrong number of J columns
-    bad_ref = io.read_table(qry)
-    cols = dict(bad_ref.columns)
+    cols = dict(io.read_table(qry).columns)
     del cols["J_15_3"]
     r = vmj("estimate", mem, "--queries", _bad(tmp_path, "badref.parquet", cols), "-o", out)
     assert r.code == 2 and "J_15_3 is missing" in r.err

@@ -1,4 +1,4 @@
-"""vmj servo, servo-stats and servo-plot through the command line."""
+"""``vmj servo`` through the command line: a run, its options, its errors."""
 
 from __future__ import annotations
 
@@ -8,8 +8,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from vmj.cli import main
+from tests.conftest import RunVmj
 from vmj.data import io
+from vmj.servo import loop
+from vmj.servo.options import ServoOptions
 from vmj.sim.babble import CollectOptions, collect
 from vmj.sim.scene import Scene
 
@@ -17,8 +19,10 @@ LOG_COLUMNS = {
     "step", "t", "leg", "image_error_px", "position_error_m", "cond", "memory_size",
     "estimator", "n_inliers", "iterations", "status", "n_visible", "outlier",
 }  # fmt: skip
+HELP = "(see 'vmj servo --help')"
 
-def _write_memory(path: Path, scene: Scene, n_joints: int | None = None) -> None:
+
+def write_memory(path: Path, scene: Scene, n_joints: int | None = None) -> None:
     data = collect(scene, CollectOptions(n=300, seed=1))
     q = data["q"] if n_joints is None else data["q"][:, :n_joints]
     io.write_table(
@@ -28,24 +32,22 @@ def _write_memory(path: Path, scene: Scene, n_joints: int | None = None) -> None
     )
 
 
-def _one_error_line(capsys: Any) -> str:
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1, err
-    assert err[0].startswith("vmj: error:")
-    return err[0]
+def _one_error_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, lines
+    assert lines[0].startswith("vmj: error:") and "Traceback" not in err
+    return lines[0]
 
 
-def test_cli_servo_writes_a_log(tmp_path: Path, scene: Scene, capsys: Any) -> None:
+def test_servo_writes_a_log(tmp_path: Path, scene: Scene, vmj: RunVmj) -> None:
     mem = tmp_path / "memory.parquet"
-    _write_memory(mem, scene)
+    write_memory(mem, scene)
     out = tmp_path / "run.parquet"
     png = tmp_path / "run.png"
-    rc = main(["servo", "--memory", str(mem), "--estimator", "irls-gm", "--k", "200",
-               "--steps", "400", "--seed", "1", "--outliers", "occlusion:0.3@60",
-               "-o", str(out), "--plot", str(png)])  # fmt: skip
-    assert rc == 0
-    err = capsys.readouterr().err
-    assert "servo irls-gm: converged" in err
+    r = vmj("servo", "--memory", mem, "--estimator", "irls-gm", "--k", 200, "--steps", 400,
+            "--seed", 1, "--outliers", "occlusion:0.3@60", "-o", out, "--plot", png)  # fmt: skip
+    assert r.code == 0, r.err
+    assert r.out == "" and "servo irls-gm: converged" in r.err and "s at 60 Hz" in r.err
     t = io.read_table(out)
     assert set(t.columns) >= LOG_COLUMNS
     step = t.provenance["steps"][-1]
@@ -53,73 +55,84 @@ def test_cli_servo_writes_a_log(tmp_path: Path, scene: Scene, capsys: Any) -> No
     assert step["inputs"]["memory"]["hash"] == io.file_hash(mem)
     assert t.provenance["steps"][0]["step"] == "collect"
     assert png.read_bytes()[:4] == b"\x89PNG"
-    # servo-plot over the written log
-    fig = tmp_path / "fig.png"
-    assert main(["servo-plot", str(out), str(out), "--labels", "a,b", "-o", str(fig), "-q"]) == 0
-    assert fig.stat().st_size > 1000
 
 
-def test_cli_start_goal_and_estimator_names(tmp_path: Path, capsys: Any) -> None:
+def test_start_goal_and_estimator_names(tmp_path: Path, vmj: RunVmj) -> None:
     out = tmp_path / "run.parquet"
-    rc = main(["servo", "--estimator", "analytic", "--start", "0,0.6,0,1.3",
-               "--goal", "0.03,0.62,-0.02,1.31",
-               "-o", str(out), "-q"])  # fmt: skip
-    assert rc == 0
+    r = vmj("servo", "--estimator", "analytic", "--start", "0,0.6,0,1.3",
+            "--goal", "0.03,0.62,-0.02,1.31", "-o", out, "-q")  # fmt: skip
+    assert (r.code, r.err) == (0, "")
     t = io.read_table(out)
     np.testing.assert_allclose(t.q[0], [0, 0.6, 0, 1.3])
     assert t.provenance["steps"][-1]["result"]["status"] == "converged"
 
 
+def test_estimator_options_reach_the_run(
+    tmp_path: Path, vmj: RunVmj, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """--tol, --max-iter and --backend (ServoOptions fields no option reached before)."""
+    seen: list[ServoOptions] = []
+    real = loop.servo
+
+    def spy(scene: Scene, opts: ServoOptions, *args: Any, **kwargs: Any) -> loop.ServoResult:
+        seen.append(opts)
+        return real(scene, opts, *args, **kwargs)
+
+    monkeypatch.setattr(loop, "servo", spy)
+    out = tmp_path / "run.parquet"
+    args = ("servo", "--estimator", "irls-gm", "--steps", 15, "--seed", 1, "-o", out, "-q")
+    assert vmj(*args, "--tol", 0.5, "--max-iter", 1, "--backend", "numpy").code == 0
+    assert (seen[0].tol, seen[0].max_iter, seen[0].backend) == (0.5, 1, "numpy")
+    t = io.read_table(out)
+    options = t.provenance["steps"][-1]["options"]
+    assert (options["tol"], options["max_iter"], options["backend"]) == (0.5, 1, "numpy")
+    assert options == {**ServoOptions().to_dict(), "estimator": "irls-gm", "steps": 15,
+                       "seed": 1, "tol": 0.5, "max_iter": 1, "backend": "numpy"}  # fmt: skip
+    estimated = np.asarray(t.columns["iterations"])[:-1]  # the last row has no estimate
+    assert estimated.size == 15 and set(estimated.tolist()) == {1}
+    # the defaults: IRLS iterates to convergence
+    assert vmj(*args).code == 0
+    assert (seen[1].tol, seen[1].max_iter, seen[1].backend) == (1e-6, 100, "auto")
+    assert np.asarray(io.read_table(out).columns["iterations"])[:-1].max() > 1
+
+
 @pytest.mark.parametrize(
-    ("args", "match"),
+    ("args", "line"),
     [
-        (["--outliers", "occlusion:lots@60"], "--outliers"),
-        (["--outliers", "glare:0.3@60"], "unknown kind"),
-        (["--estimator", "magic"], "unknown --estimator"),
-        (["--goal", "0,2.5,0,1.3"], "outside its limits"),
-        (["--start", "0,0.6"], "expected 4 values"),
-        (["--gain", "-1"], "--gain"),
+        (["--estimator", "lls,irls-gm"],
+         f"--estimator: vmj servo runs one estimator, got 2 (lls,irls-gm) {HELP}"),
+        (["--k", "100,200"], f"--k: vmj servo runs one K, got 2 (100,200) {HELP}"),
+        (["--k", "100,,200"], f"--k: empty item in '100,,200' {HELP}"),
+        (["--estimator", ""], f"--estimator: expected a comma list, got an empty string {HELP}"),
+        (["--k", 3], "--k must be at least 4, the number of joints"),
+        (["--estimator", "magic"], "--estimator must be one of lls, irls-ls"),
+        (["--outliers", "occlusion:lots@60"], "--outliers: expected KIND:FRACTION@STEP"),
+        (["--outliers", "glare:0.3@60"], "--outliers: unknown kind 'glare'"),
+        (["--goal", "0,2.5,0,1.3"], "--goal: joint 2 = 2.5 rad is outside its limits"),
+        (["--start", "0,0.6"], "--start: expected 4 joint values, got 2"),
+        (["--start", "0,0.6,,1"], f"--start: empty item in '0,0.6,,1' {HELP}"),
+        (["--gain", -1], "--gain must be a finite number > 0, got -1.0"),
+        (["--tol", -1], "--tol must be a finite number >= 0, got -1.0"),
+        (["--max-iter", 0], "--max-iter must be an integer >= 1, got 0"),
+        (["--alpha", 2], "--alpha must be a finite number in (0, 1], got 2.0"),
+        (["--nominal", "0,0.6"], "--nominal must be 4 finite values"),
+        (["--backend", "gpu"], "Invalid value for '--backend'"),
+        (["--source", "radar"], "Invalid value for '--source'"),
     ],
-)
-def test_cli_errors_are_one_line(tmp_path: Path, capsys: Any, args: list[str], match: str) -> None:
-    rc = main(["servo", "-o", str(tmp_path / "run.parquet"), *args])
-    assert rc == 2
-    assert match in _one_error_line(capsys)
+)  # fmt: skip
+def test_errors_are_one_line(tmp_path: Path, vmj: RunVmj, args: list[object], line: str) -> None:
+    r = vmj("servo", "-o", tmp_path / "run.parquet", *args)
+    assert r.code == 2 and r.out == ""
+    assert _one_error_line(r.err).startswith(f"vmj: error: {line}")
     assert not (tmp_path / "run.parquet").exists()
 
 
-def test_cli_memory_mismatch(tmp_path: Path, scene: Scene, capsys: Any) -> None:
+def test_memory_mismatch(tmp_path: Path, scene: Scene, vmj: RunVmj) -> None:
     mem = tmp_path / "m3.parquet"
-    _write_memory(mem, scene, n_joints=3)
-    rc = main(["servo", "--memory", str(mem), "-o", str(tmp_path / "run.parquet")])
-    assert rc == 2
-    assert "N=3 joints" in _one_error_line(capsys)
-    rc = main(
-        [
-            "servo",
-            "--memory",
-            str(tmp_path / "missing.parquet"),
-            "-o",
-            str(tmp_path / "run.parquet"),
-        ]
-    )
-    assert rc == 2
-    assert "no such file" in _one_error_line(capsys)
-
-
-def test_cli_servo_stats_tiny(tmp_path: Path, capsys: Any) -> None:
-    out = tmp_path / "stats.parquet"
-    md = tmp_path / "stats.md"
-    rc = main(["servo-stats", "--trials", "2", "--estimators", "analytic,broyden",
-               "--conditions", "none", "--memory-n", "0", "--steps", "80", "--jobs", "1",
-               "-o", str(out), "--table", str(md), "-q"])  # fmt: skip
-    assert rc == 0
-    import pyarrow.parquet as pq  # a results table, not a visual-motor file
-
-    table = pq.read_table(out).to_pydict()
-    assert len(table["status"]) == 4 and set(table["estimator"]) == {"analytic", "broyden"}
-    text = md.read_text()
-    assert text.startswith("# Servo statistics") and "| none | broyden | 2 |" in text
-    rc = main(["servo-stats", "--estimators", "lls,magic", "-o", str(out)])
-    assert rc == 2
-    assert "magic" in _one_error_line(capsys)
+    write_memory(mem, scene, n_joints=3)
+    r = vmj("servo", "--memory", mem, "-o", tmp_path / "run.parquet")
+    assert r.code == 2
+    assert "N=3 joints" in _one_error_line(r.err)
+    r = vmj("servo", "--memory", tmp_path / "missing.parquet", "-o", tmp_path / "run.parquet")
+    assert r.code == 2
+    assert "no such file" in _one_error_line(r.err)

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import inspect
+from typing import Any
+
 import numpy as np
 import pytest
 
-from vmj.estimation.irls import Status
-from vmj.errors import VmjError
-from vmj.estimation.estimator import METHODS, LocalJacobianEstimator, method_norm, parse_methods
+from vmj.errors import ParameterError, VmjError
+from vmj.estimation.estimator import METHODS, LocalJacobianEstimator, method_norm
+from vmj.estimation.result import Status
 from vmj.sim.features import exact_jacobian, geometric_features
 from vmj.sim.scene import default_scene
 
@@ -143,21 +146,27 @@ def test_validation_errors() -> None:
     rng = np.random.default_rng(6)
     Q, S, _, _ = linear_memory(rng, P=100, N=4, M=6)
     cases = [
-        (LocalJacobianEstimator(method="irls-tukey"), "unknown method"),
-        (LocalJacobianEstimator(k=3), "k >= 4"),
-        (LocalJacobianEstimator(k=101), "only 100"),
-        (LocalJacobianEstimator(k=None, radius=-1.0), "radius"),
-        (LocalJacobianEstimator(k=None, radius=0.0), "radius"),
+        (LocalJacobianEstimator(method="irls-tukey"), "method must be one of lls"),
+        (LocalJacobianEstimator(k=3), "k must be at least 4, the number of joints"),
+        (LocalJacobianEstimator(k=101), "k must be at most 100"),
+        (LocalJacobianEstimator(k=0), "k must be an integer >= 1"),
+        (LocalJacobianEstimator(k=None, radius=-1.0), "radius must be a finite number > 0"),
+        (LocalJacobianEstimator(k=None, radius=0.0), "radius must be a finite number > 0"),
         (LocalJacobianEstimator(k=10, radius=0.5), "exactly one"),
         (LocalJacobianEstimator(k=None, radius=None), "exactly one"),
-        (LocalJacobianEstimator(init="median"), "init"),
-        (LocalJacobianEstimator(scale="mad"), "scale"),
-        (LocalJacobianEstimator(backend="gpu"), "backend"),
-        (LocalJacobianEstimator(max_iter=0), "max_iter"),
+        (LocalJacobianEstimator(init="median"), "init must be one of"),
+        (LocalJacobianEstimator(scale="mad"), "scale must be one of"),
+        (LocalJacobianEstimator(backend="gpu"), "backend must be one of"),
+        (LocalJacobianEstimator(max_iter=0), "max_iter must be an integer >= 1"),
+        (LocalJacobianEstimator(tol=-1.0), "tol must be a finite number >= 0"),
+        (LocalJacobianEstimator(exclude_self=None), "exclude_self must be"),  # type: ignore[arg-type]
     ]
     for est, match in cases:
         with pytest.raises(VmjError, match=match):
             est.fit(Q, S)
+        if "at most" not in match:  # a growing memory has no upper bound for k yet
+            with pytest.raises(VmjError, match=match):
+                LocalJacobianEstimator(**est.get_params()).partial_fit(Q, S)
     est = LocalJacobianEstimator(k=10)
     with pytest.raises(VmjError, match="fit"):
         est.predict(Q[:2], S[:2])
@@ -184,13 +193,155 @@ def test_validation_errors() -> None:
     assert "k=17" in repr(e)
 
 
-def test_parse_methods() -> None:
-    assert parse_methods("lls,irls-gm,irls-bw") == ["lls", "irls-gm", "irls-bw"]
-    assert parse_methods(" LLS , irls-gm,,irls-gm ") == ["lls", "irls-gm"]
-    with pytest.raises(VmjError, match="unknown method 'irls-tukey'"):
-        parse_methods("lls,irls-tukey")
-    with pytest.raises(VmjError, match="no method"):
-        parse_methods(" , ")
+def test_a_growing_memory_is_checked_against_k_when_it_predicts() -> None:
+    rng = np.random.default_rng(7)
+    Q, S, _, _ = linear_memory(rng, P=40, N=4, M=6)
+    est = LocalJacobianEstimator(k=30).partial_fit(Q[:20], S[:20])  # may grow to k
+    with pytest.raises(ParameterError, match="k must be at most 20"):
+        est.predict(Q[:1], S[:1])
+    est.partial_fit(Q[20:], S[20:])
+    assert est.predict(Q[:1], S[:1]).neighbours.shape == (1, 30)  # type: ignore[union-attr]
+
+
+def test_method_norm_maps_each_method_name_to_its_norm() -> None:
     assert method_norm("lls") is None
     gm = method_norm("irls-gm")
     assert gm is not None and gm.name == "gm"
+    assert [type(method_norm(m)).__name__ for m in METHODS[1:]] == [
+        "LeastSquares",
+        "L1",
+        "Huber",
+        "TukeyBiweight",
+        "GemanMcClure",
+        "Cauchy",
+    ]
+    with pytest.raises(ParameterError, match="method must be one of"):
+        method_norm("gm")  # the estimator's name, not the norm's key
+
+
+# ----------------------------------------------------------------------------- parameters
+
+DEFAULTS: dict[str, Any] = {
+    "method": "irls-gm",
+    "k": 200,
+    "radius": None,
+    "tol": 1e-6,
+    "max_iter": 100,
+    "init": "centred",
+    "scale": "fixed",
+    "backend": "auto",
+    "exclude_self": False,
+}
+
+
+def test_get_params_come_from_the_signature() -> None:
+    assert LocalJacobianEstimator().get_params() == DEFAULTS
+    assert list(LocalJacobianEstimator().get_params(deep=False)) == list(
+        inspect.signature(LocalJacobianEstimator).parameters
+    )
+    est = LocalJacobianEstimator("lls", k=None, radius=0.3, exclude_self=True)
+    assert est.get_params() == DEFAULTS | {
+        "method": "lls",
+        "k": None,
+        "radius": 0.3,
+        "exclude_self": True,
+    }
+    assert repr(est) == (
+        "LocalJacobianEstimator(method='lls', k=None, radius=0.3, tol=1e-06, max_iter=100, "
+        "init='centred', scale='fixed', backend='auto', exclude_self=True)"
+    )
+
+    class Wider(LocalJacobianEstimator):
+        def __init__(self, method: str = "lls", k: int | None = 10, extra: int = 3) -> None:
+            super().__init__(method=method, k=k)
+            self.extra = extra
+
+    assert Wider().get_params() == {"method": "lls", "k": 10, "extra": 3}
+    assert repr(Wider()).startswith("Wider(method='lls'")
+
+
+def test_set_params_returns_self_refuses_unknown_names_and_is_checked_when_used() -> None:
+    rng = np.random.default_rng(8)
+    Q, S, J, c = linear_memory(rng, P=300, N=4, M=6)
+    est = LocalJacobianEstimator(k=50).fit(Q, S)
+    assert est.set_params(method="lls", k=20) is est
+    assert (est.method, est.k) == ("lls", 20)
+    q_c = rng.uniform(-0.5, 0.5, size=(3, 4))
+    fit = est.predict(q_c, q_c @ J.T + c)
+    assert fit.neighbours is not None and fit.neighbours.shape == (3, 20)
+    assert fit.iterations.tolist() == [1, 1, 1]  # LLS: one solve
+    with pytest.raises(VmjError, match="unknown parameter 'K' of LocalJacobianEstimator"):
+        est.set_params(K=10)
+    with pytest.raises(VmjError, match="unknown parameters 'a', 'b'"):
+        est.set_params(a=1, b=2)
+    assert est.k == 20  # nothing was set by the refused call
+    est.set_params(k=2)  # accepted now, refused where it is used
+    with pytest.raises(ParameterError, match="k must be at least 4"):
+        est.predict(q_c, q_c @ J.T + c)
+    est.set_params(k=None, radius=0.0)
+    with pytest.raises(ParameterError, match="radius"):
+        est.neighbours(q_c)
+
+
+def test_sklearn_clone_round_trips() -> None:
+    base = pytest.importorskip("sklearn.base")
+    rng = np.random.default_rng(9)
+    Q, S, _, _ = linear_memory(rng, P=200, N=4, M=6)
+    est = LocalJacobianEstimator("irls-bw", k=None, radius=0.7, tol=1e-8, backend="numpy")
+    est.fit(Q, S)
+    twin = base.clone(est)
+    assert type(twin) is LocalJacobianEstimator and twin is not est
+    assert twin.get_params() == est.get_params()
+    assert not hasattr(twin, "index_")  # a clone is unfitted
+    assert repr(twin) == repr(est)
+    changed = base.clone(est).set_params(method="lls")
+    assert changed.method == "lls" and est.method == "irls-bw"
+
+
+# ----------------------------------------------------------------------------- neighbours
+
+
+def test_predict_with_precomputed_neighbours_equals_predict() -> None:
+    rng = np.random.default_rng(10)
+    Q, S, J, c = linear_memory(rng, P=1500, N=4, M=8)
+    S = S + rng.normal(0, 2.0, size=S.shape)
+    S[rng.random(1500) < 0.25, :2] = 0.0  # lost markers
+    q_c = rng.uniform(-0.8, 0.8, size=(40, 4))
+    s_c = q_c @ J.T + c
+    wide = LocalJacobianEstimator(k=120).fit(Q, S)
+    idx, valid = wide.neighbours(q_c)
+    for method in ("lls", "irls-gm", "irls-bw"):
+        for k in (30, 120):
+            est = wide.set_params(method=method, k=k)
+            ref = est.predict(q_c, s_c)
+            got = est.predict(q_c, s_c, neighbours=(idx[:, :k], valid[:, :k]))
+            for name in ("J", "iterations", "status", "sigma", "weights", "cond", "neighbours"):
+                np.testing.assert_array_equal(getattr(got, name), getattr(ref, name), name)
+    ball = LocalJacobianEstimator("irls-gm", k=None, radius=0.35).fit(Q, S)
+    b_idx, b_valid = ball.neighbours(q_c)
+    assert len(set(b_valid.sum(axis=1).tolist())) > 1  # varying neighbourhood sizes
+    ref = ball.predict(q_c, s_c)
+    got = ball.predict(q_c, s_c, neighbours=(b_idx, b_valid))
+    np.testing.assert_array_equal(got.J, ref.J)
+    np.testing.assert_array_equal(got.neighbours, ref.neighbours)
+
+
+def test_precomputed_neighbours_are_checked() -> None:
+    rng = np.random.default_rng(11)
+    Q, S, _, _ = linear_memory(rng, P=100, N=4, M=6)
+    est = LocalJacobianEstimator(k=10).fit(Q, S)
+    idx, valid = est.neighbours(Q[:3])
+    for nb, match in [
+        ((idx[:2], valid[:2]), "shape"),
+        ((idx, valid[:, :5]), "shape"),
+        ((idx[:, :5], valid[:, :5]), "5 columns but k = 10"),
+        ((idx.astype(float), valid), "integer"),
+        ((idx, valid.astype(int)), "boolean"),
+        ((np.where(valid, 100, 0), valid), "100 pairs"),
+        ((np.full_like(idx, -1), valid), "100 pairs"),
+    ]:
+        with pytest.raises(VmjError, match=match):
+            est.predict(Q[:3], S[:3], neighbours=nb)
+    masked = np.where(np.arange(10) < 5, idx, -1)  # padded entries may hold anything
+    fit = est.predict(Q[:3], S[:3], neighbours=(masked, masked >= 0))
+    assert (fit.neighbours == masked).all()  # type: ignore[union-attr]

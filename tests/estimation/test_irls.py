@@ -6,19 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vmj.estimation import irls as irls_mod
-from vmj.estimation.irls import (
-    STATUS_NAMES,
-    Fit,
-    Status,
-    differences,
-    irls,
-    irls_loop,
-    lls,
-    mad_scale,
-)
-from vmj.estimation.norms import NORMS, GemanMcClure, Norm, TukeyBiweight
 from vmj.errors import VmjError
+from vmj.estimation.irls import differences, irls, lls, mad_scale
+from vmj.estimation.norms import NORMS, GemanMcClure, TukeyBiweight
+from vmj.estimation.reference import irls_loop
+from vmj.estimation.result import STATUS_NAMES, Fit, Status
 
 B, K, N, M = 12, 60, 4, 16
 BACKENDS = ["numpy", "numba"]
@@ -388,49 +380,6 @@ def test_too_few_neighbours_in_lls_and_statuses_are_named() -> None:
     assert np.isnan(fit.J[0]).all() and np.isfinite(fit.J[1]).all()
     assert STATUS_NAMES[0] == "ok" and STATUS_NAMES[int(Status.RANK_DEFICIENT)] == "rank_deficient"
     assert len(set(STATUS_NAMES.values())) == len(Status)
-
-
-# ----------------------------------------------------------------------------- errors
-
-
-def test_bad_arguments_raise_vmj_error() -> None:
-    dQ, dS, _ = linear_stack(np.random.default_rng(15), b=2)
-    with pytest.raises(VmjError, match="unknown norm"):
-        irls(dQ, dS, "tukey")
-    with pytest.raises(VmjError, match="init"):
-        irls(dQ, dS, "gm", init="median")  # type: ignore[arg-type]
-    with pytest.raises(VmjError, match="scale"):
-        irls(dQ, dS, "gm", scale="mad")  # type: ignore[arg-type]
-    with pytest.raises(VmjError, match="backend"):
-        irls(dQ, dS, "gm", backend="cuda")  # type: ignore[arg-type]
-    with pytest.raises(VmjError, match="max_iter"):
-        irls(dQ, dS, "gm", max_iter=0)
-    with pytest.raises(VmjError, match="stacks"):
-        irls(dQ, dS[:, :-1], "gm")
-    with pytest.raises(VmjError, match="valid"):
-        irls(dQ, dS, "gm", valid=np.ones((2, K)))  # type: ignore[arg-type]
-    with pytest.raises(VmjError, match="J0"):
-        irls(dQ, dS, "gm", J0=np.zeros((2, N, M)))
-
-    class Custom(Norm):
-        def weights(self, z: object) -> np.ndarray:
-            return np.ones_like(np.asarray(z, dtype=float))
-
-    with pytest.raises(VmjError, match="numba"):
-        irls(dQ, dS, Custom(), backend="numba")
-    # auto falls back to numpy for a norm the kernel does not know
-    fit = irls(dQ, dS, Custom(), backend="auto")
-    np.testing.assert_allclose(fit.J, lls(dQ, dS).J, rtol=1e-10)
-
-
-def test_importing_irls_does_not_import_the_kernel() -> None:
-    import subprocess
-    import sys
-
-    code = "import sys, vmj.estimation.irls; print('numba' in sys.modules)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "False"
-    assert irls_mod.numba_available()
 
 
 @pytest.mark.parametrize("key", ["gm", "bw", "l1"])

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from vmj.errors import ParameterError, VmjError
 from vmj.estimation.neighbours import GrowingIndex, NeighbourIndex, brute_knn, brute_radius
-from vmj.errors import VmjError
 
 
 def _brute_knn_numpy(pts: np.ndarray, q: np.ndarray, k: int) -> np.ndarray:
@@ -120,14 +120,16 @@ def test_bad_inputs_raise_vmj_error() -> None:
     with pytest.raises(VmjError, match="NaN"):
         NeighbourIndex(np.array([[0.0, np.nan]]))
     index = NeighbourIndex(np.zeros((5, 2)))
-    with pytest.raises(VmjError, match="only 5"):
+    with pytest.raises(ParameterError, match="k must be at most 5"):
         index.knn(np.zeros((1, 2)), 6)
+    with pytest.raises(ParameterError, match="k must be an integer >= 1"):
+        index.knn(np.zeros((1, 2)), 0)
     with pytest.raises(VmjError, match=r"\(B, 2\)"):
         index.knn(np.zeros((1, 3)), 2)
-    with pytest.raises(VmjError, match="radius"):
+    with pytest.raises(ParameterError, match=r"radius must be a finite number > 0, got 0\.0"):
         index.radius(np.zeros((1, 2)), 0.0)
     grow = GrowingIndex(2)
-    with pytest.raises(VmjError, match="only 0"):
+    with pytest.raises(ParameterError, match="at most 0"):
         grow.knn(np.zeros((1, 2)), 1)
     with pytest.raises(VmjError):
         grow.extend(np.zeros((1, 3)))

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vmj.servo.secant import broyden_update, rls_update
 from vmj.servo.control import (
     DivergenceMonitor,
     clamp_step,
@@ -13,6 +12,7 @@ from vmj.servo.control import (
     ibvs_velocity,
     is_diverging,
 )
+from vmj.servo.secant import broyden_update, rls_update
 
 # ----------------------------------------------------------------------------- eq. (4)
 
@@ -93,7 +93,7 @@ def test_control_step_never_leaves_the_limits() -> None:
 
 
 def test_divergence_rising_rule() -> None:
-    e = 100 + 3.0 * np.arange(30)  # a steady climb of 3 px a step
+    e = np.asarray(100 + 3.0 * np.arange(30), dtype=np.float64)  # a steady climb of 3 px a step
     verdicts = [is_diverging(e[: t + 1], 10, 2.0, 5.0) for t in range(30)]
     assert not any(verdicts[:10])
     assert verdicts[10]  # first step where a full window exists

@@ -1,30 +1,28 @@
-"""The closed loop (vmj.servo), its statistics and its figures."""
+"""The closed loop (vmj.servo.loop): convergence, safety endings, outliers, legs."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
-from vmj.errors import VmjError
+from vmj._types import Array, BoolArray
+from vmj.errors import ParameterError, VmjError
+from vmj.estimation.params import check_k
 from vmj.report.servo_plot import curve_from_table, plot_runs
-from vmj.servo.loop import (
-    AnalyticSource,
-    Estimate,
-    OutlierSpec,
-    ServoOptions,
-    parse_outliers,
-    servo,
-)
-from vmj.servo.stats import StatsOptions, markdown_table, run_stats, summarise, trial_seed
+from vmj.servo.loop import servo
+from vmj.servo.options import ServoOptions, parse_outliers
+from vmj.servo.poses import draw_start_goal
+from vmj.servo.sources import AnalyticSource, Estimate
 from vmj.sim.babble import CollectOptions, collect
 from vmj.sim.features import geometric_features
 from vmj.sim.robot import WAM4
 from vmj.sim.scene import Scene
-
-Array = np.ndarray
 
 LOG_COLUMNS = {
     "step", "t", "leg", "image_error_px", "position_error_m", "cond", "memory_size",
@@ -42,29 +40,8 @@ def _within_limits(scene: Scene, q: Array) -> bool:
     return bool(np.all(q >= scene.robot.lower_array) and np.all(q <= scene.robot.upper_array))
 
 
-def _q(log: dict[str, Array], n: int = 4) -> Array:
+def _q(log: Mapping[str, NDArray[Any]], n: int = 4) -> Array:
     return np.column_stack([log[f"q_{j}"] for j in range(n)])
-
-
-# ----------------------------------------------------------------------------- parsing
-
-
-def test_parse_outliers() -> None:
-    assert parse_outliers(None) == ()
-    assert parse_outliers("none") == ()
-    assert parse_outliers("occlusion:0.3@60") == (OutlierSpec("occlusion", 0.3, 60),)
-    two = parse_outliers("occlusion:0.3@60, mistracking:0.1@0")
-    assert two[1] == OutlierSpec("mistracking", 0.1, 0)
-    for bad in (
-        "occlusion",
-        "occlusion:0.3",
-        "occlusion:x@1",
-        "smudge:0.3@1",
-        "occlusion:1.5@0",
-        "occlusion:0.3@-1",
-    ):
-        with pytest.raises(VmjError, match="--outliers"):
-            parse_outliers(bad)
 
 
 # ----------------------------------------------------------------------------- convergence
@@ -84,8 +61,12 @@ def test_analytic_loop_converges(scene: Scene) -> None:
 
 
 def test_log_columns(scene: Scene, memory: tuple[Array, Array]) -> None:
+    before = (memory[0].copy(), memory[1].copy())
     r = servo(scene, ServoOptions(estimator="irls-gm", seed=2, steps=50), memory=memory)
     log = r.log
+    # the memory given is copied, never modified
+    np.testing.assert_array_equal(memory[0], before[0])
+    np.testing.assert_array_equal(memory[1], before[1])
     N, M = scene.n_joints, scene.n_features
     expected = LOG_COLUMNS | {f"q_{j}" for j in range(N)} | {f"s_{i}" for i in range(M)}
     assert expected <= set(log)
@@ -201,7 +182,7 @@ def test_divergence_ends_the_run(scene: Scene) -> None:
 def test_lost_markers_hold_the_arm(scene: Scene) -> None:
     calls = {"n": 0}
 
-    def flaky(q: Array) -> tuple[Array, Array]:
+    def flaky(q: Array) -> tuple[Array, BoolArray]:
         calls["n"] += 1
         s, vis = geometric_features(scene, q)
         if calls["n"] > 6:  # goal, start, then steps 1..4 are seen; step 5 is blank
@@ -289,11 +270,58 @@ def test_determinism(scene: Scene, memory: tuple[Array, Array]) -> None:
     assert not np.array_equal(a["q_0"][:5], c["q_0"][:5])
 
 
-def test_memory_shape_mismatch(scene: Scene) -> None:
+def test_bad_inputs(scene: Scene) -> None:
     with pytest.raises(VmjError, match="N=3 joints"):
         servo(scene, ServoOptions(), memory=(np.zeros((10, 3)), np.zeros((10, 16))))
-    with pytest.raises(VmjError, match="unknown --estimator"):
+    with pytest.raises(VmjError, match="10 joint rows but 9 feature rows"):
+        servo(scene, ServoOptions(), memory=(np.zeros((10, 4)), np.zeros((9, 16))))
+    with pytest.raises(VmjError, match="NaN or inf"):
+        servo(scene, ServoOptions(), memory=(np.zeros((10, 4)), np.full((10, 16), np.nan)))
+    with pytest.raises(ParameterError, match=r"^estimator must be one of lls, .*, got 'magic'"):
         servo(scene, ServoOptions(estimator="magic"))
+    nominal = np.array(scene.nominal)
+    with pytest.raises(ParameterError, match=r"^start: expected 4 joint values, got 3"):
+        servo(scene, ServoOptions(estimator="analytic"), nominal[:3], nominal)
+    with pytest.raises(ParameterError, match=r"^goal: joint 2 = 2.5 rad is outside its limits"):
+        servo(scene, ServoOptions(estimator="analytic"), nominal, np.array([0, 2.5, 0, 1.3]))
+    with pytest.raises(ParameterError, match=r"^start: joint angles must be finite"):
+        servo(scene, ServoOptions(estimator="analytic"), nominal + np.nan, nominal)
+    s_goal = geometric_features(scene, nominal[None])[0][0]
+    with pytest.raises(VmjError, match="the goal features have 15 values, the scene 16"):
+        servo(scene, ServoOptions(estimator="analytic"), nominal, nominal, s_goal=s_goal[:15])
+    blind = np.zeros(16)
+    blind[:2] = s_goal[:2]  # one marker cannot fix four joints
+    with pytest.raises(VmjError, match="sees only 1 of 8 markers at the goal"):
+        servo(scene, ServoOptions(estimator="analytic"), nominal, nominal, s_goal=blind)
+
+
+def test_start_and_goal_are_drawn_from_the_region(scene: Scene) -> None:
+    lo, hi = scene.region
+    a = draw_start_goal(scene, np.random.default_rng(3))
+    b = draw_start_goal(scene, np.random.default_rng(3))
+    for q_a, q_b in zip(a, b, strict=True):
+        np.testing.assert_array_equal(q_a, q_b)
+        assert np.all((lo <= q_a) & (q_a <= hi))
+        assert geometric_features(scene, q_a[None])[1].all()
+    assert not np.array_equal(a[0], a[1])
+    # a loop without start/goal draws them from its seed's pose stream
+    r = servo(scene, ServoOptions(estimator="analytic", seed=3, steps=0))
+    rng_pose = np.random.default_rng(np.random.SeedSequence(3).spawn(3)[0])
+    start, goal = draw_start_goal(scene, rng_pose)
+    np.testing.assert_array_equal(r.start, start)
+    np.testing.assert_array_equal(r.goal, goal)
+    assert r.status == "max_steps" and len(r.log["step"]) == 1 and r.summary["steps"] == 0
+
+
+def test_k_is_the_estimation_rule(scene: Scene) -> None:
+    with pytest.raises(ParameterError) as ours:
+        servo(scene, ServoOptions(estimator="lls", k=3))
+    with pytest.raises(ParameterError) as theirs:
+        check_k(3, scene.n_joints)
+    assert str(ours.value) == str(theirs.value) and ours.value.param == "k"
+    r = servo(scene, ServoOptions(estimator="lls", k=4, seed=5, steps=40))  # K = N is enough
+    assert np.all(r.log["n_inliers"][:-1] == 4)
+    assert r.summary["final_image_error_px"] < r.summary["initial_image_error_px"]
 
 
 def test_image_source_loop(scene: Scene) -> None:
@@ -302,34 +330,15 @@ def test_image_source_loop(scene: Scene) -> None:
     assert r.summary["final_image_error_px"] < 1.0
 
 
-# ----------------------------------------------------------------------------- stats, plots
+def test_legs_left_when_steps_run_out(scene: Scene) -> None:
+    full = servo(scene, ServoOptions(estimator="analytic", seed=1, legs=2))
+    first = full.summary["leg_steps"][0]
+    cut = servo(scene, ServoOptions(estimator="analytic", seed=1, legs=2, steps=first))
+    assert cut.summary["leg_steps"] == [first]
+    assert cut.status == "max_steps"
 
 
-def test_stats_are_paired_and_independent_of_jobs(
-    scene: Scene, memory: tuple[Array, Array]
-) -> None:
-    opts = StatsOptions(
-        trials=2,
-        estimators=("analytic", "lls"),
-        conditions=((), parse_outliers("occlusion:0.3@0")),
-        seed=5,
-        base=ServoOptions(steps=60),
-    )
-    one = run_stats(scene, memory, opts)
-    two = run_stats(scene, memory, replace(opts, jobs=2))
-    assert one == two
-    assert len(one) == 8
-    assert one[0]["trial_seed"] == trial_seed(5, 0)
-    # every estimator and condition sees the same start/goal pairs
-    starts = {(r["trial"], tuple(r["start"])) for r in one}
-    assert len(starts) == 2
-    rows = summarise(one)
-    assert {(r["estimator"], r["condition"]) for r in rows} == {
-        ("analytic", "none"), ("lls", "none"),
-        ("analytic", "occlusion:0.3@0"), ("lls", "occlusion:0.3@0"),
-    }  # fmt: skip
-    table = markdown_table(rows)
-    assert "| none | analytic | 2 | 100 % |" in table
+# ----------------------------------------------------------------------------- plots
 
 
 def test_plot_runs(tmp_path: Path, scene: Scene) -> None:
@@ -351,23 +360,3 @@ def test_plot_runs(tmp_path: Path, scene: Scene) -> None:
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(VmjError, match="not a servo run log"):
         curve_from_table({"t": np.zeros(2)}, {})
-
-
-def test_stats_with_legs(scene: Scene) -> None:
-    opts = StatsOptions(
-        trials=2, estimators=("analytic",), conditions=((),), base=ServoOptions(steps=100, legs=2)
-    )
-    results = run_stats(scene, None, opts)
-    assert all(r["converged"] for r in results)
-    assert all(r["first_leg_steps"] > 0 and r["last_leg_steps"] > 0 for r in results)
-    assert all(r["steps"] == r["first_leg_steps"] + r["last_leg_steps"] for r in results)
-    table = markdown_table(summarise(results), legs=2)
-    assert "median steps, leg 1 | median steps, last leg |" in table
-
-
-def test_legs_left_when_steps_run_out(scene: Scene) -> None:
-    full = servo(scene, ServoOptions(estimator="analytic", seed=1, legs=2))
-    first = full.summary["leg_steps"][0]
-    cut = servo(scene, ServoOptions(estimator="analytic", seed=1, legs=2, steps=first))
-    assert cut.summary["leg_steps"] == [first]
-    assert cut.status == "max_steps"

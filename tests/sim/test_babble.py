@@ -1,23 +1,26 @@
-"""`vmj collect`: file contract, determinism, reference Jacobians, error paths."""
+"""`vmj collect`: file contract, determinism, reference Jacobians, the options' rules."""
 
 from __future__ import annotations
 
 import json
 import os
+from dataclasses import fields, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from tests.conftest import RunVmj
 from vmj.data import io
-from vmj.sim.babble import CollectOptions, collect
-from vmj.errors import VmjError
+from vmj.errors import ParameterError
+from vmj.sim.babble import COLLECT_CONSTRAINTS, CollectOptions, collect
 from vmj.sim.features import exact_jacobian, geometric_features
 from vmj.sim.scene import Scene
 
 
-def test_collect_writes_the_contract(tmp_path: Path, vmj) -> None:  # type: ignore[no-untyped-def]
+def test_collect_writes_the_contract(tmp_path: Path, vmj: RunVmj) -> None:
     out = tmp_path / "memory.parquet"
     r = vmj("collect", "--n", 300, "--seed", 1, "-o", out)
     assert r.code == 0, r.err
@@ -28,7 +31,9 @@ def test_collect_writes_the_contract(tmp_path: Path, vmj) -> None:  # type: igno
     assert [n for n in names if n.startswith("q_")] == [f"q_{j}" for j in range(4)]
     assert [n for n in names if n.startswith("s_")] == [f"s_{i}" for i in range(16)]
     assert [n for n in names if n.startswith("visible_")] == [f"visible_{i}" for i in range(8)]
-    assert str(schema.field("q_0").type) == "double" and str(schema.field("visible_0").type) == "bool"
+    assert (
+        str(schema.field("q_0").type) == "double" and str(schema.field("visible_0").type) == "bool"
+    )
     prov = json.loads(schema.metadata[b"vmj"])
     step = prov["steps"][-1]
     assert prov["schema_version"] == 1 and step["step"] == "collect"
@@ -41,7 +46,7 @@ def test_collect_writes_the_contract(tmp_path: Path, vmj) -> None:  # type: igno
     assert np.all(t.q >= np.array(lo)) and np.all(t.q <= np.array(hi))
 
 
-def test_same_seed_same_bytes_different_seed_different_rows(tmp_path: Path, vmj) -> None:  # type: ignore[no-untyped-def]
+def test_same_seed_same_bytes_different_seed_different_rows(tmp_path: Path, vmj: RunVmj) -> None:
     a, c = tmp_path / "a.parquet", tmp_path / "c.parquet"
     assert vmj("collect", "--n", 500, "--seed", 3, "--noise-px", 0.5, "-o", a).code == 0
     first = a.read_bytes()
@@ -69,7 +74,9 @@ def test_chunked_parallel_collection_equals_one_call(scene: Scene) -> None:
     np.testing.assert_array_equal(data["visible"], vis)
 
 
-def test_exact_reference_equals_central_differences(tmp_path: Path, vmj, scene: Scene) -> None:  # type: ignore[no-untyped-def]
+def test_exact_reference_equals_central_differences(
+    tmp_path: Path, vmj: RunVmj, scene: Scene
+) -> None:
     out = tmp_path / "queries.parquet"
     assert vmj("collect", "--n", 50, "--seed", 2, "--reference", "-o", out).code == 0
     t = io.read_table(out)
@@ -85,7 +92,7 @@ def test_exact_reference_equals_central_differences(tmp_path: Path, vmj, scene: 
     np.testing.assert_allclose(J, exact_jacobian(scene, q), atol=1e-12)
 
 
-def test_orthogonal_reference_close_to_exact(tmp_path: Path, vmj) -> None:  # type: ignore[no-untyped-def]
+def test_orthogonal_reference_close_to_exact(tmp_path: Path, vmj: RunVmj) -> None:
     ex, ob = tmp_path / "ex.parquet", tmp_path / "ob.parquet"
     assert vmj("collect", "--n", 200, "--seed", 2, "--reference", "exact", "-o", ex).code == 0
     assert vmj("collect", "--n", 200, "--seed", 2, "--reference", "orthogonal", "-o", ob).code == 0
@@ -107,19 +114,31 @@ def test_walk_mode_has_episodes_and_stays_in_the_box(scene: Scene) -> None:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (("--n", 0), "--n must be a positive"),
-        (("--n", -5), "--n must be a positive"),
-        (("--n", 10, "--source", "laser"), "unknown --source"),
-        (("--n", 10, "--mode", "zigzag"), "unknown --mode"),
-        (("--n", 10, "--reference", "psychic"), "unknown --reference"),
-        (("--n", 10, "--noise-px", -1), "--noise-px"),
-        (("--n", 10, "--nominal", "2.5,0.6,0,1.3", "--half-width", "0.01,0.01,0.01,0.01"), "no marker is visible"),
-        (("--n", 10, "--nominal", "0,0.6,0"), "expected 4 values"),
+        (("--n", 0), "--n must be an integer >= 1, got 0"),
+        (("--n", -5), "--n must be an integer >= 1, got -5"),
+        (("--n", 10, "--source", "laser"), "'laser' is not one of 'geometric', 'image'"),
+        (("--n", 10, "--mode", "zigzag"), "'zigzag' is not one of 'uniform', 'walk'"),
+        (("--n", 10, "--reference", "psychic"), "'psychic' is not one of 'exact', 'orthogonal'"),
+        (("--n", 10, "--noise-px", -1), "--noise-px must be a finite number >= 0, got -1.0"),
+        (("--n", 10, "--reference-step", 0), "--reference-step must be a finite number > 0"),
+        (("--n", 10, "--episode-length", 0), "--episode-length must be an integer >= 1, got 0"),
+        (("--n", 10, "--jobs", 0), "--jobs must be an integer >= 1, got 0"),
+        (("--n", 10, "--seed", -1), "--seed must be an integer >= 0, got -1"),
+        (("--n", 10, "--width", 0), "--width must be an integer >= 1, got 0"),
+        (("--n", 10, "--fx", -800), "--fx must be a finite number > 0, got -800.0"),
+        (
+            ("--n", 10, "--nominal", "2.5,0.6,0,1.3", "--half-width", "0.01,0.01,0.01,0.01"),
+            "no marker is visible",
+        ),
+        (("--n", 10, "--nominal", "0,0.6,0"), "--nominal must be 4 finite values"),
+        (("--n", 10, "--half-width", "0.1,0.1,-0.1,0.1"), "--half-width must be 4 finite values"),
         (("--n", 10, "--nominal", "9,9,9,9"), "outside the joint limits"),
-        (("--n", "ten"), "Invalid value"),
+        (("--n", "ten"), "Invalid value for '--n'"),
     ],
 )
-def test_bad_arguments_get_one_line(tmp_path: Path, vmj, args: tuple[object, ...], message: str) -> None:  # type: ignore[no-untyped-def]
+def test_bad_arguments_get_one_line(
+    tmp_path: Path, vmj: RunVmj, args: tuple[object, ...], message: str
+) -> None:
     out = tmp_path / "x.parquet"
     r = vmj("collect", *args, "-o", out)
     assert r.code == 2
@@ -128,7 +147,14 @@ def test_bad_arguments_get_one_line(tmp_path: Path, vmj, args: tuple[object, ...
     assert not out.exists() and not list(tmp_path.iterdir())
 
 
-def test_unwritable_path(tmp_path: Path, vmj) -> None:  # type: ignore[no-untyped-def]
+def test_usage_errors_point_to_the_commands_help(tmp_path: Path, vmj: RunVmj) -> None:
+    r = vmj("collect", "--n", 10, "--mode", "zigzag", "-o", tmp_path / "x.parquet")
+    assert r.code == 2 and r.err.rstrip().endswith("(see 'vmj collect --help')")
+    r = vmj("collect", "--n", 0, "-o", tmp_path / "x.parquet")  # a broken rule names the option
+    assert r.err == "vmj: error: --n must be an integer >= 1, got 0\n"
+
+
+def test_unwritable_path(tmp_path: Path, vmj: RunVmj) -> None:
     r = vmj("collect", "--n", 10, "-o", tmp_path / "missing-dir" / "x.parquet")
     assert r.code == 2 and "does not exist" in r.err
     ro = tmp_path / "ro"
@@ -143,27 +169,64 @@ def test_unwritable_path(tmp_path: Path, vmj) -> None:  # type: ignore[no-untype
         os.chmod(ro, 0o700)
 
 
-def test_interrupted_write_leaves_nothing(tmp_path: Path) -> None:
-    out = tmp_path / "x.parquet"
-    with pytest.raises(RuntimeError), io.atomic_path(out) as tmp:
-        tmp.write_bytes(b"partial")
-        raise RuntimeError("killed")
-    assert not out.exists() and not list(tmp_path.iterdir())
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("n", 0, "n must be an integer >= 1, got 0"),
+        ("n", 2.5, "n must be an integer >= 1, got 2.5"),
+        ("seed", -1, "seed must be an integer >= 0, got -1"),
+        ("mode", "zigzag", "mode must be one of uniform, walk, got 'zigzag'"),
+        ("source", "laser", "source must be one of geometric, image, got 'laser'"),
+        ("noise_px", -0.1, "noise_px must be a finite number >= 0, got -0.1"),
+        ("noise_px", float("nan"), "noise_px must be a finite number >= 0, got nan"),
+        (
+            "reference",
+            "psychic",
+            "reference must be one of exact, orthogonal or None, got 'psychic'",
+        ),
+        ("reference_step", 0.0, "reference_step must be a finite number > 0, got 0.0"),
+        ("reference_step", float("inf"), "reference_step must be a finite number > 0, got inf"),
+        ("episode_length", 0, "episode_length must be an integer >= 1, got 0"),
+        ("walk_step", -0.02, "walk_step must be a finite number > 0, got -0.02"),
+        ("walk_step", float("inf"), "walk_step must be a finite number > 0, got inf"),
+        ("jobs", 0, "jobs must be an integer >= 1, got 0"),
+    ],
+)
+def test_each_option_has_one_rule(scene: Scene, field: str, value: Any, message: str) -> None:
+    opts = replace(CollectOptions(n=10, seed=0), **{field: value})
+    with pytest.raises(ParameterError) as info:
+        opts.validate()
+    assert str(info.value) == message and info.value.param == field
+    with pytest.raises(ParameterError, match=f"^{field} must be"):
+        collect(scene, opts)  # the library call checks the same rule
 
 
-def test_read_rejects_foreign_files(tmp_path: Path) -> None:
-    junk = tmp_path / "junk.parquet"
-    junk.write_text("not parquet")
-    with pytest.raises(VmjError, match="not a readable Parquet file"):
-        io.read_table(junk)
-    with pytest.raises(VmjError, match="no such file"):
-        io.read_table(tmp_path / "nope.parquet")
-    io.write_table(tmp_path / "other.parquet", {"a": np.arange(3.0)}, {})
-    with pytest.raises(VmjError, match="no joint columns"):
-        io.read_table(tmp_path / "other.parquet")
-    io.write_table(tmp_path / "gap.parquet", {"q_0": np.zeros(2), "q_2": np.zeros(2), "s_0": np.zeros(2)}, {})
-    with pytest.raises(VmjError, match="q_1 is missing"):
-        io.read_table(tmp_path / "gap.parquet")
-    io.write_table(tmp_path / "nan.parquet", {"q_0": np.array([0.0, np.nan]), "s_0": np.zeros(2)}, {})
-    with pytest.raises(VmjError, match="NaN or inf"):
-        io.read_table(tmp_path / "nan.parquet")
+def test_the_edges_of_the_rules_are_allowed(scene: Scene) -> None:
+    opts = CollectOptions(
+        n=1, seed=0, noise_px=0.0, reference_step=1e-9, episode_length=1, walk_step=1e-9, jobs=1
+    )
+    opts.validate()
+    data = collect(scene, opts)
+    assert data["q"].shape == (1, 4) and data["s"].shape == (1, 16)
+    opts = CollectOptions(n=3, seed=2, mode="walk", reference="orthogonal")
+    opts.validate()
+    assert collect(scene, opts)["J"].shape == (3, 16, 4)
+
+
+def test_the_table_has_one_rule_per_option_and_the_provenance_keeps_its_form() -> None:
+    names = [f.name for f in fields(CollectOptions)]
+    assert list(COLLECT_CONSTRAINTS) == names
+    opts = CollectOptions(n=5, seed=3, mode="walk", reference="exact")
+    assert opts.to_dict() == {
+        "n": 5,
+        "seed": 3,
+        "mode": "walk",
+        "source": "geometric",
+        "noise_px": 0.0,
+        "reference": "exact",
+        "reference_step": 0.005,
+        "episode_length": 200,
+        "walk_step": 0.02,
+        "jobs": 1,
+    }
+    assert list(opts.to_dict()) == names

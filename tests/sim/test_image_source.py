@@ -8,11 +8,11 @@ import cv2
 import numpy as np
 import pytest
 
-from vmj.sim.camera import points_in_camera, project
-from vmj.sim.kinematics import rpy_matrix
 from vmj.errors import VmjError
+from vmj.sim.camera import points_in_camera, project
 from vmj.sim.features import geometric_features
 from vmj.sim.image_source import ImageSource, image_features
+from vmj.sim.kinematics import rpy_matrix
 from vmj.sim.scene import Scene, default_scene
 from vmj.sim.tracking import detect_corners, detect_markers, quad_centre
 
@@ -101,7 +101,10 @@ def test_marker_out_of_view_is_lost_in_both_sources(scene: Scene, source: ImageS
     assert scene.markers is not None
     corners = project(
         points_in_camera(scene.camera_poses(q), scene.markers.corners().reshape(-1, 3)),
-        intr.fx, intr.fy, intr.cx, intr.cy,
+        intr.fx,
+        intr.fy,
+        intr.cx,
+        intr.cy,
     ).reshape(8, 4, 2)
     s_geo, v_geo = geometric_features(scene, q)
     s_img, v_img = source.features(q)
@@ -152,7 +155,14 @@ def test_noise_is_reproducible_and_matches_the_geometric_draws(
 
 def test_rows_outside_the_joint_limits_are_refused(scene: Scene) -> None:
     q = np.array([[0.0, 0.6, 0.0, 3.5]])
-    with pytest.raises(VmjError, match="joint limits"):
+    with pytest.raises(VmjError, match=r"^joint 4 = 3\.5 rad is outside its limits"):
         image_features(scene, q)
-    with pytest.raises(VmjError, match="4 angles"):
+    rows = np.array([[0.0, 0.6, 0.0, 1.3], [0.0, 0.6, 0.0, -1.0]])
+    with pytest.raises(VmjError, match=r"^row 1: joint 4 = -1 rad is outside its limits"):
+        image_features(scene, rows)
+    with pytest.raises(VmjError, match="4 joint angles per row"):
         image_features(scene, np.zeros((2, 3)))
+    with pytest.raises(VmjError, match="jobs must be an integer >= 1, got 0"):
+        image_features(scene, rows[:1], jobs=0)
+    with pytest.raises(VmjError, match="noise_px must be a finite number >= 0, got -1"):
+        image_features(scene, rows[:1], noise_px=-1)

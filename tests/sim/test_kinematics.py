@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vmj.sim.kinematics import chain, dh_pose_soa, dh_transforms, invert_transforms
 from vmj.sim.features import (
     _visibility_by_corners,
     central_difference_jacobian,
@@ -14,6 +13,7 @@ from vmj.sim.features import (
     orthogonal_motion_jacobian,
     visibility,
 )
+from vmj.sim.kinematics import chain, dh_pose_soa, dh_transforms, invert_transforms
 from vmj.sim.robot import WAM4
 from vmj.sim.scene import Scene
 
@@ -50,13 +50,20 @@ def test_soa_pose_equals_matrix_chain(rng: np.random.Generator, scene: Scene) ->
     T_end[2, 3] = WAM4.tool_d
     T_end = T_end @ scene.T_tool_cam
     R, t = dh_pose_soa(q, np.array(WAM4.d), np.array(WAM4.a), np.array(WAM4.alpha), T_end)
-    T = chain(dh_transforms(q, np.array(WAM4.d), np.array(WAM4.a), np.array(WAM4.alpha)))[:, -1] @ T_end
+    T = (
+        chain(dh_transforms(q, np.array(WAM4.d), np.array(WAM4.a), np.array(WAM4.alpha)))[:, -1]
+        @ T_end
+    )
     np.testing.assert_allclose(np.moveaxis(R, 2, 0), T[:, :3, :3], atol=1e-13)
     np.testing.assert_allclose(t.T, T[:, :3, 3], atol=1e-13)
-    np.testing.assert_allclose(invert_transforms(T) @ T, np.broadcast_to(np.eye(4), T.shape), atol=1e-12)
+    np.testing.assert_allclose(
+        invert_transforms(T) @ T, np.broadcast_to(np.eye(4), T.shape), atol=1e-12
+    )
 
 
-def test_geometric_features_equal_an_independent_projection(rng: np.random.Generator, scene: Scene) -> None:
+def test_geometric_features_equal_an_independent_projection(
+    rng: np.random.Generator, scene: Scene
+) -> None:
     lo, hi = scene.region
     q = rng.uniform(lo, hi, size=(50, 4))
     s, vis = geometric_features(scene, q)
@@ -72,7 +79,9 @@ def test_geometric_features_equal_an_independent_projection(rng: np.random.Gener
                 np.testing.assert_allclose(s[p, 2 * ell : 2 * ell + 2], [u, v], atol=1e-9)
 
 
-def test_all_markers_visible_over_the_default_region(rng: np.random.Generator, scene: Scene) -> None:
+def test_all_markers_visible_over_the_default_region(
+    rng: np.random.Generator, scene: Scene
+) -> None:
     lo, hi = scene.region
     vis = visibility(scene, rng.uniform(lo, hi, size=(5000, 4)))
     assert vis.all(axis=1).mean() > 0.995

@@ -11,11 +11,11 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from vmj.sim.kinematics import invert_transforms
 from vmj.errors import VmjError
+from vmj.sim.kinematics import invert_transforms
+from vmj.sim.render import Simulation, projection_matrix, view_matrix, write_urdf
 from vmj.sim.robot import WAM4, urdf
 from vmj.sim.scene import Intrinsics, default_scene
-from vmj.sim.render import Simulation, projection_matrix, view_matrix, write_urdf
 
 # PyBullet's Bullet is built in single precision: poses agree with the float64 DH
 # model to float32 round-off (measured max about 1.5e-7), not to 1e-9.
@@ -112,6 +112,18 @@ def test_set_joints_at_the_limits_is_accepted(sim: Simulation) -> None:
         sim.set_joints(np.zeros(3))
     with pytest.raises(VmjError, match="finite"):
         sim.set_joints(np.array([0.0, np.nan, 0.0, 0.0]))
+    with pytest.raises(VmjError, match="expected one pose, got 2 rows"):
+        sim.set_joints(np.zeros((2, 4)))
+    sim.set_joints(np.full((1, 4), 0.5))  # one row is one pose
+    np.testing.assert_allclose(
+        sim.link_poses(np.full(4, 0.5))["tool"], WAM4.tool_pose(np.full(4, 0.5))[0], atol=POS_TOL
+    )
+
+
+@pytest.mark.parametrize("supersample", [0, 9, 2.0, -1])
+def test_supersample_rule(supersample: object) -> None:
+    with pytest.raises(VmjError, match=r"supersample must be an integer in \[1, 8\]"):
+        Simulation(default_scene(), supersample=supersample)  # type: ignore[arg-type]
 
 
 def test_view_and_projection_matrices_reproduce_the_pinhole() -> None:

@@ -1,14 +1,26 @@
-"""What every subcommand shares: error reporting, progress bars, list parsing."""
+"""What every command shares: registration with one-line errors, lists, progress bars.
+
+A command module builds its own :class:`typer.Typer` and registers its command with
+:func:`command`, which turns every :class:`vmj.errors.VmjError` raised below into one
+line on stderr (``vmj: error: <message>``, exit code 2).  A
+:class:`vmj.errors.ParameterError` names the parameter by its library name
+(``max_iter``); the line names the option instead (``--max-iter``), through the
+command's map where the two differ (``method`` -> ``--estimator``).
+
+The CLI parses and reports; it does not validate.  The parsers here only turn text
+into values (a comma list into items, items into numbers); every rule a value must
+satisfy is checked by the layer that owns the parameter.  A parse error is an
+:class:`OptionError`: a usage error, which ends with the command's own help.
+"""
 
 from __future__ import annotations
 
 import functools
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.progress import (
@@ -20,11 +32,38 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from vmj.errors import VmjError
+from vmj.errors import ParameterError, VmjError
+
+if TYPE_CHECKING:
+    from vmj._types import Array
+
+__all__ = [
+    "OptionError",
+    "command",
+    "complete_names",
+    "fail",
+    "help_hint",
+    "info",
+    "one_value",
+    "option_name",
+    "parse_floats",
+    "parse_ints",
+    "progress_bar",
+    "split_list",
+    "stderr",
+]
 
 F = TypeVar("F", bound=Callable[..., Any])
+T = TypeVar("T")
 
 stderr = Console(stderr=True, highlight=False, soft_wrap=True)
+
+
+class OptionError(VmjError):
+    """The command line itself is wrong (a malformed list): a usage error.
+
+    Printed as any error, followed by the command's help hint.
+    """
 
 
 def fail(message: str) -> None:
@@ -33,30 +72,131 @@ def fail(message: str) -> None:
     raise typer.Exit(2)
 
 
+def help_hint(command_path: str) -> str:
+    """The pointer every usage error ends with: ``(see 'vmj collect --help')``."""
+    return f"(see '{command_path} --help')"
+
+
 def info(message: str, quiet: bool = False) -> None:
+    """A summary line on stderr (rich), unless ``quiet``."""
     if not quiet:
         stderr.print(message)
 
 
-def handle_errors(func: F) -> F:
-    """Turn user-facing errors into one line on stderr and a non-zero exit."""
+def option_name(param: str, options: Mapping[str, str]) -> str:
+    """The option of the library parameter ``param``: the command's map, else ``--param``."""
+    return options.get(param, "--" + param.replace("_", "-"))
 
-    @functools.wraps(func)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return func(*args, **kwargs)
-        except VmjError as exc:
-            fail(str(exc))
-        except KeyboardInterrupt:
-            print("vmj: interrupted; no output written", file=sys.stderr)
-            raise typer.Exit(130) from None
+
+def command(
+    app: typer.Typer, name: str, options: Mapping[str, str] | None = None
+) -> Callable[[F], F]:
+    """Register the decorated function as ``vmj NAME`` with one-line errors.
+
+    ``options`` maps library parameter names to this command's options where the
+    option is not ``--`` + the name with dashes (``{"method": "--estimator"}``).
+    The function itself is returned unchanged (called directly, it raises).
+    """
+    names = dict(options or {})
+
+    def register(func: F) -> F:
+        @functools.wraps(func)
+        def run(*args: Any, **kwargs: Any) -> Any:
+            try:
+                return func(*args, **kwargs)
+            except OptionError as exc:
+                fail(f"{exc} {help_hint('vmj ' + name)}")
+            except ParameterError as exc:
+                fail(exc.message_for(option_name(exc.param, names)))
+            except VmjError as exc:
+                fail(str(exc))
+            except KeyboardInterrupt:
+                print("vmj: interrupted; no output written", file=sys.stderr)
+                raise typer.Exit(130) from None
+            return None
+
+        app.command(name)(run)
+        return func
+
+    return register
+
+
+# -------------------------------------------------------------------------- parsing
+
+
+def split_list(text: str, option: str, *, unique: bool = False) -> list[str]:
+    """``"lls, irls-gm"`` -> ``["lls", "irls-gm"]``: the one parser of comma lists.
+
+    Items are stripped of spaces.  An empty item (``"100,,200"``, a trailing comma)
+    and an empty list are errors naming ``option``; with ``unique`` (a list of
+    distinct things: estimators, K), so is an item given twice.
+    """
+    if not text.strip():
+        raise OptionError(f"{option}: expected a comma list, got an empty string")
+    items = [item.strip() for item in text.split(",")]
+    if "" in items:
+        raise OptionError(f"{option}: empty item in {text!r}")
+    if unique:
+        repeated = [item for i, item in enumerate(items) if item in items[:i]]
+        if repeated:
+            raise OptionError(f"{option}: {repeated[0]!r} given twice in {text!r}")
+    return items
+
+
+def parse_ints(text: str, option: str, *, unique: bool = True) -> tuple[int, ...]:
+    """A comma list of integers: ``"50,200"`` -> ``(50, 200)`` (distinct, by default)."""
+    items = split_list(text, option, unique=unique)
+    try:
+        return tuple(int(item) for item in items)
+    except ValueError:
+        raise OptionError(f"{option}: expected comma-separated integers, got {text!r}") from None
+
+
+def parse_floats(text: str | None, option: str) -> Array | None:
+    """A comma list of numbers as an array (``None`` stays ``None``): a joint vector.
+
+    Only the syntax is checked here; how many values, and which, is the rule of the
+    function that takes the vector.
+    """
+    if text is None:
         return None
+    import numpy as np
 
-    return wrapper  # type: ignore[return-value]
+    items = split_list(text, option)
+    try:
+        return np.array([float(item) for item in items], dtype=np.float64)
+    except ValueError:
+        raise OptionError(f"{option}: expected comma-separated numbers, got {text!r}") from None
+
+
+def one_value(items: Sequence[T], option: str, command_name: str, what: str) -> T:
+    """The one item of a list option of a command that takes a single value."""
+    if len(items) != 1:
+        raise OptionError(
+            f"{option}: vmj {command_name} runs one {what}, got {len(items)} "
+            f"({','.join(map(str, items))})"
+        )
+    return items[0]
+
+
+def complete_names(names: Sequence[str]) -> Callable[[str], list[str]]:
+    """Shell completion of a comma list of ``names``: completes the last item."""
+
+    def complete(incomplete: str) -> list[str]:
+        head, comma, last = incomplete.rpartition(",")
+        given = set(head.split(",")) if comma else set()
+        return [f"{head}{comma}{n}" for n in names if n.startswith(last) and n not in given]
+
+    return complete
+
+
+# ------------------------------------------------------------------------- progress
 
 
 @contextmanager
-def progress_bar(description: str, total: int, enabled: bool = True) -> Iterator[Callable[[int], None]]:
+def progress_bar(
+    description: str, total: int, enabled: bool = True
+) -> Iterator[Callable[[int], None]]:
     """A rich progress bar on stderr; yields ``advance(n)``."""
     if not enabled:
         yield lambda n: None
@@ -72,25 +212,3 @@ def progress_bar(description: str, total: int, enabled: bool = True) -> Iterator
     ) as progress:
         task = progress.add_task(description, total=total)
         yield lambda n: progress.advance(task, n)
-
-
-def parse_floats(text: str | None, what: str, n: int | None = None) -> np.ndarray | None:
-    """``"0,0.6,0,1.3"`` -> array; one clear error otherwise."""
-    if text is None:
-        return None
-    try:
-        values = np.array([float(x) for x in text.replace(" ", "").split(",") if x != ""])
-    except ValueError:
-        raise VmjError(f"{what}: expected comma-separated numbers, got {text!r}") from None
-    if n is not None and values.size != n:
-        raise VmjError(f"{what}: expected {n} values, got {values.size}")
-    if not np.all(np.isfinite(values)):
-        raise VmjError(f"{what}: values must be finite")
-    return values
-
-
-def parse_ints(text: str, what: str) -> list[int]:
-    try:
-        return [int(x) for x in text.replace(" ", "").split(",") if x != ""]
-    except ValueError:
-        raise VmjError(f"{what}: expected comma-separated integers, got {text!r}") from None

@@ -11,25 +11,45 @@ N and M are read from the columns; nothing here assumes 4 joints or 16 features.
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
 import json
 import os
 import re
 import sys
-import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from vmj import SCHEMA_VERSION, __version__
+from vmj._types import Array, BoolArray, IntArray
+from vmj.data._files import atomic_path, check_writable, file_hash
 from vmj.errors import VmjError
 
-Array = NDArray[np.float64]
+__all__ = [
+    "METADATA_KEY",
+    "RESULT_COLUMNS",
+    "Table",
+    "atomic_path",
+    "check_finite",
+    "check_writable",
+    "clean_columns",
+    "command_line",
+    "file_hash",
+    "j_columns",
+    "provenance",
+    "q_columns",
+    "read_results",
+    "read_table",
+    "s_columns",
+    "set_command_line",
+    "visible_columns",
+    "visual_motor_columns",
+    "write_table",
+]
+
+#: the schema metadata key holding the JSON provenance
 METADATA_KEY = b"vmj"
 
 _INDEXED = re.compile(r"^(q|s|visible|s_clean)_(\d+)$")
@@ -55,15 +75,6 @@ def clean_columns(m: int) -> list[str]:
 def j_columns(m: int, n: int) -> list[str]:
     """``J_{i}_{j}`` in row-major order (i over features, j over joints)."""
     return [f"J_{i}_{j}" for i in range(m) for j in range(n)]
-
-
-def file_hash(path: str | os.PathLike[str]) -> str:
-    """``sha256:<hex>`` of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return "sha256:" + h.hexdigest()
 
 
 _COMMAND_LINE: list[str] | None = None
@@ -121,7 +132,10 @@ class Table:
         n = max(found) + 1
         missing = [f"{prefix}_{i}" for i in range(n) if i not in found]
         if missing:
-            raise VmjError(f"{self.path}: column {missing[0]} is missing (found {prefix}_0 .. {prefix}_{n - 1} with gaps)")
+            raise VmjError(
+                f"{self.path}: column {missing[0]} is missing "
+                f"(found {prefix}_0 .. {prefix}_{n - 1} with gaps)"
+            )
         return [found[i] for i in range(n)]
 
     @property
@@ -146,7 +160,7 @@ class Table:
         return self.matrix(self.indexed("s"))
 
     @property
-    def visible(self) -> NDArray[np.bool_] | None:
+    def visible(self) -> BoolArray | None:
         names = self.indexed("visible")
         if not names:
             return None
@@ -162,7 +176,10 @@ class Table:
         names = j_columns(m, n)
         missing = [c for c in names if c not in self.columns]
         if missing:
-            raise VmjError(f"{self.path}: reference column {missing[0]} is missing ({len(missing)} of {m * n} J columns absent)")
+            raise VmjError(
+                f"{self.path}: reference column {missing[0]} is missing "
+                f"({len(missing)} of {m * n} J columns absent)"
+            )
         extra = [c for c in self.columns if _JAC.match(c) and c not in set(names)]
         if extra:
             raise VmjError(f"{self.path}: column {extra[0]} does not fit {m} features x {n} joints")
@@ -227,57 +244,14 @@ def check_finite(a: Array, what: str) -> None:
     bad = ~np.isfinite(a)
     if bad.any():
         row = int(np.argwhere(bad)[0][0])
-        raise VmjError(f"{what} contain NaN or inf ({int(bad.any(axis=-1).sum())} rows, first at row {row})")
+        raise VmjError(
+            f"{what} contain NaN or inf ({int(bad.any(axis=-1).sum())} rows, first at row {row})"
+        )
 
 
 def _first_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[0] if text else type(exc).__name__
-
-
-@contextlib.contextmanager
-def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it onto ``path`` on success.
-
-    An exception (or an interrupt) leaves no partial output: the temporary file is
-    removed and ``path`` is untouched.
-    """
-    dest = Path(path)
-    parent = dest.parent if str(dest.parent) else Path(".")
-    if not parent.exists():
-        raise VmjError(f"{dest}: directory {parent} does not exist")
-    if dest.is_dir():
-        raise VmjError(f"{dest}: is a directory")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=parent)
-    except OSError as exc:
-        raise VmjError(f"{dest}: cannot write here ({exc.strerror or exc})") from None
-    os.close(fd)
-    tmp_path = Path(tmp)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp_path, 0o666 & ~umask)  # mkstemp makes 0600; give the file normal permissions
-    try:
-        yield tmp_path
-        os.replace(tmp_path, dest)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp_path.unlink()
-        raise
-
-
-def check_writable(path: str | os.PathLike[str]) -> None:
-    """Fail early (before long work) if ``path`` cannot be written."""
-    dest = Path(path)
-    parent = dest.parent if str(dest.parent) else Path(".")
-    if dest.is_dir():
-        raise VmjError(f"{dest}: is a directory")
-    if not parent.is_dir():
-        raise VmjError(f"{dest}: directory {parent} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise VmjError(f"{dest}: directory {parent} is not writable")
-    if dest.exists() and not os.access(dest, os.W_OK):
-        raise VmjError(f"{dest}: file exists and is not writable")
 
 
 def write_table(
@@ -324,9 +298,9 @@ def visual_motor_columns(
     q: Array,
     s: Array,
     *,
-    visible: NDArray[np.bool_] | None = None,
-    sample: NDArray[np.int64] | None = None,
-    episode: NDArray[np.int64] | None = None,
+    visible: BoolArray | None = None,
+    sample: IntArray | None = None,
+    episode: IntArray | None = None,
     t: Array | None = None,
     J: Array | None = None,
 ) -> dict[str, np.ndarray]:
@@ -371,7 +345,9 @@ def read_results(path: str | os.PathLike[str], *, scored: bool = True) -> Table:
     need = list(RESULT_COLUMNS) + (["error"] if scored else [])
     missing = [c for c in need if c not in schema.names]
     if missing:
-        raise VmjError(f"{p}: column {missing[0]} is missing: not a scored vmj estimate results file")
+        raise VmjError(
+            f"{p}: column {missing[0]} is missing: not a scored vmj estimate results file"
+        )
     meta = schema.metadata or {}
     prov = json.loads(meta[METADATA_KEY]) if METADATA_KEY in meta else {}
     return Table(columns={}, provenance=prov, path=str(p))

@@ -38,9 +38,7 @@ def _memory_scene(prov: dict[str, Any]) -> dict[str, Any] | None:
     return None
 
 
-def load_memory(
-    path: Path, scene: Scene
-) -> tuple[tuple[Array, Array], dict[str, Any], str]:
+def load_memory(path: Path, scene: Scene) -> tuple[tuple[Array, Array], dict[str, Any], str]:
     """Read a memory file; its N, M (and recorded scene, if any) must match ``scene``."""
     t = io.read_table(path, kind="visual-motor memory")
     N, M = t.n_joints, t.n_features

@@ -8,21 +8,46 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
-Array = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
+from vmj._types import Array, BoolArray, IntArray
+from vmj.errors import VmjError
+from vmj.params import SEED, InstanceOf, Interval, OneOf, Table
 
+__all__ = [
+    "CORRUPT_CONSTRAINTS",
+    "KINDS",
+    "MISTRACKING",
+    "NONE",
+    "OCCLUSION",
+    "Corruption",
+    "corrupt_fraction",
+    "corrupt_rows",
+    "n_picked",
+]
+
+#: the ``outlier`` codes: clean, Type-1 (occlusion), Type-2 (mistracking)
 NONE, OCCLUSION, MISTRACKING = 0, 1, 2
+#: outlier kind by name (the ``type`` of ``vmj corrupt`` and of the servo's outliers)
 KINDS = {"occlusion": OCCLUSION, "mistracking": MISTRACKING}
+
+#: the rules (:mod:`vmj.params`) of the corruption parameters: the outlier ``type`` (a
+#: name of :data:`KINDS`), the ``fraction`` F of the rows (``round(F * P)`` of them), the
+#: ``seed`` of the draws, the mistracking ``shift_px`` and whether to corrupt ``again``
+CORRUPT_CONSTRAINTS: Table = {
+    "type": [OneOf(*KINDS)],
+    "fraction": [Interval(float, 0, 1, closed="left")],
+    "seed": SEED,
+    "shift_px": [Interval(float, 0, None, closed="neither")],
+    "again": [InstanceOf(bool)],
+}
 
 
 @dataclass
 class Corruption:
     s: Array  # corrupted features (a copy)
     visible: BoolArray  # updated visibility (a copy)
-    rows: NDArray[np.int64]  # picked rows, in the order they were drawn
-    markers: NDArray[np.int64]  # the marker corrupted in each picked row
+    rows: IntArray  # picked rows, in the order they were drawn
+    markers: IntArray  # the marker corrupted in each picked row
     kind: int
 
 
@@ -34,7 +59,7 @@ def n_picked(fraction: float, n_rows: int) -> int:
 def corrupt_rows(
     s: Array,
     visible: BoolArray,
-    rows: NDArray[np.int64],
+    rows: IntArray,
     kind: int,
     rng: np.random.Generator,
     shift_px: float = 100.0,
@@ -51,7 +76,7 @@ def corrupt_rows(
     visible = np.array(visible, dtype=bool, copy=True)
     L = visible.shape[1]
     if s.shape[1] != 2 * L:
-        raise ValueError(f"{s.shape[1]} features do not make {L} markers of (u, v)")
+        raise VmjError(f"{s.shape[1]} features do not make {L} markers of (u, v)")
     rows = np.asarray(rows, dtype=np.int64)
     u = rng.random(rows.size)
     vis_rows = visible[rows]
@@ -70,7 +95,7 @@ def corrupt_rows(
         s[rows, 2 * markers] += shift_px * np.cos(angle)
         s[rows, 2 * markers + 1] += shift_px * np.sin(angle)
     else:
-        raise ValueError(f"unknown outlier kind {kind}")
+        raise VmjError(f"unknown outlier kind {kind}")
     return Corruption(s=s, visible=visible, rows=rows, markers=markers, kind=kind)
 
 
@@ -81,7 +106,7 @@ def corrupt_fraction(
     kind: int,
     rng: np.random.Generator,
     shift_px: float = 100.0,
-    candidates: NDArray[np.int64] | None = None,
+    candidates: IntArray | None = None,
 ) -> Corruption:
     """Pick exactly ``round(F * P)`` rows uniformly without replacement (among
     ``candidates`` if given) and corrupt one marker in each."""
@@ -89,6 +114,6 @@ def corrupt_fraction(
     n = n_picked(fraction, P)
     pool = np.arange(P, dtype=np.int64) if candidates is None else np.asarray(candidates, np.int64)
     if n > pool.size:
-        raise ValueError(f"cannot pick {n} rows from {pool.size} candidates")
+        raise VmjError(f"cannot pick {n} rows from {pool.size} candidates")
     rows = rng.choice(pool, size=n, replace=False) if n else np.empty(0, np.int64)
     return corrupt_rows(s, visible, rows, kind, rng, shift_px)

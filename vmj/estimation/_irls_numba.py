@@ -17,213 +17,154 @@ import numpy as np
 from numba import njit, prange
 from numpy.typing import NDArray
 
-from vmj.estimation.irls import (
+from vmj._types import Array
+from vmj.estimation._numba_solve import mad, residuals, weight, wls
+from vmj.estimation.norms import Norm
+from vmj.estimation.result import (
     F_ALL_WEIGHTS_ZERO,
     F_INIT_DEGENERATE,
     F_ZERO_SCALE,
     INIT_CUTOFF,
-    MAD_CONSTANT,
-    MEANAD_CONSTANT,
-    SCALE_REL_TINY,
+    TINY,
 )
-from vmj.estimation.norms import Norm
-
-Array = NDArray[np.float64]
-
-_TINY = float(np.finfo(np.float64).tiny)
-
-
-@njit(cache=True, inline="always")
-def _weight(code: int, p: float, z: float) -> float:  # pragma: no cover - compiled
-    if code == 0:  # least squares
-        return 1.0
-    if code == 1:  # L1
-        return 1.0 / max(abs(z), p)
-    if code == 2:  # Huber
-        return p / max(abs(z), p)
-    if code == 3:  # Tukey biweight
-        u = (z / p) ** 2
-        if u <= 1.0:
-            return (1.0 - u) ** 2
-        return 0.0
-    if code == 4:  # Geman-McClure
-        c2 = p * p
-        d = c2 + z * z
-        return 2.0 * c2 / (d * d)
-    # Cauchy
-    return 1.0 / (1.0 + (z / p) ** 2)
 
 
 @njit(cache=True)
-def _median_sorted(buf: Array, n: int) -> float:  # pragma: no cover - compiled
-    s = np.sort(buf[:n])
-    return 0.5 * (s[(n - 1) // 2] + s[n // 2])
-
-
-@njit(cache=True)
-def _mad(
-    v: Array, vidx: NDArray[np.int64], n: int, buf: Array
-) -> tuple[float, float, bool]:  # pragma: no cover - compiled
-    """(sigma, median, zero) of v over vidx[:n], as vmj.estimation.irls.mad_scale."""
-    xmax = 0.0
-    for j in range(n):
-        buf[j] = v[vidx[j]]
-        if abs(buf[j]) > xmax:
-            xmax = abs(buf[j])
-    med = _median_sorted(buf, n)
-    total = 0.0
-    for j in range(n):
-        buf[j] = abs(v[vidx[j]] - med)
-        total += buf[j]
-    sigma = MAD_CONSTANT * _median_sorted(buf, n)
-    floor = SCALE_REL_TINY * xmax
-    if sigma > floor:
-        return sigma, med, False
-    meanad = MEANAD_CONSTANT * total / n
-    if meanad > floor:
-        return meanad, med, True
-    return 1.0, med, True
-
-
-@njit(cache=True)
-def _jacobi_eigh(A: Array, V: Array, lam: Array) -> None:  # pragma: no cover - compiled
-    """Eigen-decomposition of the small symmetric ``A`` (destroyed) by cyclic Jacobi.
-
-    ``A = V diag(lam) V^T``; no allocation, no LAPACK call (numba's ``np.linalg.eigh``
-    costs tens of microseconds a call in wrappers, more than the whole iteration).
-    """
-    N = A.shape[0]
-    fro = 0.0
-    for i in range(N):
-        for j in range(N):
-            fro += A[i, j] * A[i, j]
-            V[i, j] = 1.0 if i == j else 0.0
-    thresh = 1e-17 * math.sqrt(fro)
-    for _ in range(60):
-        off = 0.0
-        for p in range(N):
-            for q in range(p + 1, N):
-                off += A[p, q] * A[p, q]
-        if math.sqrt(off) <= thresh:
-            break
-        for p in range(N - 1):
-            for q in range(p + 1, N):
-                apq = A[p, q]
-                if apq == 0.0:
-                    continue
-                tau = (A[q, q] - A[p, p]) / (2.0 * apq)
-                if tau >= 0.0:
-                    t = 1.0 / (tau + math.sqrt(1.0 + tau * tau))
-                else:
-                    t = -1.0 / (-tau + math.sqrt(1.0 + tau * tau))
-                c = 1.0 / math.sqrt(1.0 + t * t)
-                s = t * c
-                for k in range(N):  # A <- A J
-                    akp = A[k, p]
-                    akq = A[k, q]
-                    A[k, p] = c * akp - s * akq
-                    A[k, q] = s * akp + c * akq
-                for k in range(N):  # A <- J^T A
-                    apk = A[p, k]
-                    aqk = A[q, k]
-                    A[p, k] = c * apk - s * aqk
-                    A[q, k] = s * apk + c * aqk
-                A[p, q] = 0.0
-                A[q, p] = 0.0
-                for k in range(N):  # V <- V J
-                    vkp = V[k, p]
-                    vkq = V[k, q]
-                    V[k, p] = c * vkp - s * vkq
-                    V[k, q] = s * vkp + c * vkq
-    for i in range(N):
-        lam[i] = A[i, i]
-
-
-@njit(cache=True)
-def _wls(
-    dQ: Array,
-    dS: Array,
+def _start(
+    Qb: Array,
+    Sb: Array,
     vidx: NDArray[np.int64],
     n: int,
+    x: Array,
+    med: float,
+    sigma: float,
+    code: int,
+    p: float,
+    init: int,
+    scale: int,
+    J0: Array,
+    b: int,
+    has_J0: bool,
     w: Array,
-    rcond: float,
-    G: Array,
-    R: Array,
-    Jt: Array,
-    V: Array,
-    lam: Array,
-    T: Array,
-) -> tuple[int, float]:  # pragma: no cover - compiled
-    """Jt = J^T (N, M) <- min-norm weighted LS; returns (rank, cond).  G, R, V, lam, T: work."""
-    N = G.shape[0]
-    M = R.shape[1]
-    G[:, :] = 0.0
-    R[:, :] = 0.0
-    for j in range(n):
-        k = vidx[j]
-        wk = w[k]
-        if wk == 0.0:
-            continue
-        for a in range(N):
-            qa = wk * dQ[k, a]
-            for c in range(a, N):
-                G[a, c] += qa * dQ[k, c]
-            for m in range(M):
-                R[a, m] += qa * dS[k, m]
-    for a in range(N):
-        for c in range(a):
-            G[a, c] = G[c, a]
-    _jacobi_eigh(G, V, lam)
-    lmax = lam[0]
-    lmin = lam[0]
-    for i in range(1, N):
-        lmax = max(lmax, lam[i])
-        lmin = min(lmin, lam[i])
-    cut = rcond * rcond * lmax
-    rank = 0
-    # T = diag(inv) V^T R  (N, M); Jt = J^T = V T  (N, M).  Inner loops run over the
-    # contiguous feature axis so that they vectorise.
-    for i in range(N):
+    e: Array,
+    Jp: Array,
+    r: Array,
+    buf: Array,
+) -> tuple[float, int]:  # pragma: no cover - compiled
+    """Initial weights ``w`` (eq. 8 or from ``J0[b]``, also copied into ``Jp``).
+
+    Returns ``(sigma, flags)``: the scale to iterate with and INIT_DEGENERATE.
+    """
+    N, M = Jp.shape
+    flags = 0
+    if has_J0:
         for m in range(M):
-            T[i, m] = 0.0
-        if lam[i] > cut:
-            rank += 1
             for a in range(N):
-                v = V[a, i]
-                for m in range(M):
-                    T[i, m] += v * R[a, m]
-            inv = 1.0 / lam[i]
-            for m in range(M):
-                T[i, m] *= inv
-    for a in range(N):
-        for m in range(M):
-            Jt[a, m] = 0.0
-        for i in range(N):
-            v = V[a, i]
-            for m in range(M):
-                Jt[a, m] += v * T[i, m]
-    cond = math.sqrt(lmax / lmin) if rank == N else math.inf
-    return rank, cond
+                Jp[a, m] = J0[b, m, a]
+        residuals(Qb, Sb, vidx, n, Jp, e, r)
+        if scale == 1:
+            sig_e, _, zero_e = mad(e, vidx, n, buf)
+            if not zero_e:
+                sigma = sig_e
+        for j in range(n):
+            k = vidx[j]
+            w[k] = weight(code, p, e[k] / sigma)
+    else:
+        for j in range(n):
+            k = vidx[j]
+            if init == 1:
+                w[k] = 1.0 if x[k] <= INIT_CUTOFF * sigma else 0.0
+            elif init == 0:
+                w[k] = 1.0 if abs(x[k] - med) <= INIT_CUTOFF * sigma else 0.0
+            else:
+                w[k] = 1.0
+    kept = 0
+    for j in range(n):
+        if w[vidx[j]] > 0.0:
+            kept += 1
+    if kept < N:
+        for j in range(n):
+            w[vidx[j]] = 1.0
+        flags |= F_INIT_DEGENERATE
+    return sigma, flags
 
 
 @njit(cache=True)
-def _residuals(
-    dQ: Array, dS: Array, vidx: NDArray[np.int64], n: int, Jt: Array, e: Array, r: Array
-) -> None:  # pragma: no cover - compiled
-    """e[k] = ||ds_k - J dq_k|| for the valid k; r (M,) is workspace."""
-    N, M = Jt.shape
-    for j in range(n):
-        k = vidx[j]
+def _iterate(
+    Qb: Array,
+    Sb: Array,
+    vidx: NDArray[np.int64],
+    n: int,
+    sigma: float,
+    code: int,
+    p: float,
+    scale: int,
+    tol: float,
+    max_iter: int,
+    rcond: float,
+    w: Array,
+    e: Array,
+    Jp: Array,
+    r: Array,
+    buf: Array,
+    J_out: Array,
+    cond_out: Array,
+    rank_out: NDArray[np.int64],
+    w_out: Array,
+) -> tuple[int, bool, float, int]:  # pragma: no cover - compiled
+    """Fig. 4's loop for one query; writes its rows of the ``*_out`` arrays.
+
+    Returns ``(iterations, converged, sigma, flags)`` (ALL_WEIGHTS_ZERO).
+    """
+    N, M = Jp.shape
+    K = w.shape[0]
+    G = np.empty((N, N))
+    R = np.empty((N, M))
+    Jt = np.empty((N, M))
+    V = np.empty((N, N))
+    lam = np.empty(N)
+    T = np.empty((N, M))
+    sigma_used = sigma
+    it = 0
+    for t in range(1, max_iter + 1):
+        rank, cond = wls(Qb, Sb, vidx, n, w, rcond, G, R, Jt, V, lam, T)
         for m in range(M):
-            r[m] = dS[k, m]
+            for a in range(N):
+                J_out[m, a] = Jt[a, m]
+        it = t
+        cond_out[0] = cond
+        rank_out[0] = rank
+        for k in range(K):
+            w_out[k] = w[k]
+        sigma_used = sigma
+        d2 = 0.0
+        n2 = 0.0
         for a in range(N):
-            qa = dQ[k, a]
             for m in range(M):
-                r[m] -= qa * Jt[a, m]
-        acc = 0.0
-        for m in range(M):
-            acc += r[m] * r[m]
-        e[k] = math.sqrt(acc)
+                d = Jt[a, m] - Jp[a, m]
+                d2 += d * d
+                n2 += Jt[a, m] * Jt[a, m]
+        if math.sqrt(d2) <= tol * max(math.sqrt(n2), TINY):
+            return it, True, sigma_used, 0
+        if t == max_iter:
+            break
+        residuals(Qb, Sb, vidx, n, Jt, e, r)
+        if scale == 1:
+            sig_e, _, zero_e = mad(e, vidx, n, buf)
+            if not zero_e:
+                sigma = sig_e
+        anyw = False
+        for j in range(n):
+            k = vidx[j]
+            w[k] = weight(code, p, e[k] / sigma)
+            if w[k] > 0.0:
+                anyw = True
+        if not anyw:
+            return it, False, sigma_used, F_ALL_WEIGHTS_ZERO
+        for a in range(N):
+            for m in range(M):
+                Jp[a, m] = Jt[a, m]
+    return it, False, sigma_used, 0
 
 
 @njit(cache=True, parallel=True)
@@ -270,95 +211,47 @@ def _kernel(
         if n == 0:
             sigma_out[b] = math.nan
             continue
-        sigma, med, zero = _mad(x, vidx, n, buf)
+        sigma, med, zero = mad(x, vidx, n, buf)
         sigma_out[b] = sigma
         if skip[b]:
             continue
-        flags = 0
-        if zero:
-            flags |= F_ZERO_SCALE
         w = np.zeros(K)
         e = np.zeros(K)
         Jp = np.zeros((N, M))  # previous J, transposed
         r = np.empty(M)
         Qb = dQ[b]
         Sb = dS[b]
-        if has_J0:
-            for m in range(M):
-                for a in range(N):
-                    Jp[a, m] = J0[b, m, a]
-            _residuals(Qb, Sb, vidx, n, Jp, e, r)
-            if scale == 1:
-                sig_e, _, zero_e = _mad(e, vidx, n, buf)
-                if not zero_e:
-                    sigma = sig_e
-            for j in range(n):
-                k = vidx[j]
-                w[k] = _weight(code, p, e[k] / sigma)
-        else:
-            for j in range(n):
-                k = vidx[j]
-                if init == 1:
-                    w[k] = 1.0 if x[k] <= INIT_CUTOFF * sigma else 0.0
-                elif init == 0:
-                    w[k] = 1.0 if abs(x[k] - med) <= INIT_CUTOFF * sigma else 0.0
-                else:
-                    w[k] = 1.0
-        kept = 0
-        for j in range(n):
-            if w[vidx[j]] > 0.0:
-                kept += 1
-        if kept < N:
-            for j in range(n):
-                w[vidx[j]] = 1.0
-            flags |= F_INIT_DEGENERATE
-        G = np.empty((N, N))
-        R = np.empty((N, M))
-        Jt = np.empty((N, M))
-        V = np.empty((N, N))
-        lam = np.empty(N)
-        T = np.empty((N, M))
-        for t in range(1, max_iter + 1):
-            rank, cond = _wls(Qb, Sb, vidx, n, w, rcond, G, R, Jt, V, lam, T)
-            for m in range(M):
-                for a in range(N):
-                    J_out[b, m, a] = Jt[a, m]
-            it_out[b] = t
-            cond_out[b] = cond
-            rank_out[b] = rank
-            for k in range(K):
-                w_out[b, k] = w[k]
-            sigma_out[b] = sigma
-            d2 = 0.0
-            n2 = 0.0
-            for a in range(N):
-                for m in range(M):
-                    d = Jt[a, m] - Jp[a, m]
-                    d2 += d * d
-                    n2 += Jt[a, m] * Jt[a, m]
-            if math.sqrt(d2) <= tol * max(math.sqrt(n2), _TINY):
-                conv_out[b] = True
-                break
-            if t == max_iter:
-                break
-            _residuals(Qb, Sb, vidx, n, Jt, e, r)
-            if scale == 1:
-                sig_e, _, zero_e = _mad(e, vidx, n, buf)
-                if not zero_e:
-                    sigma = sig_e
-            anyw = False
-            for j in range(n):
-                k = vidx[j]
-                w[k] = _weight(code, p, e[k] / sigma)
-                if w[k] > 0.0:
-                    anyw = True
-            if not anyw:
-                flags |= F_ALL_WEIGHTS_ZERO
-                break
-            for a in range(N):
-                for m in range(M):
-                    Jp[a, m] = Jt[a, m]
-        flags_out[b] = flags
+        sigma, flags = _start(
+            Qb, Sb, vidx, n, x, med, sigma, code, p, init, scale, J0, b, has_J0, w, e, Jp, r, buf
+        )
+        it, conv, sigma_used, f_iter = _iterate(
+            Qb,
+            Sb,
+            vidx,
+            n,
+            sigma,
+            code,
+            p,
+            scale,
+            tol,
+            max_iter,
+            rcond,
+            w,
+            e,
+            Jp,
+            r,
+            buf,
+            J_out[b],
+            cond_out[b : b + 1],
+            rank_out[b : b + 1],
+            w_out[b],
+        )
+        it_out[b] = it
+        conv_out[b] = conv
+        sigma_out[b] = sigma_used
+        if zero:
+            flags |= F_ZERO_SCALE
+        flags_out[b] = flags | f_iter
 
 
 def run(

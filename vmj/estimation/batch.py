@@ -1,9 +1,13 @@
 """``vmj estimate`` as a library call: every estimator and K on every query.
 
-The neighbours of all queries are found once (for the largest K, or the radius
-ball), and every (estimator, K) pair reuses them: the K nearest are the first K
-of the largest-K answer.  The kernels run batched over queries, in chunks that
-also drive the progress bar.
+The computation goes through :class:`~vmj.estimation.estimator.LocalJacobianEstimator`
+(the same road as the servo and library users).  One estimator holds the memory; the
+neighbours of all queries are searched once (for the largest K, or the radius ball)
+and every (estimator, K) pair reuses them through ``predict(..., neighbours=...)``:
+the K nearest are the first K of the largest-K answer.  ``backend="auto"`` is
+resolved once for the whole batch (:func:`~vmj.estimation.params.resolve_backend`
+with the work ``queries x width``).  The kernels run batched over queries, in chunks
+that also drive the progress bar.
 """
 
 from __future__ import annotations
@@ -13,23 +17,27 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from vmj.estimation.irls import STATUS_NAMES, Fit, differences, irls, lls
-from vmj.estimation.neighbours import NeighbourIndex
+from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
-from vmj.estimation.estimator import METHODS, method_norm
+from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.estimation.params import check_estimator_params, check_k, resolve_backend
+from vmj.estimation.result import STATUS_NAMES, Fit
 
-Array = NDArray[np.float64]
+__all__ = ["CHUNK", "EstimateOptions", "Results", "check_options", "run", "summary"]
+
+#: queries per predict call (and per progress-bar step)
 CHUNK = 1024
-# With backend "auto", the compiled kernel is used only when the batch is big enough
-# to repay loading numba (about 0.5 s of imports and cached-code loading per process):
-# at 1000 queries x K = 200 the numpy backend finishes the whole process sooner.
-NUMBA_MIN_WORK = 2_000_000  # queries x K per estimator
 
 
 @dataclass(frozen=True)
 class EstimateOptions:
+    """Every estimator (``methods``) with every ``ks`` (or the ``radius`` ball, which wins).
+
+    Each (method, k) pair is a :class:`LocalJacobianEstimator` whose parameters follow
+    :data:`~vmj.estimation.params.ESTIMATOR_CONSTRAINTS` (checked by :func:`check_options`).
+    """
+
     methods: tuple[str, ...] = ("lls", "irls-gm", "irls-bw")
     ks: tuple[int, ...] = (100, 200)
     radius: float | None = None
@@ -52,14 +60,31 @@ class EstimateOptions:
             "backend": self.backend,
         }
 
+    def settings(self) -> list[int | None]:
+        """The neighbour counts to run: ``ks``, or ``[None]`` for the radius ball."""
+        return list(self.ks) if self.radius is None else [None]
+
+    def estimator_params(self, method: str, k: int | None) -> dict[str, Any]:
+        """The :class:`LocalJacobianEstimator` parameters of one (method, k) pair."""
+        return {
+            "method": method,
+            "k": k,
+            "radius": self.radius,
+            "tol": self.tol,
+            "max_iter": self.max_iter,
+            "init": self.init,
+            "scale": self.scale,
+            "backend": self.backend,
+        }
+
 
 @dataclass
 class Results:
     """Long-form results: one entry per (estimator, K, query)."""
 
     method: list[str]
-    k: NDArray[np.int64]
-    query: NDArray[np.int64]
+    k: IntArray
+    query: IntArray
     fit: Fit
     error: Array | None
 
@@ -89,10 +114,11 @@ class Results:
         return cols
 
 
-def _n_valid(f: Fit) -> NDArray[np.int64]:
+def _n_valid(f: Fit) -> IntArray:
     if f.neighbours is None:
         return np.full(len(f), f.weights.shape[1], dtype=np.int64)
-    return (f.neighbours >= 0).sum(axis=1).astype(np.int64)
+    counts: IntArray = (f.neighbours >= 0).sum(axis=1).astype(np.int64)
+    return counts
 
 
 def _concat(fits: list[Fit], width: int) -> Fit:
@@ -114,50 +140,52 @@ def _concat(fits: list[Fit], width: int) -> Fit:
         weights=np.concatenate([pad(f.weights, 0.0) for f in fits]),
         flags=np.concatenate([f.flags for f in fits]),
         rank=np.concatenate([f.rank for f in fits]),
-        neighbours=np.concatenate([pad(f.neighbours, -1) for f in fits if f.neighbours is not None]),
+        neighbours=np.concatenate(
+            [pad(f.neighbours, -1) for f in fits if f.neighbours is not None]
+        ),
     )
 
 
-def validate(
-    opts: EstimateOptions,
-    mem_q: Array,
-    mem_s: Array,
-    q_c: Array,
-    s_c: Array,
-    J_ref: Array | None,
-) -> None:
-    P, N = mem_q.shape
-    M = mem_s.shape[1]
+def check_options(opts: EstimateOptions, n_joints: int, n_rows: int) -> None:
+    """Every (method, k) pair against the estimator's table, and :func:`check_k`."""
+    if not opts.methods:
+        raise VmjError("give at least one estimator (method)")
+    if opts.radius is not None and opts.ks:  # both given: the table's cross rule refuses
+        check_estimator_params(opts.estimator_params(opts.methods[0], opts.ks[0]))
+    settings = opts.settings() or [None]  # no ks and no radius: the table's cross rule
+    for method in opts.methods:
+        for k in settings:
+            check_estimator_params(opts.estimator_params(method, k))
+            if k is not None:
+                check_k(k, n_joints, n_rows)
+
+
+def _check_data(mem_q: Array, mem_s: Array, q_c: Array, s_c: Array, J_ref: Array | None) -> None:
+    N, M = mem_q.shape[1], mem_s.shape[1]
     if q_c.shape[1] != N:
         raise VmjError(f"the memory has N={N} joints but the queries have N={q_c.shape[1]}")
     if s_c.shape[1] != M:
         raise VmjError(f"the memory has M={M} features but the queries have M={s_c.shape[1]}")
     if J_ref is not None and J_ref.shape[1:] != (M, N):
         raise VmjError(f"reference Jacobians are {J_ref.shape[1:]}, expected ({M}, {N})")
-    for name in opts.methods:
-        if name not in METHODS:
-            raise VmjError(f"unknown estimator {name!r}; choose from {', '.join(METHODS)}")
-    if opts.radius is not None:
-        if not (np.isfinite(opts.radius) and opts.radius > 0):
-            raise VmjError(f"--radius must be > 0, got {opts.radius}")
-    else:
-        if not opts.ks:
-            raise VmjError("give --k (one or more neighbour counts) or --radius")
-        for k in opts.ks:
-            if k < N:
-                raise VmjError(f"K={k} is smaller than N={N} joints: the fit would be underdetermined")
-            if k > P:
-                raise VmjError(f"K={k} is larger than the memory (P={P} pairs)")
-    if opts.tol <= 0 or not np.isfinite(opts.tol):
-        raise VmjError(f"--tol must be > 0, got {opts.tol}")
-    if opts.max_iter < 1:
-        raise VmjError(f"--max-iter must be >= 1, got {opts.max_iter}")
-    if opts.init not in ("centred", "literal", "ones"):
-        raise VmjError(f"unknown --init {opts.init!r}; choose centred, literal or ones")
-    if opts.scale not in ("fixed", "residual"):
-        raise VmjError(f"unknown --scale {opts.scale!r}; choose fixed or residual")
-    if opts.backend not in ("auto", "numpy", "numba"):
-        raise VmjError(f"unknown --backend {opts.backend!r}; choose auto, numpy or numba")
+
+
+def _predict_chunks(
+    est: LocalJacobianEstimator,
+    q_c: Array,
+    s_c: Array,
+    idx: IntArray,
+    valid: BoolArray,
+    progress: Callable[[int], None] | None,
+) -> Fit:
+    B = q_c.shape[0]
+    parts: list[Fit] = []
+    for lo in range(0, B, CHUNK):
+        sl = slice(lo, min(lo + CHUNK, B))
+        parts.append(est.predict(q_c[sl], s_c[sl], neighbours=(idx[sl], valid[sl])))
+        if progress is not None:
+            progress(sl.stop - sl.start)
+    return _concat(parts, idx.shape[1]) if len(parts) > 1 else parts[0]
 
 
 def run(
@@ -170,52 +198,26 @@ def run(
     progress: Callable[[int], None] | None = None,
 ) -> Results:
     """Estimate every query's Jacobian with every estimator and K (or the radius)."""
-    validate(opts, mem_q, mem_s, q_c, s_c, J_ref)
+    _check_data(mem_q, mem_s, q_c, s_c, J_ref)
+    check_options(opts, mem_q.shape[1], mem_q.shape[0])
     B = q_c.shape[0]
-    index = NeighbourIndex(mem_q)
-    settings: list[int] = list(opts.ks) if opts.radius is None else [0]
-    if opts.radius is None:
-        idx_all, _ = index.knn(q_c, max(opts.ks))
-        valid_all = np.ones(idx_all.shape, dtype=bool)
-    else:
-        idx_all, valid_all = index.radius(q_c, opts.radius)
-    backend = opts.backend
-    if backend == "auto":
-        backend = "numba" if B * idx_all.shape[1] >= NUMBA_MIN_WORK else "numpy"
+    settings = opts.settings()
+    widest = max(opts.ks) if opts.radius is None else None  # one search serves every k
+    search = opts.estimator_params(opts.methods[0], widest)
+    est = LocalJacobianEstimator(**search).fit(mem_q, mem_s)
+    idx_all, valid_all = est.neighbours(q_c)
+    backend = resolve_backend(opts.backend, B * idx_all.shape[1])
     fits: list[Fit] = []
     method_col: list[str] = []
-    k_col: list[np.ndarray] = []
+    k_col: list[IntArray] = []
     for method in opts.methods:
-        norm = method_norm(method)
         for k in settings:
-            idx = idx_all if k == 0 else idx_all[:, :k]
-            valid = valid_all if k == 0 else valid_all[:, :k]
-            parts: list[Fit] = []
-            for lo in range(0, B, CHUNK):
-                sl = slice(lo, min(lo + CHUNK, B))
-                safe = np.where(valid[sl], idx[sl], 0)
-                dQ, dS = differences(q_c[sl], s_c[sl], mem_q[safe], mem_s[safe])
-                if norm is None:
-                    f = lls(dQ, dS, valid=valid[sl])
-                else:
-                    f = irls(
-                        dQ,
-                        dS,
-                        norm,
-                        valid=valid[sl],
-                        init=opts.init,  # type: ignore[arg-type]
-                        scale=opts.scale,  # type: ignore[arg-type]
-                        tol=opts.tol,
-                        max_iter=opts.max_iter,
-                        backend=backend,  # type: ignore[arg-type]
-                    )
-                f.neighbours = np.where(valid[sl], idx[sl], -1)
-                parts.append(f)
-                if progress is not None:
-                    progress(sl.stop - sl.start)
-            fits.append(_concat(parts, idx.shape[1]) if len(parts) > 1 else parts[0])
+            est.set_params(**opts.estimator_params(method, k) | {"backend": backend})
+            idx = idx_all if k is None else idx_all[:, :k]
+            valid = valid_all if k is None else valid_all[:, :k]
+            fits.append(_predict_chunks(est, q_c, s_c, idx, valid, progress))
             method_col.extend([method] * B)
-            k_col.append(np.full(B, k if k else -1, dtype=np.int64))
+            k_col.append(np.full(B, -1 if k is None else k, dtype=np.int64))
     width = max(f.weights.shape[1] for f in fits)
     fit = _concat(fits, width) if len(fits) > 1 else fits[0]
     error = None

@@ -1,65 +1,52 @@
 """Local visual-motor Jacobian estimators over a memory of (q, s) pairs.
 
-:class:`LocalJacobianEstimator` follows scikit-learn conventions: ``__init__`` stores
-its parameters unchanged, :meth:`fit` validates them and builds the memory and its
-neighbour index, fitted attributes end in ``_``.  :meth:`predict` runs steps
+:class:`LocalJacobianEstimator` follows scikit-learn's conventions without depending
+on it: ``__init__`` stores its parameters unchanged; :meth:`~LocalJacobianEstimator.get_params`
+and :meth:`~LocalJacobianEstimator.set_params` are derived from the ``__init__``
+signature (so ``sklearn.base.clone`` works); the parameters are validated in
+:meth:`~LocalJacobianEstimator.fit` and again in
+:meth:`~LocalJacobianEstimator.predict` against the one table,
+:data:`vmj.estimation.params.ESTIMATOR_CONSTRAINTS`, and :func:`~vmj.estimation.params.check_k`;
+fitted attributes end in ``_``.  :meth:`~LocalJacobianEstimator.predict` runs steps
 A.2-A.5 of the paper for a batch of queries (neighbours, scale, initial weights,
-IRLS) and returns a :class:`vmj.estimation.irls.Fit`; :meth:`partial_fit` appends pairs
-(A.7, the servo loop) without rebuilding the index every step.
+IRLS) and returns a :class:`vmj.estimation.result.Fit`;
+:meth:`~LocalJacobianEstimator.partial_fit` appends pairs (A.7, the servo loop)
+without rebuilding the index every step.
+
+An estimator name (``"irls-gm"``) has one form from the CLI to the kernel:
+:func:`method_norm` maps it to its :class:`~vmj.estimation.norms.Norm` (``None`` for LLS).
 """
 
 from __future__ import annotations
 
-from typing import Any
+import inspect
+from typing import Any, Self
 
 import numpy as np
-from numpy.typing import NDArray
 
-from vmj.estimation.irls import Fit, differences, irls, lls
+from vmj._types import Array, BoolArray, IntArray
+from vmj.errors import VmjError
+from vmj.estimation.irls import differences, irls, lls
 from vmj.estimation.neighbours import GrowingIndex
 from vmj.estimation.norms import NORMS, Norm
-from vmj.errors import VmjError
-
-Array = NDArray[np.float64]
-
-__all__ = ["METHODS", "LocalJacobianEstimator", "method_norm", "parse_methods"]
-
-METHODS: tuple[str, ...] = (
-    "lls",
-    "irls-ls",
-    "irls-l1",
-    "irls-huber",
-    "irls-bw",
-    "irls-gm",
-    "irls-cauchy",
+from vmj.estimation.params import (
+    ESTIMATOR_CONSTRAINTS,
+    METHODS,
+    check_estimator_params,
+    check_k,
 )
+from vmj.estimation.result import Fit
+from vmj.params import check
+
+__all__ = ["METHODS", "LocalJacobianEstimator", "method_norm"]
 
 
 def method_norm(method: str) -> Norm | None:
     """The :class:`Norm` of an ``irls-*`` method (``None`` for ``lls``)."""
-    if method not in METHODS:
-        raise VmjError(f"unknown method {method!r}; choose from {', '.join(METHODS)}.")
+    check("method", method, ESTIMATOR_CONSTRAINTS["method"])
     if method == "lls":
         return None
     return NORMS[method.removeprefix("irls-")]
-
-
-def parse_methods(text: str) -> list[str]:
-    """Split a comma-separated method list (``"lls,irls-gm,irls-bw"``), checking each name."""
-    names = [t.strip().lower() for t in str(text).split(",") if t.strip()]
-    if not names:
-        raise VmjError(f"no method given; choose from {', '.join(METHODS)}.")
-    unknown = [n for n in names if n not in METHODS]
-    if unknown:
-        raise VmjError(
-            f"unknown method{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}; "
-            f"choose from {', '.join(METHODS)}."
-        )
-    seen: list[str] = []
-    for n in names:
-        if n not in seen:
-            seen.append(n)
-    return seen
 
 
 def _as_rows(a: Any, what: str, width: int | None = None) -> Array:
@@ -78,18 +65,34 @@ def _as_rows(a: Any, what: str, width: int | None = None) -> Array:
     return arr
 
 
+_PARAM_NAMES: dict[type, tuple[str, ...]] = {}
+
+
+def _param_names(cls: type) -> tuple[str, ...]:
+    """The named parameters of ``cls``'s constructor, in order (scikit-learn's rule)."""
+    if cls not in _PARAM_NAMES:
+        params = inspect.signature(cls).parameters.values()
+        _PARAM_NAMES[cls] = tuple(
+            p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+        )
+    return _PARAM_NAMES[cls]
+
+
 class LocalJacobianEstimator:
     """Jacobian at query points from a visual-motor memory: LLS (eq. 5) or IRLS (eq. 6).
 
     Parameters
     ----------
-    method : one of :data:`METHODS`.
+    method : one of :data:`~vmj.estimation.params.METHODS`.
     k : number of nearest neighbours (``K`` of A.2); give exactly one of ``k``/``radius``.
     radius : open-ball radius ``r`` of eq. (5) (varying neighbourhood sizes).
-    tol, max_iter, init, scale, backend : passed to :func:`vmj.estimation.irls.irls`.
+    tol, max_iter, init, scale, backend : passed to :func:`vmj.estimation.irls.irls`
+        (``backend="auto"`` is resolved per call with the work ``B * K``).
     exclude_self : ask for one neighbour more and drop the nearest when it is at
         distance 0 (the query itself is in the memory), else the farthest; in radius
         mode, drop the neighbours at distance 0.  The paper assumes ``d_c`` not in D.
+
+    The rules of every parameter are :data:`~vmj.estimation.params.ESTIMATOR_CONSTRAINTS`.
     """
 
     def __init__(
@@ -114,32 +117,38 @@ class LocalJacobianEstimator:
         self.backend = backend
         self.exclude_self = exclude_self
 
-    # ------------------------------------------------------------------ validation
+    # ------------------------------------------------------------------ parameters
 
-    def _validate_params(self, n_joints: int | None = None) -> None:
-        method_norm(self.method)
-        if (self.k is None) == (self.radius is None):
-            raise VmjError("give exactly one of k (nearest neighbours) and radius (open ball).")
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
+        """The constructor parameters by name (scikit-learn's protocol; ``deep`` has no effect)."""
+        del deep  # no parameter is itself an estimator
+        return {name: getattr(self, name) for name in _param_names(type(self))}
+
+    def set_params(self, **params: Any) -> Self:
+        """Set constructor parameters by name; returns ``self``.  Unknown names are an error.
+
+        Values are checked when they are used (the next :meth:`fit` or :meth:`predict`).
+        """
+        known = _param_names(type(self))
+        unknown = [name for name in params if name not in known]
+        if unknown:
+            raise VmjError(
+                f"unknown parameter{'s' if len(unknown) > 1 else ''} "
+                f"{', '.join(map(repr, unknown))} of {type(self).__name__}; "
+                f"known: {', '.join(known)}"
+            )
+        for name, value in params.items():
+            setattr(self, name, value)
+        return self
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
+        return f"{type(self).__name__}({args})"
+
+    def _check_params(self, n_joints: int, n_rows: int | None) -> None:
+        check_estimator_params(self.get_params())
         if self.k is not None:
-            if isinstance(self.k, bool) or int(self.k) != self.k or self.k < 1:
-                raise VmjError(f"k must be a positive integer, got {self.k!r}.")
-            if n_joints is not None and self.k < n_joints:
-                raise VmjError(
-                    f"k = {self.k} neighbours cannot determine a Jacobian with "
-                    f"{n_joints} joints (need k >= {n_joints})."
-                )
-        if self.radius is not None and not (np.isfinite(self.radius) and self.radius > 0):
-            raise VmjError(f"radius must be a finite number > 0, got {self.radius!r}.")
-        if not (np.isfinite(self.tol) and self.tol >= 0):
-            raise VmjError(f"tol must be a finite number >= 0, got {self.tol!r}.")
-        if int(self.max_iter) != self.max_iter or self.max_iter < 1:
-            raise VmjError(f"max_iter must be an integer >= 1, got {self.max_iter!r}.")
-        if self.init not in ("centred", "literal", "ones"):
-            raise VmjError(f"unknown init {self.init!r}; choose centred, literal or ones.")
-        if self.scale not in ("fixed", "residual"):
-            raise VmjError(f"unknown scale {self.scale!r}; choose fixed or residual.")
-        if self.backend not in ("auto", "numpy", "numba"):
-            raise VmjError(f"unknown backend {self.backend!r}; choose auto, numpy or numba.")
+            check_k(self.k, n_joints, n_rows)
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "index_"):
@@ -147,48 +156,42 @@ class LocalJacobianEstimator:
 
     # ------------------------------------------------------------------ memory
 
-    def fit(self, Q: Array, S: Array) -> LocalJacobianEstimator:
+    def fit(self, Q: Array, S: Array) -> Self:
         """Use the pairs ``(Q (P, N), S (P, M))`` as the memory (replacing any previous one)."""
         Q = _as_rows(Q, "Q")
         S = _as_rows(S, "S")
         if Q.shape[0] != S.shape[0]:
             raise VmjError(f"Q has {Q.shape[0]} rows but S has {S.shape[0]}.")
         P, N = Q.shape
-        self._validate_params(N)
-        if self.k is not None and self.k > P:
-            raise VmjError(
-                f"k = {self.k} neighbours requested but the memory holds only {P} pairs."
-            )
-        cap = max(1024, P)
-        self.index_ = GrowingIndex(N, capacity=cap, rebuild_every=1024)
-        self._s = np.empty((cap, S.shape[1]))
-        self.n_joints_ = N
-        self.n_features_ = S.shape[1]
+        self._check_params(N, P)
+        self._start(N, S.shape[1], max(1024, P))
         self._append(Q, S)
         if self.index_.n_tree < self.index_.size:
             self.index_.rebuild()
         return self
 
-    def partial_fit(self, q: Array, s: Array) -> LocalJacobianEstimator:
+    def partial_fit(self, q: Array, s: Array) -> Self:
         """Append pairs ``(q (b, N), s (b, M))`` (one pair may be given as 1-D rows)."""
-        if not hasattr(self, "index_"):
+        fitted = hasattr(self, "index_")
+        if fitted:
+            q2 = _as_rows(q, "q", self.n_joints_)
+            s2 = _as_rows(s, "s", self.n_features_)
+        else:
             q2 = _as_rows(q, "q", np.asarray(q).shape[-1] if np.ndim(q) else None)
             s2 = _as_rows(s, "s", np.asarray(s).shape[-1] if np.ndim(s) else None)
-            if q2.shape[0] != s2.shape[0]:
-                raise VmjError(f"q has {q2.shape[0]} rows but s has {s2.shape[0]}.")
-            self._validate_params(q2.shape[1])
-            self.index_ = GrowingIndex(q2.shape[1], capacity=1024, rebuild_every=1024)
-            self._s = np.empty((1024, s2.shape[1]))
-            self.n_joints_ = q2.shape[1]
-            self.n_features_ = s2.shape[1]
-            self._append(q2, s2)
-            return self
-        q2 = _as_rows(q, "q", self.n_joints_)
-        s2 = _as_rows(s, "s", self.n_features_)
         if q2.shape[0] != s2.shape[0]:
             raise VmjError(f"q has {q2.shape[0]} rows but s has {s2.shape[0]}.")
+        if not fitted:
+            self._check_params(q2.shape[1], None)  # the memory is still growing
+            self._start(q2.shape[1], s2.shape[1], 1024)
         self._append(q2, s2)
         return self
+
+    def _start(self, n_joints: int, n_features: int, capacity: int) -> None:
+        self.index_ = GrowingIndex(n_joints, capacity=capacity, rebuild_every=1024)
+        self._s = np.empty((capacity, n_features))
+        self.n_joints_ = n_joints
+        self.n_features_ = n_features
 
     def _append(self, Q: Array, S: Array) -> None:
         start = self.index_.size
@@ -224,15 +227,16 @@ class LocalJacobianEstimator:
 
     # ------------------------------------------------------------------ estimation
 
-    def neighbours(self, q_c: Array) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    def neighbours(self, q_c: Array) -> tuple[IntArray, BoolArray]:
         """Step A.2: neighbour indices ``(B, K)`` into the memory and their validity mask."""
         self._check_fitted()
-        q_c = _as_rows(q_c, "q_c", self.n_joints_)
+        self._check_params(self.n_joints_, self.index_.size)
+        return self._neighbours(_as_rows(q_c, "q_c", self.n_joints_))
+
+    def _neighbours(self, q_c: Array) -> tuple[IntArray, BoolArray]:
         P = self.index_.size
         if self.k is not None:
             k = int(self.k)
-            if k > P:
-                raise VmjError(f"k = {k} neighbours requested but the memory holds only {P} pairs.")
             if self.exclude_self and k < P:
                 idx, dist = self.index_.knn(q_c, k + 1)
                 drop_first = dist[:, 0] == 0.0
@@ -248,30 +252,57 @@ class LocalJacobianEstimator:
             valid = valid & (d > 0)
         return idx, valid
 
-    def predict(self, q_c: Array, s_c: Array, J0: Array | None = None) -> Fit:
+    def _given_neighbours(
+        self, neighbours: tuple[IntArray, BoolArray], n_queries: int
+    ) -> tuple[IntArray, BoolArray]:
+        """Check precomputed ``(idx, valid)``: ``(B, K)`` memory indices and their mask."""
+        idx, valid = np.asarray(neighbours[0]), np.asarray(neighbours[1])
+        if idx.ndim != 2 or idx.shape[0] != n_queries or valid.shape != idx.shape:
+            raise VmjError(
+                f"neighbours must be (idx, valid) of shape ({n_queries}, K), "
+                f"got {idx.shape} and {valid.shape}."
+            )
+        if valid.dtype != np.bool_ or not np.issubdtype(idx.dtype, np.integer):
+            raise VmjError("neighbours must be integer indices and a boolean mask.")
+        if self.k is not None and idx.shape[1] != self.k:
+            raise VmjError(f"neighbours has {idx.shape[1]} columns but k = {self.k}.")
+        used = idx[valid]
+        if used.size and (used.min() < 0 or used.max() >= self.index_.size):
+            raise VmjError(f"neighbours must index the memory's {self.index_.size} pairs.")
+        return idx.astype(np.int64, copy=False), valid
+
+    def predict(
+        self,
+        q_c: Array,
+        s_c: Array,
+        J0: Array | None = None,
+        *,
+        neighbours: tuple[IntArray, BoolArray] | None = None,
+    ) -> Fit:
         """Steps A.2-A.5 for queries ``(q_c (B, N), s_c (B, M))``: one Jacobian each.
 
         ``J0`` ``(B, M, N)`` warm-starts IRLS (initial weights from its residuals).
+        ``neighbours`` = ``(idx, valid)`` ``(B, K)`` uses these memory indices instead
+        of searching (e.g. the first ``k`` columns of a search for a larger ``k``, as
+        ``vmj estimate`` does); the result equals a search's when they are the same.
         ``Fit.neighbours`` holds the memory indices used (-1 where padded).
         """
         self._check_fitted()
-        self._validate_params(self.n_joints_)
+        self._check_params(self.n_joints_, self.index_.size)
         q_c = _as_rows(q_c, "q_c", self.n_joints_)
         s_c = _as_rows(s_c, "s_c", self.n_features_)
         if q_c.shape[0] != s_c.shape[0]:
             raise VmjError(f"q_c has {q_c.shape[0]} rows but s_c has {s_c.shape[0]}.")
-        idx, valid = self.neighbours(q_c)
+        if neighbours is None:
+            idx, valid = self._neighbours(q_c)
+        else:
+            idx, valid = self._given_neighbours(neighbours, q_c.shape[0])
         safe = np.where(valid, idx, 0)
         dQ, dS = differences(q_c, s_c, self.index_.data[safe], self.memory_s_[safe])
         norm = method_norm(self.method)
         if norm is None:
             fit = lls(dQ, dS, valid=valid)
         else:
-            if J0 is not None:
-                J0 = np.asarray(J0, dtype=np.float64)
-                shape = (q_c.shape[0], self.n_features_, self.n_joints_)
-                if J0.shape != shape:
-                    raise VmjError(f"J0 must have shape {shape}, got {J0.shape}.")
             fit = irls(
                 dQ,
                 dS,
@@ -286,21 +317,3 @@ class LocalJacobianEstimator:
             )
         fit.neighbours = np.where(valid, idx, -1)
         return fit
-
-    def get_params(self) -> dict[str, Any]:
-        """The constructor parameters (scikit-learn style), e.g. for provenance."""
-        return {
-            "method": self.method,
-            "k": self.k,
-            "radius": self.radius,
-            "tol": self.tol,
-            "max_iter": self.max_iter,
-            "init": self.init,
-            "scale": self.scale,
-            "backend": self.backend,
-            "exclude_self": self.exclude_self,
-        }
-
-    def __repr__(self) -> str:
-        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
-        return f"LocalJacobianEstimator({args})"

@@ -13,14 +13,12 @@ index, so both indexes return exactly what a brute-force search returns.
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
-
-Array = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
-IntArray = NDArray[np.int64]
+from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, check_k
+from vmj.params import check
 
 __all__ = ["GrowingIndex", "NeighbourIndex", "brute_knn", "brute_radius"]
 
@@ -39,7 +37,8 @@ def _as_queries(q_c: Array, n_dims: int) -> Array:
 def _dist(q_c: Array, pts: Array, idx: IntArray) -> Array:
     """``||q_c[b] - pts[idx[b, j]]||`` ``(B, J)`` computed one canonical way."""
     d = q_c[:, None, :] - pts[idx]
-    return np.sqrt(np.einsum("bjn,bjn->bj", d, d))
+    dist: Array = np.sqrt(np.einsum("bjn,bjn->bj", d, d))
+    return dist
 
 
 def _select(idx: IntArray, dist: Array, k: int) -> tuple[IntArray, Array]:
@@ -78,16 +77,13 @@ def _pad(lists: list[IntArray], max_k: int | None) -> tuple[IntArray, BoolArray]
 
 
 def _check_k(k: int, size: int) -> int:
-    if int(k) != k or k < 1:
-        raise VmjError(f"k must be a positive integer, got {k!r}.")
-    if k > size:
-        raise VmjError(f"k = {k} neighbours requested but the memory holds only {size} pairs.")
+    # a search needs no more than one neighbour; a fit needs N (checked by the estimator)
+    check_k(k, 1, size)
     return int(k)
 
 
 def _check_r(r: float) -> float:
-    if not (np.isfinite(r) and r > 0):
-        raise VmjError(f"radius must be a finite number > 0, got {r!r}.")
+    check("radius", r, [c for c in ESTIMATOR_CONSTRAINTS["radius"] if c is not None])
     return float(r)
 
 
@@ -122,9 +118,7 @@ class NeighbourIndex:
         idx = np.asarray(idx, dtype=np.int64).reshape(len(q_c), kk)
         return _select(idx, _dist(q_c, self.q, idx), k)
 
-    def radius(
-        self, q_c: Array, r: float, max_k: int | None = None
-    ) -> tuple[IntArray, BoolArray]:
+    def radius(self, q_c: Array, r: float, max_k: int | None = None) -> tuple[IntArray, BoolArray]:
         """Open ball ``||q_c - q_p|| < r`` of eq. (5): ``idx`` padded with -1 and ``valid``.
 
         Rows are sorted by distance; with ``max_k`` only the ``max_k`` nearest are kept.
@@ -236,9 +230,7 @@ class GrowingIndex:
         idx = self._candidates(q_c, k)
         return _select(idx, _dist(q_c, self._data, idx), k)
 
-    def radius(
-        self, q_c: Array, r: float, max_k: int | None = None
-    ) -> tuple[IntArray, BoolArray]:
+    def radius(self, q_c: Array, r: float, max_k: int | None = None) -> tuple[IntArray, BoolArray]:
         """Open-ball search as :meth:`NeighbourIndex.radius`, over tree and buffer."""
         q_c = _as_queries(q_c, self._n_dims)
         r = _check_r(r)

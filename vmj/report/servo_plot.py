@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from vmj._types import Array, IntArray
 from vmj.errors import VmjError
 
 __all__ = ["RunCurve", "curve_from_table", "plot_runs"]
@@ -26,10 +27,10 @@ class RunCurve:
     """What a figure needs from one run."""
 
     label: str
-    t: np.ndarray
-    image_error_px: np.ndarray
-    position_error_m: np.ndarray
-    leg: np.ndarray | None = None
+    t: Array
+    image_error_px: Array
+    position_error_m: Array
+    leg: IntArray | None = None
     outlier_times: list[float] = field(default_factory=list)
     status: str = ""
 

@@ -12,8 +12,20 @@ from typing import Any
 
 import numpy as np
 
+from vmj._types import Array
 from vmj.data import io
 from vmj.errors import VmjError
+
+__all__ = [
+    "ORDER",
+    "TYPE_LABEL",
+    "SweepRow",
+    "claims",
+    "kinds_of",
+    "load_sweep",
+    "plot_sweep",
+    "table_markdown",
+]
 
 TYPE_LABEL = {"occlusion": "Type-1 (occlusion)", "mistracking": "Type-2 (mistracking)"}
 ORDER = ("lls", "irls-ls", "irls-l1", "irls-huber", "irls-cauchy", "irls-bw", "irls-gm")
@@ -38,13 +50,17 @@ class SweepRow:
 def _corruption(prov: dict[str, Any], path: Path) -> tuple[str, float]:
     steps = prov.get("steps", [])
     if not steps or steps[-1].get("step") != "estimate":
-        raise VmjError(f"{path}: not a vmj estimate results file (no estimate step in its provenance)")
+        raise VmjError(
+            f"{path}: not a vmj estimate results file (no estimate step in its provenance)"
+        )
     mem_steps = steps[-1].get("inputs", {}).get("memory", {}).get("provenance", {}).get("steps", [])
     corr = [s for s in mem_steps if s.get("step") == "corrupt"]
     if not corr:
         return "none", 0.0
     if len(corr) > 1:
-        raise VmjError(f"{path}: its memory was corrupted {len(corr)} times; a sweep needs one corruption")
+        raise VmjError(
+            f"{path}: its memory was corrupted {len(corr)} times; a sweep needs one corruption"
+        )
     return str(corr[0]["type"]), float(corr[0]["fraction"])
 
 
@@ -55,7 +71,9 @@ def load_sweep(paths: list[Path], label: str = "") -> list[SweepRow]:
     for path in paths:
         t = io.read_results(path)
         kind, fraction = _corruption(t.provenance, path)
-        data = pq.read_table(path, columns=["estimator", "k", "error", "iterations", "converged", "status"]).to_pydict()
+        data = pq.read_table(
+            path, columns=["estimator", "k", "error", "iterations", "converged", "status"]
+        ).to_pydict()
         est = np.asarray(data["estimator"])
         ks = np.asarray(data["k"])
         err = np.asarray(data["error"], dtype=np.float64)
@@ -88,9 +106,13 @@ def load_sweep(paths: list[Path], label: str = "") -> list[SweepRow]:
     return rows
 
 
-def _series(rows: list[SweepRow], kind: str, est: str, k: int) -> tuple[np.ndarray, np.ndarray]:
+def _series(rows: list[SweepRow], kind: str, est: str, k: int) -> tuple[Array, Array]:
     sel = sorted(
-        (r for r in rows if r.estimator == est and r.k == k and (r.kind == kind or r.kind == "none")),
+        (
+            r
+            for r in rows
+            if r.estimator == est and r.k == k and (r.kind == kind or r.kind == "none")
+        ),
         key=lambda r: r.fraction,
     )
     return np.array([r.fraction for r in sel]), np.array([r.mean for r in sel])
@@ -120,7 +142,15 @@ def plot_sweep(rows: list[SweepRow], path: Path, title: str, ks: list[int] | Non
                 if x.size == 0:
                     continue
                 style = "-" if k == max(all_k) else ":"
-                ax.plot(100 * x, y, style, marker="o", ms=3, color=colors.get(e), label=f"{e.upper()} K={k}")
+                ax.plot(
+                    100 * x,
+                    y,
+                    style,
+                    marker="o",
+                    ms=3,
+                    color=colors.get(e),
+                    label=f"{e.upper()} K={k}",
+                )
         ax.set_title(TYPE_LABEL.get(kind, kind))
         ax.set_xlabel("outliers in the memory (%)")
         ax.set_ylabel(r"mean $\|\hat J - J_{ref}\|_F$ (px/rad)")
@@ -137,16 +167,28 @@ def plot_sweep(rows: list[SweepRow], path: Path, title: str, ks: list[int] | Non
 def table_markdown(rows: list[SweepRow]) -> str:
     """Mean (median) error per outlier %, one column per estimator and K."""
     out: list[str] = []
-    combos = sorted({(r.estimator, r.k) for r in rows}, key=lambda c: (ORDER.index(c[0]) if c[0] in ORDER else 99, c[1]))
+    combos = sorted(
+        {(r.estimator, r.k) for r in rows},
+        key=lambda c: (ORDER.index(c[0]) if c[0] in ORDER else 99, c[1]),
+    )
     for kind in kinds_of(rows):
-        out.append(f"**{TYPE_LABEL.get(kind, kind)}** — mean (median) ||J_hat - J_ref||_F, px/rad\n")
+        out.append(
+            f"**{TYPE_LABEL.get(kind, kind)}** — mean (median) ||J_hat - J_ref||_F, px/rad\n"
+        )
         out.append("| outliers | " + " | ".join(f"{e} K={k}" for e, k in combos) + " |")
         out.append("|---:|" + "---:|" * len(combos))
         fracs = sorted({r.fraction for r in rows if r.kind in (kind, "none")})
         for f in fracs:
             cells = []
             for e, k in combos:
-                m = [r for r in rows if r.estimator == e and r.k == k and r.fraction == f and r.kind in (kind, "none")]
+                m = [
+                    r
+                    for r in rows
+                    if r.estimator == e
+                    and r.k == k
+                    and r.fraction == f
+                    and r.kind in (kind, "none")
+                ]
                 cells.append(f"{m[0].mean:.0f} ({m[0].median:.0f})" if m else "")
             out.append(f"| {100 * f:.0f} % | " + " | ".join(cells) + " |")
         out.append("")
@@ -172,16 +214,20 @@ def claims(rows: list[SweepRow], k_main: int) -> list[str]:
         if xg.size:
             upto40 = gm[xg <= 0.4 + 1e-9]
             lines.append(
-                f"- {label}, GM K={k_main}: {gm[0]:.0f} clean, at most {upto40.max():.0f} up to 40 % "
-                f"({upto40.max() / gm[0]:.2f}x the clean error), {gm[-1]:.0f} at {100 * xg[-1]:.0f} %."
+                f"- {label}, GM K={k_main}: {gm[0]:.0f} clean, "
+                f"at most {upto40.max():.0f} up to 40 % "
+                f"({upto40.max() / gm[0]:.2f}x the clean error), "
+                f"{gm[-1]:.0f} at {100 * xg[-1]:.0f} %."
             )
         xb, bw = _series(rows, kind, "irls-bw", k_main)
         if xb.size and xg.size and xb.size == xg.size:
             dirty = xg > 0
             ratio = bw[dirty] / gm[dirty]
             lines.append(
-                f"- {label}, GM vs BW (K={k_main}): GM lower at {int((ratio > 1).sum())} of {int(dirty.sum())} "
-                f"outlier levels; BW/GM error ratio {ratio.min():.1f} - {ratio.max():.1f} (median {np.median(ratio):.1f})."
+                f"- {label}, GM vs BW (K={k_main}): "
+                f"GM lower at {int((ratio > 1).sum())} of {int(dirty.sum())} outlier levels; "
+                f"BW/GM error ratio {ratio.min():.1f} - {ratio.max():.1f} "
+                f"(median {np.median(ratio):.1f})."
             )
         ks = sorted({r.k for r in rows})
         if len(ks) >= 2:

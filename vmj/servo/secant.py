@@ -26,9 +26,8 @@ inputs unchanged (the arm did not move; the quotient would be 0/0).
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
-Array = NDArray[np.float64]
+from vmj._types import Array
 
 __all__ = ["MIN_STEP", "broyden_update", "rls_update"]
 

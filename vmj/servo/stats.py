@@ -22,20 +22,23 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from vmj.errors import VmjError
+from vmj._types import Array
+from vmj.errors import ParameterError
+from vmj.params import SEED, InstanceOf, Interval, Table, check, validate
+from vmj.servo.loop import servo
+from vmj.servo.options import SERVO_CONSTRAINTS, STATUSES, OutlierSpec, ServoOptions, parse_outliers
 from vmj.sim.scene import Scene
-from vmj.servo.loop import ESTIMATORS, OutlierSpec, ServoOptions, parse_outliers, servo
-
-Array = NDArray[np.float64]
 
 __all__ = [
     "DEFAULT_CONDITIONS",
     "DEFAULT_ESTIMATORS",
+    "STATS_CONSTRAINTS",
     "StatsOptions",
     "markdown_table",
     "parse_conditions",
     "run_stats",
     "summarise",
+    "trial_columns",
     "trial_seed",
 ]
 
@@ -52,12 +55,26 @@ def parse_conditions(text: str) -> tuple[tuple[OutlierSpec, ...], ...]:
     """``"none;occlusion:0.3@0;mistracking:0.3@0"``: outlier conditions separated by ``;``."""
     parts = [p.strip() for p in str(text).split(";") if p.strip()]
     if not parts:
-        raise VmjError("--conditions: give at least one condition (e.g. 'none;occlusion:0.3@0')")
-    return tuple(parse_outliers(p) for p in parts)
+        raise ParameterError(
+            "conditions", text, "at least one condition (e.g. 'none;occlusion:0.3@0')"
+        )
+    return tuple(parse_outliers(p, "conditions") for p in parts)
 
 
 def condition_name(specs: tuple[OutlierSpec, ...]) -> str:
     return ",".join(str(s) for s in specs) if specs else "none"
+
+
+#: the rules of :class:`StatsOptions` (each of ``estimators`` is a loop ``estimator``;
+#: the shared loop options are :data:`vmj.servo.options.SERVO_CONSTRAINTS`)
+STATS_CONSTRAINTS: Table = {
+    "trials": [Interval(int, 1, None)],
+    "estimators": [InstanceOf(tuple)],
+    "conditions": [InstanceOf(tuple)],
+    "seed": SEED,
+    "jobs": [Interval(int, 1, None)],
+    "base": [InstanceOf(ServoOptions)],
+}
 
 
 @dataclass(frozen=True)
@@ -72,17 +89,16 @@ class StatsOptions:
     base: ServoOptions = field(default_factory=ServoOptions)
 
     def validate(self, n_joints: int) -> None:
-        if self.trials < 1:
-            raise VmjError(f"--trials must be >= 1, got {self.trials}")
-        if self.jobs < 1:
-            raise VmjError(f"--jobs must be >= 1, got {self.jobs}")
-        if self.seed < 0:
-            raise VmjError(f"--seed must be >= 0, got {self.seed}")
+        """:data:`STATS_CONSTRAINTS`, each estimator, and the loop options for ``n_joints``."""
+        validate(
+            {name: getattr(self, name) for name in self.__dataclass_fields__}, STATS_CONSTRAINTS
+        )
         if not self.estimators:
-            raise VmjError("--estimators: give at least one estimator")
+            raise ParameterError("estimators", self.estimators, "at least one estimator")
         for e in self.estimators:
-            if e not in ESTIMATORS:
-                raise VmjError(f"unknown estimator {e!r}; choose from {', '.join(ESTIMATORS)}")
+            check("estimators", e, SERVO_CONSTRAINTS["estimator"])
+        if not self.conditions:
+            raise ParameterError("conditions", self.conditions, "at least one condition")
         self.base.validate(n_joints)
 
     def to_dict(self) -> dict[str, Any]:
@@ -190,9 +206,9 @@ def run_stats(
     return results
 
 
-def trial_columns(results: Sequence[dict[str, Any]], n_joints: int) -> dict[str, np.ndarray]:
+def trial_columns(results: Sequence[dict[str, Any]], n_joints: int) -> dict[str, NDArray[Any]]:
     """Per-trial results as columns (start/goal split into ``start_j`` / ``goal_j``)."""
-    cols: dict[str, np.ndarray] = {}
+    cols: dict[str, NDArray[Any]] = {}
     for key in ("estimator", "condition", "status"):
         cols[key] = np.array([r[key] for r in results], dtype=object)
     for key in (
@@ -226,10 +242,7 @@ def summarise(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     rows = []
     for (est, _ci), rs in groups.items():
         conv = [r for r in rs if r["converged"]]
-        counts = {
-            st: sum(r["status"] == st for r in rs)
-            for st in ("converged", "diverged", "lost", "max_steps")
-        }
+        counts = {st: sum(r["status"] == st for r in rs) for st in STATUSES}
         rows.append(
             {
                 "estimator": est,

@@ -17,21 +17,55 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vmj._types import Array, BoolArray, FeatureSource, IntArray
 from vmj.errors import VmjError
+from vmj.params import SEED, Interval, OneOf, Table, check, validate
 from vmj.sim.features import exact_jacobian, geometric_features, orthogonal_motion_jacobian
-from vmj.sim.scene import Scene
+from vmj.sim.scene import CAMERA_HZ, SOURCE_CONSTRAINTS, Scene
 
-Array = NDArray[np.float64]
-CAMERA_HZ = 60.0
+__all__ = [
+    "COLLECT_CONSTRAINTS",
+    "MODES",
+    "REFERENCES",
+    "CollectOptions",
+    "check_region",
+    "collect",
+    "feature_function",
+    "sample_uniform",
+    "sample_walk",
+]
+
+#: babbling modes: i.i.d. uniform samples, or random-walk episodes
 MODES = ("uniform", "walk")
-SOURCES = ("geometric", "image")
+#: reference Jacobians: analytic, or by small orthogonal motions through the source
 REFERENCES = ("exact", "orthogonal")
+
+_STEP = Interval(float, 0, None, closed="neither")
+#: the rules (:mod:`vmj.params`) of :class:`CollectOptions`, one per field
+COLLECT_CONSTRAINTS: Table = {
+    "n": [Interval(int, 1, None)],
+    "seed": SEED,
+    "mode": [OneOf(*MODES)],
+    "source": SOURCE_CONSTRAINTS["source"],
+    "noise_px": SOURCE_CONSTRAINTS["noise_px"],
+    "reference": [OneOf(*REFERENCES), None],
+    "reference_step": [_STEP],
+    "episode_length": [Interval(int, 1, None)],
+    "walk_step": [_STEP],
+    "jobs": SOURCE_CONSTRAINTS["jobs"],
+}
 
 
 @dataclass(frozen=True)
 class CollectOptions:
+    """What :func:`collect` babbles: ``n`` pairs from ``seed`` (rules: :data:`COLLECT_CONSTRAINTS`).
+
+    ``reference_step`` (rad) is the joint step of the orthogonal motions, ``walk_step``
+    the random-walk step's standard deviation as a fraction of the box width, ``jobs``
+    the worker processes of the image source.
+    """
+
     n: int
     seed: int
     mode: str = "uniform"
@@ -44,26 +78,8 @@ class CollectOptions:
     jobs: int = 1
 
     def validate(self) -> None:
-        if self.n <= 0:
-            raise VmjError(f"--n must be a positive number of pairs, got {self.n}")
-        if self.mode not in MODES:
-            raise VmjError(f"unknown --mode {self.mode!r}; choose one of {', '.join(MODES)}")
-        if self.source not in SOURCES:
-            raise VmjError(f"unknown --source {self.source!r}; choose one of {', '.join(SOURCES)}")
-        if self.reference is not None and self.reference not in REFERENCES:
-            raise VmjError(f"unknown --reference {self.reference!r}; choose one of {', '.join(REFERENCES)}")
-        if not (self.noise_px >= 0 and np.isfinite(self.noise_px)):
-            raise VmjError(f"--noise-px must be >= 0, got {self.noise_px}")
-        if not (self.reference_step > 0 and np.isfinite(self.reference_step)):
-            raise VmjError(f"--reference-step must be > 0, got {self.reference_step}")
-        if self.episode_length <= 0:
-            raise VmjError(f"--episode-length must be positive, got {self.episode_length}")
-        if not self.walk_step > 0:
-            raise VmjError(f"--walk-step must be > 0, got {self.walk_step}")
-        if self.jobs <= 0:
-            raise VmjError(f"--jobs must be positive, got {self.jobs}")
-        if self.seed < 0:
-            raise VmjError(f"--seed must be >= 0, got {self.seed}")
+        """Raise :class:`vmj.errors.ParameterError` for the first field breaking its rule."""
+        validate(self.to_dict(), COLLECT_CONSTRAINTS)
 
     def to_dict(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -76,7 +92,9 @@ def check_region(scene: Scene) -> None:
         raise VmjError(f"the babbling region needs {robot.n_joints} lower and upper bounds")
     if np.any(lo > hi):
         j = int(np.argmax(lo > hi))
-        raise VmjError(f"babbling region is empty in joint {j}: lower {lo[j]:.4g} > upper {hi[j]:.4g}")
+        raise VmjError(
+            f"babbling region is empty in joint {j}: lower {lo[j]:.4g} > upper {hi[j]:.4g}"
+        )
     outside = (lo < robot.lower_array - 1e-12) | (hi > robot.upper_array + 1e-12)
     if outside.any():
         j = int(np.argmax(outside))
@@ -92,7 +110,7 @@ def sample_uniform(rng: np.random.Generator, lo: Array, hi: Array, n: int) -> Ar
 
 def sample_walk(
     rng: np.random.Generator, lo: Array, hi: Array, n: int, episode_length: int, step: float
-) -> tuple[Array, NDArray[np.int64], Array]:
+) -> tuple[Array, IntArray, Array]:
     """Random-walk episodes; ``step`` is the step's standard deviation as a fraction
     of the box width.  Reflection at the box keeps every sample inside it."""
     width = hi - lo
@@ -113,17 +131,19 @@ def sample_walk(
     return q.reshape(-1, lo.size)[:n], episode, t_s
 
 
-FeatureFn = Callable[[Array], tuple[Array, NDArray[np.bool_]]]
-
-
 def feature_function(
-    scene: Scene, source: str, noise_px: float, rng: np.random.Generator | None, jobs: int = 1,
+    scene: Scene,
+    source: str,
+    noise_px: float,
+    rng: np.random.Generator | None,
+    jobs: int = 1,
     progress: Callable[[int], None] | None = None,
-) -> FeatureFn:
+) -> FeatureSource:
     """``q -> (s, visible)`` for the chosen source."""
+    check("source", source, SOURCE_CONSTRAINTS["source"])
     if source == "geometric":
 
-        def geo(q: Array) -> tuple[Array, NDArray[np.bool_]]:
+        def geo(q: Array) -> tuple[Array, BoolArray]:
             s, vis = geometric_features(scene, q, noise_px, rng)
             if progress is not None:
                 progress(q.shape[0])
@@ -132,7 +152,7 @@ def feature_function(
         return geo
     from vmj.sim.image_source import image_features
 
-    def img(q: Array) -> tuple[Array, NDArray[np.bool_]]:
+    def img(q: Array) -> tuple[Array, BoolArray]:
         return image_features(scene, q, jobs=jobs, noise_px=noise_px, rng=rng, progress=progress)
 
     return img
@@ -148,7 +168,7 @@ def _geometric_parallel(
     rng: np.random.Generator,
     jobs: int,
     progress: Callable[[int], None] | None,
-) -> tuple[Array, NDArray[np.bool_]]:
+) -> tuple[Array, BoolArray]:
     """Geometric features in chunks on ``max(jobs, 2)`` threads (numpy releases the GIL).
 
     The result does not depend on the chunking or the thread count: chunks are
@@ -160,7 +180,7 @@ def _geometric_parallel(
     n = q.shape[0]
     starts = list(range(0, n, GEOMETRIC_CHUNK))
 
-    def run(i: int) -> tuple[Array, NDArray[np.bool_]]:
+    def run(i: int) -> tuple[Array, BoolArray]:
         out = geometric_features(scene, q[i : i + GEOMETRIC_CHUNK])
         if progress is not None:
             progress(min(GEOMETRIC_CHUNK, n - i))
@@ -177,6 +197,22 @@ def _geometric_parallel(
         s += rng.normal(0.0, noise_px, size=s.shape)
         s[~np.repeat(vis, 2, axis=1)] = 0.0
     return s, vis
+
+
+def _collect_source(
+    scene: Scene,
+    opts: CollectOptions,
+    rng: np.random.Generator,
+    progress: Callable[[int], None] | None,
+) -> FeatureSource:
+    """The feature source of ``opts`` (geometric features chunked on threads)."""
+    if opts.source != "geometric":
+        return feature_function(scene, opts.source, opts.noise_px, rng, opts.jobs, progress)
+
+    def geometric(q: Array) -> tuple[Array, BoolArray]:
+        return _geometric_parallel(scene, q, opts.noise_px, rng, opts.jobs, progress)
+
+    return geometric
 
 
 def collect(
@@ -202,22 +238,16 @@ def collect(
         q, out["episode"], out["t"] = sample_walk(
             rng_sample, lo, hi, opts.n, opts.episode_length, opts.walk_step
         )
-    if opts.source == "geometric":
-        s, vis = _geometric_parallel(scene, q, opts.noise_px, rng_noise, opts.jobs, progress)
-    else:
-        s, vis = feature_function(scene, opts.source, opts.noise_px, rng_noise, opts.jobs, progress)(q)
+    s, vis = _collect_source(scene, opts, rng_noise, progress)(q)
     if not vis.any():
         raise VmjError(
             "no marker is visible anywhere in the babbling region; "
-            "move the region (--nominal / --half-width) so the camera sees the board"
+            "move the region (nominal, half_width) so the camera sees the board"
         )
     out.update(q=q, s=s, visible=vis, sample=np.arange(opts.n, dtype=np.int64))
     if opts.reference == "exact":
         out["J"] = exact_jacobian(scene, q)
     elif opts.reference == "orthogonal":
-        if opts.source == "geometric":
-            ref_source = lambda x: _geometric_parallel(scene, x, opts.noise_px, rng_ref, opts.jobs, None)  # noqa: E731
-        else:
-            ref_source = feature_function(scene, opts.source, opts.noise_px, rng_ref, opts.jobs)
+        ref_source = _collect_source(scene, opts, rng_ref, None)
         out["J"] = orthogonal_motion_jacobian(ref_source, q, opts.reference_step)
     return out

@@ -8,9 +8,10 @@ the top-left pixel at (0, 0).
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
-Array = NDArray[np.float64]
+from vmj._types import Array
+
+__all__ = ["points_in_camera", "project", "projection_jacobian_wrt_joints"]
 
 
 def points_in_camera(T_world_cam: Array, points_world: Array) -> Array:

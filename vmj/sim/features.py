@@ -10,19 +10,22 @@ convention for Type-1 outliers).
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
-from numpy.typing import NDArray
 
+from vmj._types import Array, BoolArray, FeatureMap, FeatureSource
+from vmj.errors import VmjError
+from vmj.params import check
 from vmj.sim.camera import projection_jacobian_wrt_joints
 from vmj.sim.kinematics import dh_pose_soa
-from vmj.sim.scene import Scene
+from vmj.sim.scene import SOURCE_CONSTRAINTS, Scene
 
-Array = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
-FeatureFn = Callable[[Array], Array]
-SourceFn = Callable[[Array], tuple[Array, BoolArray]]
+__all__ = [
+    "central_difference_jacobian",
+    "exact_jacobian",
+    "geometric_features",
+    "orthogonal_motion_jacobian",
+    "visibility",
+]
 
 
 def _in_image(u: Array, v: Array, z: Array, width: int, height: int) -> BoolArray:
@@ -40,7 +43,9 @@ def _camera_points(scene: Scene, q: Array, points: Array) -> tuple[Array, Array,
     T_end[2, 3] = robot.tool_d
     T_end = T_end @ scene.T_tool_cam
     theta = q + np.asarray(robot.theta_offset)
-    R, t = dh_pose_soa(theta, np.asarray(robot.d), np.asarray(robot.a), np.asarray(robot.alpha), T_end)
+    R, t = dh_pose_soa(
+        theta, np.asarray(robot.d), np.asarray(robot.a), np.asarray(robot.alpha), T_end
+    )
     P, L = q.shape[0], points.shape[0]
     A = np.empty((P, 3, 4))
     A[:, :, :3] = np.transpose(R, (2, 1, 0))  # rows: camera axes in world
@@ -123,6 +128,9 @@ def geometric_features(
     (drawn from ``rng`` for every coordinate, visible or not, so that the noise of
     one row does not depend on which markers another row sees).
     """
+    check("noise_px", noise_px, SOURCE_CONSTRAINTS["noise_px"])
+    if noise_px > 0 and rng is None:
+        raise VmjError("noise_px > 0 needs a random generator")
     q = np.atleast_2d(np.asarray(q, dtype=np.float64))
     u, v, vis = _project_visible(scene, q)
     P, L = vis.shape
@@ -130,8 +138,7 @@ def geometric_features(
     s[:, 0::2] = u
     s[:, 1::2] = v
     if noise_px > 0:
-        if rng is None:
-            raise ValueError("noise_px > 0 needs an rng")
+        assert rng is not None
         s += rng.normal(0.0, noise_px, size=s.shape)
     s[~np.repeat(vis, 2, axis=1)] = 0.0
     return s, vis
@@ -150,12 +157,14 @@ def exact_jacobian(scene: Scene, q: Array) -> Array:
     origins = frames[:, :n, :3, 3]
     T = frames[:, -1] @ scene.T_tool_cam
     intr = scene.intrinsics
-    J = projection_jacobian_wrt_joints(T, axes, origins, scene.markers.centres_array, intr.fx, intr.fy)
+    J = projection_jacobian_wrt_joints(
+        T, axes, origins, scene.markers.centres_array, intr.fx, intr.fy
+    )
     vis = visibility(scene, q)
     return np.where(np.repeat(vis, 2, axis=1)[..., None], J, 0.0)
 
 
-def central_difference_jacobian(features: FeatureFn, q: Array, h: float) -> Array:
+def central_difference_jacobian(features: FeatureMap, q: Array, h: float) -> Array:
     """``(P, M, N)`` by orthogonal motions of each joint: ``(F(q + h e_j) - F(q - h e_j)) / 2h``.
 
     ``features`` maps ``(B, N)`` joint rows to ``(B, M)`` features; all ``2 N P``
@@ -170,7 +179,7 @@ def central_difference_jacobian(features: FeatureFn, q: Array, h: float) -> Arra
     return np.swapaxes((sp - sm) / (2 * h), 1, 2)
 
 
-def orthogonal_motion_jacobian(source: SourceFn, q: Array, h: float) -> Array:
+def orthogonal_motion_jacobian(source: FeatureSource, q: Array, h: float) -> Array:
     """Reference ``J`` ``(P, M, N)`` by small orthogonal motions, as on a real arm.
 
     Central differences where the marker is seen at ``q + h e_j`` and ``q - h e_j``;

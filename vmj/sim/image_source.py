@@ -9,7 +9,7 @@ the geometric source.
 
 With ``jobs > 1`` the rows are rendered by worker processes (``spawn`` start method:
 PyBullet does not survive ``fork`` reliably), each holding its own
-:class:`~vmj.sim.Simulation`.  A frame depends only on its joint angles, so the
+:class:`~vmj.sim.render.Simulation`.  A frame depends only on its joint angles, so the
 result is bit-identical whatever the number of jobs or the chunking.
 """
 
@@ -23,30 +23,26 @@ from types import TracebackType
 import numpy as np
 from numpy.typing import NDArray
 
+from vmj._types import Array, BoolArray
 from vmj.errors import VmjError
-from vmj.sim.scene import Scene
+from vmj.params import check
 from vmj.sim.render import Simulation
+from vmj.sim.robot import check_joint_rows
+from vmj.sim.scene import ARUCO_DICTIONARY, SOURCE_CONSTRAINTS, Scene
 from vmj.sim.tracking import detect_markers
 
-Array = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
+__all__ = ["MAX_CHUNK", "ImagePool", "ImageSource", "Progress", "image_features"]
+
+#: ``progress(n)``: ``n`` more rows are done
 Progress = Callable[[int], None]
 
-DICTIONARY = "DICT_4X4_50"
 MAX_CHUNK = 32
 
 
-def _check_rows(scene: Scene, q: Array) -> Array:
-    qa = np.atleast_2d(np.asarray(q, dtype=np.float64))
-    if qa.ndim != 2 or qa.shape[1] != scene.n_joints:
-        raise VmjError(f"expected joint rows of {scene.n_joints} angles, got shape {qa.shape}")
-    if not np.all(np.isfinite(qa)):
-        raise VmjError("joint angles must be finite")
-    ok = scene.robot.within_limits(qa)
-    if not np.all(ok):
-        row = int(np.argmin(ok))
-        raise VmjError(f"row {row} of the joint angles is outside the joint limits")
-    return qa
+def _check_noise(noise_px: float, rng: np.random.Generator | None) -> None:
+    check("noise_px", noise_px, SOURCE_CONSTRAINTS["noise_px"])
+    if noise_px > 0 and rng is None:
+        raise VmjError("noise_px > 0 needs a random generator")
 
 
 def _track_rows(sim: Simulation, q: Array) -> tuple[Array, BoolArray]:
@@ -56,18 +52,16 @@ def _track_rows(sim: Simulation, q: Array) -> tuple[Array, BoolArray]:
     uv = np.zeros((q.shape[0], markers.n, 2))
     vis = np.zeros((q.shape[0], markers.n), dtype=bool)
     for i, row in enumerate(q):
-        uv[i], vis[i] = detect_markers(sim.render(row), markers.ids, DICTIONARY)
+        uv[i], vis[i] = detect_markers(sim.render(row), markers.ids, ARUCO_DICTIONARY)
     return uv, vis
 
 
 def _finish(
     uv: Array, vis: BoolArray, noise_px: float, rng: np.random.Generator | None
 ) -> tuple[Array, BoolArray]:
-    if noise_px < 0 or not np.isfinite(noise_px):
-        raise VmjError(f"noise_px must be >= 0, got {noise_px}")
+    _check_noise(noise_px, rng)
     if noise_px > 0:
-        if rng is None:
-            raise VmjError("noise_px > 0 needs a random generator")
+        assert rng is not None
         uv = uv + rng.normal(0.0, noise_px, size=uv.shape)
     uv = np.where(vis[..., None], uv, 0.0)
     return uv.reshape(uv.shape[0], -1), vis
@@ -99,8 +93,7 @@ class ImagePool:
     """
 
     def __init__(self, scene: Scene, jobs: int = 2, supersample: int = 1) -> None:
-        if jobs < 1:
-            raise VmjError(f"jobs must be >= 1, got {jobs}")
+        check("jobs", jobs, SOURCE_CONSTRAINTS["jobs"])
         self.scene = scene
         self.jobs = int(jobs)
         ctx = multiprocessing.get_context("spawn")
@@ -126,7 +119,7 @@ class ImagePool:
     def track(self, q: Array, progress: Progress | None = None) -> tuple[Array, BoolArray]:
         """Noise-free centres ``(P, L, 2)`` and visibility ``(P, L)``; ``progress(n)`` is
         called in this process with the number of rows of each chunk as it finishes."""
-        qa = _check_rows(self.scene, q)
+        qa = check_joint_rows(self.scene.robot, q)
         assert self.scene.markers is not None
         P, L = qa.shape[0], self.scene.markers.n
         uv = np.zeros((P, L, 2))
@@ -192,13 +185,9 @@ def image_features(
     fits ``rich``'s ``advance``).  Rows outside the joint limits raise
     :class:`VmjError`.
     """
-    if jobs < 1:
-        raise VmjError(f"jobs must be >= 1, got {jobs}")
-    if noise_px < 0 or not np.isfinite(noise_px):
-        raise VmjError(f"noise_px must be >= 0, got {noise_px}")
-    if noise_px > 0 and rng is None:
-        raise VmjError("noise_px > 0 needs a random generator")
-    qa = _check_rows(scene, q)
+    check("jobs", jobs, SOURCE_CONSTRAINTS["jobs"])
+    _check_noise(noise_px, rng)
+    qa = check_joint_rows(scene.robot, q)
     if jobs == 1 or qa.shape[0] <= 1:
         with ImageSource(scene, supersample=supersample) as src:
             uv, vis = src.track(qa, progress)
@@ -217,7 +206,7 @@ class ImageSource:
 
     def track(self, q: Array, progress: Progress | None = None) -> tuple[Array, BoolArray]:
         """Noise-free centres ``(P, L, 2)`` and visibility ``(P, L)``."""
-        qa = _check_rows(self.scene, q)
+        qa = check_joint_rows(self.scene.robot, q)
         if progress is None:
             return _track_rows(self.sim, qa)
         assert self.scene.markers is not None

@@ -8,9 +8,18 @@ with ``theta_i = q_i + offset_i``.
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
-Array = NDArray[np.float64]
+from vmj._types import Array
+
+__all__ = [
+    "chain",
+    "dh_pose_soa",
+    "dh_transforms",
+    "invert_transforms",
+    "matrix_to_rpy",
+    "rpy_matrix",
+    "transform",
+]
 
 
 def dh_transforms(theta: Array, d: Array, a: Array, alpha: Array) -> Array:
@@ -69,9 +78,9 @@ def rpy_matrix(roll: float, pitch: float, yaw: float) -> Array:
     cr, sr = np.cos(roll), np.sin(roll)
     cp, sp = np.cos(pitch), np.sin(pitch)
     cy, sy = np.cos(yaw), np.sin(yaw)
-    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]], dtype=np.float64)
+    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]], dtype=np.float64)
+    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]], dtype=np.float64)
     return Rz @ Ry @ Rx
 
 
@@ -115,9 +124,7 @@ def dh_pose_soa(
         c2 = (st * sa, -ct * sa, ca)
         off = (a[i] * ct, a[i] * st, d[i])
         t = t + sum(R[:, j] * off[j] for j in range(3))
-        R = np.stack(
-            [sum(R[:, j] * col[j] for j in range(3)) for col in (c0, c1, c2)], axis=1
-        )
+        R = np.stack([sum(R[:, j] * col[j] for j in range(3)) for col in (c0, c1, c2)], axis=1)
     if T_end is not None:
         t = t + np.einsum("ijp,j->ip", R, T_end[:3, 3])
         R = np.einsum("ijp,jk->ikp", R, T_end[:3, :3])

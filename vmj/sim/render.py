@@ -30,21 +30,32 @@ from typing import Any
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from vmj.sim._quiet import stdout_to_stderr
+from vmj._types import Array
 from vmj.errors import VmjError
-from vmj.sim.robot import urdf
-from vmj.sim.scene import Intrinsics, Scene
+from vmj.params import Interval, check
+from vmj.sim._quiet import stdout_to_stderr
+from vmj.sim.robot import check_joint_rows, urdf
+from vmj.sim.scene import ARUCO_DICTIONARY, Intrinsics, Scene
 
 with stdout_to_stderr():  # pybullet prints its build time on C-level stdout at import
     import pybullet as pb
 
-Array = NDArray[np.float64]
+__all__ = [
+    "SUPERSAMPLE",
+    "Simulation",
+    "marker_texture",
+    "projection_matrix",
+    "view_matrix",
+    "write_urdf",
+]
+
+#: rule of ``supersample`` (:mod:`vmj.params`): render ``k x k`` pixels per image pixel
+SUPERSAMPLE = (Interval(int, 1, 8),)
 
 NEAR = 0.01
 FAR = 5.0
-ARUCO_DICTIONARY = "DICT_4X4_50"
 MARKER_BITS = 4  # DICT_4X4_*: 4 x 4 data bits ...
 MARKER_BORDER_BITS = 1  # ... inside a one-module black border: 6 modules across
 MODULE_TEXELS = 16  # texture pixels per module: edges fall exactly on texel boundaries
@@ -139,8 +150,7 @@ class Simulation:
     def __init__(self, scene: Scene, supersample: int = 1, hide_camera_links: bool = True) -> None:
         if scene.markers is None:
             raise VmjError("the scene has no markers")
-        if int(supersample) != supersample or supersample < 1 or supersample > 8:
-            raise VmjError(f"supersample must be an integer in 1..8, got {supersample}")
+        check("supersample", supersample, SUPERSAMPLE)
         self.scene = scene
         self.supersample = int(supersample)
         self._cid = -1
@@ -274,22 +284,13 @@ class Simulation:
         info = [pb.getJointInfo(self._robot, j, physicsClientId=cid) for j in self._revolute]
         return np.array([i[8] for i in info]), np.array([i[9] for i in info])
 
-    def set_joints(self, q: Array) -> None:
+    def set_joints(self, q: ArrayLike) -> None:
         """Put the arm at ``q`` ``(N,)``; raises :class:`VmjError` outside the joint limits."""
         cid = self._client()
-        qa = np.asarray(q, dtype=np.float64).ravel()
-        robot = self.scene.robot
-        if qa.shape != (robot.n_joints,):
-            raise VmjError(f"expected {robot.n_joints} joint angles, got {qa.size}")
-        if not np.all(np.isfinite(qa)):
-            raise VmjError("joint angles must be finite")
-        if not robot.within_limits(qa)[0]:
-            bad = int(np.argmax((qa < robot.lower_array) | (qa > robot.upper_array)))
-            raise VmjError(
-                f"joint {bad + 1} = {qa[bad]:.6g} rad is outside its limits "
-                f"[{robot.lower[bad]:g}, {robot.upper[bad]:g}]"
-            )
-        for j, angle in zip(self._revolute, qa, strict=True):
+        qa = check_joint_rows(self.scene.robot, q)
+        if qa.shape[0] != 1:
+            raise VmjError(f"expected one pose, got {qa.shape[0]} rows of joint angles")
+        for j, angle in zip(self._revolute, qa[0], strict=True):
             pb.resetJointState(self._robot, j, float(angle), physicsClientId=cid)
 
     def _pose(self, link: int) -> Array:

@@ -15,11 +15,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike
 
-from vmj.sim.kinematics import chain, dh_transforms
+from vmj._types import Array, BoolArray
+from vmj.errors import VmjError
+from vmj.sim.kinematics import chain, dh_transforms, matrix_to_rpy
 
-Array = NDArray[np.float64]
+__all__ = ["WAM4", "WAM4_BASE_HEIGHT", "WAM4_TOOL_D", "RobotModel", "check_joint_rows", "urdf"]
 
 WAM4_TOOL_D = 0.35
 WAM4_BASE_HEIGHT = 0.346
@@ -66,10 +68,11 @@ class RobotModel:
             "base_height": self.base_height,
         }
 
-    def within_limits(self, q: Array, tol: float = 0.0) -> NDArray[np.bool_]:
+    def within_limits(self, q: Array, tol: float = 0.0) -> BoolArray:
         """Row-wise: every joint inside ``[lower - tol, upper + tol]``."""
         q = np.atleast_2d(q)
-        return np.all((q >= self.lower_array - tol) & (q <= self.upper_array + tol), axis=-1)
+        inside = (q >= self.lower_array - tol) & (q <= self.upper_array + tol)
+        return np.asarray(np.all(inside, axis=-1), dtype=np.bool_)
 
     def clip(self, q: Array) -> Array:
         return np.clip(q, self.lower_array, self.upper_array)
@@ -103,6 +106,32 @@ WAM4 = RobotModel(
     masses=(10.7677, 3.8749, 1.8023, 1.0651),
     base_height=WAM4_BASE_HEIGHT,
 )
+
+
+def check_joint_rows(robot: RobotModel, q: ArrayLike) -> Array:
+    """``q`` (one pose ``(N,)`` or rows ``(P, N)``) as float64 rows ``(P, N)``, checked.
+
+    Every row must hold ``robot.n_joints`` finite angles inside the joint limits
+    (limits included); otherwise :class:`VmjError` names the first offending joint.
+    """
+    qa = np.atleast_2d(np.asarray(q, dtype=np.float64))
+    n = robot.n_joints
+    if qa.ndim != 2 or qa.shape[1] != n:
+        raise VmjError(f"expected {n} joint angles per row, got shape {np.shape(q)}")
+    where = "row {}: " if qa.shape[0] > 1 else ""  # which row, when there are several
+    finite = np.isfinite(qa).all(axis=1)
+    if not finite.all():
+        raise VmjError(f"{where.format(int(np.argmin(finite)))}joint angles must be finite")
+    ok = robot.within_limits(qa)
+    if not ok.all():
+        row = int(np.argmin(ok))
+        lo, hi = robot.lower_array, robot.upper_array
+        j = int(np.argmax((qa[row] < lo) | (qa[row] > hi)))
+        raise VmjError(
+            f"{where.format(row)}joint {j + 1} = {qa[row, j]:.6g} rad is outside its limits "
+            f"[{robot.lower[j]:g}, {robot.upper[j]:g}]"
+        )
+    return qa
 
 
 def _fmt(v: float) -> str:
@@ -161,14 +190,14 @@ def urdf(model: RobotModel, camera_T_tool: Array | None = None) -> str:
         f'<child link="frame{n}"/><origin xyz="{" ".join(map(_fmt, prev_xyz))}" '
         f'rpy="{" ".join(map(_fmt, prev_rpy))}"/></joint>'
     )
-    out.append(f'<link name="tool">{inertial(0.0)}{cyl(model.tool_d, 0.03, -model.tool_d / 2)}</link>')  # back to frame N
+    out.append(
+        f'<link name="tool">{inertial(0.0)}{cyl(model.tool_d, 0.03, -model.tool_d / 2)}</link>'
+    )  # back to frame N
     out.append(
         f'<joint name="tool_fixed" type="fixed"><parent link="frame{n}"/><child link="tool"/>'
         f'<origin xyz="0 0 {_fmt(model.tool_d)}" rpy="0 0 0"/></joint>'
     )
     if camera_T_tool is not None:
-        from vmj.sim.kinematics import matrix_to_rpy
-
         xyz = camera_T_tool[:3, 3]
         rpy = matrix_to_rpy(camera_T_tool[:3, :3])
         out.append(f'<link name="camera">{inertial(0.0)}</link>')

@@ -12,19 +12,54 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from vmj.errors import VmjError
+from vmj._types import Array
+from vmj.errors import ParameterError, VmjError
+from vmj.params import Interval, OneOf, Table, validate
 from vmj.sim.kinematics import transform
 from vmj.sim.robot import WAM4, RobotModel
 
-Array = NDArray[np.float64]
-
+__all__ = [
+    "ARUCO_DICTIONARY",
+    "CAMERA_HZ",
+    "SCENE_CONSTRAINTS",
+    "SOURCES",
+    "SOURCE_CONSTRAINTS",
+    "Intrinsics",
+    "Markers",
+    "Scene",
+    "board_markers",
+    "build_scene",
+    "default_scene",
+]
 
 #: the camera's frame rate (Hz): one control step or babbling step per frame
 CAMERA_HZ = 60.0
 #: feature sources: exact projection, or rendering + ArUco tracking
 SOURCES = ("geometric", "image")
+#: the ArUco dictionary of the board's markers (ids 0 .. L-1)
+ARUCO_DICTIONARY = "DICT_4X4_50"
+
+#: rules (:mod:`vmj.params`) of the parameters every user of a feature source shares:
+#: which source, its pixel noise (standard deviation, px), its worker processes
+SOURCE_CONSTRAINTS: Table = {
+    "source": [OneOf(*SOURCES)],
+    "noise_px": [Interval(float, 0, None)],
+    "jobs": [Interval(int, 1, None)],
+}
+
+_POSITIVE = Interval(float, 0, None, closed="neither")
+#: rules of :func:`build_scene`'s camera: image size (px), focal lengths and principal
+#: point (px; ``None``: the image centre)
+SCENE_CONSTRAINTS: Table = {
+    "width": [Interval(int, 1, None)],
+    "height": [Interval(int, 1, None)],
+    "fx": [_POSITIVE],
+    "fy": [_POSITIVE],
+    "cx": [Interval(float, None, None), None],
+    "cy": [Interval(float, None, None), None],
+}
+
 
 @dataclass(frozen=True)
 class Intrinsics:
@@ -101,8 +136,8 @@ class Markers:
         """World corners ``(L, 4, 3)`` in ArUco order: top-left, top-right, bottom-right,
         bottom-left (as seen on the board: x right, y down)."""
         c = self.centres_array[:, None, :]
-        bx = np.asarray(self.board_x)
-        by = np.asarray(self.board_y)
+        bx = np.asarray(self.board_x, dtype=np.float64)
+        by = np.asarray(self.board_y, dtype=np.float64)
         h = self.size / 2
         signs = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
         return c + h * (signs[None, :, 0, None] * bx + signs[None, :, 1, None] * by)
@@ -114,7 +149,7 @@ class Markers:
             "board_x": list(self.board_x),
             "board_y": list(self.board_y),
             "ids": list(self.ids),
-            "dictionary": "DICT_4X4_50",
+            "dictionary": ARUCO_DICTIONARY,
         }
 
 
@@ -151,7 +186,9 @@ class Scene:
         return self.robot.tool_pose(q) @ self.T_tool_cam
 
     def with_region(self, lower: Array, upper: Array) -> Scene:
-        return replace(self, region_lower=tuple(map(float, lower)), region_upper=tuple(map(float, upper)))
+        return replace(
+            self, region_lower=tuple(map(float, lower)), region_upper=tuple(map(float, upper))
+        )
 
     def to_dict(self) -> dict[str, Any]:
         assert self.markers is not None
@@ -212,6 +249,18 @@ def default_scene(**overrides: Any) -> Scene:
     return replace(scene, **{k: v for k, v in overrides.items() if k != "nominal"})
 
 
+def _joint_vector(name: str, value: Any, n: int, *, non_negative: bool = False) -> Array:
+    """``value`` as ``n`` finite float64 values (rad), each ``>= 0`` if ``non_negative``."""
+    a = np.asarray(value, dtype=np.float64)
+    ok = a.shape == (n,) and bool(np.all(np.isfinite(a)))
+    if ok and non_negative:
+        ok = bool(np.all(a >= 0))
+    if not ok:
+        rule = f"{n} finite values{' >= 0' if non_negative else ''} (rad, one per joint)"
+        raise ParameterError(name, a.tolist() if a.ndim else float(a), rule)
+    return a
+
+
 def build_scene(
     nominal: Array | None = None,
     half_width: Array | None = None,
@@ -228,8 +277,8 @@ def build_scene(
     The box is ``nominal +- half_width`` (each defaulting to the default scene's),
     clipped to the joint limits; a box wholly outside them is an error.
     """
-    if width <= 0 or height <= 0 or fx <= 0 or fy <= 0:
-        raise VmjError("camera width, height, fx and fy must be positive")
+    camera = {"width": width, "height": height, "fx": fx, "fy": fy, "cx": cx, "cy": cy}
+    validate(camera, SCENE_CONSTRAINTS)
     intr = Intrinsics(
         width=width,
         height=height,
@@ -242,13 +291,9 @@ def build_scene(
     if nominal is None and half_width is None:
         return scene
     n = scene.n_joints
-    for name, v in (("nominal", nominal), ("half_width", half_width)):
-        if v is not None and (np.asarray(v).shape != (n,) or not np.all(np.isfinite(v))):
-            raise VmjError(f"{name}: expected {n} finite values, got {np.asarray(v).size}")
-    nom = np.asarray(scene.nominal if nominal is None else nominal, dtype=np.float64)
-    half = np.asarray(DEFAULT_HALF_WIDTH if half_width is None else half_width, dtype=np.float64)
-    if np.any(half < 0):
-        raise VmjError("half-width values must be >= 0")
+    nom = _joint_vector("nominal", scene.nominal if nominal is None else nominal, n)
+    given = DEFAULT_HALF_WIDTH if half_width is None else half_width
+    half = _joint_vector("half_width", given, n, non_negative=True)
     lo, hi = nom - half, nom + half
     robot = scene.robot
     if np.any(hi < robot.lower_array) or np.any(lo > robot.upper_array):

@@ -24,12 +24,14 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from vmj._types import Array, BoolArray
 from vmj.errors import VmjError
+from vmj.sim.scene import ARUCO_DICTIONARY
 
-Array = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
+__all__ = ["DEFAULT_DICTIONARY", "detect_corners", "detect_markers", "make_detector", "quad_centre"]
 
-DEFAULT_DICTIONARY = "DICT_4X4_50"
+#: the dictionary the detector decodes unless told otherwise: the board's
+DEFAULT_DICTIONARY = ARUCO_DICTIONARY
 
 
 def quad_centre(corners: Array) -> Array:

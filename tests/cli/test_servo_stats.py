@@ -1,0 +1,56 @@
+"""``vmj servo-stats`` through the command line: the grid, the table, the shared options."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from tests.conftest import RunVmj
+
+HELP = "(see 'vmj servo-stats --help')"
+
+
+def test_servo_stats_tiny(tmp_path: Path, vmj: RunVmj) -> None:
+    out = tmp_path / "stats.parquet"
+    md = tmp_path / "stats.md"
+    r = vmj("servo-stats", "--trials", 2, "--estimator", "analytic,broyden", "--conditions",
+            "none", "--memory-n", 0, "--steps", 80, "--k", 50, "--jobs", 1, "-o", out,
+            "--table", md, "-q")  # fmt: skip
+    assert (r.code, r.out, r.err) == (0, "", "")
+    table = pq.read_table(out).to_pydict()  # a results table, not a visual-motor file
+    assert len(table["status"]) == 4 and set(table["estimator"]) == {"analytic", "broyden"}
+    step = json.loads(pq.read_schema(out).metadata[b"vmj"])["steps"][-1]
+    assert step["options"]["estimators"] == ["analytic", "broyden"]
+    assert step["options"]["servo_options"]["k"] == 50 and step["inputs"] == {}
+    text = md.read_text()
+    assert text.startswith("# Servo statistics\n\n2 random start/goal pairs (seed 0)")
+    assert "an empty memory; K = 50, gain 0.3" in text and "| none | broyden | 2 |" in text
+    assert "Produced by: `vmj servo-stats --trials 2 --estimator analytic,broyden" in text
+
+
+@pytest.mark.parametrize(
+    ("args", "line"),
+    [
+        (["--estimator", "lls,magic"], "--estimator must be one of lls, irls-ls"),
+        (["--estimator", "lls,,analytic"], f"--estimator: empty item in 'lls,,analytic' {HELP}"),
+        (["--k", "100,200"], f"--k: vmj servo-stats runs one K, got 2 (100,200) {HELP}"),
+        (["--k", 2], "--k must be at least 4, the number of joints"),
+        (["--trials", 0], "--trials must be an integer >= 1, got 0"),
+        (["--jobs", 0], "--jobs must be an integer >= 1, got 0"),
+        (["--memory-n", -5], "--memory-n must be an integer >= 0, got -5"),
+        (["--memory-half-width", "0.1,0.1"], "--memory-half-width must be 4 finite values"),
+        (["--conditions", "none;glare:0.3@0"], "--conditions: unknown kind 'glare'"),
+        (["--estimators", "lls"],
+         f"No such option: --estimators (Possible options: --estimator) {HELP}"),
+    ],
+)  # fmt: skip
+def test_errors_are_one_line(tmp_path: Path, vmj: RunVmj, args: list[object], line: str) -> None:
+    out = tmp_path / "stats.parquet"
+    r = vmj("servo-stats", "--trials", 1, "--memory-n", 50, "--steps", 5, "--jobs", 1, *args,
+            "-o", out)  # fmt: skip
+    assert r.code == 2 and r.out == ""
+    assert r.err.startswith(f"vmj: error: {line}") and r.err.count("\n") == 1
+    assert not out.exists()

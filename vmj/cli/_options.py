@@ -1,0 +1,96 @@
+"""Options that several commands share: one name, one type, one help per concept.
+
+A command declares such a parameter with the alias (``k: KList = None``), so
+``--k`` is the same comma list in ``vmj estimate``, ``vmj servo`` and ``vmj
+servo-stats``, and ``--backend`` the same choice wherever it appears.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from vmj.cli._choices import ESTIMATOR_NAMES, METHOD_NAMES, Backend, Source
+from vmj.cli._common import complete_names
+
+__all__ = [
+    "BackendOption",
+    "EstimatorList",
+    "Gain",
+    "KList",
+    "Legs",
+    "MaxIter",
+    "MaxStep",
+    "MemoryPath",
+    "MethodList",
+    "NoisePx",
+    "OptionalKList",
+    "Quiet",
+    "ShiftPx",
+    "SourceOption",
+    "Steps",
+    "ThresholdPx",
+    "Tol",
+]
+
+Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress or summary on stderr.")]
+_K = typer.Option(
+    "--k",
+    metavar="<int,...>",
+    help="Nearest neighbours K, a comma list (vmj servo and servo-stats: one value).",
+)
+KList = Annotated[str, _K]
+#: ``--k`` where leaving it out means more than a default (``vmj estimate``: or a radius)
+OptionalKList = Annotated[str | None, _K]
+Tol = Annotated[float, typer.Option(help="IRLS stops when ||dJ||_F <= tol ||J||_F.")]
+MaxIter = Annotated[int, typer.Option("--max-iter", help="IRLS iteration cap.")]
+BackendOption = Annotated[
+    Backend,
+    typer.Option(
+        "--backend", help="IRLS kernel; auto: numba for big batches and in the servo, else numpy."
+    ),
+]
+SourceOption = Annotated[
+    Source,
+    typer.Option(
+        "--source", help="Features: geometric (exact projection) or image (render + track)."
+    ),
+]
+NoisePx = Annotated[float, typer.Option("--noise-px", help="Gaussian pixel noise (std, px).")]
+ShiftPx = Annotated[float, typer.Option("--shift-px", help="Mistracking displacement (px).")]
+MemoryPath = Annotated[
+    Path | None, typer.Option("--memory", help="Starting visual-motor memory (Parquet).")
+]
+Steps = Annotated[
+    int, typer.Option(help="Most control steps (a run ends early when it converges).")
+]
+Gain = Annotated[float, typer.Option(help="lambda of eq. (4).")]
+MaxStep = Annotated[float, typer.Option("--max-step", help="Per-step clamp on max|dq_j| (rad).")]
+ThresholdPx = Annotated[
+    float, typer.Option("--threshold-px", help="Converged when ||s - s*|| is below this (px).")
+]
+Legs = Annotated[
+    int,
+    typer.Option(
+        help="Servo start->goal this many times; after each convergence the arm "
+        "is put back at the start."
+    ),
+]
+
+
+def _estimator_option(names: tuple[str, ...]) -> Any:
+    """``--estimator``: a comma list of ``names`` (listed in ``--help``, completed)."""
+    return typer.Option(
+        "--estimator",
+        metavar="<name,...>",
+        help=f"Comma list of: {', '.join(names)}.",
+        autocompletion=complete_names(names),
+    )
+
+
+#: ``vmj estimate``: the estimators of the library
+MethodList = Annotated[str, _estimator_option(METHOD_NAMES)]
+#: ``vmj servo`` (one of them) and ``vmj servo-stats``: every Jacobian source of the loop
+EstimatorList = Annotated[str, _estimator_option(ESTIMATOR_NAMES)]

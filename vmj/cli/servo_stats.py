@@ -1,0 +1,212 @@
+"""``vmj servo-stats``: success rate and median steps over many random servo runs."""
+
+from __future__ import annotations
+
+import shlex
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+
+from vmj.cli._common import (
+    command,
+    info,
+    one_value,
+    parse_floats,
+    parse_ints,
+    progress_bar,
+    split_list,
+)
+from vmj.cli._options import (
+    EstimatorList,
+    Gain,
+    KList,
+    Legs,
+    MaxStep,
+    MemoryPath,
+    Quiet,
+    Steps,
+    ThresholdPx,
+)
+from vmj.cli.servo import read_memory
+from vmj.params import Interval, check
+from vmj.servo.options import ServoOptions
+from vmj.sim.babble import CollectOptions, collect
+from vmj.sim.scene import Scene, build_scene
+
+if TYPE_CHECKING:
+    from vmj._types import Array
+    from vmj.servo.stats import StatsOptions
+
+__all__ = ["app", "servo_stats_command"]
+
+app = typer.Typer()
+
+_LOOP = ServoOptions()
+#: the defaults of :class:`vmj.servo.stats.StatsOptions` (a test keeps them equal; written
+#: here so that starting the CLI does not import scipy)
+_TRIALS, _ESTIMATORS, _CONDITIONS = (
+    50,
+    "lls,irls-gm,irls-bw,broyden,analytic",
+    "none;occlusion:0.3@0",
+)
+#: library parameter -> option, where the option is not ``--name``
+_OPTIONS = {"estimators": "--estimator", "half_width": "--memory-half-width"}
+#: the one parameter this command adds: how many pairs to babble (0: an empty memory)
+_MEMORY_N = [Interval(int, 0, None)]
+
+
+@command(app, "servo-stats", options=_OPTIONS)
+def servo_stats_command(
+    output: Annotated[Path, typer.Option("-o", "--output", help="Per-trial results (Parquet).")],
+    table: Annotated[
+        Path | None,
+        typer.Option("--table", help="Markdown table to write (e.g. docs/servo-stats.md)."),
+    ] = None,
+    trials: Annotated[
+        int, typer.Option(help="Random start/goal pairs per estimator and condition.")
+    ] = _TRIALS,
+    estimator: EstimatorList = _ESTIMATORS,
+    conditions: Annotated[
+        str, typer.Option(help="Outlier conditions separated by ';' ('none' = clean).")
+    ] = _CONDITIONS,
+    memory: MemoryPath = None,
+    memory_n: Annotated[
+        int,
+        typer.Option(
+            "--memory-n", help="Pairs to babble (uniform) when no --memory is given; 0 = empty."
+        ),
+    ] = 2000,
+    memory_half_width: Annotated[
+        str | None,
+        typer.Option(
+            "--memory-half-width",
+            help="Half-widths of the babbling box of that memory (default: the region's).",
+        ),
+    ] = None,
+    k: KList = str(_LOOP.k),
+    steps: Steps = _LOOP.steps,
+    gain: Gain = _LOOP.gain,
+    max_step: MaxStep = _LOOP.max_step,
+    threshold_px: ThresholdPx = _LOOP.threshold_px,
+    legs: Legs = _LOOP.legs,
+    seed: Annotated[int, typer.Option(help="Seed of the trials (and of the babbled memory).")] = 0,
+    jobs: Annotated[int, typer.Option(help="Worker processes (results do not depend on it).")] = 2,
+    quiet: Quiet = False,
+) -> None:
+    """Success rate and median steps over random start/goal pairs, per estimator and condition.
+
+    Without --memory, --memory-n pairs are babbled (seed --seed).
+    """
+    from vmj.data import io
+    from vmj.servo.stats import StatsOptions, parse_conditions
+
+    opts = StatsOptions(
+        trials=trials,
+        estimators=tuple(split_list(estimator, "--estimator", unique=True)),
+        conditions=parse_conditions(conditions),
+        seed=seed,
+        jobs=jobs,
+        base=ServoOptions(
+            k=one_value(parse_ints(k, "--k"), "--k", "servo-stats", "K"),
+            steps=steps,
+            gain=gain,
+            max_step=max_step,
+            threshold_px=threshold_px,
+            legs=legs,
+        ),
+    )
+    scene = build_scene()
+    opts.validate(scene.n_joints)
+    check("memory_n", memory_n, _MEMORY_N)
+    io.check_writable(output)
+    if table is not None:
+        io.check_writable(table)
+    _run(opts, scene, output, table, memory, memory_n, memory_half_width, quiet)
+
+
+def _run(
+    opts: StatsOptions,
+    scene: Scene,
+    output: Path,
+    table: Path | None,
+    memory: Path | None,
+    memory_n: int,
+    memory_half_width: str | None,
+    quiet: bool,
+) -> None:
+    """Run every trial, write the results (and the Markdown table), print the table."""
+    from vmj.data import io
+    from vmj.servo.stats import markdown_table, run_stats, summarise, trial_columns
+
+    mem, inputs, parents = _memory(memory, memory_n, memory_half_width, opts.seed, scene)
+    total = len(opts.estimators) * len(opts.conditions) * opts.trials
+    t0 = time.perf_counter()
+    with progress_bar("servo-stats", total, enabled=not quiet) as advance:
+        results = run_stats(scene, mem, opts, progress=advance)
+    dt = time.perf_counter() - t0
+    rows = summarise(results)
+    step = {
+        "step": "servo-stats",
+        "seed": opts.seed,
+        "options": opts.to_dict(),
+        "scene": scene.to_dict(),
+        "inputs": inputs,
+        "summary": rows,
+    }
+    io.write_table(output, trial_columns(results, scene.n_joints), io.provenance(step, parents))
+    text = markdown_table(rows, legs=opts.base.legs)
+    if table is not None:
+        with io.atomic_path(table) as tmp:
+            tmp.write_text(_header(opts, memory, memory_n) + text)
+    info(text.rstrip("\n"), quiet)
+    info(
+        f"wrote {output} ({len(results)} trials, {dt:.1f} s)" + (f" and {table}" if table else ""),
+        quiet,
+    )
+
+
+def _memory(
+    path: Path | None, memory_n: int, half_width: str | None, seed: int, scene: Scene
+) -> tuple[tuple[Array, Array] | None, dict[str, Any], list[dict[str, Any]]]:
+    """The starting memory, what the provenance says of it, and its parents."""
+    if path is not None:
+        return read_memory(path, scene)
+    if memory_n == 0:
+        return None, {}, []
+    babble = scene
+    if half_width is not None:
+        babble = build_scene(None, parse_floats(half_width, "--memory-half-width"))
+    data = collect(babble, CollectOptions(n=memory_n, seed=seed))
+    region = babble.to_dict()["region"]
+    inputs = {"memory": {"babbled": memory_n, "seed": seed, "region": region}}
+    return (data["q"], data["s"]), inputs, []
+
+
+def _header(opts: StatsOptions, memory: Path | None, memory_n: int) -> str:
+    """The heading of the Markdown table: what was run, and the command line."""
+    from vmj.data import io
+
+    seed, so = opts.seed, opts.base
+    mem_text = (
+        f"memory {memory}"
+        if memory is not None
+        else f"{memory_n} babbled pairs (seed {seed})"
+        if memory_n > 0
+        else "an empty memory"
+    )
+    legs = (
+        f", {so.legs} legs per trial (success = every leg converged)"
+        if so.legs > 1
+        else ". Success = converged"
+    )
+    return (
+        "# Servo statistics\n\n"
+        f"{opts.trials} random start/goal pairs (seed {seed}) per estimator and condition, "
+        f"drawn from the babbling region; {mem_text}; K = {so.k}, gain {so.gain}, "
+        f"clamp {so.max_step} rad/step, "
+        f"converged below {so.threshold_px} px, at most {so.steps} steps"
+        f"{legs}. Median steps over the converged trials.\n\n"
+        f"Produced by: `{shlex.join(io.command_line())}`\n\n"
+    )

@@ -1,0 +1,132 @@
+"""The estimation layer's parameter rules: one table, one K rule, one backend rule.
+
+:data:`ESTIMATOR_CONSTRAINTS` is the table (:mod:`vmj.params`) of the parameters of
+:class:`vmj.estimation.estimator.LocalJacobianEstimator`, which :func:`vmj.estimation.irls.irls`,
+``vmj estimate`` (:mod:`vmj.estimation.batch`), the servo and the CLI all check against.
+:func:`check_k` is the one data-dependent rule for ``k`` and :func:`resolve_backend` the
+one meaning of ``backend="auto"``.
+
+Pure: no I/O, nothing printed; numpy and numba are not imported at module level.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, Literal
+
+from vmj.errors import ParameterError, VmjError
+from vmj.params import InstanceOf, Interval, OneOf, Table, check, validate
+
+__all__ = [
+    "BACKENDS",
+    "ESTIMATOR_CONSTRAINTS",
+    "INITS",
+    "METHODS",
+    "NUMBA_MIN_WORK",
+    "SCALES",
+    "check_estimator_params",
+    "check_k",
+    "numba_available",
+    "resolve_backend",
+]
+
+#: the estimators: local least squares (eq. 5) and IRLS (eq. 6) with each norm of Table I
+METHODS: tuple[str, ...] = (
+    "lls",
+    "irls-ls",
+    "irls-l1",
+    "irls-huber",
+    "irls-bw",
+    "irls-gm",
+    "irls-cauchy",
+)
+#: initial weights of IRLS (eq. 8): centred cut, the paper's literal cut, all ones
+INITS: tuple[str, ...] = ("centred", "literal", "ones")
+#: IRLS scale: eq. (7) fixed from ``||ds_k||``, or re-estimated from the residuals
+SCALES: tuple[str, ...] = ("fixed", "residual")
+#: IRLS kernels; ``auto`` is resolved by :func:`resolve_backend`
+BACKENDS: tuple[str, ...] = ("auto", "numpy", "numba")
+
+#: with ``backend="auto"``, a one-shot batch uses the compiled kernel from this many
+#: queries x neighbours on (see :func:`resolve_backend`)
+NUMBA_MIN_WORK: int = 2_000_000
+
+ESTIMATOR_CONSTRAINTS: Table = {
+    "method": [OneOf(*METHODS)],
+    "k": [Interval(int, 1, None), None],
+    "radius": [Interval(float, 0, None, closed="neither"), None],
+    "tol": [Interval(float, 0, None)],
+    "max_iter": [Interval(int, 1, None)],
+    "init": [OneOf(*INITS)],
+    "scale": [OneOf(*SCALES)],
+    "backend": [OneOf(*BACKENDS)],
+    "exclude_self": [InstanceOf(bool)],
+}
+
+
+def check_estimator_params(params: Mapping[str, Any]) -> None:
+    """Check ``params`` against :data:`ESTIMATOR_CONSTRAINTS` and "exactly one of k, radius".
+
+    Names the table does not know are an error.  The cross rule applies when both
+    ``k`` and ``radius`` are in ``params`` (an absent one counts as ``None`` when the
+    other is given).
+    """
+    validate(params, ESTIMATOR_CONSTRAINTS)
+    if "k" in params or "radius" in params:
+        k, radius = params.get("k"), params.get("radius")
+        if (k is None) == (radius is None):
+            raise VmjError(
+                "give exactly one of k (nearest neighbours) and radius (open ball), "
+                f"got k={k!r}, radius={radius!r}"
+            )
+
+
+def check_k(k: int, n_joints: int, n_rows: int | None = None) -> None:
+    """The data-dependent rule for ``k``: ``n_joints <= k`` and ``k <= n_rows`` (when given).
+
+    A fit of an ``(M, N)`` Jacobian needs at least ``N`` differences; a memory of
+    ``n_rows`` pairs has no more than ``n_rows`` neighbours.  Raises
+    :class:`~vmj.errors.ParameterError` naming ``k``.
+    """
+    check("k", k, [Interval(int, 1, None)])
+    if k < n_joints:
+        raise ParameterError(
+            "k",
+            k,
+            f"at least {n_joints}, the number of joints "
+            "(fewer neighbours cannot determine the Jacobian)",
+        )
+    if n_rows is not None and k > n_rows:
+        raise ParameterError("k", k, f"at most {n_rows}, the number of pairs in the memory")
+
+
+def numba_available() -> bool:
+    """Whether numba can be imported (imports it on the first call: about 0.5 s)."""
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def resolve_backend(backend: str, work: int, *, online: bool = False) -> Literal["numpy", "numba"]:
+    """The IRLS kernel for ``backend``: ``"numpy"`` or ``"numba"``.
+
+    ``"numpy"`` and ``"numba"`` are returned as given (``"numba"`` without numba is a
+    :class:`~vmj.errors.VmjError`).  ``"auto"`` is ``"numba"`` when numba is importable
+    and either ``online`` or ``work`` (queries x neighbours of one batch) is at least
+    :data:`NUMBA_MIN_WORK`; ``"numpy"`` otherwise.  Why: loading numba and its cached
+    compiled code costs about 0.5 s per process; a one-shot batch below the threshold
+    finishes sooner in numpy, while an online estimator (the servo: hundreds of calls
+    in one process) repays the load.  Numba is imported only when it would be used.
+    """
+    check("backend", backend, ESTIMATOR_CONSTRAINTS["backend"])
+    if backend == "numpy":
+        return "numpy"
+    if backend == "numba":
+        if not numba_available():
+            raise VmjError("backend 'numba' needs the numba package, which is not importable")
+        return "numba"
+    if (online or work >= NUMBA_MIN_WORK) and numba_available():
+        return "numba"
+    return "numpy"

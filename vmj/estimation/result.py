@@ -1,0 +1,188 @@
+"""What an estimation returns: :class:`Fit`, the :class:`Status` codes, the eq. (7)/(8) constants.
+
+Shared by the numpy backend (:mod:`vmj.estimation.irls`), the compiled kernel
+(:mod:`vmj.estimation._irls_numba`) and the reference loop
+(:mod:`vmj.estimation.reference`), none of which imports another for these names.
+:func:`finish` turns the raw per-query outputs of any of them into a :class:`Fit`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vmj._types import Array, BoolArray, IntArray
+
+__all__ = [
+    "COND_LIMIT",
+    "F_ALL_WEIGHTS_ZERO",
+    "F_ILL_CONDITIONED",
+    "F_INIT_DEGENERATE",
+    "F_NON_FINITE",
+    "F_RANK_DEFICIENT",
+    "F_TOO_FEW",
+    "F_ZERO_SCALE",
+    "INIT_CODES",
+    "INIT_CUTOFF",
+    "MAD_CONSTANT",
+    "MEANAD_CONSTANT",
+    "PRECEDENCE",
+    "RCOND",
+    "SCALE_CODES",
+    "SCALE_REL_TINY",
+    "STATUS_NAMES",
+    "TINY",
+    "Fit",
+    "Status",
+    "finish",
+]
+
+#: B in eq. (7): 1 / Phi^-1(3/4)
+MAD_CONSTANT = 1.4826
+#: sqrt(pi / 2): makes the mean absolute deviation consistent for the normal (ZERO_SCALE fallback)
+MEANAD_CONSTANT = 1.2533
+#: the 2.5 sigma cut of eq. (8)
+INIT_CUTOFF = 2.5
+#: relative singular-value cutoff of the pseudo-inverse (on sqrt(W) dQ, like lstsq's rcond)
+RCOND = 1e-7
+#: condition number of sqrt(W) dQ above which a solved query is flagged ILL_CONDITIONED
+COND_LIMIT = 1e4
+#: a scale at or below this fraction of the largest valid x_k counts as zero
+SCALE_REL_TINY = 1e-12
+#: the floor of ``||J_t||_F`` in the relative stopping rule
+TINY = float(np.finfo(np.float64).tiny)
+
+
+class Status(IntEnum):
+    """Per-query outcome (``Fit.status``).  Non-convergence is ``Fit.converged``, not a status."""
+
+    OK = 0
+    #: the final weighted dQ has rank < N: J is the minimum-norm solution
+    RANK_DEFICIENT = 1
+    #: full rank but cond(sqrt(W) dQ) > cond_limit: solved, but J is unreliable
+    ILL_CONDITIONED = 2
+    #: the MAD scale was 0 (more than half the ||ds_k|| equal): a fallback scale was used
+    ZERO_SCALE = 3
+    #: the initial weights kept fewer than N neighbours: restarted from all-ones weights
+    INIT_DEGENERATE = 4
+    #: an iteration gave every neighbour weight 0: the previous J is kept, iteration stopped
+    ALL_WEIGHTS_ZERO = 5
+    #: fewer than N valid neighbours: J is NaN, no iteration
+    TOO_FEW_NEIGHBOURS = 6
+    #: a valid neighbour has a NaN/inf difference: J is NaN, no iteration
+    NON_FINITE = 7
+
+
+STATUS_NAMES: dict[int, str] = {int(s): s.name.lower() for s in Status}
+
+#: when several conditions hold, ``status`` is the first of these (all are in ``flags``)
+PRECEDENCE: tuple[Status, ...] = (
+    Status.NON_FINITE,
+    Status.TOO_FEW_NEIGHBOURS,
+    Status.ALL_WEIGHTS_ZERO,
+    Status.RANK_DEFICIENT,
+    Status.ILL_CONDITIONED,
+    Status.ZERO_SCALE,
+    Status.INIT_DEGENERATE,
+)
+
+# bit masks of Fit.flags (the kernels set the first five themselves)
+F_ZERO_SCALE = 1 << int(Status.ZERO_SCALE)
+F_INIT_DEGENERATE = 1 << int(Status.INIT_DEGENERATE)
+F_ALL_WEIGHTS_ZERO = 1 << int(Status.ALL_WEIGHTS_ZERO)
+F_TOO_FEW = 1 << int(Status.TOO_FEW_NEIGHBOURS)
+F_NON_FINITE = 1 << int(Status.NON_FINITE)
+F_RANK_DEFICIENT = 1 << int(Status.RANK_DEFICIENT)
+F_ILL_CONDITIONED = 1 << int(Status.ILL_CONDITIONED)
+
+#: integer codes of ``init`` and ``scale`` for the compiled kernel
+INIT_CODES: dict[str, int] = {"centred": 0, "literal": 1, "ones": 2}
+SCALE_CODES: dict[str, int] = {"fixed": 0, "residual": 1}
+
+
+@dataclass
+class Fit:
+    """Per-query results of :func:`~vmj.estimation.irls.lls` / :func:`~vmj.estimation.irls.irls`.
+
+    ``weights`` are the weights of the last weighted least-squares solve (the
+    ``W`` for which ``J`` is the solution); ``cond`` is the condition number of
+    ``sqrt(W) dQ`` of that solve (``inf`` when rank deficient); ``n_inliers`` counts
+    valid neighbours with ``weights >= norm.inlier_weight()`` (``0.5 * weights(0)``).
+    ``flags`` has bit ``1 << code`` set for every :class:`Status` condition met;
+    ``status`` is the most severe one (:data:`PRECEDENCE`).  ``neighbours`` holds the
+    memory indices used (-1 where padded) when an estimator filled it.
+    """
+
+    J: Array
+    iterations: IntArray
+    converged: BoolArray
+    status: NDArray[np.int8]
+    sigma: Array
+    n_inliers: IntArray
+    cond: Array
+    weights: Array
+    flags: IntArray
+    rank: IntArray
+    neighbours: IntArray | None = None
+
+    def __len__(self) -> int:
+        return int(self.J.shape[0])
+
+    @property
+    def ok(self) -> BoolArray:
+        """``status == OK`` per query."""
+        return np.asarray(self.status == Status.OK, dtype=bool)
+
+    def status_names(self) -> list[str]:
+        """``STATUS_NAMES`` of every query's status."""
+        return [STATUS_NAMES[int(s)] for s in self.status]
+
+
+def finish(
+    J: Array,
+    iterations: IntArray,
+    converged: BoolArray,
+    flags: IntArray,
+    sigma: Array,
+    cond: Array,
+    rank: IntArray,
+    weights: Array,
+    valid: BoolArray,
+    inlier_weight: float,
+    cond_limit: float,
+    N: int,
+) -> Fit:
+    """Shared post-processing: rank/cond flags, NaN for skipped queries, status, inliers."""
+    skipped = (flags & (F_NON_FINITE | F_TOO_FEW)) != 0
+    solved = ~skipped
+    flags = flags.copy()
+    flags[skipped] &= F_NON_FINITE | F_TOO_FEW
+    flags[solved & (rank < N)] |= F_RANK_DEFICIENT
+    flags[solved & (rank == N) & (cond > cond_limit)] |= F_ILL_CONDITIONED
+    J = J.copy()
+    J[skipped] = np.nan
+    cond = np.where(skipped, np.nan, cond)
+    sigma = np.where((flags & F_NON_FINITE) != 0, np.nan, sigma)
+    weights = np.where(skipped[:, None], 0.0, weights)
+    status = np.zeros(len(flags), dtype=np.int8)
+    assigned = np.zeros(len(flags), dtype=bool)
+    for s in PRECEDENCE:
+        hit = ~assigned & ((flags & (1 << int(s))) != 0)
+        status[hit] = int(s)
+        assigned |= hit
+    n_inliers = (valid & (weights >= inlier_weight)).sum(axis=1).astype(np.int64)
+    return Fit(
+        J=J,
+        iterations=iterations.astype(np.int64),
+        converged=converged.astype(bool),
+        status=status,
+        sigma=sigma.astype(np.float64),
+        n_inliers=n_inliers,
+        cond=cond.astype(np.float64),
+        weights=weights.astype(np.float64),
+        flags=flags.astype(np.int64),
+        rank=rank.astype(np.int64),
+    )

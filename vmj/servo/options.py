@@ -1,0 +1,204 @@
+"""The options of one closed loop: their rules (one table), the outlier grammar, the names.
+
+:class:`ServoOptions` holds every parameter of a run (all of them go into the
+provenance through :meth:`ServoOptions.to_dict`).  Its rules are the table
+:data:`SERVO_CONSTRAINTS` (:mod:`vmj.params`); the estimator's own parameters
+(``k``, ``tol``, ``max_iter``, ``backend``) take their rule from the estimation
+layer's :data:`vmj.estimation.params.ESTIMATOR_CONSTRAINTS`, and the data-dependent
+rule for ``k`` is :func:`vmj.estimation.params.check_k`, so the servo, ``vmj
+estimate`` and the library agree on it.
+
+Pure: no I/O, nothing printed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from vmj.data.outliers import KINDS
+from vmj.errors import ParameterError
+from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, METHODS, check_k
+from vmj.params import SEED, InstanceOf, Interval, OneOf, Table, check, validate
+from vmj.sim.scene import SOURCES
+
+__all__ = [
+    "ESTIMATORS",
+    "MEMORY_ESTIMATORS",
+    "NO_ESTIMATE",
+    "OUTLIER_CONSTRAINTS",
+    "SERVO_CONSTRAINTS",
+    "STATUSES",
+    "InputError",
+    "OutlierSpec",
+    "ServoOptions",
+    "check_outlier_spec",
+    "parse_outliers",
+]
+
+#: Jacobian sources of the loop: the memory estimators, two secant updates, the exact J
+ESTIMATORS: tuple[str, ...] = (*METHODS, "broyden", "rls", "analytic")
+#: the estimators that learn from the visual-motor memory
+MEMORY_ESTIMATORS: tuple[str, ...] = METHODS
+#: how a run ends
+STATUSES: tuple[str, ...] = ("converged", "diverged", "lost", "max_steps")
+#: status column value of a log row without an estimate (the final row)
+NO_ESTIMATE = -1
+
+
+class InputError(ParameterError):
+    """A parameter's value broke a rule a table cannot state (a grammar, a pose).
+
+    The message reads ``<name>: <problem>`` (``expected`` holds the problem); the CLI
+    names the option instead through :meth:`message_for`, as for any
+    :class:`~vmj.errors.ParameterError`.
+    """
+
+    def message_for(self, name: str) -> str:
+        return f"{name}: {self.expected}"
+
+
+# --------------------------------------------------------------------------- outliers
+
+#: the rules of one outlier condition ``KIND:FRACTION@STEP``
+OUTLIER_CONSTRAINTS: Table = {
+    "kind": [OneOf(*KINDS)],
+    "fraction": [Interval(float, 0, 1)],
+    "start": [Interval(int, 0, None)],
+}
+
+
+@dataclass(frozen=True)
+class OutlierSpec:
+    """``kind:fraction@step``: from ``step`` on, the estimator's data is corrupted."""
+
+    kind: str
+    fraction: float
+    start: int
+
+    def __str__(self) -> str:
+        return f"{self.kind}:{self.fraction:g}@{self.start}"
+
+
+def check_outlier_spec(spec: OutlierSpec, param: str = "outliers") -> None:
+    """:data:`OUTLIER_CONSTRAINTS`; a broken rule is an :class:`InputError` naming ``param``."""
+    for name, constraints in OUTLIER_CONSTRAINTS.items():
+        try:
+            check(name, getattr(spec, name), constraints)
+        except ParameterError as e:
+            if name == "kind":
+                problem = f"unknown kind {spec.kind!r}; choose {' or '.join(KINDS)}"
+            else:
+                problem = e.message_for("the start step" if name == "start" else f"the {name}")
+            raise InputError(param, str(spec), problem) from None
+
+
+def parse_outliers(text: str | None, param: str = "outliers") -> tuple[OutlierSpec, ...]:
+    """``"occlusion:0.3@60"`` (several joined by commas; ``"none"`` or empty: none).
+
+    A malformed condition is an :class:`InputError` naming ``param``.
+    """
+    if text is None or text.strip().lower() in ("", "none"):
+        return ()
+    specs = []
+    for part in text.split(","):
+        part = part.strip()
+        try:
+            kind, rest = part.split(":", 1)
+            frac_text, step_text = rest.split("@", 1)
+            fraction = float(frac_text)
+            step = int(step_text)
+        except ValueError:
+            raise InputError(
+                param, part, f"expected KIND:FRACTION@STEP (e.g. occlusion:0.3@60), got {part!r}"
+            ) from None
+        spec = OutlierSpec(kind.strip().lower(), fraction, step)
+        check_outlier_spec(spec, param)
+        specs.append(spec)
+    return tuple(specs)
+
+
+# --------------------------------------------------------------------------- the options
+
+_POSITIVE = [Interval(float, 0, None, closed="neither")]
+_NON_NEGATIVE = [Interval(float, 0, None)]
+_UNIT = [Interval(float, 0, 1, closed="right")]
+_FLAG = [InstanceOf(bool)]
+
+#: the rule of every :class:`ServoOptions` field (``k``: the estimator's rule without
+#: ``None``, the loop always asks for K nearest neighbours)
+SERVO_CONSTRAINTS: Table = {
+    "estimator": [OneOf(*ESTIMATORS)],
+    "k": [c for c in ESTIMATOR_CONSTRAINTS["k"] if c is not None],
+    "steps": [Interval(int, 0, None)],
+    "seed": SEED,
+    "gain": _POSITIVE,
+    "max_step": _POSITIVE,
+    "threshold_px": _POSITIVE,
+    "source": [OneOf(*SOURCES)],
+    "noise_px": _NON_NEGATIVE,
+    "outliers": [InstanceOf(tuple)],
+    "shift_px": _POSITIVE,
+    "legs": [Interval(int, 1, None)],
+    "probe_step": _POSITIVE,
+    "alpha": _UNIT,
+    "rho": _UNIT,
+    "warm_start": _FLAG,
+    "diverge_window": [Interval(int, 1, None)],
+    "diverge_ratio": _POSITIVE,
+    "diverge_margin_px": _NON_NEGATIVE,
+    "detect_divergence": _FLAG,
+    "tol": ESTIMATOR_CONSTRAINTS["tol"],
+    "max_iter": ESTIMATOR_CONSTRAINTS["max_iter"],
+    "backend": ESTIMATOR_CONSTRAINTS["backend"],
+}
+
+
+@dataclass(frozen=True)
+class ServoOptions:
+    """Every parameter of one run (all of them go into the provenance)."""
+
+    estimator: str = "irls-gm"
+    k: int = 200
+    steps: int = 400
+    seed: int = 0
+    gain: float = 0.3
+    max_step: float = 0.02
+    threshold_px: float = 1.0
+    source: str = "geometric"
+    noise_px: float = 0.0
+    outliers: tuple[OutlierSpec, ...] = ()
+    shift_px: float = 100.0
+    legs: int = 1
+    probe_step: float = 0.01
+    alpha: float = 1.0
+    rho: float = 0.99
+    warm_start: bool = True
+    diverge_window: int = 10
+    diverge_ratio: float = 2.0
+    diverge_margin_px: float = 5.0
+    detect_divergence: bool = True
+    tol: float = 1e-6
+    max_iter: int = 100
+    backend: str = "auto"
+
+    def validate(self, n_joints: int | None = None) -> None:
+        """Check every field (:data:`SERVO_CONSTRAINTS`) and each outlier condition.
+
+        Given ``n_joints``, ``k`` must also pass :func:`vmj.estimation.params.check_k`
+        (``N <= k``; the loop uses ``min(k, P)`` neighbours of a memory of ``P`` pairs).
+        """
+        validate(
+            {name: getattr(self, name) for name in self.__dataclass_fields__}, SERVO_CONSTRAINTS
+        )
+        for spec in self.outliers:
+            if not isinstance(spec, OutlierSpec):
+                raise ParameterError("outliers", spec, "a tuple of OutlierSpec")
+            check_outlier_spec(spec)
+        if n_joints is not None:
+            check_k(self.k, n_joints)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        d["outliers"] = [str(o) for o in self.outliers]
+        return d

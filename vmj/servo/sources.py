@@ -1,0 +1,310 @@
+"""Jacobian sources of the loop: the memory estimators, the secant updates, the exact J.
+
+- :class:`MemorySource`: a :class:`~vmj.estimation.estimator.LocalJacobianEstimator`
+  over the visual-motor memory (A.2-A.7), the new pair appended every step; a memory
+  of fewer than ``N + 1`` pairs is first topped up by ``2N`` orthogonal probing
+  motions about the start (and the start itself); ``k_eff = min(k, P)`` neighbours.
+- :class:`SecantSource`: Broyden or RLS (:mod:`vmj.servo.secant`) from an initial J
+  measured by the same orthogonal motions.
+- :class:`AnalyticSource`: the simulator's exact Jacobian (the calibrated ceiling).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from vmj._types import Array, BoolArray, FeatureMap
+from vmj.data.outliers import KINDS, corrupt_fraction
+from vmj.errors import VmjError
+from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.estimation.params import resolve_backend
+from vmj.params import check
+from vmj.servo.options import MEMORY_ESTIMATORS, SERVO_CONSTRAINTS, OutlierSpec, ServoOptions
+from vmj.servo.secant import broyden_update, rls_update
+from vmj.sim.features import exact_jacobian
+from vmj.sim.scene import Scene
+
+__all__ = [
+    "AnalyticSource",
+    "Estimate",
+    "JacobianSource",
+    "MemorySource",
+    "SecantSource",
+    "check_memory",
+    "make_jacobian_source",
+    "probe_motions",
+]
+
+
+@dataclass
+class Estimate:
+    """What a Jacobian source returns each step."""
+
+    J: Array  # (M, N)
+    status: int = 0
+    iterations: int = -1
+    n_inliers: int = -1
+
+
+class JacobianSource(Protocol):
+    """A Jacobian source in the loop.
+
+    ``start`` is called once before step 0 with the start pose and a probe function
+    (``q rows -> features``, the arm's orthogonal motions through the feature
+    source); it returns the number of probing frames used.  ``step`` gets the
+    tracked pair (the query) and the pair as the estimator sees it (maybe
+    corrupted) and returns the Jacobian for this step's command.  ``jump`` tells it
+    the arm was put somewhere without servoing (a new leg).
+    """
+
+    name: str
+
+    def start(self, q: Array, s: Array, probe: FeatureMap) -> int: ...
+
+    def step(self, q: Array, s_query: Array, s_seen: Array) -> Estimate: ...
+
+    def jump(self, q: Array, s_seen: Array) -> None: ...
+
+    @property
+    def memory_size(self) -> int: ...
+
+    def corrupt_memory(
+        self, spec: OutlierSpec, rng: np.random.Generator, shift_px: float
+    ) -> int: ...
+
+
+def probe_motions(q: Array, h: float, lower: Array, upper: Array) -> tuple[Array, Array]:
+    """Orthogonal motions ``q +- h e_j`` (clipped to the limits): ``(plus, minus)`` ``(N, N)``."""
+    N = q.size
+    plus = np.minimum(q[None, :] + h * np.eye(N), upper)
+    minus = np.maximum(q[None, :] - h * np.eye(N), lower)
+    return plus, minus
+
+
+def _orthogonal_jacobian(s_plus: Array, s_minus: Array, plus: Array, minus: Array) -> Array:
+    """Central differences ``(s(q + h e_j) - s(q - h e_j)) / (q+_j - q-_j)`` ``(M, N)``."""
+    width = np.diag(plus) - np.diag(minus)
+    J: Array = ((s_plus - s_minus) / width[:, None]).T
+    return J
+
+
+def _visible_from_s(s: Array) -> BoolArray:
+    """Markers whose (u, v) is not exactly (0, 0): the lost-marker convention."""
+    vis: BoolArray = ~((s[:, 0::2] == 0.0) & (s[:, 1::2] == 0.0))
+    return vis
+
+
+def check_memory(memory: tuple[Array, Array] | None, N: int, M: int) -> tuple[Array, Array] | None:
+    """A copy of the memory ``(Q (P, N), S (P, M))``, checked against the scene's ``N``, ``M``."""
+    if memory is None:
+        return None
+    Qm, Sm = (np.asarray(a, dtype=np.float64) for a in memory)
+    if Qm.ndim != 2 or Qm.shape[1] != N or Sm.ndim != 2 or Sm.shape[1] != M:
+        raise VmjError(
+            f"the memory has N={Qm.shape[-1]} joints and M={Sm.shape[-1]} features "
+            f"but the scene has N={N} and M={M}"
+        )
+    if Qm.shape[0] != Sm.shape[0]:
+        raise VmjError(f"the memory has {Qm.shape[0]} joint rows but {Sm.shape[0]} feature rows")
+    if not np.all(np.isfinite(Sm)):
+        raise VmjError("the memory's features contain NaN or inf")
+    return Qm.copy(), Sm.copy()
+
+
+class MemorySource:
+    """A :class:`LocalJacobianEstimator` over the visual-motor memory (A.2-A.7).
+
+    ``backend`` is resolved once (:func:`vmj.estimation.params.resolve_backend`,
+    online: the loop calls the estimator every step) and the estimator gets the
+    concrete kernel.  The estimator's ``k`` follows the memory through
+    ``set_params`` (``min(k, P)``); it is never changed from outside otherwise.
+    """
+
+    def __init__(
+        self,
+        method: str,
+        k: int,
+        memory: tuple[Array, Array] | None,
+        probe_step: float,
+        lower: Array,
+        upper: Array,
+        warm_start: bool = True,
+        tol: float = 1e-6,
+        max_iter: int = 100,
+        backend: str = "auto",
+    ) -> None:
+        self.name = method
+        self.k = int(k)
+        self.memory = memory
+        self.probe_step = probe_step
+        self.lower, self.upper = lower, upper
+        self.warm_start = warm_start and method != "lls"
+        self.est = LocalJacobianEstimator(
+            method,
+            k=self.k,
+            tol=tol,
+            max_iter=max_iter,
+            backend=resolve_backend(backend, 0, online=True),
+        )
+        self.J_prev: Array | None = None
+        self._fitted = False
+
+    def start(self, q: Array, s: Array, probe: FeatureMap) -> int:
+        N = q.size
+        if self.memory is not None:
+            Q, S = self.memory
+        else:
+            Q, S = np.empty((0, N)), np.empty((0, s.size))
+        n_probe = 0
+        if Q.shape[0] < N + 1:
+            # too small to estimate from: orthogonal motions about the start (and the start)
+            plus, minus = probe_motions(q, self.probe_step, self.lower, self.upper)
+            rows = np.concatenate([plus, minus])
+            Q = np.concatenate([Q, rows, q[None, :]])
+            S = np.concatenate([S, probe(rows), s[None, :]])
+            n_probe = rows.shape[0]
+        self.est.set_params(k=min(self.k, Q.shape[0]))
+        self.est.fit(Q, S)
+        self._fitted = True
+        # load the compiled kernel now, outside the timed loop (the result is discarded)
+        self.est.predict(q[None, :], s[None, :])
+        return n_probe
+
+    @property
+    def memory_size(self) -> int:
+        return self.est.memory_size_ if self._fitted else 0
+
+    def step(self, q: Array, s_query: Array, s_seen: Array) -> Estimate:
+        est = self.est
+        est.set_params(k=min(self.k, est.memory_size_))
+        J0 = None
+        if self.warm_start and self.J_prev is not None:
+            J0 = self.J_prev[None]
+        fit = est.predict(q[None, :], s_query[None, :], J0=J0)
+        J = fit.J[0]
+        if np.all(np.isfinite(J)):
+            self.J_prev = J
+        elif self.J_prev is not None:
+            J = self.J_prev  # hold the last good estimate
+        est.partial_fit(q[None, :], s_seen[None, :])
+        return Estimate(
+            J=J,
+            status=int(fit.status[0]),
+            iterations=int(fit.iterations[0]),
+            n_inliers=int(fit.n_inliers[0]),
+        )
+
+    def jump(self, q: Array, s_seen: Array) -> None:
+        return None
+
+    def corrupt_memory(self, spec: OutlierSpec, rng: np.random.Generator, shift_px: float) -> int:
+        Q = np.array(self.est.memory_q_)
+        S = np.array(self.est.memory_s_)
+        c = corrupt_fraction(S, _visible_from_s(S), spec.fraction, KINDS[spec.kind], rng, shift_px)
+        self.est.fit(Q, c.s)
+        return int(c.rows.size)
+
+
+class SecantSource:
+    """Broyden (``rls=False``) or RLS (``rls=True``): one J updated from the last motion.
+
+    The initial J is measured by orthogonal motions of each joint about the start
+    (central differences through the feature source).  RLS starts from
+    ``P = I / probe_step**2`` (the information of one probing motion per joint).
+    """
+
+    def __init__(
+        self, rls: bool, alpha: float, rho: float, probe_step: float, lower: Array, upper: Array
+    ) -> None:
+        self.name = "rls" if rls else "broyden"
+        self.rls = rls
+        self.alpha, self.rho = alpha, rho
+        self.probe_step = probe_step
+        self.lower, self.upper = lower, upper
+        self.J: Array = np.zeros((0, 0))
+        self.P: Array = np.zeros((0, 0))
+        self.q_prev: Array | None = None
+        self.s_prev: Array | None = None
+
+    def start(self, q: Array, s: Array, probe: FeatureMap) -> int:
+        plus, minus = probe_motions(q, self.probe_step, self.lower, self.upper)
+        s_rows = probe(np.concatenate([plus, minus]))
+        N = q.size
+        self.J = _orthogonal_jacobian(s_rows[:N], s_rows[N:], plus, minus)
+        self.P = np.eye(N) / self.probe_step**2
+        return 2 * N
+
+    @property
+    def memory_size(self) -> int:
+        return 0
+
+    def step(self, q: Array, s_query: Array, s_seen: Array) -> Estimate:
+        if self.q_prev is not None and self.s_prev is not None:
+            dq = q - self.q_prev
+            ds = s_seen - self.s_prev
+            if self.rls:
+                self.J, self.P = rls_update(self.J, self.P, dq, ds, self.rho)
+            else:
+                self.J = broyden_update(self.J, dq, ds, self.alpha)
+        self.q_prev, self.s_prev = q.copy(), s_seen.copy()
+        return Estimate(J=self.J)
+
+    def jump(self, q: Array, s_seen: Array) -> None:
+        self.q_prev, self.s_prev = None, None
+
+    def corrupt_memory(self, spec: OutlierSpec, rng: np.random.Generator, shift_px: float) -> int:
+        return 0
+
+
+class AnalyticSource:
+    """The simulator's exact Jacobian (the calibrated IBVS ceiling)."""
+
+    name = "analytic"
+
+    def __init__(self, scene: Scene) -> None:
+        self.scene = scene
+
+    def start(self, q: Array, s: Array, probe: FeatureMap) -> int:
+        return 0
+
+    @property
+    def memory_size(self) -> int:
+        return 0
+
+    def step(self, q: Array, s_query: Array, s_seen: Array) -> Estimate:
+        return Estimate(J=exact_jacobian(self.scene, q[None, :])[0])
+
+    def jump(self, q: Array, s_seen: Array) -> None:
+        return None
+
+    def corrupt_memory(self, spec: OutlierSpec, rng: np.random.Generator, shift_px: float) -> int:
+        return 0
+
+
+def make_jacobian_source(
+    scene: Scene, opts: ServoOptions, memory: tuple[Array, Array] | None
+) -> JacobianSource:
+    """The source ``opts.estimator`` names, set up from ``opts`` (``memory`` is not copied)."""
+    check("estimator", opts.estimator, SERVO_CONSTRAINTS["estimator"])
+    lower, upper = scene.robot.lower_array, scene.robot.upper_array
+    if opts.estimator in MEMORY_ESTIMATORS:
+        return MemorySource(
+            opts.estimator,
+            opts.k,
+            memory,
+            opts.probe_step,
+            lower,
+            upper,
+            warm_start=opts.warm_start,
+            tol=opts.tol,
+            max_iter=opts.max_iter,
+            backend=opts.backend,
+        )
+    if opts.estimator in ("broyden", "rls"):
+        return SecantSource(
+            opts.estimator == "rls", opts.alpha, opts.rho, opts.probe_step, lower, upper
+        )
+    return AnalyticSource(scene)
