@@ -35,7 +35,10 @@ from rich.progress import (
 from vmj.errors import ParameterError, VmjError
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     from vmj._types import Array
+    from vmj.sim.scene import Scene
 
 __all__ = [
     "OptionError",
@@ -49,6 +52,7 @@ __all__ = [
     "parse_floats",
     "parse_ints",
     "progress_bar",
+    "read_memory",
     "split_list",
     "stderr",
 ]
@@ -212,3 +216,14 @@ def progress_bar(
     ) as progress:
         task = progress.add_task(description, total=total)
         yield lambda n: progress.advance(task, n)
+
+
+def read_memory(
+    path: Path, scene: Scene
+) -> tuple[tuple[Array, Array], dict[str, Any], list[dict[str, Any]]]:
+    """A starting memory file for ``scene``: the pairs, the provenance inputs, the parents."""
+    from vmj.data.memory import load_memory
+
+    mem, provenance, digest = load_memory(path, scene)
+    pairs = int(mem[0].shape[0])
+    return mem, {"memory": {"path": str(path), "hash": digest, "pairs": pairs}}, [provenance]

@@ -14,6 +14,7 @@ from vmj.cli._common import (
     parse_floats,
     parse_ints,
     progress_bar,
+    read_memory,
     split_list,
 )
 from vmj.cli._options import (
@@ -166,17 +167,6 @@ def servo_command(
         io.check_writable(plot)
     _run(scene, opts, output, plot, memory, parse_floats(start, "--start"),
          parse_floats(goal, "--goal"), quiet)  # fmt: skip
-
-
-def read_memory(
-    path: Path, scene: Scene
-) -> tuple[tuple[Array, Array], dict[str, Any], list[dict[str, Any]]]:
-    """A starting memory file for ``scene``: the pairs, the provenance inputs, the parents."""
-    from vmj.data.memory import load_memory
-
-    mem, provenance, digest = load_memory(path, scene)
-    pairs = int(mem[0].shape[0])
-    return mem, {"memory": {"path": str(path), "hash": digest, "pairs": pairs}}, [provenance]
 
 
 def _run(

@@ -16,6 +16,7 @@ from vmj.cli._common import (
     parse_floats,
     parse_ints,
     progress_bar,
+    read_memory,
     split_list,
 )
 from vmj.cli._options import (
@@ -29,7 +30,6 @@ from vmj.cli._options import (
     Steps,
     ThresholdPx,
 )
-from vmj.cli.servo import read_memory
 from vmj.params import Interval, check
 from vmj.servo.options import ServoOptions
 from vmj.sim.babble import CollectOptions, collect

@@ -16,11 +16,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from vmj.data.outliers import KINDS
+from vmj.data.outliers import CORRUPT_CONSTRAINTS, KINDS
 from vmj.errors import ParameterError
 from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, METHODS, check_k
 from vmj.params import SEED, InstanceOf, Interval, OneOf, Table, check, validate
-from vmj.sim.scene import SOURCES
+from vmj.sim.scene import SOURCE_CONSTRAINTS
 
 __all__ = [
     "ESTIMATORS",
@@ -125,8 +125,10 @@ _NON_NEGATIVE = [Interval(float, 0, None)]
 _UNIT = [Interval(float, 0, 1, closed="right")]
 _FLAG = [InstanceOf(bool)]
 
-#: the rule of every :class:`ServoOptions` field (``k``: the estimator's rule without
-#: ``None``, the loop always asks for K nearest neighbours)
+#: the rule of every :class:`ServoOptions` field; a parameter another layer owns takes
+#: that layer's rule (``k``: the estimator's rule without ``None``, the loop always asks
+#: for K nearest neighbours; ``source``/``noise_px``: the feature source's; ``shift_px``:
+#: the corruption's)
 SERVO_CONSTRAINTS: Table = {
     "estimator": [OneOf(*ESTIMATORS)],
     "k": [c for c in ESTIMATOR_CONSTRAINTS["k"] if c is not None],
@@ -135,10 +137,10 @@ SERVO_CONSTRAINTS: Table = {
     "gain": _POSITIVE,
     "max_step": _POSITIVE,
     "threshold_px": _POSITIVE,
-    "source": [OneOf(*SOURCES)],
-    "noise_px": _NON_NEGATIVE,
+    "source": SOURCE_CONSTRAINTS["source"],
+    "noise_px": SOURCE_CONSTRAINTS["noise_px"],
     "outliers": [InstanceOf(tuple)],
-    "shift_px": _POSITIVE,
+    "shift_px": CORRUPT_CONSTRAINTS["shift_px"],
     "legs": [Interval(int, 1, None)],
     "probe_step": _POSITIVE,
     "alpha": _UNIT,
