@@ -18,6 +18,7 @@ import numpy as np
 
 from vmj._types import Array, IntArray
 from vmj.errors import VmjError
+from vmj.sim.scene import CAMERA_HZ
 
 __all__ = ["RunCurve", "curve_from_table", "plot_runs"]
 
@@ -54,7 +55,7 @@ def curve_from_table(
     outlier_times = []
     for text in opts.get("outliers", []):
         try:
-            outlier_times.append(int(str(text).rsplit("@", 1)[1]) / 60.0)
+            outlier_times.append(int(str(text).rsplit("@", 1)[1]) / CAMERA_HZ)
         except (IndexError, ValueError):
             continue
     if label is None:
