@@ -153,8 +153,10 @@ def test_broyden_secant_condition_and_orthogonal_directions() -> None:
     J_half = broyden_update(J, dq, ds, alpha=0.5)
     np.testing.assert_allclose(J_half @ dq, 0.5 * (J @ dq + ds), atol=1e-12)
     np.testing.assert_array_equal(broyden_update(J, np.zeros(4), ds), J)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"^alpha must be a finite number in \(0, 1\], got 0\.0"):
         broyden_update(J, dq, ds, alpha=0.0)
+    with pytest.raises(ValueError, match=r"^rho must be a finite number in \(0, 1\], got 1\.5"):
+        rls_update(J, np.eye(4), dq, ds, rho=1.5)
 
 
 def test_broyden_learns_a_linear_map() -> None:

@@ -30,8 +30,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from vmj._types import Array
+from vmj.params import Interval, Table, validate
 
 __all__ = [
+    "DIVERGENCE_CONSTRAINTS",
     "DivergenceMonitor",
     "StepResult",
     "clamp_step",
@@ -132,6 +134,14 @@ def is_diverging(errors: Array, window: int, ratio: float, margin: float) -> boo
     return bool(rising or above_best)
 
 
+#: the rules of the divergence test's parameters (window in steps, ratio, margin in px)
+DIVERGENCE_CONSTRAINTS: Table = {
+    "window": [Interval(int, 1, None)],
+    "ratio": [Interval(float, 0, None, closed="neither")],
+    "margin": [Interval(float, 0, None)],
+}
+
+
 class DivergenceMonitor:
     """:func:`is_diverging` incrementally: ``push(e)`` each step returns the verdict.
 
@@ -140,8 +150,7 @@ class DivergenceMonitor:
     """
 
     def __init__(self, window: int, ratio: float, margin: float) -> None:
-        if window < 1:
-            raise ValueError(f"window must be >= 1, got {window}")
+        validate({"window": window, "ratio": ratio, "margin": margin}, DIVERGENCE_CONSTRAINTS)
         self.window = int(window)
         self.ratio = float(ratio)
         self.margin = float(margin)

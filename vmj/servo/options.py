@@ -20,6 +20,8 @@ from vmj.data.outliers import CORRUPT_CONSTRAINTS, KINDS
 from vmj.errors import ParameterError
 from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, METHODS, check_k
 from vmj.params import SEED, InstanceOf, Interval, OneOf, Table, check, validate
+from vmj.servo.control import DIVERGENCE_CONSTRAINTS
+from vmj.servo.secant import SECANT_CONSTRAINTS
 from vmj.sim.scene import SOURCE_CONSTRAINTS
 
 __all__ = [
@@ -121,8 +123,6 @@ def parse_outliers(text: str | None, param: str = "outliers") -> tuple[OutlierSp
 # --------------------------------------------------------------------------- the options
 
 _POSITIVE = [Interval(float, 0, None, closed="neither")]
-_NON_NEGATIVE = [Interval(float, 0, None)]
-_UNIT = [Interval(float, 0, 1, closed="right")]
 _FLAG = [InstanceOf(bool)]
 
 #: the rule of every :class:`ServoOptions` field; a parameter another layer owns takes
@@ -143,12 +143,12 @@ SERVO_CONSTRAINTS: Table = {
     "shift_px": CORRUPT_CONSTRAINTS["shift_px"],
     "legs": [Interval(int, 1, None)],
     "probe_step": _POSITIVE,
-    "alpha": _UNIT,
-    "rho": _UNIT,
+    "alpha": SECANT_CONSTRAINTS["alpha"],
+    "rho": SECANT_CONSTRAINTS["rho"],
     "warm_start": _FLAG,
-    "diverge_window": [Interval(int, 1, None)],
-    "diverge_ratio": _POSITIVE,
-    "diverge_margin_px": _NON_NEGATIVE,
+    "diverge_window": DIVERGENCE_CONSTRAINTS["window"],
+    "diverge_ratio": DIVERGENCE_CONSTRAINTS["ratio"],
+    "diverge_margin_px": DIVERGENCE_CONSTRAINTS["margin"],
     "detect_divergence": _FLAG,
     "tol": ESTIMATOR_CONSTRAINTS["tol"],
     "max_iter": ESTIMATOR_CONSTRAINTS["max_iter"],

@@ -28,19 +28,25 @@ from __future__ import annotations
 import numpy as np
 
 from vmj._types import Array
+from vmj.params import Interval, Table, check
 
-__all__ = ["MIN_STEP", "broyden_update", "rls_update"]
+__all__ = ["MIN_STEP", "SECANT_CONSTRAINTS", "broyden_update", "rls_update"]
 
 #: motions at or below this norm (rad) are skipped
 MIN_STEP = 1e-9
+
+#: the rules of the secant updates' parameters: Broyden's step and RLS' forgetting factor
+SECANT_CONSTRAINTS: Table = {
+    "alpha": [Interval(float, 0, 1, closed="right")],
+    "rho": [Interval(float, 0, 1, closed="right")],
+}
 
 
 def broyden_update(
     J: Array, dq: Array, ds: Array, alpha: float = 1.0, min_step: float = MIN_STEP
 ) -> Array:
     """One Broyden rank-one secant update of ``J`` ``(M, N)``; returns a new array."""
-    if not 0.0 < alpha <= 1.0:
-        raise ValueError(f"alpha must be in (0, 1], got {alpha}")
+    check("alpha", alpha, SECANT_CONSTRAINTS["alpha"])
     J = np.asarray(J, dtype=np.float64)
     dq = np.asarray(dq, dtype=np.float64)
     ds = np.asarray(ds, dtype=np.float64)
@@ -54,8 +60,7 @@ def rls_update(
     J: Array, P: Array, dq: Array, ds: Array, rho: float = 0.99, min_step: float = MIN_STEP
 ) -> tuple[Array, Array]:
     """One RLS update of ``(J, P)`` with forgetting factor ``0 < rho <= 1``."""
-    if not 0.0 < rho <= 1.0:
-        raise ValueError(f"rho must be in (0, 1], got {rho}")
+    check("rho", rho, SECANT_CONSTRAINTS["rho"])
     J = np.asarray(J, dtype=np.float64)
     P = np.asarray(P, dtype=np.float64)
     dq = np.asarray(dq, dtype=np.float64)
