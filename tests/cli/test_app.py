@@ -318,7 +318,7 @@ def test_estimate_defaults_are_the_library_defaults() -> None:
     d, lib = _defaults("estimate"), EstimateOptions()
     assert d["estimator"] == ",".join(lib.methods)
     assert (d["k"], d["radius"]) == (None, lib.radius)  # no --k: lib.ks, or the radius
-    assert lib.ks == estimate._KS
+    assert lib.ks == estimate._D.ks
     for name in ("tol", "max_iter", "init", "scale", "backend"):
         assert d[name] == getattr(lib, name), name
 

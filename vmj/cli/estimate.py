@@ -11,14 +11,15 @@ import typer
 from vmj.cli._choices import Init, Scale
 from vmj.cli._common import command, info, parse_ints, progress_bar, split_list, stderr
 from vmj.cli._options import BackendOption, MaxIter, MethodList, OptionalKList, Quiet, Tol
+from vmj.estimation.options import EstimateOptions
 
 __all__ = ["app", "estimate_command"]
 
 app = typer.Typer()
 
-#: the defaults of :class:`vmj.estimation.batch.EstimateOptions` (a test keeps them equal;
-#: written here so that starting the CLI does not import scipy)
-_METHODS, _KS = "lls,irls-gm,irls-bw", (100, 200)
+#: the library's defaults (EstimateOptions imports nothing heavy)
+_D = EstimateOptions()
+
 #: library parameter -> option, where the option is not ``--name``
 _OPTIONS = {"method": "--estimator", "methods": "--estimator", "ks": "--k"}
 
@@ -33,22 +34,22 @@ def estimate_command(
     output: Annotated[
         Path, typer.Option("-o", "--output", help="Results file (Parquet, long form).")
     ],
-    estimator: MethodList = _METHODS,
+    estimator: MethodList = ",".join(_D.methods),
     k: OptionalKList = None,
     radius: Annotated[
         float | None,
         typer.Option("--radius", help="Use the open ball B_r of eq. (5) instead of K nearest."),
-    ] = None,
-    tol: Tol = 1e-6,
-    max_iter: MaxIter = 100,
-    init: Annotated[Init, typer.Option(help="Initial weights of eq. (8).")] = "centred",
+    ] = _D.radius,
+    tol: Tol = _D.tol,
+    max_iter: MaxIter = _D.max_iter,
+    init: Annotated[Init, typer.Option(help="Initial weights of eq. (8).")] = _D.init,
     scale: Annotated[
         Scale,
         typer.Option(
             help="Scale: fixed (paper, eq. 7 once) or residual (MAD of residuals each iteration)."
         ),
-    ] = "fixed",
-    backend: BackendOption = "auto",
+    ] = _D.scale,
+    backend: BackendOption = _D.backend,
     save_jacobians: Annotated[
         bool, typer.Option("--save-jacobians", help="Also write every J_hat as J_i_j columns.")
     ] = False,
@@ -59,10 +60,10 @@ def estimate_command(
     Without --k and --radius, K is 100,200.
     """
     from vmj.data import io
-    from vmj.estimation.batch import EstimateOptions, run, summary
+    from vmj.estimation.batch import run, summary
 
     # without --k: the default K, unless a radius replaces the K nearest
-    ks = parse_ints(k, "--k") if k is not None else (() if radius is not None else _KS)
+    ks = parse_ints(k, "--k") if k is not None else (() if radius is not None else _D.ks)
     opts = EstimateOptions(
         methods=tuple(split_list(estimator, "--estimator", unique=True)),
         ks=ks,

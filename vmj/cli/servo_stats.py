@@ -31,26 +31,18 @@ from vmj.cli._options import (
     ThresholdPx,
 )
 from vmj.params import Interval, check
-from vmj.servo.options import ServoOptions
+from vmj.servo.options import DEFAULT_CONDITIONS, ServoOptions, StatsOptions, parse_conditions
 from vmj.sim.babble import CollectOptions, collect
 from vmj.sim.scene import Scene, build_scene
 
 if TYPE_CHECKING:
     from vmj._types import Array
-    from vmj.servo.stats import StatsOptions
 
 __all__ = ["app", "servo_stats_command"]
 
 app = typer.Typer()
 
-_LOOP = ServoOptions()
-#: the defaults of :class:`vmj.servo.stats.StatsOptions` (a test keeps them equal; written
-#: here so that starting the CLI does not import scipy)
-_TRIALS, _ESTIMATORS, _CONDITIONS = (
-    50,
-    "lls,irls-gm,irls-bw,broyden,analytic",
-    "none;occlusion:0.3@0",
-)
+_LOOP, _STATS = ServoOptions(), StatsOptions()
 #: library parameter -> option, where the option is not ``--name``
 _OPTIONS = {"estimators": "--estimator", "half_width": "--memory-half-width"}
 #: the one parameter this command adds: how many pairs to babble (0: an empty memory)
@@ -66,11 +58,11 @@ def servo_stats_command(
     ] = None,
     trials: Annotated[
         int, typer.Option(help="Random start/goal pairs per estimator and condition.")
-    ] = _TRIALS,
-    estimator: EstimatorList = _ESTIMATORS,
+    ] = _STATS.trials,
+    estimator: EstimatorList = ",".join(_STATS.estimators),
     conditions: Annotated[
         str, typer.Option(help="Outlier conditions separated by ';' ('none' = clean).")
-    ] = _CONDITIONS,
+    ] = DEFAULT_CONDITIONS,
     memory: MemoryPath = None,
     memory_n: Annotated[
         int,
@@ -91,7 +83,9 @@ def servo_stats_command(
     max_step: MaxStep = _LOOP.max_step,
     threshold_px: ThresholdPx = _LOOP.threshold_px,
     legs: Legs = _LOOP.legs,
-    seed: Annotated[int, typer.Option(help="Seed of the trials (and of the babbled memory).")] = 0,
+    seed: Annotated[
+        int, typer.Option(help="Seed of the trials (and of the babbled memory).")
+    ] = _STATS.seed,
     jobs: Annotated[int, typer.Option(help="Worker processes (results do not depend on it).")] = 2,
     quiet: Quiet = False,
 ) -> None:
@@ -100,7 +94,6 @@ def servo_stats_command(
     Without --memory, --memory-n pairs are babbled (seed --seed).
     """
     from vmj.data import io
-    from vmj.servo.stats import StatsOptions, parse_conditions
 
     opts = StatsOptions(
         trials=trials,

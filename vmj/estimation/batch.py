@@ -13,7 +13,7 @@ that also drive the progress bar.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -21,6 +21,7 @@ import numpy as np
 from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
 from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.estimation.options import EstimateOptions
 from vmj.estimation.params import check_estimator_params, check_k, resolve_backend
 from vmj.estimation.result import STATUS_NAMES, Fit
 
@@ -28,54 +29,6 @@ __all__ = ["CHUNK", "EstimateOptions", "Results", "check_options", "run", "summa
 
 #: queries per predict call (and per progress-bar step)
 CHUNK = 1024
-
-
-@dataclass(frozen=True)
-class EstimateOptions:
-    """Every estimator (``methods``) with every ``ks`` (or the ``radius`` ball, which wins).
-
-    Each (method, k) pair is a :class:`LocalJacobianEstimator` whose parameters follow
-    :data:`~vmj.estimation.params.ESTIMATOR_CONSTRAINTS` (checked by :func:`check_options`).
-    """
-
-    methods: tuple[str, ...] = ("lls", "irls-gm", "irls-bw")
-    ks: tuple[int, ...] = (100, 200)
-    radius: float | None = None
-    tol: float = 1e-6
-    max_iter: int = 100
-    init: str = "centred"
-    scale: str = "fixed"
-    backend: str = "auto"
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "methods": list(self.methods),
-            "ks": list(self.ks),
-            "radius": self.radius,
-            "tol": self.tol,
-            "max_iter": self.max_iter,
-            "init": self.init,
-            "scale": self.scale,
-            "backend": self.backend,
-        }
-
-    def settings(self) -> list[int | None]:
-        """The neighbour counts to run: ``ks``, or ``[None]`` for the radius ball."""
-        return list(self.ks) if self.radius is None else [None]
-
-    def estimator_params(self, method: str, k: int | None) -> dict[str, Any]:
-        """The :class:`LocalJacobianEstimator` parameters of one (method, k) pair."""
-        return {
-            "method": method,
-            "k": k,
-            "radius": self.radius,
-            "tol": self.tol,
-            "max_iter": self.max_iter,
-            "init": self.init,
-            "scale": self.scale,
-            "backend": self.backend,
-        }
 
 
 @dataclass

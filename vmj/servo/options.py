@@ -13,7 +13,7 @@ Pure: no I/O, nothing printed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from vmj.data.outliers import CORRUPT_CONSTRAINTS, KINDS
@@ -25,16 +25,22 @@ from vmj.servo.secant import SECANT_CONSTRAINTS
 from vmj.sim.scene import SOURCE_CONSTRAINTS
 
 __all__ = [
+    "DEFAULT_CONDITIONS",
+    "DEFAULT_ESTIMATORS",
     "ESTIMATORS",
     "MEMORY_ESTIMATORS",
     "NO_ESTIMATE",
     "OUTLIER_CONSTRAINTS",
     "SERVO_CONSTRAINTS",
+    "STATS_CONSTRAINTS",
     "STATUSES",
     "InputError",
     "OutlierSpec",
     "ServoOptions",
+    "StatsOptions",
     "check_outlier_spec",
+    "condition_name",
+    "parse_conditions",
     "parse_outliers",
 ]
 
@@ -204,3 +210,75 @@ class ServoOptions:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
         d["outliers"] = [str(o) for o in self.outliers]
         return d
+
+
+# --------------------------------------------------------------------------- statistics
+
+DEFAULT_ESTIMATORS: tuple[str, ...] = ("lls", "irls-gm", "irls-bw", "broyden", "analytic")
+DEFAULT_CONDITIONS = "none;occlusion:0.3@0"
+
+
+def parse_conditions(text: str) -> tuple[tuple[OutlierSpec, ...], ...]:
+    """``"none;occlusion:0.3@0;mistracking:0.3@0"``: outlier conditions separated by ``;``."""
+    parts = [p.strip() for p in str(text).split(";") if p.strip()]
+    if not parts:
+        raise ParameterError(
+            "conditions", text, "at least one condition (e.g. 'none;occlusion:0.3@0')"
+        )
+    return tuple(parse_outliers(p, "conditions") for p in parts)
+
+
+def condition_name(specs: tuple[OutlierSpec, ...]) -> str:
+    return ",".join(str(s) for s in specs) if specs else "none"
+
+
+#: the rules of :class:`StatsOptions` (each of ``estimators`` is a loop ``estimator``;
+#: the shared loop options are :data:`vmj.servo.options.SERVO_CONSTRAINTS`)
+STATS_CONSTRAINTS: Table = {
+    "trials": [Interval(int, 1, None)],
+    "estimators": [InstanceOf(tuple)],
+    "conditions": [InstanceOf(tuple)],
+    "seed": SEED,
+    "jobs": [Interval(int, 1, None)],
+    "base": [InstanceOf(ServoOptions)],
+}
+
+
+@dataclass(frozen=True)
+class StatsOptions:
+    """The grid: estimators x conditions x trials, plus the loop options they share."""
+
+    trials: int = 50
+    estimators: tuple[str, ...] = DEFAULT_ESTIMATORS
+    conditions: tuple[tuple[OutlierSpec, ...], ...] = field(
+        default_factory=lambda: parse_conditions(DEFAULT_CONDITIONS)
+    )
+    seed: int = 0
+    jobs: int = 1
+    base: ServoOptions = field(default_factory=ServoOptions)
+
+    def validate(self, n_joints: int) -> None:
+        """:data:`STATS_CONSTRAINTS`, each estimator, and the loop options for ``n_joints``."""
+        validate(
+            {name: getattr(self, name) for name in self.__dataclass_fields__}, STATS_CONSTRAINTS
+        )
+        if not self.estimators:
+            raise ParameterError("estimators", self.estimators, "at least one estimator")
+        for e in self.estimators:
+            check("estimators", e, SERVO_CONSTRAINTS["estimator"])
+        if not self.conditions:
+            raise ParameterError("conditions", self.conditions, "at least one condition")
+        self.base.validate(n_joints)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "trials": self.trials,
+            "estimators": list(self.estimators),
+            "conditions": [condition_name(c) for c in self.conditions],
+            "seed": self.seed,
+            "servo_options": {
+                k: v
+                for k, v in self.base.to_dict().items()
+                if k not in ("estimator", "outliers", "seed")
+            },
+        }

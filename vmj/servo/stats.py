@@ -16,17 +16,23 @@ import multiprocessing
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from vmj._types import Array
-from vmj.errors import ParameterError
-from vmj.params import SEED, InstanceOf, Interval, Table, check, validate
 from vmj.servo.loop import servo
-from vmj.servo.options import SERVO_CONSTRAINTS, STATUSES, OutlierSpec, ServoOptions, parse_outliers
+from vmj.servo.options import (
+    DEFAULT_CONDITIONS,
+    DEFAULT_ESTIMATORS,
+    STATS_CONSTRAINTS,
+    STATUSES,
+    StatsOptions,
+    condition_name,
+    parse_conditions,
+)
 from vmj.sim.scene import Scene
 
 __all__ = [
@@ -42,77 +48,10 @@ __all__ = [
     "trial_seed",
 ]
 
-DEFAULT_ESTIMATORS: tuple[str, ...] = ("lls", "irls-gm", "irls-bw", "broyden", "analytic")
-DEFAULT_CONDITIONS = "none;occlusion:0.3@0"
-
 
 def trial_seed(seed: int, trial: int) -> int:
     """The loop seed of trial ``trial`` (independent of jobs and ordering)."""
     return int(np.random.SeedSequence([seed, trial]).generate_state(1)[0])
-
-
-def parse_conditions(text: str) -> tuple[tuple[OutlierSpec, ...], ...]:
-    """``"none;occlusion:0.3@0;mistracking:0.3@0"``: outlier conditions separated by ``;``."""
-    parts = [p.strip() for p in str(text).split(";") if p.strip()]
-    if not parts:
-        raise ParameterError(
-            "conditions", text, "at least one condition (e.g. 'none;occlusion:0.3@0')"
-        )
-    return tuple(parse_outliers(p, "conditions") for p in parts)
-
-
-def condition_name(specs: tuple[OutlierSpec, ...]) -> str:
-    return ",".join(str(s) for s in specs) if specs else "none"
-
-
-#: the rules of :class:`StatsOptions` (each of ``estimators`` is a loop ``estimator``;
-#: the shared loop options are :data:`vmj.servo.options.SERVO_CONSTRAINTS`)
-STATS_CONSTRAINTS: Table = {
-    "trials": [Interval(int, 1, None)],
-    "estimators": [InstanceOf(tuple)],
-    "conditions": [InstanceOf(tuple)],
-    "seed": SEED,
-    "jobs": [Interval(int, 1, None)],
-    "base": [InstanceOf(ServoOptions)],
-}
-
-
-@dataclass(frozen=True)
-class StatsOptions:
-    """The grid: estimators x conditions x trials, plus the loop options they share."""
-
-    trials: int = 50
-    estimators: tuple[str, ...] = DEFAULT_ESTIMATORS
-    conditions: tuple[tuple[OutlierSpec, ...], ...] = ((), (OutlierSpec("occlusion", 0.3, 0),))
-    seed: int = 0
-    jobs: int = 1
-    base: ServoOptions = field(default_factory=ServoOptions)
-
-    def validate(self, n_joints: int) -> None:
-        """:data:`STATS_CONSTRAINTS`, each estimator, and the loop options for ``n_joints``."""
-        validate(
-            {name: getattr(self, name) for name in self.__dataclass_fields__}, STATS_CONSTRAINTS
-        )
-        if not self.estimators:
-            raise ParameterError("estimators", self.estimators, "at least one estimator")
-        for e in self.estimators:
-            check("estimators", e, SERVO_CONSTRAINTS["estimator"])
-        if not self.conditions:
-            raise ParameterError("conditions", self.conditions, "at least one condition")
-        self.base.validate(n_joints)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "trials": self.trials,
-            "estimators": list(self.estimators),
-            "conditions": [condition_name(c) for c in self.conditions],
-            "seed": self.seed,
-            "servo_options": {
-                k: v
-                for k, v in self.base.to_dict().items()
-                if k not in ("estimator", "outliers", "seed")
-            },
-        }
 
 
 # one task: (estimator, condition index, trial)
