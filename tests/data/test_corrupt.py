@@ -19,6 +19,7 @@ from vmj.data.outliers import (
     corrupt_fraction,
     corrupt_rows,
     n_picked,
+    visible_from_features,
 )
 from vmj.errors import ParameterError, VmjError
 
@@ -84,6 +85,18 @@ def test_directions_and_markers_are_uniform() -> None:
     hist = np.histogram(angle, bins=8, range=(-np.pi, np.pi))[0] / c.rows.size
     np.testing.assert_allclose(hist, 1 / 8, atol=0.01)
     np.testing.assert_allclose(np.bincount(c.markers, minlength=L) / c.rows.size, 1 / L, atol=0.01)
+
+
+def test_visible_from_features_reads_the_lost_marker_convention() -> None:
+    s = np.array([[0.0, 0.0, 0.0, 5.0, 3.0, 0.0], [1.0, 2.0, 0.0, 0.0, 0.0, 0.0]])
+    np.testing.assert_array_equal(
+        visible_from_features(s), [[False, True, True], [True, False, False]]
+    )
+    np.testing.assert_array_equal(visible_from_features(s[1]), [True, False, False])
+    rng = np.random.default_rng(4)
+    s = rng.uniform(10, 600, (200, 16))
+    c = corrupt_rows(s, np.ones((200, 8), bool), np.arange(200), OCCLUSION, rng)
+    np.testing.assert_array_equal(visible_from_features(c.s), c.visible)
 
 
 def test_occlusion_picks_a_visible_marker() -> None:

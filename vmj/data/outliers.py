@@ -23,6 +23,7 @@ __all__ = [
     "corrupt_fraction",
     "corrupt_rows",
     "n_picked",
+    "visible_from_features",
 ]
 
 #: the ``outlier`` codes: clean, Type-1 (occlusion), Type-2 (mistracking)
@@ -49,6 +50,16 @@ class Corruption:
     rows: IntArray  # picked rows, in the order they were drawn
     markers: IntArray  # the marker corrupted in each picked row
     kind: int
+
+
+def visible_from_features(s: Array) -> BoolArray:
+    """Markers whose ``(u, v)`` is not exactly ``(0, 0)``: the lost-marker convention.
+
+    ``s`` is ``(..., M)`` with ``M`` even; the result is ``(..., M // 2)``.  A lost
+    (or occluded) marker's features are set to 0 by the sources and by occlusion.
+    """
+    vis: BoolArray = ~((s[..., 0::2] == 0.0) & (s[..., 1::2] == 0.0))
+    return vis
 
 
 def n_picked(fraction: float, n_rows: int) -> int:

@@ -42,7 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vmj._types import Array, BoolArray, FeatureSource
-from vmj.data.outliers import KINDS, corrupt_rows
+from vmj.data.outliers import KINDS, corrupt_rows, visible_from_features
 from vmj.errors import VmjError
 from vmj.servo.control import DivergenceMonitor, control_step
 from vmj.servo.log import RunLog
@@ -155,7 +155,7 @@ def _teach_goal(
         s_star = np.asarray(s_goal, dtype=np.float64).reshape(-1)
         if s_star.size != M:
             raise VmjError(f"the goal features have {s_star.size} values, the scene {M}")
-        vis_goal = ~((s_star[0::2] == 0.0) & (s_star[1::2] == 0.0))
+        vis_goal = visible_from_features(s_star)
     if 2 * int(vis_goal.sum()) < N:
         raise VmjError(
             f"the camera sees only {int(vis_goal.sum())} of {M // 2} markers at the goal; "

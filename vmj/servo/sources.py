@@ -16,8 +16,8 @@ from typing import Protocol
 
 import numpy as np
 
-from vmj._types import Array, BoolArray, FeatureMap
-from vmj.data.outliers import KINDS, corrupt_fraction
+from vmj._types import Array, FeatureMap
+from vmj.data.outliers import KINDS, corrupt_fraction, visible_from_features
 from vmj.errors import VmjError
 from vmj.estimation.estimator import LocalJacobianEstimator
 from vmj.estimation.params import resolve_backend
@@ -89,12 +89,6 @@ def _orthogonal_jacobian(s_plus: Array, s_minus: Array, plus: Array, minus: Arra
     width = np.diag(plus) - np.diag(minus)
     J: Array = ((s_plus - s_minus) / width[:, None]).T
     return J
-
-
-def _visible_from_s(s: Array) -> BoolArray:
-    """Markers whose (u, v) is not exactly (0, 0): the lost-marker convention."""
-    vis: BoolArray = ~((s[:, 0::2] == 0.0) & (s[:, 1::2] == 0.0))
-    return vis
 
 
 def check_memory(memory: tuple[Array, Array] | None, N: int, M: int) -> tuple[Array, Array] | None:
@@ -203,7 +197,9 @@ class MemorySource:
     def corrupt_memory(self, spec: OutlierSpec, rng: np.random.Generator, shift_px: float) -> int:
         Q = np.array(self.est.memory_q_)
         S = np.array(self.est.memory_s_)
-        c = corrupt_fraction(S, _visible_from_s(S), spec.fraction, KINDS[spec.kind], rng, shift_px)
+        c = corrupt_fraction(
+            S, visible_from_features(S), spec.fraction, KINDS[spec.kind], rng, shift_px
+        )
         self.est.fit(Q, c.s)
         return int(c.rows.size)
 
