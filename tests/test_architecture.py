@@ -10,6 +10,7 @@ estimation     foundation (``sim`` and ``estimation`` are peers: neither imports
 data           foundation, sim
 servo          foundation, sim, data, estimation
 report         foundation, sim, data, estimation
+study          foundation, sim, data, estimation, servo, report
 cli            everything (``vmj/__main__.py``, which starts the CLI, belongs here)
 =============  =====================================================================
 
@@ -44,7 +45,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "vmj"
 MAX_FUNCTION_LINES = 100
 MAX_MODULE_LINES = 450
 
-FOUNDATION = frozenset({"vmj", "vmj.errors", "vmj.params", "vmj._types"})
+FOUNDATION = frozenset({"vmj", "vmj.errors", "vmj.params", "vmj._types", "vmj._extras"})
 
 #: layer -> the layers it may import (itself included)
 ALLOWED: dict[str, frozenset[str]] = {
@@ -54,7 +55,10 @@ ALLOWED: dict[str, frozenset[str]] = {
     "data": frozenset({"foundation", "sim", "data"}),
     "servo": frozenset({"foundation", "sim", "data", "estimation", "servo"}),
     "report": frozenset({"foundation", "sim", "data", "estimation", "report"}),
-    "cli": frozenset({"foundation", "sim", "data", "estimation", "servo", "report", "cli"}),
+    "study": frozenset({"foundation", "sim", "data", "estimation", "servo", "report", "study"}),
+    "cli": frozenset(
+        {"foundation", "sim", "data", "estimation", "servo", "report", "study", "cli"}
+    ),
 }
 
 
