@@ -1,4 +1,4 @@
-"""``vmj corrupt`` as a library call: inject Type-1 / Type-2 outliers into a table."""
+"""``vmj corrupt`` as a library call: inject outliers (:mod:`vmj.data.outliers`) into a table."""
 
 from __future__ import annotations
 
@@ -9,7 +9,15 @@ from numpy.typing import NDArray
 
 from vmj._types import Array, BoolArray
 from vmj.data import io
-from vmj.data.outliers import CORRUPT_CONSTRAINTS, KINDS, NONE, corrupt_fraction, n_picked
+from vmj.data.outliers import (
+    CORRUPT_CONSTRAINTS,
+    KINDS,
+    NONE,
+    SWAP,
+    candidate_rows,
+    corrupt_fraction,
+    n_picked,
+)
 from vmj.errors import ParameterError, VmjError
 from vmj.params import validate
 
@@ -23,14 +31,18 @@ def corrupt_table(
     seed: int,
     shift_px: float = 100.0,
     again: bool = False,
+    markers: int = 1,
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """Columns of the corrupted table and the provenance step.
 
-    ``kind`` is the outlier ``type`` (``occlusion`` or ``mistracking``); the rules of
-    the parameters are :data:`vmj.data.outliers.CORRUPT_CONSTRAINTS`.  Every column is
-    carried over unchanged except the corrupted ``s_*`` values, the corrupted
-    markers' ``visible_*`` (occlusion) and the new ``outlier`` and ``s_clean_*``
-    columns.
+    ``kind`` is the outlier ``type`` (a name of :data:`vmj.data.outliers.KINDS`),
+    ``markers`` the markers corrupted in each picked row (at most the table's markers;
+    ignored by ``frame``, which moves every visible marker); the rules of the parameters
+    are :data:`vmj.data.outliers.CORRUPT_CONSTRAINTS` and what each kind does is
+    :func:`vmj.data.outliers.corrupt_rows`.  Every column is carried over unchanged
+    except the corrupted ``s_*`` values, the corrupted markers' ``visible_*``
+    (occlusion) and the new ``outlier`` and ``s_clean_*`` columns.  A swap needs a
+    second visible marker: its rows are drawn among the rows with two or more.
 
     Corrupting a corrupted file is refused unless ``again``: then the new rows are
     drawn among the rows still clean, ``round(F * P)`` of them (P all rows),
@@ -38,7 +50,14 @@ def corrupt_table(
     ``outlier`` records the newest kind in the newly corrupted rows.
     """
     validate(
-        {"type": kind, "fraction": fraction, "seed": seed, "shift_px": shift_px, "again": again},
+        {
+            "type": kind,
+            "fraction": fraction,
+            "seed": seed,
+            "shift_px": shift_px,
+            "markers": markers,
+            "again": again,
+        },
         CORRUPT_CONSTRAINTS,
     )
     P, M = table.n_rows, table.n_features
@@ -52,6 +71,8 @@ def corrupt_table(
         vis = np.ones((P, L), dtype=bool)
     elif vis.shape[1] != L:
         raise VmjError(f"{table.path}: {vis.shape[1]} visible_* columns for {L} markers")
+    if markers > L:
+        raise ParameterError("markers", markers, f"at most {L}, the markers of {table.path}")
     already = "outlier" in table.columns
     if already and not again:
         raise ParameterError(
@@ -67,10 +88,16 @@ def corrupt_table(
         raise VmjError(
             f"cannot corrupt {n} rows: only {candidates.size} of {P} rows are still clean"
         )
+    code = KINDS[kind]
+    if code == SWAP and n > (m := candidate_rows(vis, code, candidates).size):
+        raise VmjError(
+            f"cannot corrupt {n} rows by swap: only {m} of {P} rows are clean and have "
+            "two visible markers"
+        )
     rng = np.random.default_rng(seed)
-    result = corrupt_fraction(s, vis, fraction, KINDS[kind], rng, shift_px, candidates)
+    result = corrupt_fraction(s, vis, fraction, code, rng, shift_px, candidates, markers)
     outlier = outlier.copy()
-    outlier[result.rows] = KINDS[kind]
+    outlier[result.rows] = code
     clean = table.matrix(table.indexed("s_clean")) if already else s
     cols = _corrupted_columns(table, result.s, result.visible, outlier, clean)
     step = {
@@ -78,12 +105,23 @@ def corrupt_table(
         "type": kind,
         "fraction": fraction,
         "rows_corrupted": int(n),
-        "shift_px": shift_px if kind == "mistracking" else None,
+        "shift_px": shift_px if kind in ("mistracking", "frame") else None,
+        **_markers_entry(kind, markers),
         "seed": seed,
         "again": again,
         "inputs": {"input": {"path": table.path, "hash": io.file_hash(table.path)}},
     }
     return cols, step
+
+
+def _markers_entry(kind: str, markers: int) -> dict[str, int | None]:
+    """The step's ``markers``: absent for one marker of occlusion or mistracking (the
+    files written before the option existed), None for frame (every visible marker)."""
+    if kind == "frame":
+        return {"markers": None}
+    if markers == 1 and kind in ("occlusion", "mistracking"):
+        return {}
+    return {"markers": markers}
 
 
 def _corrupted_columns(
