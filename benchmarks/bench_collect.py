@@ -1,8 +1,10 @@
-"""Collection throughput: geometric pairs/s (with the Parquet write) and Parquet size.
+"""Collection throughput: geometric pairs/s (with the Parquet write) and Parquet size;
+peak memory of the streaming ``vmj collect`` against the whole-array write.
 
-    python benchmarks/bench_collect.py [--quick]
+    python benchmarks/bench_collect.py [--quick] [--big]
 
-Image-source frames/s are printed by benchmarks/bench_image.py.
+``--big`` adds the peak memory of ``vmj collect --n 10000000`` (about a minute and
+1.4 GB of disk).  Image-source frames/s are printed by benchmarks/bench_image.py.
 """
 
 from __future__ import annotations
@@ -21,6 +23,48 @@ def run(args: list[str]) -> float:
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "vmj", *args], check=True, stdout=subprocess.DEVNULL)
     return time.perf_counter() - t0
+
+
+#: the whole-array road: every array in memory, then one io.write_table (the baseline)
+_AT_ONCE = """
+import sys
+from vmj.data import io
+from vmj.sim.babble import CollectOptions, collect
+from vmj.sim.scene import default_scene
+d = collect(default_scene(), CollectOptions(n=int(sys.argv[1]), seed=1))
+cols = io.visual_motor_columns(d["q"], d["s"], visible=d["visible"], sample=d["sample"])
+io.write_table(sys.argv[2], cols, io.provenance({"step": "collect"}))
+"""
+
+
+def peak_mib(cmd: list[str]) -> float:
+    """Peak resident memory (MiB) of one child process (its own, from wait4)."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise SystemExit(f"failed: {' '.join(cmd)}")
+    return usage.ru_maxrss / 1024  # kB on Linux
+
+
+def memory(d: str, sizes: list[int]) -> None:
+    """Peak memory of the streaming command and of the whole-array baseline, same run."""
+    print(f"\n{'peak memory (RSS)':<40} {'stream':>10} {'at once':>10} {'ratio':>7}")
+    for n in sizes:
+        out = str(Path(d) / f"m{n}.parquet")
+        streamed = peak_mib(
+            [sys.executable, "-m", "vmj", "collect", "--n", str(n), "-q", "-o", out]
+        )
+        if n <= 2_000_000:
+            at_once = peak_mib([sys.executable, "-c", _AT_ONCE, str(n), out])
+            ratio = f"{at_once / streamed:6.1f}x"
+            base = f"{at_once:7.0f} MiB"
+        else:
+            base, ratio = "(skipped)", ""
+        print(
+            f"{'vmj collect --n ' + format(n, ','):<40} {streamed:6.0f} MiB {base:>10} {ratio:>7}"
+        )
+        os.remove(out)
 
 
 def line(what: str, value: str, rate: str = "") -> None:
@@ -75,6 +119,12 @@ def main() -> None:
             f"{t_vec:8.3f}s",
             f"{2000 / t_vec:13,.0f}/s  ({t_loop / t_vec:.0f}x)",
         )
+
+    sizes = [100_000, 1_000_000] if not quick else [100_000, 400_000]
+    if "--big" in sys.argv:
+        sizes.append(10_000_000)
+    with tempfile.TemporaryDirectory() as d:
+        memory(d, sizes)
 
 
 if __name__ == "__main__":

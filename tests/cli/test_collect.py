@@ -2,13 +2,23 @@
 
 from __future__ import annotations
 
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from tests.conftest import RunVmj
 from vmj.data import io
+from vmj.sim.babble import CollectOptions, collect
+from vmj.sim.scene import Scene
 
 
 def test_collect_options_reach_the_file(tmp_path: Path, vmj: RunVmj) -> None:
@@ -63,3 +73,150 @@ def test_errors_are_one_line_naming_the_option(
     assert r.code == 2 and r.out == ""
     assert r.err.startswith(f"vmj: error: {line}") and r.err.count("\n") == 1
     assert not out.exists()
+
+
+# -- streaming, sizes, --json, stdout, progress, signals --------------------------------
+def test_the_streamed_file_is_the_file_written_at_once(
+    tmp_path: Path, vmj: RunVmj, scene: Scene
+) -> None:
+    out = tmp_path / "m.parquet"
+    r = vmj("collect", "--n", 3000, "--seed", 2, "--mode", "walk", "--noise-px", 0.4,
+            "--reference", "-o", out)  # fmt: skip
+    assert r.code == 0, r.err
+    opts = CollectOptions(n=3000, seed=2, mode="walk", noise_px=0.4, reference="exact")
+    data = collect(scene, opts)
+    at_once = tmp_path / "at-once.parquet"
+    cols = io.visual_motor_columns(
+        data["q"], data["s"], visible=data["visible"], sample=data["sample"],
+        episode=data["episode"], t=data["t"], J=data["J"],
+    )  # fmt: skip
+    io.write_table(at_once, cols, io.read_table(out).provenance)
+    assert out.read_bytes() == at_once.read_bytes()
+
+
+@pytest.mark.parametrize(
+    ("n", "line"),
+    [
+        (10**15, r"--n must be at most about \d+ here: the file would take at least "
+                 r"[\d.]+ PB \(80 bytes a row\) and .* has [\d.]+ [kMGTP]?B free, got 10{15}$"),
+        (2**63, "--n must be at most 9223372036854775807 (the rows a Parquet file can count), "
+                "got 9223372036854775808$"),
+    ],
+)  # fmt: skip
+def test_sizes_that_cannot_be_served_are_refused_up_front(
+    tmp_path: Path, vmj: RunVmj, n: int, line: str
+) -> None:
+    t0 = time.perf_counter()
+    r = vmj("collect", "--n", n, "-o", tmp_path / "m.parquet")
+    assert time.perf_counter() - t0 < 5.0
+    assert r.code == 2 and r.out == "" and r.err.count("\n") == 1
+    assert re.match(f"^vmj: error: {line if n < 2**63 else re.escape(line[:-1]) + '$'}", r.err)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_json_summary(tmp_path: Path, vmj: RunVmj) -> None:
+    out = tmp_path / "m.parquet"
+    blind = "--nominal", "0.12,0.6,0,1.3", "--half-width", "0.01,0.01,0.01,0.01"
+    r = vmj("collect", "--n", 50, "--seed", 1, *blind, "--json", "-q", "-o", out)
+    assert r.code == 0 and r.err == ""
+    doc = json.loads(r.out)
+    vis = io.read_table(out).visible
+    assert vis is not None and 0 < (~vis).sum() < vis.size  # some markers lost
+    assert {k: doc[k] for k in ("command", "output", "rows", "source", "seed", "mode")} == {
+        "command": "collect", "output": str(out), "rows": 50, "source": "geometric",
+        "seed": 1, "mode": "uniform",
+    }  # fmt: skip
+    assert doc["lost_markers"] == int((~vis).sum()) and doc["markers"] == 8
+    assert doc["lost_marker_fraction"] == pytest.approx((~vis).mean())
+    assert doc["rows_all_visible"] == int(vis.all(axis=1).sum())
+    assert 0 < doc["seconds"] < 60
+    r = vmj("collect", "--n", 5, "--json", "-o", "-")
+    assert r.code == 2 and r.err.count("\n") == 1 and "both write to stdout" in r.err
+
+
+def _cli(*args: object, **kw: Any) -> subprocess.CompletedProcess[bytes]:
+    return subprocess.run(
+        [sys.executable, "-m", "vmj", *map(str, args)], capture_output=True, timeout=120, **kw
+    )
+
+
+def test_dash_writes_the_memory_to_stdout(tmp_path: Path) -> None:
+    r = _cli("collect", "--n", 400, "--seed", 3, "--noise-px", 0.5, "-o", "-")
+    assert r.returncode == 0 and r.stdout[:4] == b"PAR1" and b"wrote -: 400 pairs" in r.stderr
+    piped = tmp_path / "piped.parquet"
+    piped.write_bytes(r.stdout)
+    file = tmp_path / "file.parquet"
+    assert _cli("collect", "--n", 400, "--seed", 3, "--noise-px", 0.5, "-o", file).returncode == 0
+    a, b = io.read_table(piped), io.read_table(file)
+    assert list(a.columns) == list(b.columns)
+    for name in a.columns:
+        np.testing.assert_array_equal(a.columns[name], b.columns[name])
+    assert list(tmp_path.iterdir()) == [piped, file] or set(tmp_path.iterdir()) == {piped, file}
+
+
+def test_progress_lines_when_stderr_is_not_a_terminal(
+    tmp_path: Path, vmj: RunVmj, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import vmj.cli._common as common
+
+    monkeypatch.setattr(common, "PLAIN_INTERVAL_S", 0.0)  # a line at every report
+    r = vmj("collect", "--n", 12, "--source", "image", "-o", tmp_path / "m.parquet")
+    assert r.code == 0, r.err
+    lines = [ln for ln in r.err.splitlines() if ln.startswith("collect (image): ")]
+    assert len(lines) >= 4 and lines[0] != lines[-1]  # while it works, not only at the end
+    assert lines[-1].startswith("collect (image): 12/12 (100%)")
+    r = vmj("collect", "--n", 25, "--source", "image", "--reference", "orthogonal",
+            "-o", tmp_path / "r.parquet")  # fmt: skip
+    assert r.code == 0, r.err
+    assert "collect (image): 250/250 (100%)" in r.err  # the reference's frames counted too
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_ends_image_collection_and_its_workers(tmp_path: Path, sig: int) -> None:
+    out = tmp_path / "m.parquet"
+    with subprocess.Popen(
+        [sys.executable, "-m", "vmj", "collect", "--n", "4000", "--source", "image",
+         "--jobs", "2", "-o", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    ) as proc:  # fmt: skip
+        workers: set[int] = set()
+        t0 = time.monotonic()
+        while len(workers) < 2 and time.monotonic() - t0 < 60:
+            time.sleep(0.2)
+            workers = _children(proc.pid)
+        assert len(workers) >= 2
+        time.sleep(1.5)  # the workers render
+        t0 = time.monotonic()
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=30)
+        assert time.monotonic() - t0 < 5.0
+    assert proc.returncode == (143 if sig == signal.SIGTERM else 130)
+    assert err.strip().splitlines()[-1].startswith("vmj: ") and "Traceback" not in err
+    t0 = time.monotonic()
+    while any(os.path.exists(f"/proc/{p}") and _state(p) != "Z" for p in workers):
+        assert time.monotonic() - t0 < 5.0, "workers outlived the command"
+        time.sleep(0.05)
+    assert list(tmp_path.iterdir()) == []
+
+
+def _state(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return "gone"
+
+
+def _children(pid: int) -> set[int]:
+    found = set()
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                found.add(int(entry))
+    return found

@@ -14,10 +14,18 @@ import pytest
 
 from tests.conftest import RunVmj
 from vmj.data import io
-from vmj.errors import ParameterError
-from vmj.sim.babble import COLLECT_CONSTRAINTS, CollectOptions, collect
-from vmj.sim.features import exact_jacobian, geometric_features
-from vmj.sim.scene import Scene
+from vmj.errors import ParameterError, VmjError
+from vmj.sim import babble
+from vmj.sim.babble import (
+    COLLECT_CONSTRAINTS,
+    CollectOptions,
+    collect,
+    collect_chunks,
+    collect_work,
+    walk_pieces,
+)
+from vmj.sim.features import exact_jacobian, geometric_features, orthogonal_motion_jacobian
+from vmj.sim.scene import Scene, build_scene
 
 
 def test_collect_writes_the_contract(tmp_path: Path, vmj: RunVmj) -> None:
@@ -230,3 +238,108 @@ def test_the_table_has_one_rule_per_option_and_the_provenance_keeps_its_form() -
         "jobs": 1,
     }
     assert list(opts.to_dict()) == names
+
+
+# -- streaming: pieces of any size are the collection, bit for bit ----------------------
+def _walk_at_once(
+    rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray, n: int, length: int, step: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The random walk drawn whole (the algorithm before streaming, written again)."""
+    width = hi - lo
+    n_ep = -(-n // length)
+    q = np.empty((n_ep, length, lo.size))
+    x = lo + width * rng.random((n_ep, lo.size))
+    steps = rng.normal(0.0, 1.0, size=(n_ep, length, lo.size)) * step * width
+    for t in range(length):
+        if t > 0:
+            x = x + steps[:, t]
+            x = np.where(x < lo, 2 * lo - x, x)
+            x = np.where(x > hi, 2 * hi - x, x)
+            x = np.clip(x, lo, hi)
+        q[:, t] = x
+    episode = np.repeat(np.arange(n_ep), length)[:n]
+    return q.reshape(-1, lo.size)[:n], episode, np.tile(np.arange(length) / 60.0, n_ep)[:n]
+
+
+def _collect_at_once(scene: Scene, opts: CollectOptions) -> dict[str, np.ndarray]:
+    """Every array of a collection computed on whole arrays, one call each."""
+    ss = np.random.SeedSequence(opts.seed)
+    r_sample, r_noise, r_ref = (np.random.default_rng(s) for s in ss.spawn(3))
+    lo, hi = scene.region
+    out: dict[str, np.ndarray] = {}
+    if opts.mode == "uniform":
+        q = lo + (hi - lo) * r_sample.random((opts.n, lo.size))
+    else:
+        q, out["episode"], out["t"] = _walk_at_once(
+            r_sample, lo, hi, opts.n, opts.episode_length, opts.walk_step
+        )
+    out["q"] = q
+    out["s"], out["visible"] = geometric_features(scene, q, opts.noise_px, r_noise)
+    out["sample"] = np.arange(opts.n)
+    if opts.reference == "exact":
+        out["J"] = exact_jacobian(scene, q)
+    elif opts.reference == "orthogonal":
+
+        def source(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            return geometric_features(scene, rows, opts.noise_px, r_ref)
+
+        out["J"] = orthogonal_motion_jacobian(source, q, opts.reference_step)
+    return out
+
+
+@pytest.mark.parametrize(
+    "opts",
+    [
+        CollectOptions(n=1000, seed=4, noise_px=0.7),
+        CollectOptions(n=1000, seed=5, mode="walk", episode_length=30, noise_px=0.2),
+        CollectOptions(n=333, seed=6, mode="walk", episode_length=250, reference="exact"),
+        CollectOptions(n=301, seed=7, reference="orthogonal", noise_px=0.5),
+        CollectOptions(n=200, seed=8, mode="walk", episode_length=7, reference="orthogonal"),
+    ],
+    ids=["uniform-noise", "walk-short", "walk-long-exact", "orthogonal-noise", "walk-orthogonal"],
+)
+@pytest.mark.parametrize("chunk", [1, 64, 100_000])
+def test_pieces_are_the_collection_drawn_at_once(
+    scene: Scene, opts: CollectOptions, chunk: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(babble, "REFERENCE_CHUNK_ROWS", 37)  # J in parts of the pieces, too
+    expected = _collect_at_once(scene, opts)
+    pieces = list(collect_chunks(scene, opts, chunk=chunk))
+    assert all(len(p["q"]) <= chunk for p in pieces)
+    assert len(pieces) >= -(-opts.n // chunk)
+    assert set(pieces[0]) == set(expected)
+    for key, value in expected.items():
+        joined = np.concatenate([p[key] for p in pieces])
+        np.testing.assert_array_equal(joined, value, err_msg=key)
+        assert joined.dtype == collect(scene, opts)[key].dtype
+
+
+def test_walk_pieces_cut_long_episodes_in_time(scene: Scene) -> None:
+    lo, hi = scene.region
+    whole = _walk_at_once(np.random.default_rng(3), lo, hi, 1000, 400, 0.02)
+    pieces = list(walk_pieces(np.random.default_rng(3), lo, hi, 1000, 400, 0.02, 150))
+    assert [len(p[0]) for p in pieces] == [150, 150, 100, 150, 150, 100, 150, 50]
+    for i in range(3):
+        np.testing.assert_array_equal(np.concatenate([p[i] for p in pieces]), whole[i])
+
+
+def test_progress_counts_every_row_whose_features_are_computed(scene: Scene) -> None:
+    for opts in (
+        CollectOptions(n=70, seed=1),
+        CollectOptions(n=70, seed=1, reference="orthogonal"),
+    ):
+        seen: list[int] = []
+        for _ in collect_chunks(scene, opts, progress=seen.append, chunk=32):
+            pass
+        assert sum(seen) == collect_work(opts, scene.n_joints) and len(seen) >= 3
+    assert collect_work(CollectOptions(n=70, seed=1, reference="orthogonal"), 4) == 70 * 10
+
+
+def test_no_marker_visible_ends_the_stream_with_one_error(scene: Scene) -> None:
+    blind = build_scene(np.array([2.5, 0.6, 0.0, 1.3]), np.full(4, 0.01))
+    gen = collect_chunks(blind, CollectOptions(n=50, seed=0), chunk=20)
+    assert len(next(gen)["q"]) == 20
+    with pytest.raises(VmjError, match="no marker is visible anywhere"):
+        list(gen)
+    with pytest.raises(ParameterError, match="chunk must be an integer >= 1"):
+        next(collect_chunks(scene, CollectOptions(n=5, seed=0), chunk=0))

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import time
 from collections.abc import Iterator
 
 import cv2
@@ -166,3 +171,132 @@ def test_rows_outside_the_joint_limits_are_refused(scene: Scene) -> None:
         image_features(scene, rows[:1], jobs=0)
     with pytest.raises(VmjError, match="noise_px must be a finite number >= 0, got -1"):
         image_features(scene, rows[:1], noise_px=-1)
+
+
+# -- worker processes: tied to their parent, quiet, stopped at once on an interrupt -----
+_POOL_SCRIPT = """
+import os, sys, time
+import numpy as np
+from vmj.sim.image_source import ImagePool
+from vmj.sim.scene import default_scene
+
+scene = default_scene()
+lo, hi = scene.region
+q = np.random.default_rng(0).uniform(lo, hi, size=(int(sys.argv[1]), 4))
+with ImagePool(scene, jobs=2) as pool:
+    pool.warm_up()
+    print("ready", flush=True)
+    try:
+        pool.track(q)
+    except KeyboardInterrupt:
+        print("interrupted", flush=True)
+        raise SystemExit(130)
+    time.sleep(120)
+"""
+
+
+def _children(pid: int) -> set[int]:
+    """The live child processes of ``pid`` (from /proc)."""
+    found = set()
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid and fields[0] != "Z":
+                found.add(int(entry))
+    return found
+
+
+def _alive(pids: set[int]) -> set[int]:
+    out = set()
+    for p in pids:
+        try:
+            with open(f"/proc/{p}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] != "Z":
+                    out.add(p)
+        except OSError:
+            pass
+    return out
+
+
+def _start_pool(rows: int) -> tuple[subprocess.Popen[str], set[int]]:
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _POOL_SCRIPT, str(rows)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None
+    assert proc.stdout.readline() == "ready\n"
+    workers = _children(proc.pid)
+    assert len(workers) >= 2  # two workers (and the resource tracker)
+    return proc, workers
+
+
+def _wait_gone(pids: set[int], seconds: float) -> float:
+    t0 = time.monotonic()
+    while _alive(pids) and time.monotonic() - t0 < seconds:
+        time.sleep(0.05)
+    return time.monotonic() - t0
+
+
+linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+
+
+@linux_only
+def test_workers_end_when_their_parent_is_killed() -> None:
+    proc, workers = _start_pool(1)
+    os.kill(proc.pid, signal.SIGKILL)  # no clean-up code runs in the parent
+    _, err = proc.communicate(timeout=10)
+    assert _wait_gone(workers, 10.0) < 5.0, f"workers still alive: {_alive(workers)}"
+    assert "pybullet" not in err
+
+
+@linux_only
+def test_ctrl_c_stops_a_busy_pool_at_once() -> None:
+    proc, workers = _start_pool(5000)  # minutes of rendering
+    time.sleep(0.5)
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=20)
+    assert time.monotonic() - t0 < 3.0
+    assert (proc.returncode, out) == (130, "interrupted\n")
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err  # workers ignore it
+    assert _wait_gone(workers, 5.0) < 2.0
+
+
+def test_the_watchdog_ends_an_orphan_where_prctl_is_missing() -> None:
+    code = (
+        "import os, sys, time\n"
+        "from vmj.sim import image_source\n"
+        "image_source.sys = type('S', (), {'platform': 'other'})()\n"
+        "image_source.WATCHDOG_PERIOD = 0.05\n"
+        "if os.fork() == 0:\n"
+        "    image_source._die_with_parent(os.getppid())\n"
+        "    print(os.getpid(), flush=True)\n"
+        "    time.sleep(30)\n"
+        "    os._exit(0)\n"
+        "time.sleep(30)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    child = int(proc.stdout.readline())
+    proc.kill()
+    proc.communicate(timeout=10)
+    assert _wait_gone({child}, 10.0) < 3.0
+
+
+def test_worker_stdout_is_silenced_and_the_banner_dropped() -> None:
+    code = (
+        "import numpy as np\n"
+        "from vmj.sim.image_source import image_features\n"
+        "from vmj.sim.scene import default_scene\n"
+        "scene = default_scene()\n"
+        "s, vis = image_features(scene, np.tile(scene.nominal, (4, 1)), jobs=2)\n"
+        "assert vis.all()\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert (r.returncode, r.stdout, r.stderr) == (0, "", "")

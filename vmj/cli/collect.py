@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import time
 from pathlib import Path
 from typing import Annotated, Any
@@ -9,9 +11,9 @@ from typing import Annotated, Any
 import typer
 
 from vmj.cli._choices import Mode, Reference
-from vmj.cli._common import command, info, parse_floats, progress_bar
-from vmj.cli._options import NoisePx, Quiet, SourceOption
-from vmj.sim.babble import CollectOptions, collect
+from vmj.cli._common import command, emit_json, info, parse_floats, progress_bar
+from vmj.cli._options import JsonOption, NoisePx, Quiet, SourceOption
+from vmj.sim.babble import CollectOptions, collect_chunks, collect_work
 from vmj.sim.scene import Intrinsics, Scene, build_scene
 
 __all__ = ["app", "collect_command"]
@@ -23,9 +25,11 @@ _D = CollectOptions(n=2000, seed=0)
 _CAMERA = Intrinsics()
 
 
-@command(app, "collect")
+@command(app, "collect", outputs=("output",))
 def collect_command(
-    output: Annotated[Path, typer.Option("-o", "--output", help="Parquet file to write.")],
+    output: Annotated[
+        Path, typer.Option("-o", "--output", help="Parquet file to write (- for stdout).")
+    ],
     n: Annotated[int, typer.Option("--n", help="Number of visual-motor pairs.")] = _D.n,
     seed: Annotated[int, typer.Option(help="Seed of every random draw.")] = _D.seed,
     mode: Annotated[
@@ -68,6 +72,7 @@ def collect_command(
         float | None, typer.Option(help="Principal point y (px); default height/2.")
     ] = None,
     jobs: Annotated[int, typer.Option(help="Processes for the image source.")] = _D.jobs,
+    json_out: JsonOption = False,
     quiet: Quiet = False,
 ) -> None:
     """Babble the simulated eye-in-hand 4-DOF WAM into a Parquet visual-motor memory."""
@@ -98,32 +103,19 @@ def collect_command(
         cy=cy,
     )
     t0 = time.perf_counter()
-    show = not quiet and (source == "image" or n >= 200_000)
-    with progress_bar(f"collect ({source})", n, enabled=show) as advance:
-        data = collect(scene, opts, progress=advance)
-    _write(output, data, opts, scene, t0, quiet)
+    work = collect_work(opts, scene.n_joints)
+    show = not quiet and (source == "image" or work >= 200_000)
+    with progress_bar(f"collect ({source})", work, enabled=show) as advance:
+        summary = _stream(output, opts, scene, advance)
+    summary["seconds"] = time.perf_counter() - t0
+    _report(output, opts, summary, quiet, json_out)
 
 
-def _write(
-    output: Path,
-    data: dict[str, Any],
-    opts: CollectOptions,
-    scene: Scene,
-    t0: float,
-    quiet: bool,
-) -> None:
-    """The memory file with its provenance, and the summary line."""
+def _stream(output: Path, opts: CollectOptions, scene: Scene, advance: Any) -> dict[str, Any]:
+    """Babble into ``output`` piece by piece (memory holds one row group); the counts."""
     from vmj.data import io
+    from vmj.data.stream import stream_table
 
-    cols = io.visual_motor_columns(
-        data["q"],
-        data["s"],
-        visible=data["visible"],
-        sample=data["sample"],
-        episode=data.get("episode"),
-        t=data.get("t"),
-        J=data.get("J"),
-    )
     step = {
         "step": "collect",
         "seed": opts.seed,
@@ -132,13 +124,62 @@ def _write(
         "scene": scene.to_dict(),
         "inputs": {},
     }
-    io.write_table(output, cols, io.provenance(step))
-    dt = time.perf_counter() - t0
-    vis, reference = data["visible"], opts.reference
+    N, M = scene.n_joints, 2 * (scene.markers.n if scene.markers is not None else 0)
+    floats = N + M + (opts.mode == "walk") + (M * N if opts.reference else 0)
+    all_visible = lost = 0
+    with (
+        stream_table(output, io.provenance(step), rows=opts.n, float_columns=floats) as out,
+        contextlib.closing(collect_chunks(scene, opts, progress=advance)) as pieces,
+    ):
+        for piece in pieces:
+            vis = piece["visible"]
+            all_visible += int(vis.all(axis=1).sum())
+            lost += int(vis.size - vis.sum())
+            out.write(
+                io.visual_motor_columns(
+                    piece["q"],
+                    piece["s"],
+                    visible=vis,
+                    sample=piece["sample"],
+                    episode=piece.get("episode"),
+                    t=piece.get("t"),
+                    J=piece.get("J"),
+                )
+            )
+    return {"joints": N, "features": M, "all_visible": all_visible, "lost_markers": lost}
+
+
+def _report(
+    output: Path, opts: CollectOptions, summary: dict[str, Any], quiet: bool, json_out: bool
+) -> None:
+    """The summary line on stderr, and with ``--json`` the document on stdout."""
+    reference = opts.reference
+    markers = summary["features"] // 2
     info(
-        f"wrote {output}: {opts.n} pairs, N={data['q'].shape[1]} joints, "
-        f"M={data['s'].shape[1]} features"
+        f"wrote {output}: {opts.n} pairs, N={summary['joints']} joints, "
+        f"M={summary['features']} features"
         f"{', with reference J (' + str(reference) + ')' if reference else ''}; "
-        f"all markers visible in {vis.all(axis=1).mean():.1%} of rows; {dt:.2f} s",
+        f"all markers visible in {summary['all_visible'] / opts.n:.1%} of rows; "
+        f"{summary['seconds']:.2f} s",
         quiet,
     )
+    if json_out:
+        emit_json(
+            {
+                "command": "collect",
+                "output": os.fspath(output),
+                "rows": opts.n,
+                "source": opts.source,
+                "mode": opts.mode,
+                "seed": opts.seed,
+                "noise_px": opts.noise_px,
+                "reference": reference,
+                "joints": summary["joints"],
+                "features": summary["features"],
+                "markers": markers,
+                "lost_markers": summary["lost_markers"],
+                "lost_marker_fraction": summary["lost_markers"] / max(1, opts.n * markers),
+                "rows_all_visible": summary["all_visible"],
+                "seconds": summary["seconds"],
+            }
+        )

@@ -11,14 +11,26 @@ With ``jobs > 1`` the rows are rendered by worker processes (``spawn`` start met
 PyBullet does not survive ``fork`` reliably), each holding its own
 :class:`~vmj.sim.render.Simulation`.  A frame depends only on its joint angles, so the
 result is bit-identical whatever the number of jobs or the chunking.
+
+A worker ends when its parent ends, even by ``kill -9`` (Linux: ``PR_SET_PDEATHSIG``,
+tied to the thread that started the pool; elsewhere a watchdog thread), ignores
+Ctrl-C (the parent stops the pool: on any error or interrupt the busy workers are
+terminated at once) and writes nothing on stdout (PyBullet's banner included:
+:func:`vmj.sim._quiet.silence_worker`, before PyBullet is imported).
 """
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+import os
+import signal
+import sys
+import threading
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from types import TracebackType
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,10 +38,14 @@ from numpy.typing import NDArray
 from vmj._types import Array, BoolArray
 from vmj.errors import VmjError
 from vmj.params import check
-from vmj.sim.render import Simulation
+from vmj.sim._quiet import silence_worker
 from vmj.sim.robot import check_joint_rows
 from vmj.sim.scene import ARUCO_DICTIONARY, SOURCE_CONSTRAINTS, Scene
 from vmj.sim.tracking import detect_markers
+
+if TYPE_CHECKING:
+    # imported where used: a worker process silences its stdout before PyBullet loads
+    from vmj.sim.render import Simulation
 
 __all__ = ["MAX_CHUNK", "ImagePool", "ImageSource", "Progress", "image_features"]
 
@@ -69,10 +85,47 @@ def _finish(
 
 # -- worker processes ------------------------------------------------------------------
 _WORKER_SIM: Simulation | None = None
+#: ``prctl`` option: the signal a process gets when its parent dies (Linux)
+_PR_SET_PDEATHSIG = 1
+#: seconds between two looks at the parent where ``prctl`` is missing
+WATCHDOG_PERIOD = 0.5
 
 
-def _init_worker(scene: Scene, supersample: int) -> None:
+def _die_with_parent(parent: int) -> None:
+    """End this process when process ``parent`` ends.
+
+    Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` (the kernel's word, at once); elsewhere
+    a daemon thread that looks at the parent pid every :data:`WATCHDOG_PERIOD` s.
+    The parent may already be gone when this runs: then the process ends now.
+    """
+    armed = False
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
+    if os.getppid() != parent:
+        os._exit(1)
+    if not armed:
+
+        def watch() -> None:
+            while os.getppid() == parent:
+                threading.Event().wait(WATCHDOG_PERIOD)
+            os._exit(1)
+
+        threading.Thread(target=watch, name="vmj-parent-watchdog", daemon=True).start()
+
+
+def _init_worker(scene: Scene, supersample: int, parent: int) -> None:
+    """A worker's start: tied to its parent, deaf to Ctrl-C (the parent stops the
+    pool), stdout silenced (the banner of PyBullet included), then its own world."""
     global _WORKER_SIM
+    _die_with_parent(parent)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    silence_worker()
+    from vmj.sim.render import Simulation
+
     _WORKER_SIM = Simulation(scene, supersample=supersample)
 
 
@@ -101,7 +154,7 @@ class ImagePool:
             max_workers=self.jobs,
             mp_context=ctx,
             initializer=_init_worker,
-            initargs=(scene, supersample),
+            initargs=(scene, supersample, os.getpid()),
         )
 
     def warm_up(self) -> None:
@@ -152,10 +205,19 @@ class ImagePool:
         uv, vis = self.track(q, progress)
         return _finish(uv, vis, noise_px, rng)
 
-    def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
+    def close(self, *, terminate: bool = False) -> None:
+        """Stop the workers: after their current chunk, or at once with ``terminate``
+        (an error or an interrupt: nothing more is wanted from them)."""
+        if self._pool is None:
+            return
+        pool, self._pool = self._pool, None
+        if terminate:
+            # ProcessPoolExecutor has no public way to stop a busy worker (3.14 adds one)
+            processes = dict(getattr(pool, "_processes", None) or {})
+            for process in processes.values():
+                with contextlib.suppress(OSError, AttributeError):
+                    process.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
 
     def __enter__(self) -> ImagePool:
         return self
@@ -166,7 +228,7 @@ class ImagePool:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
-        self.close()
+        self.close(terminate=exc_type is not None)
 
 
 def image_features(
@@ -201,6 +263,8 @@ class ImageSource:
     """One in-process :class:`Simulation` for per-step use (the servo loop)."""
 
     def __init__(self, scene: Scene, supersample: int = 1) -> None:
+        from vmj.sim.render import Simulation
+
         self.scene = scene
         self.sim = Simulation(scene, supersample=supersample)
 
@@ -222,9 +286,10 @@ class ImageSource:
         q: Array,
         noise_px: float = 0.0,
         rng: np.random.Generator | None = None,
+        progress: Progress | None = None,
     ) -> tuple[Array, BoolArray]:
         """Features ``(P, 2L)`` and visibility ``(P, L)`` for ``q`` ``(N,)`` or ``(P, N)``."""
-        uv, vis = self.track(q)
+        uv, vis = self.track(q, progress)
         return _finish(uv, vis, noise_px, rng)
 
     def image(self, q: Array) -> NDArray[np.uint8]:
