@@ -104,6 +104,7 @@ def test_defaults_and_options_reach_the_run(tmp_path: Path, vmj: RunVmj) -> None
     assert _options(out) == {
         "methods": ["lls", "irls-gm", "irls-bw"], "ks": [100, 200], "radius": None,
         "tol": 1e-6, "max_iter": 100, "init": "centred", "scale": "fixed", "backend": "auto",
+        "k_auto": False, "weighting": "pair", "seed": 0,
     }  # fmt: skip
     r = vmj("estimate", mem, "--queries", qry, "--estimator", " irls-bw , lls", "--k", "30, 60",
             "--tol", 1e-3, "--max-iter", 2, "--init", "ones", "--scale", "residual",
@@ -112,6 +113,7 @@ def test_defaults_and_options_reach_the_run(tmp_path: Path, vmj: RunVmj) -> None
     assert _options(out) == {
         "methods": ["irls-bw", "lls"], "ks": [30, 60], "radius": None,
         "tol": 1e-3, "max_iter": 2, "init": "ones", "scale": "residual", "backend": "numpy",
+        "k_auto": False, "weighting": "pair", "seed": 0,
     }  # fmt: skip
     t = pq.read_table(out).to_pydict()
     assert len(t["query"]) == 2 * 2 * 30
@@ -172,6 +174,14 @@ def test_error_paths(tmp_path: Path, vmj: RunVmj) -> None:
          f"--estimator: empty item in 'lls,' {HELP}"),
         ((mem, "--queries", qry, "--estimator", "lls,lls"),
          f"--estimator: 'lls' given twice in 'lls,lls' {HELP}"),
+        ((mem, "--queries", qry, "--k", "auto,100"),
+         f"--k: auto stands alone (one K per estimator), got 'auto,100' {HELP}"),
+        ((mem, "--queries", qry, "--k", "auto", "--radius", 0.1),
+         "--k must be alone: k=auto takes no other k and no radius, got 'auto'"),
+        ((mem, "--queries", qry, "--k", "AUTO"),
+         f"--k: expected comma-separated integers, got 'AUTO' {HELP}"),
+        ((mem, "--queries", qry, "--k", "auto", "--estimator", "lls",
+          "--max-iter", 0), "--max-iter must be an integer >= 1, got 0"),
     ]  # fmt: skip
     out = tmp_path / "out.parquet"
     for args, message in cases:
@@ -185,3 +195,86 @@ def test_error_paths(tmp_path: Path, vmj: RunVmj) -> None:
     del cols["J_15_3"]
     r = vmj("estimate", mem, "--queries", _bad(tmp_path, "badref.parquet", cols), "-o", out)
     assert r.code == 2 and "J_15_3 is missing" in r.err
+
+
+def _sim_files(tmp_path: Path, vmj: RunVmj) -> tuple[Path, Path]:
+    mem, qry = tmp_path / "m.parquet", tmp_path / "q.parquet"
+    assert vmj("collect", "--n", 600, "--seed", 1, "--noise-px", 1, "-o", mem, "-q").code == 0
+    assert vmj("collect", "--n", 40, "--seed", 2, "--reference", "-o", qry, "-q").code == 0
+    return mem, qry
+
+
+def test_k_auto_and_the_json_summary(tmp_path: Path, vmj: RunVmj) -> None:
+    mem, qry = _sim_files(tmp_path, vmj)
+    out = tmp_path / "r.parquet"
+    r = vmj("estimate", mem, "--queries", qry, "--k", "auto", "--estimator", "lls,irls-gm",
+            "-o", out, "--json")  # fmt: skip
+    assert r.code == 0, r.err
+    doc = json.loads(r.out)  # one document, nothing else on stdout
+    t = pq.read_table(out).to_pydict()
+    chosen = {m: doc["k_auto"][m]["k"] for m in ("lls", "irls-gm")}
+    for m, k in chosen.items():
+        assert k in (25, 50, 100, 200, 400)
+        losses = doc["k_auto"][m]["losses"]
+        assert losses[str(k)] == min(losses.values())
+        ks = {kk for e, kk in zip(t["estimator"], t["k"], strict=True) if e == m}
+        assert ks == {k}  # the k column holds the K used
+    assert _options(out)["k_auto"] is True and _options(out)["ks"] == []
+    provenance = json.loads(pq.read_schema(out).metadata[b"vmj"])
+    assert provenance["steps"][-1]["k_auto"] == doc["k_auto"]
+    assert doc["queries"] == 40 and doc["rows"] == 80 and doc["scored"] is True
+    for row in doc["summary"]:
+        err = np.array([e for e, m in zip(t["error"], t["estimator"], strict=True)
+                        if m == row["estimator"]])  # fmt: skip
+        assert row["mean_error"] == pytest.approx(err.mean())
+        assert row["p95_error"] == pytest.approx(np.percentile(err, 95))
+        assert row["status_counts"]["ok"] + row["not_ok"] == row["queries"] == 40
+        assert 0 < row["mean_rel_error"] < row["mean_worst_direction_error"]
+    # the rule "same inputs, same bytes" holds for auto too
+    first = out.read_bytes()
+    assert vmj("estimate", mem, "--queries", qry, "--k", "auto", "--estimator", "lls,irls-gm",
+               "-o", out, "--json").out == r.out  # fmt: skip
+    assert out.read_bytes() == first
+
+
+def test_corruption_columns(tmp_path: Path, vmj: RunVmj) -> None:
+    mem, qry = _sim_files(tmp_path, vmj)
+    bad, out = tmp_path / "bad.parquet", tmp_path / "r.parquet"
+    r = vmj("corrupt", mem, "--type", "mistracking", "--fraction", 0.2, "--seed", 7, "-o", bad)
+    assert r.code == 0, r.err
+    assert vmj("estimate", bad, "--queries", qry, "--k", 50, "-o", out, "-q").code == 0
+    t = pq.read_table(out).to_pydict()
+    assert set(t["corruption_type"]) == {"mistracking"} and set(t["corruption_seed"]) == {7}
+    assert set(t["corruption_fraction"]) == {0.2} and set(t["corruption_markers"]) == {1}
+    assert vmj("estimate", mem, "--queries", qry, "--k", 50, "-o", out, "-q").code == 0
+    t = pq.read_table(out).to_pydict()
+    assert set(t["corruption_type"]) == {"none"} and set(t["corruption_seed"]) == {-1}
+    # errors: rel and worst-direction against the query's own reference
+    J = io.read_table(qry).jacobians()
+    err = np.asarray(t["error"][:40])
+    rel = np.asarray(t["rel_error"][:40])
+    np.testing.assert_allclose(rel, err / np.linalg.norm(J, axis=(1, 2)), rtol=1e-12)
+
+
+def test_an_output_never_replaces_an_input(tmp_path: Path, vmj: RunVmj) -> None:
+    mem, qry, _ = _linear_files(tmp_path, 4, 16)
+    before = mem.read_bytes(), qry.read_bytes()
+    for target in (mem, qry, tmp_path / "x" / ".." / mem.name):
+        r = vmj("estimate", mem, "--queries", qry, "-o", target)
+        assert r.code == 2 and len(r.err.strip().splitlines()) == 1, r.err
+    assert (mem.read_bytes(), qry.read_bytes()) == before
+
+
+def test_weighting_init_and_seed_options(tmp_path: Path, vmj: RunVmj) -> None:
+    mem, qry, A = _linear_files(tmp_path, 4, 16)
+    out = tmp_path / "r.parquet"
+    r = vmj("estimate", mem, "--queries", qry, "--estimator", "irls-gm", "--k", 60,
+            "--weighting", "marker", "--init", "ransac", "--seed", 4, "-o", out, "-q")  # fmt: skip
+    assert r.code == 0, r.err
+    options = _options(out)
+    assert (options["weighting"], options["init"], options["seed"]) == ("marker", "ransac", 4)
+    assert max(pq.read_table(out).to_pydict()["error"]) < 1e-6 * np.linalg.norm(A)
+    r = vmj("estimate", mem, "--queries", qry, "--weighting", "magic", "-o", out)
+    assert r.code == 2 and "Invalid value for '--weighting'" in r.err
+    r = vmj("estimate", mem, "--queries", qry, "--seed", -1, "-o", out)
+    assert r.code == 2 and "--seed must be" in r.err

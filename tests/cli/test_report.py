@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
+import pytest
+
 from tests.conftest import RunVmj
+from tests.report.test_sweep import write_dataset
 
 
 def test_nothing_to_do_is_a_usage_error(tmp_path: Path, vmj: RunVmj) -> None:
     r = vmj("report", tmp_path / "r.parquet")
     assert r.code == 2 and r.out == ""
     assert r.err == (
-        "vmj: error: nothing to do: give --figure and/or --markdown (see 'vmj report --help')\n"
+        "vmj: error: nothing to do: give --figure, --markdown and/or --json "
+        "(see 'vmj report --help')\n"
     )
 
 
@@ -25,3 +30,65 @@ def test_no_results_file(tmp_path: Path, vmj: RunVmj) -> None:
 def test_k_main_is_one_integer(tmp_path: Path, vmj: RunVmj) -> None:
     r = vmj("report", tmp_path / "r.parquet", "--markdown", tmp_path / "x.md", "--k-main", "50,100")
     assert r.code == 2 and "Invalid value for '--k-main'" in r.err
+
+
+@pytest.fixture
+def sweep(tmp_path: Path) -> Path:
+    write_dataset(tmp_path / "sweep", seeds=(1, 2))
+    return tmp_path / "sweep"
+
+
+def test_k_main_must_be_in_the_results(tmp_path: Path, sweep: Path, vmj: RunVmj) -> None:
+    md = tmp_path / "x.md"
+    r = vmj("report", sweep, "--markdown", md, "--k-main", 999)
+    assert r.code == 2 and not md.exists()
+    assert r.err == (
+        "vmj: error: --k-main: K=999 is not in the results (K: [100]) (see 'vmj report --help')\n"
+    )
+    assert vmj("report", sweep, "--markdown", md, "--k-main", 100, "-q").code == 0
+    assert "Checks of the paper's claims (K=100)" in md.read_text()
+
+
+@pytest.mark.parametrize(("suffix", "magic"), [(".png", b"\x89PNG"), (".pdf", b"%PDF")])
+def test_figure_format_follows_the_suffix(
+    tmp_path: Path, sweep: Path, vmj: RunVmj, suffix: str, magic: bytes
+) -> None:
+    fig = tmp_path / f"fig{suffix}"
+    r = vmj("report", sweep, "--figure", fig, "-q")
+    assert r.code == 0, r.err
+    assert fig.read_bytes().startswith(magic)
+
+
+def test_unknown_figure_suffix_fails_before_any_work(
+    tmp_path: Path, sweep: Path, vmj: RunVmj
+) -> None:
+    md, fig = tmp_path / "x.md", tmp_path / "fig.jpeg"
+    r = vmj("report", sweep, "--figure", fig, "--markdown", md)
+    assert r.code == 2 and len(r.err.strip().splitlines()) == 1 and "fig.jpeg" in r.err
+    assert not md.exists() and not fig.exists()
+
+
+def test_json_only_and_outputs_never_replace_inputs(
+    tmp_path: Path, sweep: Path, vmj: RunVmj
+) -> None:
+    r = vmj("report", sweep, "--json")
+    assert r.code == 0, r.err
+    doc = json.loads(r.out)
+    assert doc["seeds"] == 2 and {row["estimator"] for row in doc["rows"]} == {"lls", "irls-gm"}
+    part = next((sweep / "results").rglob("*.parquet"))
+    before = part.read_bytes()
+    r = vmj("report", part, "--markdown", part)
+    assert r.code == 2 and len(r.err.strip().splitlines()) == 1
+    assert part.read_bytes() == before
+    fig = tmp_path / "same.png"
+    r = vmj("report", sweep, "--markdown", fig, "--figure", fig)
+    assert r.code == 2 and not fig.exists()
+    r = vmj("report", sweep, part, "--json")
+    assert r.code == 2 and "one vmj sweep directory, or results files" in r.err
+
+
+def test_outputs_are_written_all_or_none(tmp_path: Path, sweep: Path, vmj: RunVmj) -> None:
+    fig, md = tmp_path / "fig.png", tmp_path / "no-such-dir" / "r.md"
+    r = vmj("report", sweep, "--figure", fig, "--markdown", md)
+    assert r.code == 2 and len(r.err.strip().splitlines()) == 1, r.err
+    assert not fig.exists() and list(tmp_path.iterdir()) == [sweep]

@@ -10,8 +10,18 @@ import pytest
 from vmj._types import Array
 from vmj.errors import ParameterError, VmjError
 from vmj.estimation import batch
-from vmj.estimation.batch import EstimateOptions, check_options, run, summary
+from vmj.estimation.batch import (
+    CLEAN,
+    Corruption,
+    EstimateOptions,
+    check_options,
+    memory_corruption,
+    run,
+    summary,
+)
 from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.estimation.kselect import CANDIDATES, HELD_OUT, candidates, select_k
+from vmj.estimation.metrics import frobenius_error, rel_error, worst_direction_error
 
 
 def problem(
@@ -85,6 +95,13 @@ def test_auto_backend_is_resolved_once_for_the_batch(monkeypatch: pytest.MonkeyP
     monkeypatch.setattr(batch, "resolve_backend", resolve)
     run(EstimateOptions(methods=("irls-gm", "irls-bw"), ks=(20, 50)), Q, S, q_c, s_c)
     assert seen == [("auto", 30 * 50, False)]  # queries x the widest neighbourhood
+    # the ransac start runs on numpy: "auto" is left to irls, never forced to numba
+    monkeypatch.setattr(batch, "resolve_backend", lambda *a, **k: "numba")
+    opts = EstimateOptions(methods=("irls-gm",), ks=(20,), init="ransac")
+    ref = LocalJacobianEstimator("irls-gm", k=20, init="ransac", backend="numpy")
+    np.testing.assert_array_equal(
+        run(opts, Q, S, q_c, s_c).fit.J, ref.fit(Q, S).predict(q_c, s_c).J
+    )
 
 
 def test_options_follow_the_estimator_rules() -> None:
@@ -122,3 +139,181 @@ def test_data_shapes_are_checked_before_anything_runs() -> None:
         run(opts, Q, S, q_c, s_c, J[:, :, :3])
     with pytest.raises(ParameterError, match="at most 1200"):
         run(EstimateOptions(methods=("lls",), ks=(1201,)), Q, S, q_c, s_c)
+
+
+# ------------------------------------------------------------------ error measures
+
+
+def test_error_measures_agree_with_an_independent_computation() -> None:
+    rng = np.random.default_rng(7)
+    J_ref = rng.normal(0, 100, size=(30, 6, 3))
+    J_ref[:, :, 2] *= 0.01  # a weak direction, as in the default scene
+    J_hat = J_ref + rng.normal(0, 2, size=J_ref.shape)
+    fro = frobenius_error(J_hat, J_ref)
+    rel = rel_error(J_hat, J_ref)
+    worst = worst_direction_error(J_hat, J_ref)
+    for b in range(30):
+        D = J_hat[b] - J_ref[b]
+        assert fro[b] == pytest.approx(np.sqrt(np.sum(D**2)), rel=1e-12)
+        assert rel[b] == pytest.approx(np.sqrt(np.sum(D**2) / np.sum(J_ref[b] ** 2)), rel=1e-12)
+        lam, V = np.linalg.eigh(J_ref[b].T @ J_ref[b])  # v_i, sigma_i^2 of J_ref
+        ratios = [np.linalg.norm(D @ V[:, i]) / np.sqrt(lam[i]) for i in range(3)]
+        assert worst[b] == pytest.approx(max(ratios), rel=1e-9)
+    # the weak direction dominates: far above the relative Frobenius error
+    assert np.median(worst) > 20 * np.median(rel)
+
+
+def test_error_measures_edge_cases() -> None:
+    J = np.ones((3, 2, 2))
+    J_hat = J.copy()
+    J_hat[1, 0, 0] = np.nan
+    zero = np.zeros((3, 2, 2))
+    np.testing.assert_array_equal(rel_error(J, J), np.zeros(3))
+    assert np.isnan(rel_error(J_hat, J)[1]) and np.isnan(worst_direction_error(J_hat, J)[1])
+    # J_ref = [[1, 1], [1, 1]] has one singular value 2 along (1, 1)/sqrt 2; the zero one is out
+    assert worst_direction_error(J + 0.5, J)[0] == pytest.approx(0.5 * np.sqrt(2) * np.sqrt(2) / 2)
+    assert np.isnan(rel_error(J, zero)).all() and np.isnan(worst_direction_error(J, zero)).all()
+    with pytest.raises(ValueError, match="stacks alike"):
+        rel_error(J, J[:, :1])
+
+
+def test_results_carry_the_new_error_columns_and_corruption() -> None:
+    Q, S, q_c, s_c, J = problem(5, B=20)
+    res = run(EstimateOptions(methods=("lls", "irls-gm"), ks=(40,)), Q, S, q_c, s_c, J)
+    cols = res.columns(False, Corruption("swap", 0.25, 2, 9))
+    assert list(cols)[3:6] == ["error", "rel_error", "worst_direction_error"]
+    assert list(cols)[-4:] == [
+        "corruption_type",
+        "corruption_fraction",
+        "corruption_markers",
+        "corruption_seed",
+    ]
+    np.testing.assert_array_equal(cols["rel_error"], rel_error(res.fit.J, np.tile(J, (2, 1, 1))))
+    assert set(cols["corruption_type"]) == {"swap"} and set(cols["corruption_seed"]) == {9}
+    clean = res.columns(False)
+    assert set(clean["corruption_type"]) == {"none"} and set(clean["corruption_markers"]) == {0}
+    assert set(clean["corruption_seed"]) == {-1} and set(clean["corruption_fraction"]) == {0.0}
+    row = summary(res)[1]
+    assert (
+        row["estimator"] == "irls-gm"
+        and row["status_counts"]["ok"] == row["queries"] - row["not_ok"]
+    )
+    gm = res.error[20:]  # type: ignore[index]
+    assert row["p95_error"] == pytest.approx(np.percentile(gm, 95))
+    assert row["mean_rel_error"] == pytest.approx(float(np.mean(cols["rel_error"][20:])))
+
+
+def test_memory_corruption_from_provenance() -> None:
+    assert memory_corruption({}) == CLEAN == Corruption("none", 0.0, 0, -1)
+    collect = {"step": "collect", "command": ["vmj"]}
+    occl = {"step": "corrupt", "type": "occlusion", "fraction": 0.3, "seed": 3}
+    assert memory_corruption({"steps": [collect]}) == CLEAN
+    assert memory_corruption({"steps": [collect, occl]}) == Corruption("occlusion", 0.3, 1, 3)
+    frame = {"step": "corrupt", "type": "frame", "fraction": 0.1, "seed": 5, "markers": None}
+    two = occl | {"type": "swap", "markers": 2, "seed": 4}
+    assert memory_corruption({"steps": [collect, frame]}) == Corruption("frame", 0.1, -1, 5)
+    got = memory_corruption({"steps": [collect, occl, two]})
+    assert got.type == "occlusion+swap" and got.fraction == pytest.approx(0.6)
+    assert (got.markers, got.seed) == (2, 4)
+    for bad in ({"steps": "x"}, [1], {"steps": [occl | {"fraction": "a lot"}]}):
+        with pytest.raises(VmjError, match="provenance"):
+            memory_corruption(bad)
+
+
+# ------------------------------------------------------------------ k = auto
+
+
+def curved(
+    seed: int, P: int, noise: float, B: int = 60
+) -> tuple[Array, Array, Array, Array, Array]:
+    """s = A q + c (q^2) features with exact J at the queries; noise on the memory only."""
+    rng = np.random.default_rng(seed)
+    N, M = 3, 6
+    A = rng.normal(0, 100, size=(M, N))
+    C = rng.normal(0, 400, size=(M, N))
+    Q = rng.uniform(-1, 1, size=(P, N))
+    S = Q @ A.T + (Q**2) @ C.T + rng.normal(0, noise, size=(P, M))
+    q_c = rng.uniform(-0.6, 0.6, size=(B, N))
+    s_c = q_c @ A.T + (q_c**2) @ C.T
+    J = A[None] + 2 * C[None] * q_c[:, None, :]
+    return Q, S, q_c, s_c, J
+
+
+def test_k_auto_follows_the_bias_variance_trade_off() -> None:
+    # curved and noise-free: the smallest K; linear (C = 0 in effect) and noisy: the largest
+    Q, S, q_c, s_c, J = curved(0, 2000, 0.0)
+    res = run(EstimateOptions(methods=("lls",), ks=(), k_auto=True), Q, S, q_c, s_c, J)
+    assert set(res.k.tolist()) == {25} and res.k_choice is not None
+    losses = res.k_choice["lls"]["losses"]
+    assert list(losses) == ["25", "50", "100", "200", "400"]
+    assert losses["25"] < losses["50"] < losses["400"]
+    Q, S, q_c, s_c, J = problem(0, P=1200)
+    res = run(EstimateOptions(methods=("lls", "irls-gm"), ks=(), k_auto=True), Q, S, q_c, s_c, J)
+    assert set(res.k.tolist()) == {400}
+    fixed = {
+        k: np.mean(run(EstimateOptions(methods=("irls-gm",), ks=(k,)), Q, S, q_c, s_c, J).error)  # type: ignore[arg-type]
+        for k in CANDIDATES
+    }
+    assert fixed[400] == min(fixed.values())
+
+
+def test_k_auto_loss_equals_a_plain_computation() -> None:
+    Q, S, *_ = curved(1, 300, 1.0)
+    choice = select_k({"method": "lls"}, Q, S)
+    assert tuple(int(k) for k in choice.losses) == (25, 50, 100, 200)  # 400 > P - 9: left out
+    v = np.sort(np.random.default_rng(0).choice(300, size=200, replace=False))
+    for K in (25, 100):
+        med = []
+        for i in v:
+            order = np.argsort(np.linalg.norm(Q - Q[i], axis=1), kind="stable")
+            order = order[order != i]
+            held, rest = order[:HELD_OUT], order[HELD_OUT : HELD_OUT + K]
+            Jv = np.linalg.lstsq(Q[rest] - Q[i], S[rest] - S[i], rcond=None)[0].T
+            r = [
+                np.linalg.norm((S[a] - S[b]) - Jv @ (Q[a] - Q[b]))
+                for x, a in enumerate(held)
+                for b in held[x + 1 :]
+            ]
+            med.append(np.median(r))
+        assert choice.losses[K] == pytest.approx(np.mean(med), rel=1e-7)
+
+
+def test_k_auto_is_deterministic_and_checked() -> None:
+    Q, S, q_c, s_c, J = curved(2, 500, 1.0, B=10)
+    opts = EstimateOptions(methods=("irls-bw",), ks=(), k_auto=True, backend="numpy")
+    a, b = run(opts, Q, S, q_c, s_c, J), run(opts, Q, S, q_c, s_c, J)
+    for name, col in a.columns(True).items():
+        np.testing.assert_array_equal(col, b.columns(True)[name], name)
+    assert a.k_choice == b.k_choice
+    with pytest.raises(ParameterError, match="k=auto takes no other k and no radius"):
+        check_options(EstimateOptions(ks=(100,), k_auto=True), 3, 500)
+    with pytest.raises(ParameterError, match="k=auto takes no other k"):
+        check_options(EstimateOptions(ks=(), radius=0.2, k_auto=True), 3, 500)
+    with pytest.raises(VmjError, match="k=auto needs a memory of at least 34 pairs"):
+        run(opts, Q[:33], S[:33], q_c, s_c, J)
+    assert candidates(30, 1000) == (50, 100, 200, 400) and candidates(4, 60) == (25, 50)
+
+
+# ------------------------------------------------------------------ weighting, ransac start
+
+
+def test_weighting_and_ransac_reach_the_estimator() -> None:
+    Q, S, q_c, s_c, J = problem(6, P=600, B=12)
+    for weighting, init in (("marker", "centred"), ("feature", "ransac"), ("pair", "ransac")):
+        opts = EstimateOptions(
+            methods=("lls", "irls-gm"), ks=(40, 80), weighting=weighting, init=init, seed=5
+        )
+        res = run(opts, Q, S, q_c, s_c, J)
+        for i, (method, k) in enumerate([(m, k) for m in opts.methods for k in opts.ks]):
+            est = LocalJacobianEstimator(method, k=k, weighting=weighting, init=init, seed=5)
+            ref = est.fit(Q, S).predict(q_c, s_c)
+            sel = slice(12 * i, 12 * (i + 1))
+            np.testing.assert_array_equal(res.fit.J[sel], ref.J)
+            if res.fit.rows_ok is not None:
+                want = ref.rows_ok if ref.rows_ok is not None else np.ones((12, 8), dtype=bool)
+                np.testing.assert_array_equal(res.fit.rows_ok[sel], want)
+    assert EstimateOptions(weighting="marker", seed=3).to_dict()["weighting"] == "marker"
+    for change, message in (({"weighting": "magic"}, "weighting must be one of"),
+                            ({"seed": -1}, "seed must be")):  # fmt: skip
+        with pytest.raises(ParameterError, match=message):
+            check_options(EstimateOptions(methods=("irls-gm",), ks=(10,), **change), 4, 100)

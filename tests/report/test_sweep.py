@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.conftest import RunVmj
 from vmj.errors import VmjError
+from vmj.report.seeds import claims_over_seeds, load_dataset, over_seeds, replicates
 from vmj.report.sweep import SweepRow, _corruption, claims, load_sweep, table_markdown
 
 
@@ -92,3 +95,104 @@ def test_report_rejects_other_files(tmp_path: Path, vmj: RunVmj) -> None:
 def test_report_missing_file(tmp_path: Path, vmj: RunVmj) -> None:
     r = vmj("report", tmp_path / "nope.parquet", "--markdown", tmp_path / "x.md")
     assert r.code == 2 and "no such file" in r.err
+
+
+# ------------------------------------------------------------------ sweep datasets (seeds)
+
+GM_RATIO = {1: 1.2, 2: 1.4, 3: 1.6}  # GM's error at 40 % over its clean error, per seed
+
+
+def _error(seed: int, est: str, f: float) -> float:
+    if est == "irls-gm":
+        return 100.0 * (1 + (GM_RATIO[seed] - 1) * f / 0.4)
+    return (200.0 + 1000.0 * f) * (1 + 0.1 * seed)  # lls: a straight line, grows with the seed
+
+
+def write_dataset(root: Path, seeds: tuple[int, ...] = (1, 2, 3), n: int = 4) -> None:
+    """A sweep dataset written by hand, as vmj sweep lays it out (hive partitions)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    for seed in seeds:
+        for f in (0.0, 0.2, 0.4):
+            d = root / "results" / f"memory_seed={seed}" / "corrupt_type=occlusion"
+            d = d / f"corrupt_fraction={f!r}"
+            d.mkdir(parents=True)
+            ests = ["lls"] * n + ["irls-gm"] * n
+            err = [_error(seed, e, f) for e in ests]
+            cols = {
+                "query": list(range(n)) * 2,
+                "estimator": ests,
+                "k": [100] * (2 * n),
+                "error": err,
+                "rel_error": [e / 8500 for e in err],
+                "worst_direction_error": [e / 150 for e in err],
+                "iterations": [1] * (2 * n),
+                "converged": [True] * (2 * n),
+                "status": ["ok"] * (2 * n),
+                "corruption_type": ["occlusion"] * (2 * n),
+                "corruption_fraction": [f] * (2 * n),
+                "corruption_markers": [1] * (2 * n),
+                "corruption_seed": [3] * (2 * n),
+                "cell": [d.relative_to(root).as_posix()] * (2 * n),
+            }
+            pq.write_table(pa.table(cols), d / "part-0.parquet")
+
+
+def test_dataset_means_and_confidence_over_seeds(tmp_path: Path) -> None:
+    write_dataset(tmp_path)
+    per_seed = load_dataset(tmp_path)
+    assert replicates(per_seed) == ["memory_seed=1", "memory_seed=2", "memory_seed=3"]
+    rows = {(r.estimator, r.fraction): r for r in over_seeds(per_seed)}
+    lls = rows["lls", 0.2]
+    x = np.array([_error(s, "lls", 0.2) for s in (1, 2, 3)])
+    assert lls.mean == pytest.approx(x.mean()) and lls.n_seeds == 3
+    # Student t, 2 degrees of freedom: t_0.975 = 4.302652729911275
+    assert lls.ci == pytest.approx(4.302652729911275 * x.std(ddof=1) / np.sqrt(3))
+    assert lls.mean_rel == pytest.approx(x.mean() / 8500)
+    assert rows["irls-gm", 0.0].ci == 0.0  # the same clean error in every seed
+    text = table_markdown(list(rows.values()))
+    assert "mean ± 95 % CI over 3 seeds" in text
+    assert f"| 20 % | {lls.mean:.0f} ± {lls.ci:.0f} |" in text
+    lines = claims_over_seeds(per_seed, 100)
+    assert (
+        "- occlusion: GM K=100 within 1.5x of its clean error up to 40 %: held in 2 of 3 seeds "
+        "(1.20, 1.40, 1.60)." in lines
+    )
+    assert (
+        "- occlusion: LLS K=100 grows linearly with the outliers (R^2 >= 0.9): held in 3 of 3 "
+        "seeds (1.00, 1.00, 1.00)." in lines
+    )
+
+
+def test_dataset_refuses_other_varying_axes(tmp_path: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    write_dataset(tmp_path, seeds=(1,))
+    d = tmp_path / "results" / "memory_n=500"
+    d.mkdir()
+    part = tmp_path / "results" / "memory_seed=1" / "corrupt_type=occlusion"
+    t = pq.read_table(part / "corrupt_fraction=0.0" / "part-0.parquet")
+    pq.write_table(t.append_column("memory_n", pa.array([500] * t.num_rows)), d / "x.parquet")
+    with pytest.raises(VmjError, match="plan key memory_n varies; vmj report averages over"):
+        load_dataset(tmp_path)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(VmjError, match="column estimator is missing: not a sweep dataset"):
+        load_dataset(empty)
+    with pytest.raises(VmjError, match="nothing-here: no such directory"):
+        load_dataset(tmp_path / "nothing-here")
+
+
+def test_report_of_a_dataset(tmp_path: Path, vmj: RunVmj) -> None:
+    write_dataset(tmp_path / "sweep")
+    fig, md = tmp_path / "f.svg", tmp_path / "r.md"
+    r = vmj("report", tmp_path / "sweep", "--figure", fig, "--markdown", md, "--json")
+    assert r.code == 0, r.err
+    assert b"<svg" in fig.read_bytes()[:500]
+    doc = json.loads(r.out)
+    assert doc["seeds"] == 3 and doc["k_main"] == 100
+    assert doc["claims"] == md.read_text().split("(K=100):\n\n")[1].strip().splitlines()
+    gm = [row for row in doc["rows"] if row["estimator"] == "irls-gm" and row["fraction"] == 0.4]
+    assert gm[0]["mean"] == pytest.approx(np.mean([100 * GM_RATIO[s] for s in (1, 2, 3)]))

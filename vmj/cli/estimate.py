@@ -4,14 +4,37 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import typer
 
 from vmj.cli._choices import Init, Scale
-from vmj.cli._common import command, info, parse_ints, progress_bar, split_list, stderr
-from vmj.cli._options import BackendOption, MaxIter, MethodList, OptionalKList, Quiet, Tol
+from vmj.cli._common import (
+    OptionError,
+    command,
+    emit_json,
+    info,
+    parse_ints,
+    progress_bar,
+    split_list,
+    stderr,
+)
+from vmj.cli._options import (
+    BackendOption,
+    JsonOption,
+    MaxIter,
+    MethodList,
+    OptionalKList,
+    Quiet,
+    Tol,
+)
 from vmj.estimation.options import EstimateOptions
+from vmj.estimation.params import WEIGHTINGS
+
+if TYPE_CHECKING:
+    Weighting = str
+else:
+    Weighting = Literal[WEIGHTINGS]
 
 __all__ = ["app", "estimate_command"]
 
@@ -24,7 +47,7 @@ _D = EstimateOptions()
 _OPTIONS = {"method": "--estimator", "methods": "--estimator", "ks": "--k"}
 
 
-@command(app, "estimate", options=_OPTIONS)
+@command(app, "estimate", options=_OPTIONS, inputs=("memory", "queries"), outputs=("output",))
 def estimate_command(
     memory: Annotated[Path, typer.Argument(help="Visual-motor memory (Parquet).")],
     queries: Annotated[
@@ -42,7 +65,13 @@ def estimate_command(
     ] = _D.radius,
     tol: Tol = _D.tol,
     max_iter: MaxIter = _D.max_iter,
-    init: Annotated[Init, typer.Option(help="Initial weights of eq. (8).")] = _D.init,
+    init: Annotated[
+        Init,
+        typer.Option(
+            help="Initial weights: eq. (8) (centred, literal), ones, or ransac (a "
+            "high-breakdown start from random minimal subsets, seeded by --seed)."
+        ),
+    ] = _D.init,
     scale: Annotated[
         Scale,
         typer.Option(
@@ -50,21 +79,33 @@ def estimate_command(
         ),
     ] = _D.scale,
     backend: BackendOption = _D.backend,
+    weighting: Annotated[
+        Weighting,
+        typer.Option(
+            help="IRLS weights: one per neighbour (pair, the paper), per (neighbour, marker) "
+            "or per (neighbour, feature); irls-* only, lls ignores it."
+        ),
+    ] = _D.weighting,
+    seed: Annotated[
+        int, typer.Option(help="Seed of the random subsets of --init ransac.")
+    ] = _D.seed,
     save_jacobians: Annotated[
         bool, typer.Option("--save-jacobians", help="Also write every J_hat as J_i_j columns.")
     ] = False,
     quiet: Quiet = False,
+    json_out: JsonOption = False,
 ) -> None:
     """Estimate the Jacobian at every query with every estimator and K; score against J_ref.
 
-    Without --k and --radius, K is 100,200.
+    Without --k and --radius, K is 100,200.  --k auto chooses K per estimator on the memory
+    by cross-validation (the k column then holds the K chosen).
     """
     from vmj.data import io
-    from vmj.estimation.batch import run, summary
+    from vmj.estimation.batch import memory_corruption, run, summary
 
-    # without --k: the default K, unless a radius replaces the K nearest
-    ks = parse_ints(k, "--k") if k is not None else (() if radius is not None else _D.ks)
+    ks, k_auto = _parse_k(k, radius)
     opts = EstimateOptions(
+        k_auto=k_auto,
         methods=tuple(split_list(estimator, "--estimator", unique=True)),
         ks=ks,
         radius=radius,
@@ -73,6 +114,8 @@ def estimate_command(
         init=init,
         scale=scale,
         backend=backend,
+        weighting=weighting,
+        seed=seed,
     )
     io.check_writable(output)
     mem = io.read_table(memory, kind="visual-motor memory")
@@ -86,45 +129,105 @@ def estimate_command(
     with progress_bar("estimate", total, enabled=not quiet and total >= 20_000) as advance:
         res = run(opts, mem_q, mem_s, q_c, s_c, J_ref, progress=advance)
     dt = time.perf_counter() - t0
-    step = {
-        "step": "estimate",
-        "options": opts.to_dict(),
-        "scored": J_ref is not None,
-        "inputs": {
-            "memory": {
-                "path": str(memory),
-                "hash": io.file_hash(memory),
-                "provenance": mem.provenance,
-            },
-            "queries": {"path": str(queries), "hash": io.file_hash(queries)},
-        },
-    }
-    io.write_table(output, res.columns(save_jacobians), io.provenance(step, [qry.provenance]))
+    step = _step(opts, J_ref is not None, memory, queries, mem.provenance)
+    if res.k_choice is not None:
+        step["k_auto"] = res.k_choice
+    corruption = memory_corruption(mem.provenance)
+    columns = res.columns(save_jacobians, corruption)
+    io.write_table(output, columns, io.provenance(step, [qry.provenance]))
+    rows = summary(res)
+    if json_out:
+        emit_json(_json_doc(output, res.k_choice, rows, corruption, mem_q, mem_s, q_c, J_ref))
     if not quiet:
-        _print_summary(summary(res), J_ref is not None)
+        _print_summary(rows, J_ref is not None)
         info(
             f"wrote {output}: {len(res.method)} rows ({q_c.shape[0]} queries, "
             f"P={mem_q.shape[0]}, N={mem_q.shape[1]}, M={mem_s.shape[1]}); {dt:.2f} s"
         )
 
 
+def _json_doc(
+    output: Path,
+    k_choice: Any,
+    rows: list[dict[str, Any]],
+    corruption: Any,
+    mem_q: Any,
+    mem_s: Any,
+    q_c: Any,
+    J_ref: Any,
+) -> dict[str, Any]:
+    """The ``--json`` document: the output, the sizes, the corruption, the summary rows."""
+    return {
+        "output": str(output),
+        "rows": sum(r["queries"] for r in rows),
+        "queries": int(q_c.shape[0]),
+        "memory": {
+            "pairs": int(mem_q.shape[0]),
+            "joints": int(mem_q.shape[1]),
+            "features": int(mem_s.shape[1]),
+        },
+        "scored": J_ref is not None,
+        "corruption": vars(corruption),
+        "k_auto": k_choice,
+        "summary": rows,
+    }
+
+
+def _parse_k(k: str | None, radius: float | None) -> tuple[tuple[int, ...], bool]:
+    """``--k``: a comma list of K, or ``auto`` (alone); without it the default K, unless a
+    radius replaces the K nearest."""
+    if k is not None and k.strip() == "auto":
+        return (), True
+    if k is not None and "auto" in [i.strip() for i in k.split(",")]:
+        raise OptionError(f"--k: auto stands alone (one K per estimator), got {k!r}")
+    if k is not None:
+        return parse_ints(k, "--k"), False
+    return (() if radius is not None else _D.ks), False
+
+
+def _step(
+    opts: EstimateOptions, scored: bool, memory: Path, queries: Path, mem_provenance: Any
+) -> dict[str, Any]:
+    """The provenance step of ``vmj estimate``."""
+    from vmj.data import io
+
+    memory_input = {"path": str(memory), "hash": io.file_hash(memory)}
+    return {
+        "step": "estimate",
+        "options": opts.to_dict(),
+        "scored": scored,
+        "inputs": {
+            "memory": memory_input | {"provenance": mem_provenance},
+            "queries": {"path": str(queries), "hash": io.file_hash(queries)},
+        },
+    }
+
+
 def _print_summary(rows: list[dict[str, Any]], scored: bool) -> None:
+    from rich import box
     from rich.table import Table
 
-    what = " error ||J_hat - J_ref||_F" if scored else " (no reference: not scored)"
-    t = Table(title="Jacobian estimation" + what)
-    t.add_column("estimator")
-    t.add_column("K" if rows and rows[0]["k"] != -1 else "radius", justify="right")
+    what = (
+        " error ||J_hat - J_ref||_F (px/rad), rel(ative), worst (direction)"
+        if scored
+        else " (no reference: not scored)"
+    )
+    t = Table(title="Jacobian estimation" + what, box=box.SIMPLE_HEAD, pad_edge=False)
+    t.add_column("estimator", no_wrap=True)
+    t.add_column("K" if rows and rows[0]["k"] != -1 else "radius", justify="right", no_wrap=True)
     if scored:
-        t.add_column("mean error", justify="right")
-        t.add_column("median error", justify="right")
-    t.add_column("converged", justify="right")
-    t.add_column("median iter", justify="right")
-    t.add_column("not ok", justify="right")
+        t.add_column("mean error", justify="right", no_wrap=True)
+        t.add_column("median", justify="right", no_wrap=True)
+        t.add_column("rel", justify="right", no_wrap=True)
+        t.add_column("worst", justify="right", no_wrap=True)
+    t.add_column("conv.", justify="right", no_wrap=True)
+    t.add_column("iter", justify="right", no_wrap=True)
+    t.add_column("not ok", justify="right", no_wrap=True)
     for r in rows:
         cells = [str(r["estimator"]), str(r["k"]) if r["k"] != -1 else "B_r"]
         if scored:
             cells += [f"{r['mean_error']:.2f}", f"{r['median_error']:.2f}"]
-        cells += [f"{r['converged']:.1%}", f"{r['median_iterations']:.0f}", str(r["not_ok"])]
+            cells += [f"{r['mean_rel_error']:.2%}", f"{r['mean_worst_direction_error']:.2%}"]
+        cells += [f"{r['converged']:.0%}", f"{r['median_iterations']:.0f}", str(r["not_ok"])]
         t.add_row(*cells)
     stderr.print(t)

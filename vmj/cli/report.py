@@ -3,25 +3,33 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from vmj.cli._common import OptionError, command, info
-from vmj.cli._options import Quiet
+from vmj.cli._common import OptionError, command, emit_json, info
+from vmj.cli._options import JsonOption, Quiet
+
+if TYPE_CHECKING:
+    from vmj.report.sweep import SweepRow
 
 __all__ = ["app", "report_command"]
 
 app = typer.Typer()
 
 
-@command(app, "report")
+@command(app, "report", inputs=("results",), outputs=("figure", "markdown"))
 def report_command(
     results: Annotated[
-        list[Path], typer.Argument(help="Results files of vmj estimate (one per corrupted memory).")
+        list[Path],
+        typer.Argument(
+            help="Results files of vmj estimate (one per corrupted memory), or one vmj sweep "
+            "directory."
+        ),
     ],
     figure: Annotated[
-        Path | None, typer.Option(help="PNG to draw: mean error vs outlier %.")
+        Path | None,
+        typer.Option(help="Figure to draw, mean error vs outlier % (.png, .svg or .pdf)."),
     ] = None,
     markdown: Annotated[
         Path | None, typer.Option(help="Markdown file for the table and the checked claims.")
@@ -33,27 +41,61 @@ def report_command(
         int | None, typer.Option("--k-main", help="K used for the claims (default: the largest).")
     ] = None,
     quiet: Quiet = False,
+    json_out: JsonOption = False,
 ) -> None:
-    """Aggregate a sweep of vmj estimate results into figures and a Markdown table."""
+    """Aggregate a sweep of vmj estimate results into figures and a Markdown table.
+
+    A vmj sweep directory with seeds as an axis gives means over seeds with 95 % confidence
+    intervals, and the paper's claims as held in n of m seeds.
+    """
     from vmj.data import io
+    from vmj.report.seeds import claims_over_seeds, load_dataset, over_seeds, replicates
     from vmj.report.sweep import claims, load_sweep, plot_sweep, table_markdown
 
-    if figure is None and markdown is None:
-        raise OptionError("nothing to do: give --figure and/or --markdown")
+    if figure is None and markdown is None and not json_out:
+        raise OptionError("nothing to do: give --figure, --markdown and/or --json")
+    if figure is not None:
+        io.figure_format(figure)
     for p in (figure, markdown):
         if p is not None:
             io.check_writable(p)
-    rows = load_sweep(results)
-    k = k_main if k_main is not None else max(r.k for r in rows)
-    if figure is not None:
-        plot_sweep(rows, figure, title)
-        info(f"wrote {figure}", quiet)
-    if markdown is not None:
-        text = (
-            f"### {title}\n\n{table_markdown(rows)}\nChecks of the paper's claims (K={k}):\n\n"
-            + "\n".join(claims(rows, k))
-            + "\n"
+    if len(results) == 1 and results[0].is_dir():
+        per_seed = load_dataset(results[0])
+    elif any(p.is_dir() for p in results):
+        raise OptionError("give one vmj sweep directory, or results files (not both)")
+    else:
+        per_seed = load_sweep(results)
+    n_seeds = len(replicates(per_seed))
+    rows = over_seeds(per_seed) if n_seeds > 1 else per_seed
+    ks = sorted({r.k for r in rows})
+    if k_main is not None and k_main not in ks:
+        raise OptionError(f"--k-main: K={k_main} is not in the results (K: {ks})")
+    k = k_main if k_main is not None else max(ks)
+    checked = claims_over_seeds(per_seed, k) if n_seeds > 1 else claims(rows, k)
+    table = table_markdown(rows)
+    outputs = [p for p in (figure, markdown) if p is not None]
+    with io.atomic_paths(outputs) as tmps:  # all outputs, or none
+        tmp = dict(zip(outputs, tmps, strict=True))
+        if figure is not None:
+            plot_sweep(rows, tmp[figure], title, fmt=io.figure_format(figure))
+        if markdown is not None:
+            text = f"### {title}\n\n{table}\nChecks of the paper's claims (K={k}):\n\n"
+            tmp[markdown].write_text(text + "\n".join(checked) + "\n")
+    for p in outputs:
+        info(f"wrote {p}", quiet)
+    if json_out:
+        emit_json(
+            {
+                "title": title,
+                "k_main": k,
+                "seeds": n_seeds,
+                "rows": _as_data(rows),
+                "claims": checked,
+            }
         )
-        with io.atomic_path(markdown) as tmp:
-            tmp.write_text(text)
-        info(f"wrote {markdown}", quiet)
+
+
+def _as_data(rows: list[SweepRow]) -> list[dict[str, Any]]:
+    from dataclasses import asdict
+
+    return [asdict(r) for r in rows]

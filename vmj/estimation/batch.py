@@ -13,65 +13,35 @@ that also drive the progress bar.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from vmj._types import Array, BoolArray, IntArray
-from vmj.errors import VmjError
+from vmj.errors import ParameterError, VmjError
+from vmj.estimation.batch_results import CLEAN, Corruption, Results, memory_corruption, summary
 from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.estimation.kselect import CANDIDATES, VALIDATION, KChoice, candidates, check_auto, select_k
+from vmj.estimation.metrics import frobenius_error, rel_error, worst_direction_error
 from vmj.estimation.options import EstimateOptions
 from vmj.estimation.params import check_estimator_params, check_k, resolve_backend
-from vmj.estimation.result import STATUS_NAMES, Fit
+from vmj.estimation.result import Fit
 
-__all__ = ["CHUNK", "EstimateOptions", "Results", "check_options", "run", "summary"]
+__all__ = [
+    "CHUNK",
+    "CLEAN",
+    "Corruption",
+    "EstimateOptions",
+    "Results",
+    "check_options",
+    "choose_ks",
+    "memory_corruption",
+    "run",
+    "search",
+    "summary",
+]
 
 #: queries per predict call (and per progress-bar step)
 CHUNK = 1024
-
-
-@dataclass
-class Results:
-    """Long-form results: one entry per (estimator, K, query)."""
-
-    method: list[str]
-    k: IntArray
-    query: IntArray
-    fit: Fit
-    error: Array | None
-
-    def columns(self, save_jacobians: bool) -> dict[str, np.ndarray]:
-        f = self.fit
-        cols: dict[str, np.ndarray] = {
-            "query": self.query,
-            "estimator": np.asarray(self.method, dtype=object),
-            "k": self.k,
-        }
-        if self.error is not None:
-            cols["error"] = self.error
-        cols.update(
-            iterations=f.iterations.astype(np.int64),
-            converged=f.converged.astype(bool),
-            status=np.asarray([STATUS_NAMES[int(s)] for s in f.status], dtype=object),
-            sigma=f.sigma,
-            n_inliers=f.n_inliers.astype(np.int64),
-            n_neighbours=_n_valid(f),
-            cond=f.cond,
-        )
-        if save_jacobians:
-            B, M, N = f.J.shape
-            flat = f.J.reshape(B, M * N)
-            for c in range(M * N):
-                cols[f"J_{c // N}_{c % N}"] = flat[:, c]
-        return cols
-
-
-def _n_valid(f: Fit) -> IntArray:
-    if f.neighbours is None:
-        return np.full(len(f), f.weights.shape[1], dtype=np.int64)
-    counts: IntArray = (f.neighbours >= 0).sum(axis=1).astype(np.int64)
-    return counts
 
 
 def _concat(fits: list[Fit], width: int) -> Fit:
@@ -96,6 +66,16 @@ def _concat(fits: list[Fit], width: int) -> Fit:
         neighbours=np.concatenate(
             [pad(f.neighbours, -1) for f in fits if f.neighbours is not None]
         ),
+        rows_ok=_rows_ok(fits),
+    )
+
+
+def _rows_ok(fits: list[Fit]) -> BoolArray | None:
+    """The fits' ``rows_ok`` stacked (all True for a fit without one); None if none has one."""
+    if all(f.rows_ok is None for f in fits):
+        return None
+    return np.concatenate(
+        [f.rows_ok if f.rows_ok is not None else np.ones(f.J.shape[:2], dtype=bool) for f in fits]
     )
 
 
@@ -103,6 +83,13 @@ def check_options(opts: EstimateOptions, n_joints: int, n_rows: int) -> None:
     """Every (method, k) pair against the estimator's table, and :func:`check_k`."""
     if not opts.methods:
         raise VmjError("give at least one estimator (method)")
+    if opts.k_auto:
+        if opts.ks or opts.radius is not None:
+            raise ParameterError("k", "auto", "alone: k=auto takes no other k and no radius")
+        for method in opts.methods:
+            check_estimator_params(opts.estimator_params(method, 200))
+        check_auto(n_joints, n_rows)
+        return
     if opts.radius is not None and opts.ks:  # both given: the table's cross rule refuses
         check_estimator_params(opts.estimator_params(opts.methods[0], opts.ks[0]))
     settings = opts.settings() or [None]  # no ks and no radius: the table's cross rule
@@ -141,6 +128,43 @@ def _predict_chunks(
     return _concat(parts, idx.shape[1]) if len(parts) > 1 else parts[0]
 
 
+def _backend(opts: EstimateOptions, work: int) -> str:
+    """``backend="auto"`` resolved once (the ransac start runs on numpy: left to irls)."""
+    return opts.backend if opts.init == "ransac" else resolve_backend(opts.backend, work)
+
+
+def choose_ks(opts: EstimateOptions, mem_q: Array, mem_s: Array) -> dict[str, KChoice]:
+    """``k="auto"``: the K of each estimator, chosen on the memory (:func:`select_k`, seed 0)."""
+    backend = _backend(opts, min(mem_q.shape[0], VALIDATION) * max(CANDIDATES))
+    return {
+        m: select_k(opts.estimator_params(m, None) | {"backend": backend}, mem_q, mem_s)
+        for m in opts.methods
+    }
+
+
+def search(
+    opts: EstimateOptions,
+    mem_q: Array,
+    mem_s: Array,
+    q_c: Array,
+    ks: dict[str, KChoice] | None = None,
+) -> tuple[IntArray, BoolArray]:
+    """The one neighbour search of :func:`run`: the largest K (or the radius ball).
+
+    With ``k_auto`` the largest K is that of ``ks`` (from :func:`choose_ks`), or, without
+    them, the largest candidate the memory serves.
+    """
+    if opts.radius is not None:
+        widest: int | None = None
+    elif opts.k_auto:
+        n_rows, n_joints = mem_q.shape
+        widest = max(c.k for c in ks.values()) if ks else max(candidates(n_joints, n_rows))
+    else:
+        widest = max(opts.ks)
+    params = opts.estimator_params(opts.methods[0], widest)
+    return LocalJacobianEstimator(**params).fit(mem_q, mem_s).neighbours(q_c)
+
+
 def run(
     opts: EstimateOptions,
     mem_q: Array,
@@ -149,21 +173,28 @@ def run(
     s_c: Array,
     J_ref: Array | None = None,
     progress: Callable[[int], None] | None = None,
+    *,
+    neighbours: tuple[IntArray, BoolArray] | None = None,
 ) -> Results:
-    """Estimate every query's Jacobian with every estimator and K (or the radius)."""
+    """Estimate every query's Jacobian with every estimator and K (or the radius, or auto).
+
+    ``neighbours`` = :func:`search`'s answer for these options (for at least the largest K)
+    skips the search; the numbers are the same.
+    """
     _check_data(mem_q, mem_s, q_c, s_c, J_ref)
     check_options(opts, mem_q.shape[1], mem_q.shape[0])
     B = q_c.shape[0]
-    settings = opts.settings()
-    widest = max(opts.ks) if opts.radius is None else None  # one search serves every k
-    search = opts.estimator_params(opts.methods[0], widest)
-    est = LocalJacobianEstimator(**search).fit(mem_q, mem_s)
-    idx_all, valid_all = est.neighbours(q_c)
-    backend = resolve_backend(opts.backend, B * idx_all.shape[1])
+    chosen = choose_ks(opts, mem_q, mem_s) if opts.k_auto else None
+    idx_all, valid_all = neighbours or search(opts, mem_q, mem_s, q_c, chosen)
+    backend = _backend(opts, B * idx_all.shape[1])
+    widest = idx_all.shape[1] if opts.radius is None else None
+    est = LocalJacobianEstimator(**opts.estimator_params(opts.methods[0], widest))
+    est.fit(mem_q, mem_s)
     fits: list[Fit] = []
     method_col: list[str] = []
     k_col: list[IntArray] = []
     for method in opts.methods:
+        settings = [chosen[method].k] if chosen is not None else opts.settings()
         for k in settings:
             est.set_params(**opts.estimator_params(method, k) | {"backend": backend})
             idx = idx_all if k is None else idx_all[:, :k]
@@ -173,37 +204,17 @@ def run(
             k_col.append(np.full(B, -1 if k is None else k, dtype=np.int64))
     width = max(f.weights.shape[1] for f in fits)
     fit = _concat(fits, width) if len(fits) > 1 else fits[0]
-    error = None
-    if J_ref is not None:
-        J_rep = np.tile(J_ref, (len(fits), 1, 1))
-        error = np.linalg.norm(fit.J - J_rep, axis=(1, 2))
-    return Results(
+    res = Results(
         method=method_col,
         k=np.concatenate(k_col),
         query=np.tile(np.arange(B, dtype=np.int64), len(fits)),
         fit=fit,
-        error=error,
+        error=None,
+        k_choice=None if chosen is None else {m: c.to_dict() for m, c in chosen.items()},
     )
-
-
-def summary(res: Results) -> list[dict[str, Any]]:
-    """Mean and median error (if scored), convergence and statuses per (estimator, K)."""
-    rows = []
-    methods = np.asarray(res.method)
-    seen: list[tuple[str, int]] = []
-    for m, k in zip(res.method, res.k.tolist(), strict=True):
-        if (m, k) not in seen:
-            seen.append((m, k))
-    for m, k in seen:
-        sel = (methods == m) & (res.k == k)
-        row: dict[str, Any] = {"estimator": m, "k": k, "queries": int(sel.sum())}
-        if res.error is not None:
-            e = res.error[sel]
-            finite = np.isfinite(e)
-            row["mean_error"] = float(np.mean(e[finite])) if finite.any() else float("nan")
-            row["median_error"] = float(np.median(e[finite])) if finite.any() else float("nan")
-        row["converged"] = float(res.fit.converged[sel].mean())
-        row["median_iterations"] = float(np.median(res.fit.iterations[sel]))
-        row["not_ok"] = int((res.fit.status[sel] != 0).sum())
-        rows.append(row)
-    return rows
+    if J_ref is not None:
+        J_rep = np.tile(J_ref, (len(fits), 1, 1))
+        res.error = frobenius_error(fit.J, J_rep)
+        res.rel_error = rel_error(fit.J, J_rep)
+        res.worst_error = worst_direction_error(fit.J, J_rep)
+    return res

@@ -14,7 +14,8 @@ __all__ = ["EstimateOptions"]
 
 @dataclass(frozen=True)
 class EstimateOptions:
-    """Every estimator (``methods``) with every ``ks``, or with the ``radius`` ball (``ks=()``).
+    """Every estimator (``methods``) with every ``ks``, or with the ``radius`` ball (``ks=()``),
+    or with K chosen from the memory (``k_auto``, ``ks=()``: :mod:`vmj.estimation.kselect`).
 
     Each (method, k) pair is a :class:`~vmj.estimation.estimator.LocalJacobianEstimator`
     whose parameters follow :data:`~vmj.estimation.params.ESTIMATOR_CONSTRAINTS`, checked by
@@ -29,6 +30,11 @@ class EstimateOptions:
     init: str = "centred"
     scale: str = "fixed"
     backend: str = "auto"
+    k_auto: bool = False
+    #: one weight per neighbour (``pair``, the paper), per (neighbour, marker) or feature
+    weighting: str = "pair"
+    #: seeds the random subsets of ``init="ransac"`` (ignored by the other inits)
+    seed: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -40,6 +46,9 @@ class EstimateOptions:
             "init": self.init,
             "scale": self.scale,
             "backend": self.backend,
+            "k_auto": self.k_auto,
+            "weighting": self.weighting,
+            "seed": self.seed,
         }
 
     def settings(self) -> list[int | None]:
@@ -57,4 +66,6 @@ class EstimateOptions:
             "init": self.init,
             "scale": self.scale,
             "backend": self.backend,
+            "weighting": self.weighting,
+            "seed": self.seed,
         }

@@ -27,7 +27,12 @@ __all__ = [
     "table_markdown",
 ]
 
-TYPE_LABEL = {"occlusion": "Type-1 (occlusion)", "mistracking": "Type-2 (mistracking)"}
+TYPE_LABEL = {
+    "occlusion": "Type-1 (occlusion)",
+    "mistracking": "Type-2 (mistracking)",
+    "frame": "whole-frame shift",
+    "swap": "marker swap",
+}
 ORDER = ("lls", "irls-ls", "irls-l1", "irls-huber", "irls-cauchy", "irls-bw", "irls-gm")
 
 
@@ -45,6 +50,18 @@ class SweepRow:
     converged: float
     median_iterations: float
     not_ok: int
+    mean_rel: float = float("nan")
+    mean_worst: float = float("nan")
+    #: 95 % confidence half-width of ``mean`` over seeds (0 for one seed)
+    ci: float = 0.0
+    n_seeds: int = 1
+    #: the seed values of the replicate (``"memory_seed=1"``; "" for a single replicate)
+    replicate: str = ""
+
+
+#: the results columns a sweep reads (rel_error, worst_direction_error when present)
+SWEEP_COLUMNS = ("estimator", "k", "error", "iterations", "converged", "status")
+OPTIONAL_COLUMNS = ("rel_error", "worst_direction_error")
 
 
 def _corruption(prov: dict[str, Any], path: Path) -> tuple[str, float]:
@@ -64,50 +81,71 @@ def _corruption(prov: dict[str, Any], path: Path) -> tuple[str, float]:
     return str(corr[0]["type"]), float(corr[0]["fraction"])
 
 
+def _mean(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if x.size else float("nan")
+
+
+def sweep_rows(
+    data: dict[str, np.ndarray], kind: str, fraction: float, label: str = "", replicate: str = ""
+) -> list[SweepRow]:
+    """One :class:`SweepRow` per (estimator, K) of a results table's columns."""
+    est = np.asarray(data["estimator"])
+    ks = np.asarray(data["k"])
+    err = np.asarray(data["error"], dtype=np.float64)
+    nan = np.full(err.shape, np.nan)
+    rel = np.asarray(data.get("rel_error", nan), dtype=np.float64)
+    worst = np.asarray(data.get("worst_direction_error", nan), dtype=np.float64)
+    it = np.asarray(data["iterations"])
+    conv = np.asarray(data["converged"], dtype=bool)
+    status = np.asarray(data["status"])
+    rows: list[SweepRow] = []
+    for e in dict.fromkeys(est.tolist()):
+        for k in dict.fromkeys(ks[est == e].tolist()):
+            sel = (est == e) & (ks == k)
+            x = err[sel]
+            x = x[np.isfinite(x)]
+            rows.append(
+                SweepRow(
+                    label=label,
+                    kind=kind,
+                    fraction=fraction,
+                    estimator=str(e),
+                    k=int(k),
+                    mean=float(x.mean()) if x.size else float("nan"),
+                    median=float(np.median(x)) if x.size else float("nan"),
+                    p90=float(np.percentile(x, 90)) if x.size else float("nan"),
+                    queries=int(sel.sum()),
+                    converged=float(conv[sel].mean()),
+                    median_iterations=float(np.median(it[sel])),
+                    not_ok=int((status[sel] != "ok").sum()),
+                    mean_rel=_mean(rel[sel]),
+                    mean_worst=_mean(worst[sel]),
+                    replicate=replicate,
+                )
+            )
+    return rows
+
+
 def load_sweep(paths: list[Path], label: str = "") -> list[SweepRow]:
+    """The rows of results files, one corrupted memory each (kind and fraction: provenance)."""
     import pyarrow.parquet as pq
 
     rows: list[SweepRow] = []
     for path in paths:
         t = io.read_results(path)
         kind, fraction = _corruption(t.provenance, path)
-        data = pq.read_table(
-            path, columns=["estimator", "k", "error", "iterations", "converged", "status"]
-        ).to_pydict()
-        est = np.asarray(data["estimator"])
-        ks = np.asarray(data["k"])
-        err = np.asarray(data["error"], dtype=np.float64)
-        it = np.asarray(data["iterations"])
-        conv = np.asarray(data["converged"], dtype=bool)
-        status = np.asarray(data["status"])
-        for e in dict.fromkeys(est.tolist()):
-            for k in dict.fromkeys(ks[est == e].tolist()):
-                sel = (est == e) & (ks == k)
-                x = err[sel]
-                x = x[np.isfinite(x)]
-                rows.append(
-                    SweepRow(
-                        label=label,
-                        kind=kind,
-                        fraction=fraction,
-                        estimator=str(e),
-                        k=int(k),
-                        mean=float(x.mean()) if x.size else float("nan"),
-                        median=float(np.median(x)) if x.size else float("nan"),
-                        p90=float(np.percentile(x, 90)) if x.size else float("nan"),
-                        queries=int(sel.sum()),
-                        converged=float(conv[sel].mean()),
-                        median_iterations=float(np.median(it[sel])),
-                        not_ok=int((status[sel] != "ok").sum()),
-                    )
-                )
+        names = pq.read_schema(path).names
+        cols = list(SWEEP_COLUMNS) + [c for c in OPTIONAL_COLUMNS if c in names]
+        data = pq.read_table(path, columns=cols).to_pydict()
+        rows.extend(sweep_rows({c: np.asarray(v) for c, v in data.items()}, kind, fraction, label))
     if not rows:
         raise VmjError("no results to report")
     return rows
 
 
-def _series(rows: list[SweepRow], kind: str, est: str, k: int) -> tuple[Array, Array]:
-    sel = sorted(
+def _rows_of(rows: list[SweepRow], kind: str, est: str, k: int) -> list[SweepRow]:
+    return sorted(
         (
             r
             for r in rows
@@ -115,16 +153,35 @@ def _series(rows: list[SweepRow], kind: str, est: str, k: int) -> tuple[Array, A
         ),
         key=lambda r: r.fraction,
     )
+
+
+def _series(rows: list[SweepRow], kind: str, est: str, k: int) -> tuple[Array, Array]:
+    sel = _rows_of(rows, kind, est, k)
     return np.array([r.fraction for r in sel]), np.array([r.mean for r in sel])
 
 
 def kinds_of(rows: list[SweepRow]) -> list[str]:
-    return [k for k in ("occlusion", "mistracking") if any(r.kind == k for r in rows)]
+    return [k for k in TYPE_LABEL if any(r.kind == k for r in rows)]
 
 
-def plot_sweep(rows: list[SweepRow], path: Path, title: str, ks: list[int] | None = None) -> None:
+def plot_sweep(
+    rows: list[SweepRow],
+    path: Path,
+    title: str,
+    ks: list[int] | None = None,
+    *,
+    fmt: str | None = None,
+) -> None:
     """Mean error vs outlier %: one panel per outlier type, one line per estimator and K
-    (solid: the largest K, dotted: smaller K), as in the paper's Figures 5 and 6."""
+    (solid: the largest K, dotted: smaller K), as in the paper's Figures 5 and 6.
+
+    Rows averaged over seeds (``n_seeds > 1``) draw their 95 % confidence band.  The format
+    follows the suffix of ``path`` (:func:`vmj.data.io.figure_format`), written atomically;
+    with ``fmt`` the figure goes straight to ``path`` (the temporary file of a caller's
+    atomic write of several outputs).
+    """
+    direct = fmt is not None
+    fmt = fmt if fmt is not None else io.figure_format(path)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -132,16 +189,22 @@ def plot_sweep(rows: list[SweepRow], path: Path, title: str, ks: list[int] | Non
 
     kinds = kinds_of(rows)
     all_k = sorted({r.k for r in rows}) if ks is None else ks
-    ests = [e for e in ORDER if any(r.estimator == e for r in rows)]
+    seen = list(dict.fromkeys(r.estimator for r in rows))
+    ests = [e for e in ORDER if e in seen] + [e for e in seen if e not in ORDER]
     colors = {"lls": "tab:red", "irls-bw": "tab:blue", "irls-gm": "tab:green"}
     fig, axes = plt.subplots(1, len(kinds), figsize=(5.2 * len(kinds), 4.0), squeeze=False)
     for ax, kind in zip(axes[0], kinds, strict=True):
         for e in ests:
             for k in all_k:
-                x, y = _series(rows, kind, e, k)
-                if x.size == 0:
+                sel = _rows_of(rows, kind, e, k)
+                if not sel:
                     continue
+                x = np.array([r.fraction for r in sel])
+                y = np.array([r.mean for r in sel])
                 style = "-" if k == max(all_k) else ":"
+                ci = np.array([r.ci for r in sel])
+                if any(r.n_seeds > 1 for r in sel):
+                    ax.fill_between(100 * x, y - ci, y + ci, color=colors.get(e), alpha=0.15)
                 ax.plot(
                     100 * x,
                     y,
@@ -156,42 +219,69 @@ def plot_sweep(rows: list[SweepRow], path: Path, title: str, ks: list[int] | Non
         ax.set_ylabel(r"mean $\|\hat J - J_{ref}\|_F$ (px/rad)")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(title)
+    seeds = max(r.n_seeds for r in rows)
+    fig.suptitle(title + (f" (bands: 95 % CI over {seeds} seeds)" if seeds > 1 else ""))
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with io.atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
+    try:
+        if direct:
+            fig.savefig(path, dpi=110, format=fmt)
+        else:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with io.atomic_path(path) as tmp:
+                fig.savefig(tmp, dpi=110, format=fmt)
+    finally:
+        plt.close(fig)
+
+
+def _cell(r: SweepRow) -> str:
+    if r.n_seeds > 1:
+        return f"{r.mean:.0f} ± {r.ci:.0f}"
+    return f"{r.mean:.0f} ({r.median:.0f})"
+
+
+def _table(rows: list[SweepRow], kind: str, combos: list[tuple[str, int]], cell: Any) -> list[str]:
+    out = ["| outliers | " + " | ".join(f"{e} K={k}" for e, k in combos) + " |"]
+    out.append("|---:|" + "---:|" * len(combos))
+    for f in sorted({r.fraction for r in rows if r.kind in (kind, "none")}):
+        cells = []
+        for e, k in combos:
+            m = [
+                r
+                for r in rows
+                if r.estimator == e and r.k == k and r.fraction == f and r.kind in (kind, "none")
+            ]
+            cells.append(cell(m[0]) if m else "")
+        out.append(f"| {100 * f:.0f} % | " + " | ".join(cells) + " |")
+    return out
 
 
 def table_markdown(rows: list[SweepRow]) -> str:
-    """Mean (median) error per outlier %, one column per estimator and K."""
+    """Per outlier type: mean (median) error per outlier %, one column per estimator and K
+    (mean ± 95 % half-width over seeds when averaged), then the relative and worst-direction
+    errors (means, %) when the results have them."""
     out: list[str] = []
     combos = sorted(
         {(r.estimator, r.k) for r in rows},
         key=lambda c: (ORDER.index(c[0]) if c[0] in ORDER else 99, c[1]),
     )
+    seeds = max(r.n_seeds for r in rows)
+    what = f"mean ± 95 % CI over {seeds} seeds" if seeds > 1 else "mean (median)"
     for kind in kinds_of(rows):
-        out.append(
-            f"**{TYPE_LABEL.get(kind, kind)}** — mean (median) ||J_hat - J_ref||_F, px/rad\n"
-        )
-        out.append("| outliers | " + " | ".join(f"{e} K={k}" for e, k in combos) + " |")
-        out.append("|---:|" + "---:|" * len(combos))
-        fracs = sorted({r.fraction for r in rows if r.kind in (kind, "none")})
-        for f in fracs:
-            cells = []
-            for e, k in combos:
-                m = [
-                    r
-                    for r in rows
-                    if r.estimator == e
-                    and r.k == k
-                    and r.fraction == f
-                    and r.kind in (kind, "none")
-                ]
-                cells.append(f"{m[0].mean:.0f} ({m[0].median:.0f})" if m else "")
-            out.append(f"| {100 * f:.0f} % | " + " | ".join(cells) + " |")
+        label = TYPE_LABEL.get(kind, kind)
+        out.append(f"**{label}** — {what} ||J_hat - J_ref||_F, px/rad\n")
+        out.extend(_table(rows, kind, combos, _cell))
         out.append("")
+        if any(np.isfinite(r.mean_rel) for r in rows):
+            out.append(f"**{label}** — mean relative error / mean worst-direction error, %\n")
+            out.extend(
+                _table(
+                    rows,
+                    kind,
+                    combos,
+                    lambda r: f"{100 * r.mean_rel:.1f} / {100 * r.mean_worst:.0f}",
+                )
+            )
+            out.append("")
     return "\n".join(out)
 
 

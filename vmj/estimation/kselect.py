@@ -1,0 +1,121 @@
+"""``k="auto"``: the number of neighbours K chosen from the memory by cross-validation.
+
+The paper leaves K open ("model selection algorithms such as cross-validation can be used
+to find the optimal K", end of Sec. IV-B).  :func:`select_k` picks one K per memory and
+estimator from :data:`CANDIDATES` (those the memory can serve):
+
+1. ``VALIDATION`` memory pairs are drawn without replacement (a generator seeded with
+   ``seed``: the choice is deterministic).
+2. For each validation pair ``v``, its ``HELD_OUT`` nearest other pairs are held out; the
+   Jacobian at ``(q_v, s_v)`` is estimated, with the estimator's own settings, from the
+   next K nearest pairs (``v`` and the held-out pairs excluded) for every candidate K.
+3. The estimate predicts the differences *between* the held-out pairs:
+   ``r = (s_a - s_b) - J_v (q_a - q_b)`` for every pair ``a < b`` of them.  The query's own
+   features are not in the target, so their noise cannot favour the K whose fit absorbed
+   it.  A held-out pair being an outlier is absorbed by a robust loss: the median of
+   ``||r||`` over the pairs of one validation point.
+4. The loss of K is the mean of that median over the validation points; the smallest loss
+   wins (ties: the smaller K).
+
+Cost: ``VALIDATION`` fits per candidate, i.e. about ``sum(CANDIDATES) * VALIDATION``
+neighbour-rows of IRLS (155,000 for the full set), against ``B * K`` for a fixed-K run
+(200,000 for 1000 queries at K = 200), plus one neighbour search of the validation points.
+
+Pure: arrays in, a :class:`KChoice` out, randomness only from ``seed``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from vmj._types import Array, IntArray
+from vmj.errors import VmjError
+from vmj.estimation.estimator import LocalJacobianEstimator
+
+__all__ = [
+    "CANDIDATES",
+    "HELD_OUT",
+    "VALIDATION",
+    "KChoice",
+    "candidates",
+    "check_auto",
+    "select_k",
+]
+
+#: the K tried
+CANDIDATES: tuple[int, ...] = (25, 50, 100, 200, 400)
+#: validation pairs drawn from the memory
+VALIDATION = 200
+#: nearest pairs held out around each validation pair (their pairwise differences are scored)
+HELD_OUT = 8
+
+
+@dataclass(frozen=True)
+class KChoice:
+    """The chosen ``k`` and the cross-validation loss of every candidate (px)."""
+
+    k: int
+    losses: dict[int, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"k": self.k, "losses": {str(k): v for k, v in self.losses.items()}}
+
+
+def candidates(n_joints: int, n_rows: int) -> tuple[int, ...]:
+    """The candidates a memory of ``n_rows`` pairs serves: ``n_joints <= K``, room held out."""
+    room = n_rows - HELD_OUT - 1
+    return tuple(k for k in CANDIDATES if n_joints <= k <= room)
+
+
+def check_auto(n_joints: int, n_rows: int) -> None:
+    """Raise :class:`VmjError` when a memory of ``n_rows`` pairs serves no candidate."""
+    if not candidates(n_joints, n_rows):
+        raise VmjError(
+            f"k=auto needs a memory of at least {max(n_joints, CANDIDATES[0]) + HELD_OUT + 1} "
+            f"pairs and at most {CANDIDATES[-1]} joints; this one has P={n_rows}, N={n_joints}"
+        )
+
+
+def _exclude_self(idx: IntArray, v: IntArray) -> IntArray:
+    """Drop ``v`` from each row of ``idx`` (or, if absent, the farthest): one column fewer."""
+    is_self = idx == v[:, None]
+    drop = np.where(is_self.any(axis=1), is_self.argmax(axis=1), idx.shape[1] - 1)
+    keep = np.ones(idx.shape, dtype=bool)
+    keep[np.arange(idx.shape[0]), drop] = False
+    out: IntArray = idx[keep].reshape(idx.shape[0], idx.shape[1] - 1)
+    return out
+
+
+def select_k(params: dict[str, Any], mem_q: Array, mem_s: Array, *, seed: int = 0) -> KChoice:
+    """The K of :data:`CANDIDATES` with the lowest held-out loss for the estimator ``params``.
+
+    ``params`` are :class:`LocalJacobianEstimator` parameters (``k`` and ``radius`` are
+    replaced).  Raises :class:`VmjError` when the memory is too small for any candidate.
+    """
+    P, N = mem_q.shape
+    check_auto(N, P)
+    ks = candidates(N, P)
+    rng = np.random.default_rng(seed)
+    v = np.sort(rng.choice(P, size=min(VALIDATION, P), replace=False))
+    width = max(ks) + HELD_OUT + 1
+    est = LocalJacobianEstimator(**(params | {"k": width, "radius": None})).fit(mem_q, mem_s)
+    idx, _ = est.neighbours(mem_q[v])
+    idx = _exclude_self(idx, v)
+    held, rest = idx[:, :HELD_OUT], idx[:, HELD_OUT:]
+    a, b = np.triu_indices(HELD_OUT, 1)
+    dq = mem_q[held[:, a]] - mem_q[held[:, b]]  # (V, pairs, N)
+    ds = mem_s[held[:, a]] - mem_s[held[:, b]]  # (V, pairs, M)
+    losses: dict[int, float] = {}
+    for k in ks:
+        est.set_params(k=k)
+        sub = np.ascontiguousarray(rest[:, :k])
+        fit = est.predict(mem_q[v], mem_s[v], neighbours=(sub, np.ones(sub.shape, dtype=bool)))
+        r = np.linalg.norm(ds - np.einsum("vmn,vpn->vpm", fit.J, dq), axis=2)
+        per_point = np.median(r, axis=1)
+        finite = per_point[np.isfinite(per_point)]
+        losses[k] = float(finite.mean()) if finite.size else float("inf")
+    best = min(ks, key=lambda k: (losses[k], k))
+    return KChoice(k=best, losses=losses)
