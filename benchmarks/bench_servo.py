@@ -13,6 +13,10 @@
 2. Whole closed loops (geometric source): steps/s of ``vmj.servo.loop.servo`` for each
    Jacobian source, with the 100k memory and a 2,000-pair memory.  Target >= 500.
 3. The image loop (rendered frames + ArUco tracking): steps/s, reported.
+4. Robust control against plain control (``--control robust``) on the 100k memory with
+   30 % live mistracking, the same seeds in the same run: the per-step time of the
+   estimate plus the control law, and of the control law alone (weights and the
+   weighted pseudo-inverse).  Target: robust adds at most 0.2 ms a step.
 
 Timings are wall-clock on a possibly busy machine: read the ratios.
 """
@@ -33,7 +37,7 @@ from vmj.estimation.irls import irls
 from vmj.estimation.norms import NORMS
 from vmj.estimation.params import resolve_backend
 from vmj.servo.loop import servo, single_threaded_kernels
-from vmj.servo.options import ServoOptions
+from vmj.servo.options import ServoOptions, parse_outliers
 from vmj.servo.sources import make_jacobian_source
 from vmj.sim.babble import CollectOptions, collect
 from vmj.sim.features import geometric_features
@@ -143,6 +147,29 @@ def image_rates(quick: bool) -> list[tuple[str, float, int]]:
     return rows
 
 
+def robust_cost(quick: bool, P: int) -> dict[str, tuple[float, float, int]]:
+    """Per-step (estimate + control, control alone) in ms for plain and robust control."""
+    scene = default_scene()
+    data = collect(scene, CollectOptions(n=P, seed=1))
+    mem = (data["q"], data["s"])
+    live = parse_outliers("mistracking:0.3@0", "measurement_outliers")
+    base = ServoOptions(gain=0.05, max_step=0.005, steps=300, measurement_outliers=live)
+    out = {}
+    for control in ("plain", "robust"):
+        opts = replace(base, control=control)
+        servo(scene, replace(opts, steps=5), memory=mem)  # warm up
+        est = ctl = 0.0
+        n = 0
+        for seed in range(3 if quick else 8):
+            r = servo(scene, replace(opts, seed=seed), memory=mem)
+            steps = r.summary["steps"]
+            est += r.timing["estimator_ms_per_step"] * steps
+            ctl += r.timing["control_ms_per_step"] * steps
+            n += steps
+        out[control] = ((est + ctl) / n, ctl / n, n)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -151,7 +178,12 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--k", type=int, default=200)
     ap.add_argument("--quick", action="store_true", help="fewer runs")
+    ap.add_argument("--only-robust", action="store_true", help="only part 4")
     args = ap.parse_args()
+    if args.only_robust:
+        print(f"4. robust vs plain control, IRLS-GM, memory {args.memory}, 30 % live mistracking")
+        _print_robust(robust_cost(args.quick, args.memory))
+        return
     _ = make_jacobian_source  # the loop's sources are what servo() builds
 
     print(f"1. per-step estimator latency, IRLS-GM K={args.k}, memory {args.memory} growing 1/step")
@@ -177,6 +209,20 @@ def main() -> None:
     print("3. image loop (render + ArUco tracking each step)")
     for est, rate, n in image_rates(args.quick):
         print(f"   {est:9s} {rate:7.1f} steps/s  ({n} steps)")
+
+    print(f"4. robust vs plain control, IRLS-GM, memory {args.memory}, 30 % live mistracking")
+    _print_robust(robust_cost(args.quick, args.memory))
+
+
+def _print_robust(cost: dict[str, tuple[float, float, int]]) -> None:
+    for control, (total, ctl, n) in cost.items():
+        print(f"   {control:7s} estimate+control {total:7.3f} ms/step  control {ctl:6.3f} ms/step"
+              f"  ({n} steps)")  # fmt: skip
+    extra = cost["robust"][0] - cost["plain"][0]
+    extra_ctl = cost["robust"][1] - cost["plain"][1]
+    print(f"   robust adds {extra:+.3f} ms/step (control law alone {extra_ctl:+.3f} ms/step, "
+          f"ratio {cost['robust'][0] / cost['plain'][0]:.2f}x); target <= 0.2 ms: "
+          f"{'met' if extra <= 0.2 else 'NOT met'}")  # fmt: skip
 
 
 if __name__ == "__main__":

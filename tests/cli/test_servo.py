@@ -136,3 +136,102 @@ def test_memory_mismatch(tmp_path: Path, scene: Scene, vmj: RunVmj) -> None:
     r = vmj("servo", "--memory", tmp_path / "missing.parquet", "-o", tmp_path / "run.parquet")
     assert r.code == 2
     assert "no such file" in _one_error_line(r.err)
+
+
+# ----------------------------------------------------------------------------- issue 9
+
+
+def test_json_summary_matches_the_log(tmp_path: Path, vmj: RunVmj) -> None:
+    import json
+
+    out = tmp_path / "run.parquet"
+    r = vmj("servo", "--estimator", "analytic", "--seed", 2, "--control", "robust",
+            "--measurement-outliers", "mistracking:0.2@0", "-o", out, "--json", "-q")  # fmt: skip
+    assert r.code == 0 and r.err == ""
+    summary = json.loads(r.out)  # one document, nothing else on stdout
+    t = io.read_table(out)
+    cols = t.columns
+    result = t.provenance["steps"][-1]["result"]
+    assert summary["status"] == result["status"] == "converged"
+    assert summary["steps"] == int(np.count_nonzero(cols["status"] != -1))
+    assert summary["final_image_error_px"] == float(cols["image_error_px"][-1])
+    assert summary["final_position_error_m"] == float(cols["position_error_m"][-1])
+    assert summary["log_rows"] == len(cols["step"])
+    assert summary["measurement_outliers"] == int(cols["measurement_outlier"].sum())
+    assert (summary["estimator"], summary["control"], summary["seed"]) == ("analytic", "robust", 2)
+    assert summary["scenario"] is None and summary["wall_time_s"] > 0
+
+
+def test_require_converged_sets_the_exit_status(tmp_path: Path, vmj: RunVmj) -> None:
+    out = tmp_path / "run.parquet"
+    args = ("servo", "--estimator", "analytic", "--steps", 3, "-o", out, "-q")
+    assert vmj(*args).code == 0  # max_steps, but the run completed
+    assert vmj(*args, "--require-converged").code == 1 and out.exists()
+    assert vmj("servo", "--estimator", "analytic", "-o", out, "-q", "--require-converged").code == 0
+
+
+def test_scenarios_listed_and_overridden(tmp_path: Path, vmj: RunVmj) -> None:
+    r = vmj("servo", "--list-scenarios")
+    names = [line.split("\t")[0] for line in r.out.splitlines()]
+    assert r.code == 0 and {"default", "paper-fig7", "paper-fig8"} <= set(names)
+    out = tmp_path / "run.parquet"
+    r = vmj("servo", "--scenario", "paper-fig8", "--estimator", "analytic", "--steps", 30,
+            "-o", out, "-q")  # fmt: skip
+    assert r.code == 0, r.err
+    step = io.read_table(out).provenance["steps"][-1]
+    opts = step["options"]
+    assert (opts["gain"], opts["max_step"], opts["outliers"]) == (0.05, 0.005, ["occlusion:0.3@60"])
+    assert (opts["estimator"], opts["steps"]) == ("analytic", 30)  # given here: they win
+    assert step["scenario"] == "paper-fig8"
+    assert step["inputs"]["memory"]["babbled"] == 300
+
+
+def test_a_scenario_file_of_ones_own(tmp_path: Path, vmj: RunVmj) -> None:
+    mine = tmp_path / "mine.toml"
+    mine.write_text(
+        'description = "mine"\n[servo]\nestimator = "analytic"\ngain = 0.5\n[poses]\n'
+        "start = [0.02, 0.6, 0.01, 1.3]\ngoal = [-0.02, 0.58, 0.0, 1.28]\n"
+    )
+    out = tmp_path / "run.parquet"
+    r = vmj("servo", "--scenario", mine, "-o", out, "-q")
+    assert r.code == 0, r.err
+    result = io.read_table(out).provenance["steps"][-1]["result"]
+    assert result["start"] == [0.02, 0.6, 0.01, 1.3] and result["status"] == "converged"
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[servo]\nspeed = 3\n")
+    r = vmj("servo", "--scenario", bad, "-o", out)
+    assert r.code == 2 and "unknown key 'speed' in [servo]" in _one_error_line(r.err)
+    bad.write_text("[servo\n")
+    assert "is not valid TOML" in _one_error_line(vmj("servo", "--scenario", bad, "-o", out).err)
+    line = _one_error_line(vmj("servo", "--scenario", "nope", "-o", out).err)
+    assert line.startswith("vmj: error: unknown scenario 'nope'; choose default, paper-fig7")
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--plot", "{out}"], "are the same file"),
+        (["--plot", "{dir}/fig.jpg"], "unknown figure format ('.jpg')"),
+        (["--steps", 10**9], "--steps must be an integer in [0, 1000000], got 1000000000"),
+        (["--control", "fancy"], "Invalid value for '--control'"),
+        (["--measurement-outliers", "glare:0.3@0"], "--measurement-outliers: unknown kind"),
+        (["--reset-at", 40, "--legs", 2], "--reset-at must be 0 when legs > 1"),
+    ],
+)
+def test_issue_9_errors_are_one_line(
+    tmp_path: Path, vmj: RunVmj, args: list[Any], words: str
+) -> None:
+    out = tmp_path / "run.parquet"
+    typed = [str(a).format(out=out, dir=tmp_path) for a in args]
+    r = vmj("servo", "--estimator", "analytic", "-o", out, *typed)
+    assert r.code == 2 and words in _one_error_line(r.err), r.err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("suffix", [".svg", ".pdf"])
+def test_plot_format_from_the_suffix(tmp_path: Path, vmj: RunVmj, suffix: str) -> None:
+    out, fig = tmp_path / "run.parquet", tmp_path / f"fig{suffix}"
+    r = vmj("servo", "--estimator", "analytic", "-o", out, "--plot", fig, "-q")
+    assert r.code == 0, r.err
+    head = fig.read_bytes()[:5]
+    assert head == (b"%PDF-" if suffix == ".pdf" else b"<?xml")

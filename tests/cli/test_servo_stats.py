@@ -27,7 +27,10 @@ def test_servo_stats_tiny(tmp_path: Path, vmj: RunVmj) -> None:
     assert step["options"]["servo_options"]["k"] == 50 and step["inputs"] == {}
     text = md.read_text()
     assert text.startswith("# Servo statistics\n\n2 random start/goal pairs (seed 0)")
-    assert "an empty memory; K = 50, gain 0.3" in text and "| none | broyden | 2 |" in text
+    assert (
+        "an empty memory; K = 50, gain 0.3" in text
+        and "| none | plain | broyden | 2 | 100 % | 34-100 % |" in text
+    )
     assert "Produced by: `vmj servo-stats --trials 2 --estimator analytic,broyden" in text
 
 
@@ -54,3 +57,23 @@ def test_errors_are_one_line(tmp_path: Path, vmj: RunVmj, args: list[object], li
     assert r.code == 2 and r.out == ""
     assert r.err.startswith(f"vmj: error: {line}") and r.err.count("\n") == 1
     assert not out.exists()
+
+
+def test_outputs_must_differ_and_conditions_cover_live_outliers(
+    tmp_path: Path, vmj: RunVmj
+) -> None:
+    out = tmp_path / "stats.parquet"
+    r = vmj("servo-stats", "--trials", 1, "--memory-n", 0, "-o", out, "--table", out)
+    assert r.code == 2 and "are the same file" in r.err and r.err.count("\n") == 1
+    assert not out.exists()
+    md = tmp_path / "t.md"
+    r = vmj("servo-stats", "--trials", 2, "--estimator", "analytic", "--conditions",
+            "live:mistracking:0.3@0", "--control", "plain,robust", "--memory-n", 0,
+            "--jobs", 1, "-o", out, "--table", md, "-q")  # fmt: skip
+    assert r.code == 0, r.err
+    table = pq.read_table(out).to_pydict()
+    assert table["control"] == ["plain", "plain", "robust", "robust"]
+    assert set(table["condition"]) == {"live:mistracking:0.3@0"}
+    assert "| live:mistracking:0.3@0 | robust | analytic | 2 |" in md.read_text()
+    r = vmj("servo-stats", "--trials", 1, "--memory-n", 0, "--control", "plain,fancy", "-o", out)
+    assert r.code == 2 and r.err.startswith("vmj: error: --control must be one of plain, robust")

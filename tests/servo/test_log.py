@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
+from vmj.errors import ParameterError
 from vmj.servo.log import RunLog
 from vmj.servo.loop import servo
-from vmj.servo.options import NO_ESTIMATE, ServoOptions
+from vmj.servo.options import MAX_STEPS, NO_ESTIMATE, ServoOptions
 from vmj.sim.scene import Scene
 
 N, M = 4, 16
@@ -24,6 +25,9 @@ COLUMNS = [
     *(f"visible_{i}" for i in range(L)), *(f"dq_{j}" for j in range(N)),
     "image_error_px", "position_error_m", "cond", "memory_size", "estimator",
     "n_inliers", "iterations", "status", "n_visible", "outlier", "clamped", "limited",
+    *(f"seen_s_{i}" for i in range(M)), *(f"seen_visible_{i}" for i in range(L)),
+    *(f"weight_{i}" for i in range(L)), "seen_error_px", "control_error_px",
+    "measurement_outlier",
 ]  # fmt: skip
 
 
@@ -86,6 +90,15 @@ def _reference(rows: dict[str, list[Any]], pos: NDArray[np.float64]) -> dict[str
         "clamped": np.array(rows["clamped"], dtype=bool),
         "limited": np.array(rows["limited"], dtype=bool),
     }
+    # nothing was given of what the controller saw: it saw the truth, weights 1 if seen
+    ref |= {f"seen_s_{i}": s[:, i] for i in range(M)}
+    ref |= {f"seen_visible_{i}": vis[:, i] for i in range(L)}
+    ref |= {f"weight_{i}": vis[:, i].astype(np.float64) for i in range(L)}
+    ref |= {
+        "seen_error_px": np.array(rows["err"], dtype=np.float64),
+        "control_error_px": np.array(rows["err"], dtype=np.float64),
+        "measurement_outlier": np.zeros(n, dtype=bool),
+    }
     return ref
 
 
@@ -124,7 +137,8 @@ def test_the_log_grows_by_doubling() -> None:
 
 def test_memory_is_proportional_to_the_rows() -> None:
     row_bytes = RunLog(N, M, capacity=1).nbytes
-    assert row_bytes == 8 * (N + M + N) + L + 8 * 6 + 1 + 3  # 252 bytes a step
+    # the truth, the seen features and the weights: 429 bytes a step
+    assert row_bytes == 8 * (N + M + N) + L + 8 * 6 + 1 + 3 + 8 * M + L + 8 * L + 8 * 2 + 1
     for n in (10, 1000, 20000):
         log = RunLog(N, M)
         rng = np.random.default_rng(n)
@@ -135,10 +149,10 @@ def test_memory_is_proportional_to_the_rows() -> None:
 
 
 def test_a_huge_step_budget_allocates_only_the_steps_run(scene: Scene) -> None:
-    """--steps 10**8 would be 25 GB of log up front; the run converges in about 100 steps."""
+    """--steps 10**6 would be 430 MB of log up front; the run converges in about 100 steps."""
     tracemalloc.start()
     try:
-        r = servo(scene, ServoOptions(estimator="analytic", seed=1, steps=10**8))
+        r = servo(scene, ServoOptions(estimator="analytic", seed=1, steps=MAX_STEPS))
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
@@ -161,3 +175,8 @@ def test_views_and_misuse() -> None:
         log.columns("lls", np.zeros(2))
     with pytest.raises(ValueError, match="capacity"):
         RunLog(N, M, capacity=0)
+
+
+def test_steps_beyond_the_bound_are_refused_up_front(scene: Scene) -> None:
+    with pytest.raises(ParameterError, match=r"steps must be an integer in \[0, 1000000\]"):
+        servo(scene, ServoOptions(estimator="analytic", steps=MAX_STEPS + 1))

@@ -77,7 +77,7 @@ def test_outlier_specs_given_directly_are_checked() -> None:
 BAD: dict[str, tuple[Any, str]] = {
     "estimator": ("magic", "one of lls, irls-ls"),
     "k": (0, "an integer >= 1"),
-    "steps": (-1, "an integer >= 0"),
+    "steps": (-1, "an integer in [0, 1000000]"),
     "seed": (-1, "an integer >= 0"),
     "gain": (-1.0, "a finite number > 0"),
     "max_step": (0.0, "a finite number > 0"),
@@ -98,6 +98,12 @@ BAD: dict[str, tuple[Any, str]] = {
     "tol": (-1e-6, "a finite number >= 0"),
     "max_iter": (0, "an integer >= 1"),
     "backend": ("cuda", "one of auto, numpy, numba"),
+    "measurement_outliers": ("mistracking:0.3@0", "a tuple"),
+    "control": ("fancy", "one of plain, robust"),
+    "control_norm": ("l2", "one of ls, l1, huber, bw, gm, cauchy"),
+    "control_scale_px": (0.0, "a finite number > 0"),
+    "reset_at": (-5, "an integer in [0, 1000000]"),
+    "weighting": ("row", "one of pair, marker, feature"),
 }
 
 
@@ -188,7 +194,27 @@ def test_to_dict_is_the_provenance_record() -> None:
         "tol": 1e-6,
         "max_iter": 100,
         "backend": "auto",
+        "measurement_outliers": [],
+        "control": "plain",
+        "control_norm": "bw",
+        "control_scale_px": 1.0,
+        "reset_at": 0,
+        "weighting": "pair",
     }
     d = ServoOptions(outliers=parse_outliers("occlusion:0.3@60,mistracking:0.25@0")).to_dict()
     assert d["outliers"] == ["occlusion:0.3@60", "mistracking:0.25@0"]
     assert list(d) == [f.name for f in dataclasses.fields(ServoOptions)]
+
+
+def test_measurement_outliers_are_checked_under_their_name() -> None:
+    with pytest.raises(InputError, match=r"^measurement_outliers: unknown kind 'glare'"):
+        ServoOptions(measurement_outliers=(OutlierSpec("glare", 0.3, 0),)).validate()
+    specs = parse_outliers("frame:0.2@5,swap:0.1@0", "measurement_outliers")
+    d = ServoOptions(measurement_outliers=specs).to_dict()
+    assert d["measurement_outliers"] == ["frame:0.2@5", "swap:0.1@0"]
+
+
+def test_a_reset_makes_two_legs_and_excludes_more_legs() -> None:
+    assert ServoOptions(reset_at=40).n_legs == 2 and ServoOptions(legs=3).n_legs == 3
+    with pytest.raises(ParameterError, match=r"^reset_at must be 0 when legs > 1"):
+        ServoOptions(reset_at=40, legs=2).validate()

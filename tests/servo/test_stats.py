@@ -11,7 +11,7 @@ import pytest
 
 from vmj._types import Array
 from vmj.errors import ParameterError
-from vmj.servo.options import ESTIMATORS, InputError, ServoOptions, parse_outliers
+from vmj.servo.options import ESTIMATORS, Condition, InputError, ServoOptions, parse_outliers
 from vmj.servo.stats import (
     STATS_CONSTRAINTS,
     StatsOptions,
@@ -20,6 +20,7 @@ from vmj.servo.stats import (
     run_stats,
     summarise,
     trial_seed,
+    wilson_interval,
 )
 from vmj.sim.babble import CollectOptions, collect
 from vmj.sim.scene import Scene
@@ -37,7 +38,7 @@ def test_stats_are_paired_and_independent_of_jobs(
     opts = StatsOptions(
         trials=2,
         estimators=("analytic", "lls"),
-        conditions=((), parse_outliers("occlusion:0.3@0")),
+        conditions=(Condition(), Condition(parse_outliers("occlusion:0.3@0"))),
         seed=5,
         base=ServoOptions(steps=60),
     )
@@ -55,12 +56,15 @@ def test_stats_are_paired_and_independent_of_jobs(
         ("analytic", "occlusion:0.3@0"), ("lls", "occlusion:0.3@0"),
     }  # fmt: skip
     table = markdown_table(rows)
-    assert "| none | analytic | 2 | 100 % |" in table
+    assert "| none | plain | analytic | 2 | 100 % | 34-100 % |" in table
 
 
 def test_stats_with_legs(scene: Scene) -> None:
     opts = StatsOptions(
-        trials=2, estimators=("analytic",), conditions=((),), base=ServoOptions(steps=100, legs=2)
+        trials=2,
+        estimators=("analytic",),
+        conditions=(Condition(),),
+        base=ServoOptions(steps=100, legs=2),
     )
     results = run_stats(scene, None, opts)
     assert all(r["converged"] for r in results)
@@ -78,7 +82,15 @@ def test_trial_seeds_are_fixed() -> None:
 
 
 def test_parse_conditions() -> None:
-    assert parse_conditions("none; occlusion:0.3@0") == ((), parse_outliers("occlusion:0.3@0"))
+    assert parse_conditions("none; occlusion:0.3@0") == (
+        Condition(),
+        Condition(parse_outliers("occlusion:0.3@0")),
+    )
+    (c,) = parse_conditions("occlusion:0.3@60, live:mistracking:0.3@0,LIVE:frame:0.1@5")
+    assert c.outliers == parse_outliers("occlusion:0.3@60")
+    assert c.measurement_outliers == parse_outliers("mistracking:0.3@0,frame:0.1@5")
+    assert str(c) == "occlusion:0.3@60,live:mistracking:0.3@0,live:frame:0.1@5"
+    assert parse_conditions(str(c)) == (c,)
     with pytest.raises(ParameterError, match=r"^conditions must be at least one condition"):
         parse_conditions(" ; ")
     with pytest.raises(InputError, match=r"^conditions: unknown kind 'glare'"):
@@ -117,7 +129,8 @@ def test_every_option_has_a_rule() -> None:
 def test_summary_and_table_from_results() -> None:
     def trial(est: str, status: str, steps: int, err_m: float) -> dict[str, Any]:
         return {
-            "estimator": est, "condition": "none", "condition_index": 0, "status": status,
+            "estimator": est, "condition": "none", "condition_index": 0, "control": "plain",
+            "status": status,
             "converged": status == "converged", "steps": steps, "first_leg_steps": steps,
             "last_leg_steps": steps, "final_position_error_m": err_m,
         }  # fmt: skip
@@ -134,6 +147,57 @@ def test_summary_and_table_from_results() -> None:
     assert row["median_final_position_error_mm"] == pytest.approx(26.0)  # over all trials
     assert (row["converged"], row["diverged"], row["lost"], row["max_steps"]) == (2, 1, 0, 1)
     table = markdown_table([row])
-    assert table.splitlines()[2] == "| none | lls | 4 | 50 % | 20 | 2 / 1 / 0 / 1 | 26.00 |"
+    # Wilson 95 %: 2 of 4 -> [0.150, 0.850]
+    assert (row["success_low"], row["success_high"]) == pytest.approx((0.15004, 0.84996), abs=1e-5)
+    assert table.splitlines()[2] == (
+        "| none | plain | lls | 4 | 50 % | 15-85 % | 20 | 2 / 1 / 0 / 1 | 26.00 |"
+    )
     none = summarise([trial("rls", "lost", 3, 0.2)])
-    assert "| none | rls | 1 | 0 % | - |" in markdown_table(none)
+    assert "| none | plain | rls | 1 | 0 % | 0-79 % | - |" in markdown_table(none)
+
+
+@pytest.mark.parametrize(("k", "n"), [(0, 10), (3, 10), (10, 10), (57, 100), (1, 1), (99, 100)])
+def test_wilson_interval_agrees_with_statsmodels(k: int, n: int) -> None:
+    from statsmodels.stats.proportion import proportion_confint
+
+    low, high = proportion_confint(k, n, alpha=0.05, method="wilson")
+    assert wilson_interval(k, n) == pytest.approx((low, high), abs=1e-12)
+
+
+def test_controls_are_a_grid_axis_with_paired_trials(
+    scene: Scene, memory: tuple[Array, Array]
+) -> None:
+    opts = StatsOptions(
+        trials=3,
+        estimators=("irls-gm",),
+        conditions=parse_conditions("live:mistracking:0.3@0"),
+        controls=("plain", "robust"),
+        base=ServoOptions(steps=150),
+    )
+    results = run_stats(scene, memory, opts)
+    assert [(r["control"], r["trial"]) for r in results] == [
+        ("plain", 0), ("plain", 1), ("plain", 2), ("robust", 0), ("robust", 1), ("robust", 2),
+    ]  # fmt: skip
+    assert [r["start"] for r in results[:3]] == [r["start"] for r in results[3:]]
+    rows = summarise(results)
+    assert [(r["control"], r["trials"]) for r in rows] == [("plain", 3), ("robust", 3)]
+    with pytest.raises(ParameterError, match=r"^controls must be one of plain, robust"):
+        replace(opts, controls=("plain", "fancy")).validate(4)
+
+
+def test_an_interrupt_terminates_the_workers(scene: Scene) -> None:
+    """Ctrl-C (here raised by the progress callback) ends the pool at once: no worker
+    is left to finish its tasks."""
+    import multiprocessing
+
+    opts = StatsOptions(
+        trials=40, estimators=("analytic",), conditions=(Condition(),), jobs=2,
+        base=ServoOptions(steps=50),
+    )  # fmt: skip
+
+    def interrupt(_: int) -> None:
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_stats(scene, None, opts, progress=interrupt)
+    assert multiprocessing.active_children() == []

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import typer
 
 from vmj.cli._common import (
     command,
+    emit_json,
     info,
     one_value,
     parse_floats,
@@ -21,6 +23,7 @@ from vmj.cli._options import (
     BackendOption,
     EstimatorList,
     Gain,
+    JsonOption,
     KList,
     Legs,
     MaxIter,
@@ -34,11 +37,23 @@ from vmj.cli._options import (
     ThresholdPx,
     Tol,
 )
-from vmj.servo.options import ServoOptions
+from vmj.estimation.norms import NORMS
+from vmj.estimation.params import WEIGHTINGS
+from vmj.servo.options import CONTROLS, ServoOptions
 from vmj.sim.scene import CAMERA_HZ, Scene, build_scene
 
 if TYPE_CHECKING:
     from vmj._types import Array
+    from vmj.servo.loop import ServoResult
+    from vmj.servo.scenarios import Scenario
+
+    Control = str
+    ControlNorm = str
+    Weighting = str
+else:
+    Control = Literal[CONTROLS]
+    ControlNorm = Literal[tuple(NORMS)]
+    Weighting = Literal[WEIGHTINGS]
 
 __all__ = ["app", "servo_command"]
 
@@ -58,7 +73,39 @@ Goal = Annotated[
     str | None, _opt("Goal joint vector (comma list, rad); default: drawn from the region.")
 ]
 Outliers = Annotated[
-    str | None, _opt("KIND:FRACTION@STEP, e.g. occlusion:0.3@60 or mistracking:0.2@0 (comma list).")
+    str | None,
+    _opt("Memory outliers KIND:FRACTION@STEP, e.g. occlusion:0.3@60 (comma list): what the "
+         "estimator stores is corrupted."),
+]  # fmt: skip
+MeasurementOutliers = Annotated[
+    str | None,
+    _opt("Live outliers KIND:FRACTION@STEP (kinds of vmj corrupt): from STEP, each frame the "
+         "controller sees is corrupted with probability FRACTION.", "--measurement-outliers"),
+]  # fmt: skip
+ControlOption = Annotated[
+    Control,
+    _opt("plain: eq. (4); robust: dq = -gain (W J)^+ W (s - s*), M-estimator marker weights.",
+         "--control"),
+]  # fmt: skip
+ControlNormOption = Annotated[
+    ControlNorm, _opt("M-estimator of the robust control's weights.", "--control-norm")
+]
+ControlScale = Annotated[
+    float, _opt("Smallest residual scale of the robust weights (px).", "--control-scale-px")
+]
+ResetAt = Annotated[
+    int, _opt("Put the arm back at the start at this step (0: never; makes 2 legs).", "--reset-at")
+]
+WeightingOption = Annotated[
+    Weighting, _opt("Weighting of the memory estimator's IRLS (irls-* only).", "--weighting")
+]
+ScenarioOption = Annotated[
+    str | None,
+    _opt("A named scenario (see --list-scenarios) or a scenario .toml file; options given "
+         "here override it; without --memory it babbles its memory.", "--scenario"),
+]  # fmt: skip
+RequireConverged = Annotated[
+    bool, _opt("Exit with status 1 when the run did not converge.", "--require-converged")
 ]
 ProbeStep = Annotated[
     float,
@@ -84,14 +131,43 @@ Region = Annotated[
     str | None, _opt("Nominal pose of the region start/goal are drawn from (comma list).")
 ]
 HalfWidth = Annotated[str | None, _opt("Half-widths of that region (comma list, rad).")]
-Plot = Annotated[Path | None, _opt("Also draw the Figure 7/8 style PNG of this run.", "--plot")]
+Plot = Annotated[
+    Path | None, _opt("Also draw the Figure 7/8 style figure (.png, .svg, .pdf).", "--plot")
+]
+
+
+def _list_scenarios(value: bool) -> None:
+    """``--list-scenarios``: one line a scenario on stdout, then exit."""
+    if not value:
+        return
+    from vmj.servo.scenarios import list_scenarios
+
+    for s in list_scenarios():
+        print(f"{s.name}\t{s.description}")
+    raise typer.Exit(0)
+
+
+ListScenarios = Annotated[
+    bool,
+    typer.Option("--list-scenarios", help="List the named scenarios and exit.",
+                 is_eager=True, expose_value=False, callback=_list_scenarios),
+]  # fmt: skip
 Output = Annotated[Path, _opt("Run log to write (Parquet, one row per step).", "-o", "--output")]
 
 
-@command(app, "servo", options={"method": "--estimator"})
+@command(
+    app,
+    "servo",
+    options={"method": "--estimator"},
+    inputs=("memory",),
+    outputs=("output", "plot"),
+)
 def servo_command(
+    ctx: typer.Context,
     output: Output,
     memory: MemoryPath = None,
+    scenario: ScenarioOption = None,
+    list_scenarios: ListScenarios = False,
     estimator: EstimatorList = _D.estimator,
     k: KList = str(_D.k),
     steps: Steps = _D.steps,
@@ -101,13 +177,18 @@ def servo_command(
     start: Start = None,
     goal: Goal = None,
     outliers: Outliers = None,
+    measurement_outliers: MeasurementOutliers = None,
     shift_px: ShiftPx = _D.shift_px,
+    control: ControlOption = _D.control,
+    control_norm: ControlNormOption = _D.control_norm,
+    control_scale_px: ControlScale = _D.control_scale_px,
     gain: Gain = _D.gain,
     max_step: MaxStep = _D.max_step,
     threshold_px: ThresholdPx = _D.threshold_px,
     source: SourceOption = _D.source,
     noise_px: NoisePx = _D.noise_px,
     legs: Legs = _D.legs,
+    reset_at: ResetAt = _D.reset_at,
     probe_step: ProbeStep = _D.probe_step,
     alpha: Alpha = _D.alpha,
     rho: Rho = _D.rho,
@@ -119,89 +200,175 @@ def servo_command(
     tol: Tol = _D.tol,
     max_iter: MaxIter = _D.max_iter,
     backend: BackendOption = _D.backend,
+    weighting: WeightingOption = _D.weighting,
     nominal: Region = None,
     half_width: HalfWidth = None,
     plot: Plot = None,
+    json_out: JsonOption = False,
+    require_converged: RequireConverged = False,
     quiet: Quiet = False,
 ) -> None:
     """Closed-loop uncalibrated visual servoing with the online visual-motor memory (eq. 4).
 
-    Without --memory the memory starts empty; min(K, memory size) neighbours are used.
+    Without --memory the memory starts empty (a --scenario babbles its own); min(K,
+    memory size) neighbours are used.  --json prints one JSON object on stdout: status,
+    steps, final_image_error_px (the true error, the log's last row),
+    final_position_error_m, estimator, control, scenario, seed, wall_time_s, ...
+    Exit status: 0 when the run completed, whatever its ending; with
+    --require-converged, 1 when it did not converge; 2 for an error.
     """
     from vmj.data import io
     from vmj.servo.options import parse_outliers
 
-    opts = ServoOptions(
-        estimator=one_value(
+    values: dict[str, Any] = {
+        "estimator": one_value(
             split_list(estimator, "--estimator", unique=True), "--estimator", "servo", "estimator"
         ),
-        k=one_value(parse_ints(k, "--k"), "--k", "servo", "K"),
-        steps=steps,
-        seed=seed,
-        gain=gain,
-        max_step=max_step,
-        threshold_px=threshold_px,
-        source=source,
-        noise_px=noise_px,
-        outliers=parse_outliers(outliers),
-        shift_px=shift_px,
-        legs=legs,
-        probe_step=probe_step,
-        alpha=alpha,
-        rho=rho,
-        warm_start=warm_start,
-        diverge_window=diverge_window,
-        diverge_ratio=diverge_ratio,
-        diverge_margin_px=diverge_margin_px,
-        detect_divergence=detect_divergence,
-        tol=tol,
-        max_iter=max_iter,
-        backend=backend,
-    )
-    scene = build_scene(
-        parse_floats(nominal, "--nominal"), parse_floats(half_width, "--half-width")
+        "k": one_value(parse_ints(k, "--k"), "--k", "servo", "K"),
+        "outliers": parse_outliers(outliers),
+        "measurement_outliers": parse_outliers(measurement_outliers, "measurement_outliers"),
+    }
+    local = locals()
+    for name in _FIELDS - set(values):
+        values[name] = local[name]
+    given = _given(ctx, _FIELDS)
+    if plot is not None:
+        io.figure_format(plot)
+    sc = _scenario(scenario)
+    opts = sc.servo_options({n: v for n, v in values.items() if n in given}) if sc else None
+    opts = opts or ServoOptions(**values)
+    scene = (
+        sc.scene(parse_floats(nominal, "--nominal"), parse_floats(half_width, "--half-width"))
+        if sc
+        else build_scene(
+            parse_floats(nominal, "--nominal"), parse_floats(half_width, "--half-width")
+        )
     )
     opts.validate(scene.n_joints)
     io.check_writable(output)
     if plot is not None:
         io.check_writable(plot)
-    _run(scene, opts, output, plot, memory, parse_floats(start, "--start"),
-         parse_floats(goal, "--goal"), quiet)  # fmt: skip
+    poses = (
+        _pose(start, "--start", sc, "start"),
+        _pose(goal, "--goal", sc, "goal"),
+    )
+    run = _Run(scene, opts, sc, output, plot, json_out, quiet)
+    result = run.go(memory, *poses)
+    if require_converged and result.status != "converged":
+        raise typer.Exit(1)
 
 
-def _run(
-    scene: Scene,
-    opts: ServoOptions,
-    output: Path,
-    plot: Path | None,
-    memory: Path | None,
-    start: Array | None,
-    goal: Array | None,
-    quiet: bool,
-) -> None:
-    """Run the loop, write its log (and figure), print the summary line."""
-    from vmj.data import io
-    from vmj.servo.loop import servo
+#: the ServoOptions fields that are options of this command under their own name
+_FIELDS = set(ServoOptions.__dataclass_fields__)
 
-    mem, inputs, parents = read_memory(memory, scene) if memory is not None else (None, {}, [])
-    show = not quiet and opts.source == "image"
-    with progress_bar(f"servo ({opts.source})", opts.steps + 1, enabled=show) as advance:
-        result = servo(scene, opts, start, goal, mem, progress=advance)
-    step = {
-        "step": "servo",
+
+def _given(ctx: typer.Context, names: set[str]) -> set[str]:
+    """The parameters typed on the command line (the rest keep a scenario's values)."""
+    return {n for n in names if getattr(ctx.get_parameter_source(n), "name", "") == "COMMANDLINE"}
+
+
+def _scenario(name: str | None) -> Scenario | None:
+    if name is None:
+        return None
+    from vmj.servo.scenarios import find_scenario
+
+    return find_scenario(name)
+
+
+def _pose(text: str | None, option: str, sc: Scenario | None, key: str) -> Array | None:
+    if text is not None:
+        return parse_floats(text, option)
+    return None if sc is None else sc.poses.get(key)
+
+
+class _Run:
+    """One run of the command: the loop, its log, figure, summary line and JSON."""
+
+    def __init__(
+        self,
+        scene: Scene,
+        opts: ServoOptions,
+        sc: Scenario | None,
+        output: Path,
+        plot: Path | None,
+        json_out: bool,
+        quiet: bool,
+    ) -> None:
+        self.scene, self.opts, self.sc = scene, opts, sc
+        self.output, self.plot, self.json_out, self.quiet = output, plot, json_out, quiet
+
+    def _memory(
+        self, memory: Path | None
+    ) -> tuple[tuple[Array, Array] | None, dict[str, Any], list[dict[str, Any]]]:
+        if memory is not None:
+            return read_memory(memory, self.scene)
+        if self.sc is not None:
+            mem, record = self.sc.memory_pairs()
+            return mem, ({"memory": record} if record else {}), []
+        return None, {}, []
+
+    def go(self, memory: Path | None, start: Array | None, goal: Array | None) -> ServoResult:
+        """Run the loop, write its log (and figure), print the summary line (and JSON)."""
+        from vmj.data import io
+        from vmj.servo.loop import servo
+
+        t0 = time.perf_counter()
+        opts = self.opts
+        mem, inputs, parents = self._memory(memory)
+        show = not self.quiet and opts.source == "image"
+        with progress_bar(f"servo ({opts.source})", opts.steps + 1, enabled=show) as advance:
+            result = servo(self.scene, opts, start, goal, mem, progress=advance)
+        step: dict[str, Any] = {
+            "step": "servo",
+            "seed": opts.seed,
+            "options": opts.to_dict(),
+            "feature_source": opts.source,
+            "scene": self.scene.to_dict(),
+            "inputs": inputs,
+            "result": result.summary,
+        }
+        if self.sc is not None:
+            step["scenario"] = self.sc.name
+        if self.plot is not None:
+            from vmj.report.servo_plot import curve_from_table, render_runs
+
+            # both outputs or neither
+            with io.atomic_paths([self.output, self.plot]) as (tmp_log, tmp_plot):
+                io.write_table(tmp_log, result.log, io.provenance(step, parents))
+                curve = curve_from_table(result.log, io.provenance(step))
+                render_runs([curve], tmp_plot, io.figure_format(self.plot))
+        else:
+            io.write_table(self.output, result.log, io.provenance(step, parents))
+        wall = time.perf_counter() - t0
+        info(_summary_line(self.output, result.summary, result.timing), self.quiet)
+        if self.json_out:
+            emit_json(_json_summary(result, step.get("scenario"), opts, self.output, wall))
+        return result
+
+
+def _json_summary(
+    result: ServoResult, scenario: Any, opts: ServoOptions, output: Path, wall: float
+) -> dict[str, Any]:
+    s = result.summary
+    return {
+        "status": s["status"],
+        "steps": s["steps"],
+        "final_image_error_px": s["final_image_error_px"],
+        "final_position_error_m": s["final_position_error_m"],
+        "final_seen_error_px": s["final_seen_error_px"],
+        "final_control_error_px": s["final_control_error_px"],
+        "estimator": s["estimator"],
+        "control": opts.control,
+        "scenario": scenario,
         "seed": opts.seed,
-        "options": opts.to_dict(),
-        "feature_source": opts.source,
-        "scene": scene.to_dict(),
-        "inputs": inputs,
-        "result": result.summary,
+        "legs_completed": s["legs_completed"],
+        "leg_steps": s["leg_steps"],
+        "log_rows": len(result.log["step"]),
+        "measurement_outliers": s["measurement_outliers"],
+        "wall_time_s": wall,
+        "estimator_ms_per_step": result.timing["estimator_ms_per_step"],
+        "output": str(output),
     }
-    io.write_table(output, result.log, io.provenance(step, parents))
-    if plot is not None:
-        from vmj.report.servo_plot import curve_from_table, plot_runs
-
-        plot_runs([curve_from_table(result.log, io.provenance(step))], plot)
-    info(_summary_line(output, result.summary, result.timing), quiet)
 
 
 def _summary_line(path: Path | None, summary: dict[str, Any], timing: dict[str, float]) -> str:

@@ -15,10 +15,12 @@ __all__ = ["app", "servo_plot_command"]
 app = typer.Typer()
 
 
-@command(app, "servo-plot")
+@command(app, "servo-plot", inputs=("runs",), outputs=("output",))
 def servo_plot_command(
     runs: Annotated[list[Path], typer.Argument(help="Run logs written by vmj servo.")],
-    output: Annotated[Path, typer.Option("-o", "--output", help="PNG to write.")],
+    output: Annotated[
+        Path, typer.Option("-o", "--output", help="Figure to write (.png, .svg or .pdf).")
+    ],
     labels: Annotated[
         str | None, typer.Option(help="Comma list of line labels (default: the estimators).")
     ] = None,
@@ -32,6 +34,7 @@ def servo_plot_command(
     names = split_list(labels, "--labels") if labels is not None else None
     if names is not None and len(names) != len(runs):
         raise OptionError(f"--labels: {len(names)} labels for {len(runs)} runs")
+    io.figure_format(output)
     io.check_writable(output)
     curves = []
     for i, path in enumerate(runs):

@@ -44,12 +44,16 @@ app = typer.Typer()
 
 _LOOP, _STATS = ServoOptions(), StatsOptions()
 #: library parameter -> option, where the option is not ``--name``
-_OPTIONS = {"estimators": "--estimator", "half_width": "--memory-half-width"}
+_OPTIONS = {
+    "estimators": "--estimator",
+    "controls": "--control",
+    "half_width": "--memory-half-width",
+}
 #: the one parameter this command adds: how many pairs to babble (0: an empty memory)
 _MEMORY_N = [Interval(int, 0, None)]
 
 
-@command(app, "servo-stats", options=_OPTIONS)
+@command(app, "servo-stats", options=_OPTIONS, inputs=("memory",), outputs=("output", "table"))
 def servo_stats_command(
     output: Annotated[Path, typer.Option("-o", "--output", help="Per-trial results (Parquet).")],
     table: Annotated[
@@ -61,8 +65,21 @@ def servo_stats_command(
     ] = _STATS.trials,
     estimator: EstimatorList = ",".join(_STATS.estimators),
     conditions: Annotated[
-        str, typer.Option(help="Outlier conditions separated by ';' ('none' = clean).")
+        str,
+        typer.Option(
+            help="Outlier conditions separated by ';' ('none' = clean): memory outliers "
+            "KIND:F@T, live measurement outliers live:KIND:F@T, joined by ','."
+        ),
     ] = DEFAULT_CONDITIONS,
+    control: Annotated[
+        str,
+        typer.Option(
+            "--control", help="Control laws to compare, a comma list of plain and robust."
+        ),
+    ] = "plain",
+    weighting: Annotated[
+        str, typer.Option("--weighting", help="Weighting of the memory estimator's IRLS.")
+    ] = _LOOP.weighting,
     memory: MemoryPath = None,
     memory_n: Annotated[
         int,
@@ -99,6 +116,7 @@ def servo_stats_command(
         trials=trials,
         estimators=tuple(split_list(estimator, "--estimator", unique=True)),
         conditions=parse_conditions(conditions),
+        controls=tuple(split_list(control, "--control", unique=True)),
         seed=seed,
         jobs=jobs,
         base=ServoOptions(
@@ -108,6 +126,7 @@ def servo_stats_command(
             max_step=max_step,
             threshold_px=threshold_px,
             legs=legs,
+            weighting=weighting,
         ),
     )
     scene = build_scene()
@@ -134,7 +153,7 @@ def _run(
     from vmj.servo.stats import markdown_table, run_stats, summarise, trial_columns
 
     mem, inputs, parents = _memory(memory, memory_n, memory_half_width, opts.seed, scene)
-    total = len(opts.estimators) * len(opts.conditions) * opts.trials
+    total = len(opts.estimators) * len(opts.conditions) * len(opts.controls) * opts.trials
     t0 = time.perf_counter()
     with progress_bar("servo-stats", total, enabled=not quiet) as advance:
         results = run_stats(scene, mem, opts, progress=advance)
@@ -148,11 +167,14 @@ def _run(
         "inputs": inputs,
         "summary": rows,
     }
-    io.write_table(output, trial_columns(results, scene.n_joints), io.provenance(step, parents))
-    text = markdown_table(rows, legs=opts.base.legs)
-    if table is not None:
-        with io.atomic_path(table) as tmp:
-            tmp.write_text(_header(opts, memory, memory_n) + text)
+    columns = trial_columns(results, scene.n_joints)
+    text = markdown_table(rows, legs=opts.base.n_legs)
+    if table is None:
+        io.write_table(output, columns, io.provenance(step, parents))
+    else:
+        with io.atomic_paths([output, table]) as (tmp_out, tmp_table):  # both or neither
+            io.write_table(tmp_out, columns, io.provenance(step, parents))
+            tmp_table.write_text(_header(opts, memory, memory_n) + text)
     info(text.rstrip("\n"), quiet)
     info(
         f"wrote {output} ({len(results)} trials, {dt:.1f} s)" + (f" and {table}" if table else ""),
@@ -196,10 +218,13 @@ def _header(opts: StatsOptions, memory: Path | None, memory_n: int) -> str:
     )
     return (
         "# Servo statistics\n\n"
-        f"{opts.trials} random start/goal pairs (seed {seed}) per estimator and condition, "
+        f"{opts.trials} random start/goal pairs (seed {seed}) per estimator, condition and "
+        "control law, "
         f"drawn from the babbling region; {mem_text}; K = {so.k}, gain {so.gain}, "
         f"clamp {so.max_step} rad/step, "
         f"converged below {so.threshold_px} px, at most {so.steps} steps"
-        f"{legs}. Median steps over the converged trials.\n\n"
+        f"{legs}. The interval is the 95 % Wilson score interval of the success rate; "
+        "median steps over the converged trials. Conditions: memory outliers KIND:F@T "
+        "corrupt what the estimator stores, live:KIND:F@T what the controller sees.\n\n"
         f"Produced by: `{shlex.join(io.command_line())}`\n\n"
     )

@@ -17,10 +17,11 @@ from typing import Any
 import numpy as np
 
 from vmj._types import Array, IntArray
+from vmj.data import io
 from vmj.errors import VmjError
 from vmj.sim.scene import CAMERA_HZ
 
-__all__ = ["RunCurve", "curve_from_table", "plot_runs"]
+__all__ = ["RunCurve", "curve_from_table", "plot_runs", "render_runs"]
 
 
 @dataclass
@@ -37,10 +38,13 @@ class RunCurve:
 
 
 def _servo_step(prov: Mapping[str, Any]) -> dict[str, Any]:
-    for step in reversed(prov.get("steps", [])):
-        if step.get("step") == "servo":
-            return dict(step)
-    return {}
+    """The last ``servo`` step of a (validated) provenance, or ``{}``: only informational."""
+    step = io.find_step(prov, "servo")
+    return dict(step) if isinstance(step, Mapping) else {}
+
+
+def _mapping(value: Any) -> Mapping[str, Any]:
+    return value if isinstance(value, Mapping) else {}
 
 
 def curve_from_table(
@@ -51,9 +55,10 @@ def curve_from_table(
         if name not in columns:
             raise VmjError(f"not a servo run log: column {name!r} is missing")
     step = _servo_step(prov)
-    opts = step.get("options", {})
+    opts = _mapping(step.get("options"))
     outlier_times = []
-    for text in opts.get("outliers", []):
+    texts = opts.get("outliers", [])
+    for text in texts if isinstance(texts, list) else []:
         try:
             outlier_times.append(int(str(text).rsplit("@", 1)[1]) / CAMERA_HZ)
         except (IndexError, ValueError):
@@ -68,7 +73,7 @@ def curve_from_table(
         position_error_m=np.asarray(columns["position_error_m"], dtype=np.float64),
         leg=np.asarray(columns["leg"]) if "leg" in columns else None,
         outlier_times=outlier_times,
-        status=str(step.get("result", {}).get("status", "")),
+        status=str(_mapping(step.get("result")).get("status", "")),
     )
 
 
@@ -78,7 +83,21 @@ def plot_runs(
     title: str | None = None,
     dpi: int = 100,
 ) -> None:
-    """Write the two-panel PNG of ``curves`` to ``path``."""
+    """Write the two-panel figure of ``curves`` to ``path`` (format from its suffix,
+    :func:`vmj.data.io.figure_format`; written whole or not at all)."""
+    fmt = io.figure_format(path)
+    with io.atomic_path(path) as tmp:
+        render_runs(curves, tmp, fmt, title=title, dpi=dpi)
+
+
+def render_runs(
+    curves: Sequence[RunCurve],
+    path: str | os.PathLike[str],
+    fmt: str,
+    title: str | None = None,
+    dpi: int = 100,
+) -> None:
+    """Draw the figure of ``curves`` straight into ``path`` in format ``fmt``."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -118,4 +137,4 @@ def plot_runs(
     if title:
         fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    fig.savefig(os.fspath(path), dpi=dpi, format="png")
+    fig.savefig(os.fspath(path), dpi=dpi, format=fmt)

@@ -39,6 +39,12 @@ _BUFFERS: dict[str, tuple[str, type, Any]] = {
     "outlier": ("", np.bool_, False),
     "clamped": ("", np.bool_, False),
     "limited": ("", np.bool_, False),
+    "seen_s": ("M", np.float64, np.nan),
+    "seen_visible": ("L", np.bool_, False),
+    "weight": ("L", np.float64, np.nan),
+    "seen_error_px": ("", np.float64, np.nan),
+    "control_error_px": ("", np.float64, np.nan),
+    "measurement_outlier": ("", np.bool_, False),
 }
 
 
@@ -87,9 +93,25 @@ class RunLog:
         return self._n
 
     def append(
-        self, q: Array, s: Array, visible: BoolArray, leg: int, memory_size: int, error: float
+        self,
+        q: Array,
+        s: Array,
+        visible: BoolArray,
+        leg: int,
+        memory_size: int,
+        error: float,
+        seen: tuple[Array, BoolArray, float] | None = None,
+        *,
+        control_error: float | None = None,
+        weights: Array | None = None,
+        measurement_outlier: bool = False,
     ) -> None:
-        """Start a row: joints, tracked features and markers, leg, memory size, image error."""
+        """Start a row: joints, true features and markers, leg, memory size, image error.
+
+        ``seen`` is what the controller saw ``(s, visible, error)`` (default: the
+        truth), ``control_error`` the error the law judged (default: the seen error),
+        ``weights`` the markers' weights in the law (default: 1 for the markers seen).
+        """
         if self._n == self.capacity:
             self._grow()
         i = self._n
@@ -100,7 +122,18 @@ class RunLog:
         b["leg"][i] = leg
         b["memory_size"][i] = memory_size
         b["image_error_px"][i] = error
+        s_seen, vis_seen, seen_error = (s, visible, error) if seen is None else seen
+        b["seen_s"][i] = s_seen
+        b["seen_visible"][i] = vis_seen
+        b["seen_error_px"][i] = seen_error
+        b["control_error_px"][i] = seen_error if control_error is None else control_error
+        b["weight"][i] = np.asarray(vis_seen, dtype=np.float64) if weights is None else weights
+        b["measurement_outlier"][i] = measurement_outlier
         self._n += 1
+
+    def set_weights(self, weights: Array) -> None:
+        """Replace the last row's marker weights (those the command used)."""
+        self._buf["weight"][self._n - 1] = weights
 
     def command(
         self,
@@ -166,5 +199,13 @@ class RunLog:
             cols[name] = v(name).copy()
         cols["n_visible"] = v("visible").sum(axis=1).astype(np.int64)
         for name in ("outlier", "clamped", "limited"):
+            cols[name] = v(name).copy()
+        for j in range(self.n_features):
+            cols[f"seen_s_{j}"] = v("seen_s")[:, j].copy()
+        for i in range(self.n_markers):
+            cols[f"seen_visible_{i}"] = v("seen_visible")[:, i].copy()
+        for i in range(self.n_markers):
+            cols[f"weight_{i}"] = v("weight")[:, i].copy()
+        for name in ("seen_error_px", "control_error_px", "measurement_outlier"):
             cols[name] = v(name).copy()
         return cols

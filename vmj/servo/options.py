@@ -18,6 +18,7 @@ from typing import Any
 
 from vmj.data.outliers import CORRUPT_CONSTRAINTS, KINDS
 from vmj.errors import ParameterError
+from vmj.estimation.norms import NORMS
 from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, METHODS, check_k
 from vmj.params import SEED, InstanceOf, Interval, OneOf, Table, check, validate
 from vmj.servo.control import DIVERGENCE_CONSTRAINTS
@@ -25,21 +26,26 @@ from vmj.servo.secant import SECANT_CONSTRAINTS
 from vmj.sim.scene import SOURCE_CONSTRAINTS
 
 __all__ = [
+    "CONTROLS",
     "DEFAULT_CONDITIONS",
     "DEFAULT_ESTIMATORS",
     "ESTIMATORS",
+    "LIVE_PREFIX",
+    "MAX_STEPS",
     "MEMORY_ESTIMATORS",
     "NO_ESTIMATE",
     "OUTLIER_CONSTRAINTS",
     "SERVO_CONSTRAINTS",
     "STATS_CONSTRAINTS",
     "STATUSES",
+    "Condition",
     "InputError",
     "OutlierSpec",
     "ServoOptions",
     "StatsOptions",
     "check_outlier_spec",
     "condition_name",
+    "parse_condition",
     "parse_conditions",
     "parse_outliers",
 ]
@@ -48,6 +54,11 @@ __all__ = [
 ESTIMATORS: tuple[str, ...] = (*METHODS, "broyden", "rls", "analytic")
 #: the estimators that learn from the visual-motor memory
 MEMORY_ESTIMATORS: tuple[str, ...] = METHODS
+#: the control laws: eq. (4) as the paper, or with per-marker M-estimator weights
+CONTROLS: tuple[str, ...] = ("plain", "robust")
+#: the most steps a run may be asked for (the run log holds one row per step: a
+#: million rows is about half a gigabyte; at 60 Hz, 4.6 hours of servoing)
+MAX_STEPS = 1_000_000
 #: how a run ends
 STATUSES: tuple[str, ...] = ("converged", "diverged", "lost", "max_steps")
 #: status column value of a log row without an estimate (the final row)
@@ -138,7 +149,7 @@ _FLAG = [InstanceOf(bool)]
 SERVO_CONSTRAINTS: Table = {
     "estimator": [OneOf(*ESTIMATORS)],
     "k": [c for c in ESTIMATOR_CONSTRAINTS["k"] if c is not None],
-    "steps": [Interval(int, 0, None)],
+    "steps": [Interval(int, 0, MAX_STEPS)],
     "seed": SEED,
     "gain": _POSITIVE,
     "max_step": _POSITIVE,
@@ -159,6 +170,12 @@ SERVO_CONSTRAINTS: Table = {
     "tol": ESTIMATOR_CONSTRAINTS["tol"],
     "max_iter": ESTIMATOR_CONSTRAINTS["max_iter"],
     "backend": ESTIMATOR_CONSTRAINTS["backend"],
+    "measurement_outliers": [InstanceOf(tuple)],
+    "control": [OneOf(*CONTROLS)],
+    "control_norm": [OneOf(*NORMS)],
+    "control_scale_px": _POSITIVE,
+    "reset_at": [Interval(int, 0, MAX_STEPS)],
+    "weighting": ESTIMATOR_CONSTRAINTS["weighting"],
 }
 
 
@@ -189,6 +206,12 @@ class ServoOptions:
     tol: float = 1e-6
     max_iter: int = 100
     backend: str = "auto"
+    measurement_outliers: tuple[OutlierSpec, ...] = ()
+    control: str = "plain"
+    control_norm: str = "bw"
+    control_scale_px: float = 1.0
+    reset_at: int = 0
+    weighting: str = "pair"
 
     def validate(self, n_joints: int | None = None) -> None:
         """Check every field (:data:`SERVO_CONSTRAINTS`) and each outlier condition.
@@ -199,17 +222,28 @@ class ServoOptions:
         validate(
             {name: getattr(self, name) for name in self.__dataclass_fields__}, SERVO_CONSTRAINTS
         )
-        for spec in self.outliers:
-            if not isinstance(spec, OutlierSpec):
-                raise ParameterError("outliers", spec, "a tuple of OutlierSpec")
-            check_outlier_spec(spec)
+        for param in ("outliers", "measurement_outliers"):
+            for spec in getattr(self, param):
+                if not isinstance(spec, OutlierSpec):
+                    raise ParameterError(param, spec, "a tuple of OutlierSpec")
+                check_outlier_spec(spec, param)
+        if self.reset_at > 0 and self.legs > 1:
+            raise ParameterError(
+                "reset_at", self.reset_at, "0 when legs > 1 (a reset makes the second leg)"
+            )
         if n_joints is not None:
             check_k(self.k, n_joints)
 
     def to_dict(self) -> dict[str, Any]:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
         d["outliers"] = [str(o) for o in self.outliers]
+        d["measurement_outliers"] = [str(o) for o in self.measurement_outliers]
         return d
+
+    @property
+    def n_legs(self) -> int:
+        """Legs of a run: ``legs``, or two with a reset (``reset_at > 0``)."""
+        return 2 if self.reset_at > 0 else self.legs
 
 
 # --------------------------------------------------------------------------- statistics
@@ -218,18 +252,53 @@ DEFAULT_ESTIMATORS: tuple[str, ...] = ("lls", "irls-gm", "irls-bw", "broyden", "
 DEFAULT_CONDITIONS = "none;occlusion:0.3@0"
 
 
-def parse_conditions(text: str) -> tuple[tuple[OutlierSpec, ...], ...]:
-    """``"none;occlusion:0.3@0;mistracking:0.3@0"``: outlier conditions separated by ``;``."""
+#: the prefix of a live measurement outlier in a servo-stats condition
+LIVE_PREFIX = "live:"
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One outlier condition of ``vmj servo-stats``: memory and live measurement outliers."""
+
+    outliers: tuple[OutlierSpec, ...] = ()
+    measurement_outliers: tuple[OutlierSpec, ...] = ()
+
+    def __str__(self) -> str:
+        items = [str(s) for s in self.outliers]
+        items += [LIVE_PREFIX + str(s) for s in self.measurement_outliers]
+        return ",".join(items) if items else "none"
+
+
+def parse_condition(text: str, param: str = "conditions") -> Condition:
+    """``"occlusion:0.3@60,live:mistracking:0.3@0"``: memory outliers, and live ones
+    (measurement outliers) marked ``live:``; ``"none"``: clean."""
+    if text.strip().lower() in ("", "none"):
+        return Condition()
+    memory, live = [], []
+    for part in text.split(","):
+        part = part.strip()
+        if part.lower().startswith(LIVE_PREFIX):
+            live.append(part[len(LIVE_PREFIX) :])
+        else:
+            memory.append(part)
+    return Condition(
+        parse_outliers(",".join(memory), param) if memory else (),
+        parse_outliers(",".join(live), param) if live else (),
+    )
+
+
+def parse_conditions(text: str) -> tuple[Condition, ...]:
+    """``"none;occlusion:0.3@0;live:mistracking:0.3@0"``: conditions separated by ``;``."""
     parts = [p.strip() for p in str(text).split(";") if p.strip()]
     if not parts:
         raise ParameterError(
             "conditions", text, "at least one condition (e.g. 'none;occlusion:0.3@0')"
         )
-    return tuple(parse_outliers(p, "conditions") for p in parts)
+    return tuple(parse_condition(p) for p in parts)
 
 
-def condition_name(specs: tuple[OutlierSpec, ...]) -> str:
-    return ",".join(str(s) for s in specs) if specs else "none"
+def condition_name(condition: Condition) -> str:
+    return str(condition)
 
 
 #: the rules of :class:`StatsOptions` (each of ``estimators`` is a loop ``estimator``;
@@ -238,6 +307,7 @@ STATS_CONSTRAINTS: Table = {
     "trials": [Interval(int, 1, None)],
     "estimators": [InstanceOf(tuple)],
     "conditions": [InstanceOf(tuple)],
+    "controls": [InstanceOf(tuple)],
     "seed": SEED,
     "jobs": [Interval(int, 1, None)],
     "base": [InstanceOf(ServoOptions)],
@@ -246,13 +316,14 @@ STATS_CONSTRAINTS: Table = {
 
 @dataclass(frozen=True)
 class StatsOptions:
-    """The grid: estimators x conditions x trials, plus the loop options they share."""
+    """The grid: estimators x conditions x controls x trials, and the shared loop options."""
 
     trials: int = 50
     estimators: tuple[str, ...] = DEFAULT_ESTIMATORS
-    conditions: tuple[tuple[OutlierSpec, ...], ...] = field(
+    conditions: tuple[Condition, ...] = field(
         default_factory=lambda: parse_conditions(DEFAULT_CONDITIONS)
     )
+    controls: tuple[str, ...] = ("plain",)
     seed: int = 0
     jobs: int = 1
     base: ServoOptions = field(default_factory=ServoOptions)
@@ -268,6 +339,13 @@ class StatsOptions:
             check("estimators", e, SERVO_CONSTRAINTS["estimator"])
         if not self.conditions:
             raise ParameterError("conditions", self.conditions, "at least one condition")
+        for c in self.conditions:
+            if not isinstance(c, Condition):
+                raise ParameterError("conditions", c, "a tuple of Condition")
+        if not self.controls:
+            raise ParameterError("controls", self.controls, "at least one control law")
+        for law in self.controls:
+            check("controls", law, SERVO_CONSTRAINTS["control"])
         self.base.validate(n_joints)
 
     def to_dict(self) -> dict[str, Any]:
@@ -275,10 +353,11 @@ class StatsOptions:
             "trials": self.trials,
             "estimators": list(self.estimators),
             "conditions": [condition_name(c) for c in self.conditions],
+            "controls": list(self.controls),
             "seed": self.seed,
             "servo_options": {
                 k: v
                 for k, v in self.base.to_dict().items()
-                if k not in ("estimator", "outliers", "seed")
+                if k not in ("estimator", "outliers", "measurement_outliers", "control", "seed")
             },
         }

@@ -16,11 +16,12 @@ from typing import Protocol
 
 import numpy as np
 
-from vmj._types import Array, FeatureMap
+from vmj._types import Array, BoolArray, FeatureMap
 from vmj.data.outliers import KINDS, corrupt_fraction, visible_from_features
 from vmj.errors import VmjError
 from vmj.estimation.estimator import LocalJacobianEstimator
 from vmj.estimation.params import resolve_backend
+from vmj.estimation.result import Fit
 from vmj.params import check
 from vmj.servo.options import MEMORY_ESTIMATORS, SERVO_CONSTRAINTS, OutlierSpec, ServoOptions
 from vmj.servo.secant import broyden_update, rls_update
@@ -47,6 +48,9 @@ class Estimate:
     status: int = 0
     iterations: int = -1
     n_inliers: int = -1
+    #: (M,) False where this step's estimate has no value for a row of J (that row of
+    #: ``J`` then holds the last good estimate's); None when every row was estimated
+    rows_ok: BoolArray | None = None
 
 
 class JacobianSource(Protocol):
@@ -108,6 +112,18 @@ def check_memory(memory: tuple[Array, Array] | None, N: int, M: int) -> tuple[Ar
     return Qm.copy(), Sm.copy()
 
 
+def _estimated_rows(fit: Fit, J: Array) -> BoolArray | None:
+    """The rows of ``J`` (M, N) this fit estimated; None when it estimated them all.
+
+    A row is estimated when it is finite and the fit's ``rows_ok`` (per-marker
+    weighting; absent or None when every row is estimated) does not exclude it.
+    """
+    ok: BoolArray = np.all(np.isfinite(J), axis=1)
+    if fit.rows_ok is not None:
+        ok = ok & np.asarray(fit.rows_ok[0], dtype=bool)
+    return None if bool(ok.all()) else ok
+
+
 class MemorySource:
     """A :class:`LocalJacobianEstimator` over the visual-motor memory (A.2-A.7).
 
@@ -129,6 +145,7 @@ class MemorySource:
         tol: float = 1e-6,
         max_iter: int = 100,
         backend: str = "auto",
+        weighting: str = "pair",
     ) -> None:
         self.name = method
         self.k = int(k)
@@ -142,6 +159,7 @@ class MemorySource:
             tol=tol,
             max_iter=max_iter,
             backend=resolve_backend(backend, 0, online=True),
+            weighting=weighting,
         )
         self.J_prev: Array | None = None
         self._fitted = False
@@ -179,16 +197,20 @@ class MemorySource:
             J0 = self.J_prev[None]
         fit = est.predict(q[None, :], s_query[None, :], J0=J0)
         J = fit.J[0]
-        if np.all(np.isfinite(J)):
+        rows_ok = _estimated_rows(fit, J)
+        if rows_ok is None:
             self.J_prev = J
         elif self.J_prev is not None:
-            J = self.J_prev  # hold the last good estimate
+            J = np.where(rows_ok[:, None], J, self.J_prev)  # hold the last good rows
+            if bool(rows_ok.any()):
+                self.J_prev = J
         est.partial_fit(q[None, :], s_seen[None, :])
         return Estimate(
             J=J,
             status=int(fit.status[0]),
             iterations=int(fit.iterations[0]),
             n_inliers=int(fit.n_inliers[0]),
+            rows_ok=rows_ok,
         )
 
     def jump(self, q: Array, s_seen: Array) -> None:
@@ -298,6 +320,7 @@ def make_jacobian_source(
             tol=opts.tol,
             max_iter=opts.max_iter,
             backend=opts.backend,
+            weighting=opts.weighting,
         )
     if opts.estimator in ("broyden", "rls"):
         return SecantSource(

@@ -1,4 +1,4 @@
-"""Servo statistics: many random start/goal pairs per estimator and outlier condition.
+"""Servo statistics: many random start/goal pairs per estimator, condition and control.
 
 For trial ``i`` of a run with seed ``seed`` the loop gets the seed
 ``SeedSequence([seed, i]).generate_state(1)[0]``; the start/goal pair and every
@@ -12,10 +12,14 @@ its own copy during the run.
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 import os
+import signal
+import sys
+import threading
+import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from typing import Any
 
@@ -46,7 +50,12 @@ __all__ = [
     "summarise",
     "trial_columns",
     "trial_seed",
+    "wilson_interval",
 ]
+
+
+#: the normal quantile of a two-sided 95 % interval
+WILSON_Z = 1.959963984540054
 
 
 def trial_seed(seed: int, trial: int) -> int:
@@ -54,8 +63,8 @@ def trial_seed(seed: int, trial: int) -> int:
     return int(np.random.SeedSequence([seed, trial]).generate_state(1)[0])
 
 
-# one task: (estimator, condition index, trial)
-Task = tuple[str, int, int]
+# one task: (estimator, condition index, control, trial)
+Task = tuple[str, int, str, int]
 
 _W: dict[str, Any] = {}
 
@@ -64,27 +73,68 @@ def _init(scene: Scene, memory: tuple[Array, Array] | None, opts: StatsOptions) 
     _W["scene"], _W["memory"], _W["opts"] = scene, memory, opts
 
 
+def _init_worker(
+    parent: int, scene: Scene, memory: tuple[Array, Array] | None, opts: StatsOptions
+) -> None:
+    """A worker process: Ctrl-C is the parent's to handle, and it dies with the parent."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    end_with_parent(parent)
+    _init(scene, memory, opts)
+
+
+def end_with_parent(parent: int) -> None:
+    """End this process when the process ``parent`` ends (Linux: ``PR_SET_PDEATHSIG``;
+    elsewhere a watcher thread polls the parent's id twice a second)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+        if os.getppid() != parent:  # the parent died before the request took effect
+            os._exit(1)
+        return
+
+    def watch() -> None:  # pragma: no cover - not Linux
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()  # pragma: no cover
+
+
+#: prctl(2) option: the signal the kernel sends a process when its parent ends
+_PR_SET_PDEATHSIG = 1
+
+
 def _run_task(task: Task) -> dict[str, Any]:
     scene: Scene = _W["scene"]
     memory = _W["memory"]
     opts: StatsOptions = _W["opts"]
-    est, ci, trial = task
+    est, ci, control, trial = task
+    cond = opts.conditions[ci]
     run_opts = replace(
-        opts.base, estimator=est, outliers=opts.conditions[ci], seed=trial_seed(opts.seed, trial)
+        opts.base,
+        estimator=est,
+        outliers=cond.outliers,
+        measurement_outliers=cond.measurement_outliers,
+        control=control,
+        seed=trial_seed(opts.seed, trial),
     )
     r = servo(scene, run_opts, memory=memory)
     s = r.summary
+    legs = s["leg_steps"]
     return {
         "estimator": est,
-        "condition": condition_name(opts.conditions[ci]),
+        "condition": condition_name(cond),
         "condition_index": ci,
+        "control": control,
         "trial": trial,
         "trial_seed": run_opts.seed,
         "status": s["status"],
         "converged": s["status"] == "converged",
         "steps": s["steps"],
-        "first_leg_steps": s["leg_steps"][0] if s["leg_steps"] else -1,
-        "last_leg_steps": s["leg_steps"][-1] if len(s["leg_steps"]) == run_opts.legs else -1,
+        "first_leg_steps": legs[0] if legs else -1,
+        "last_leg_steps": legs[-1] if len(legs) == run_opts.n_legs else -1,
         "initial_image_error_px": s["initial_image_error_px"],
         "final_image_error_px": s["final_image_error_px"],
         "final_position_error_m": s["final_position_error_m"],
@@ -93,18 +143,55 @@ def _run_task(task: Task) -> dict[str, Any]:
     }
 
 
+def _pooled(
+    tasks: list[Task],
+    scene: Scene,
+    memory: tuple[Array, Array] | None,
+    opts: StatsOptions,
+    progress: Callable[[int], None] | None,
+) -> list[dict[str, Any]]:
+    """The tasks on ``opts.jobs`` worker processes; any exception (Ctrl-C, a signal)
+    terminates the workers at once."""
+    # spawn: the parent has BLAS/numba threads, and fork after threads is unsafe
+    ctx = multiprocessing.get_context("spawn")
+    env_threads = os.environ.get("NUMBA_NUM_THREADS")
+    os.environ["NUMBA_NUM_THREADS"] = "1"  # one core per worker process
+    results: list[dict[str, Any]] = []
+    try:
+        pool = ctx.Pool(opts.jobs, _init_worker, (os.getpid(), scene, memory, opts))
+    finally:
+        if env_threads is None:
+            os.environ.pop("NUMBA_NUM_THREADS", None)
+        else:
+            os.environ["NUMBA_NUM_THREADS"] = env_threads
+    try:
+        chunk = max(1, len(tasks) // (8 * opts.jobs))
+        for res in pool.imap(_run_task, tasks, chunksize=chunk):
+            results.append(res)
+            if progress is not None:
+                progress(1)
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
+    return results
+
+
 def run_stats(
     scene: Scene,
     memory: tuple[Array, Array] | None,
     opts: StatsOptions,
     progress: Callable[[int], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """Every trial of the grid, sorted by (estimator order, condition, trial)."""
+    """Every trial of the grid, sorted by (estimator order, condition, control, trial)."""
     opts.validate(scene.n_joints)
     tasks: list[Task] = [
-        (e, ci, i)
+        (e, ci, c, i)
         for e in opts.estimators
         for ci in range(len(opts.conditions))
+        for c in opts.controls
         for i in range(opts.trials)
     ]
     results: list[dict[str, Any]] = []
@@ -118,37 +205,24 @@ def run_stats(
         finally:
             _W.clear()
     else:
-        # spawn: the parent has BLAS/numba threads, and fork after threads is unsafe
-        ctx = multiprocessing.get_context("spawn")
-        env_threads = os.environ.get("NUMBA_NUM_THREADS")
-        os.environ["NUMBA_NUM_THREADS"] = "1"  # one core per worker process
-        try:
-            with ProcessPoolExecutor(
-                max_workers=opts.jobs,
-                mp_context=ctx,
-                initializer=_init,
-                initargs=(scene, memory, opts),
-            ) as pool:
-                for res in pool.map(
-                    _run_task, tasks, chunksize=max(1, len(tasks) // (8 * opts.jobs))
-                ):
-                    results.append(res)
-                    if progress is not None:
-                        progress(1)
-        finally:
-            if env_threads is None:
-                os.environ.pop("NUMBA_NUM_THREADS", None)
-            else:
-                os.environ["NUMBA_NUM_THREADS"] = env_threads
+        results = _pooled(tasks, scene, memory, opts, progress)
     order = {e: i for i, e in enumerate(opts.estimators)}
-    results.sort(key=lambda r: (order[r["estimator"]], r["condition_index"], r["trial"]))
+    controls = {c: i for i, c in enumerate(opts.controls)}
+    results.sort(
+        key=lambda r: (
+            order[r["estimator"]],
+            r["condition_index"],
+            controls[r["control"]],
+            r["trial"],
+        )
+    )
     return results
 
 
 def trial_columns(results: Sequence[dict[str, Any]], n_joints: int) -> dict[str, NDArray[Any]]:
     """Per-trial results as columns (start/goal split into ``start_j`` / ``goal_j``)."""
     cols: dict[str, NDArray[Any]] = {}
-    for key in ("estimator", "condition", "status"):
+    for key in ("estimator", "condition", "control", "status"):
         cols[key] = np.array([r[key] for r in results], dtype=object)
     for key in (
         "trial",
@@ -173,22 +247,39 @@ def _median(values: Sequence[int]) -> float:
     return float(np.median(v)) if v else float("nan")
 
 
+def wilson_interval(successes: int, trials: int, z: float = WILSON_Z) -> tuple[float, float]:
+    """The Wilson score interval of a success rate (95 % for the default ``z``)."""
+    if trials <= 0:
+        return float("nan"), float("nan")
+    p = successes / trials
+    d = 1.0 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / d
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / d
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 def summarise(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per (estimator, condition): success rate and median steps to converge."""
-    groups: dict[tuple[str, int], list[dict[str, Any]]] = {}
+    """One row per (estimator, condition, control): the success rate with its 95 %
+    Wilson interval, the median steps to converge, the endings."""
+    groups: dict[tuple[str, int, str], list[dict[str, Any]]] = {}
     for r in results:
-        groups.setdefault((r["estimator"], r["condition_index"]), []).append(r)
+        groups.setdefault((r["estimator"], r["condition_index"], r["control"]), []).append(r)
     rows = []
-    for (est, _ci), rs in groups.items():
+    for (est, _ci, control), rs in groups.items():
         conv = [r for r in rs if r["converged"]]
         counts = {st: sum(r["status"] == st for r in rs) for st in STATUSES}
+        low, high = wilson_interval(len(conv), len(rs))
         rows.append(
             {
                 "estimator": est,
                 "condition": rs[0]["condition"],
                 "condition_index": rs[0]["condition_index"],
+                "control": control,
                 "trials": len(rs),
+                "successes": len(conv),
                 "success_rate": len(conv) / len(rs),
+                "success_low": low,
+                "success_high": high,
                 "median_steps": _median([r["steps"] for r in conv]),
                 "median_first_leg_steps": _median([r["first_leg_steps"] for r in conv]),
                 "median_last_leg_steps": _median([r["last_leg_steps"] for r in conv]),
@@ -204,8 +295,9 @@ def summarise(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 def markdown_table(rows: Sequence[dict[str, Any]], legs: int = 1) -> str:
     """The summary rows as a Markdown table (grouped by condition, in the given order).
 
-    With ``legs > 1`` two more columns give the median steps of the first and the
-    last leg (over the converged trials).
+    The success rate is followed by its 95 % Wilson interval.  With ``legs > 1`` two
+    more columns give the median steps of the first and the last leg (over the
+    converged trials).
     """
 
     def num(x: float) -> str:
@@ -213,10 +305,10 @@ def markdown_table(rows: Sequence[dict[str, Any]], legs: int = 1) -> str:
 
     extra_head = " median steps, leg 1 | median steps, last leg |" if legs > 1 else ""
     head = (
-        "| condition | estimator | trials | success | median steps to converge |"
-        f"{extra_head} converged / diverged / lost / max_steps | "
+        "| condition | control | estimator | trials | success | 95 % interval | "
+        f"median steps to converge |{extra_head} converged / diverged / lost / max_steps | "
         "median final position error (mm) |\n"
-        f"|---|---|---:|---:|---:|{'---:|---:|' if legs > 1 else ''}---|---:|\n"
+        f"|---|---|---|---:|---:|---:|---:|{'---:|---:|' if legs > 1 else ''}---|---:|\n"
     )
     body = []
     for r in sorted(rows, key=lambda r: int(r.get("condition_index", 0))):
@@ -226,8 +318,10 @@ def markdown_table(rows: Sequence[dict[str, Any]], legs: int = 1) -> str:
             else ""
         )
         body.append(
-            f"| {r['condition']} | {r['estimator']} | {r['trials']} | "
-            f"{100 * r['success_rate']:.0f} % | {num(r['median_steps'])} |{extra} "
+            f"| {r['condition']} | {r['control']} | {r['estimator']} | {r['trials']} | "
+            f"{100 * r['success_rate']:.0f} % | "
+            f"{100 * r['success_low']:.0f}-{100 * r['success_high']:.0f} % | "
+            f"{num(r['median_steps'])} |{extra} "
             f"{r['converged']} / {r['diverged']} / {r['lost']} / {r['max_steps']} | "
             f"{r['median_final_position_error_mm']:.2f} |"
         )

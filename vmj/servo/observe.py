@@ -1,0 +1,139 @@
+"""What the loop sees: the feature source, the goal taught by showing, live outliers.
+
+- :func:`feature_source`: the camera and tracker (the geometric source, the image
+  source, or a function given by the caller), :func:`observer` adds pixel noise.
+- :func:`teach_goal`: ``s*``, recorded with the arm put at the goal.
+- :class:`Measurement`: the live measurement outliers (``--measurement-outliers
+  KIND:F@T``): from step ``T`` on, at each step with probability ``F``, the features
+  the controller sees are corrupted that way (:func:`vmj.data.outliers.corrupt_rows`,
+  one marker); the truth is kept beside them for the log.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator, Sequence
+
+import numpy as np
+
+from vmj._types import Array, BoolArray, FeatureSource
+from vmj.data.outliers import KINDS, corrupt_rows, visible_from_features
+from vmj.errors import VmjError
+from vmj.servo.options import OutlierSpec, ServoOptions
+from vmj.sim.features import geometric_features
+from vmj.sim.scene import Scene
+
+__all__ = ["Measurement", "feature_source", "observer", "single_threaded_kernels", "teach_goal"]
+
+
+@contextlib.contextmanager
+def single_threaded_kernels() -> Iterator[None]:
+    """Run numba's parallel kernels on one thread inside the block.
+
+    The loop asks for one Jacobian a step (a batch of one query): the parallel IRLS
+    kernel's thread team has nothing to share out, and on a busy machine its
+    synchronisation cost 8 ms a call against 0.3 ms on one thread (measured).
+    """
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a dependency
+        yield
+        return
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)
+
+
+def _image_source_features(scene: Scene, stack: contextlib.ExitStack) -> FeatureSource:
+    from vmj.sim.image_source import ImageSource
+
+    src = stack.enter_context(ImageSource(scene))
+
+    def feats(q: Array) -> tuple[Array, BoolArray]:
+        s, vis = src.features(q)
+        return np.asarray(s, dtype=np.float64), np.asarray(vis, dtype=bool)
+
+    return feats
+
+
+def feature_source(
+    scene: Scene, opts: ServoOptions, features: FeatureSource | None, stack: contextlib.ExitStack
+) -> FeatureSource:
+    """What the camera and the tracker give: ``features``, the image source or geometry."""
+    if features is not None:
+        return features
+    if opts.source == "image":
+        return _image_source_features(scene, stack)
+
+    def geometric(q: Array) -> tuple[Array, BoolArray]:
+        return geometric_features(scene, q)
+
+    return geometric
+
+
+def observer(raw: FeatureSource, noise_px: float, rng: np.random.Generator) -> FeatureSource:
+    """Tracked features of joint rows ``q`` (B, N), with the optional pixel noise."""
+
+    def observe(q: Array) -> tuple[Array, BoolArray]:
+        s, vis = raw(np.atleast_2d(q))
+        if noise_px > 0:
+            noise = rng.normal(0.0, noise_px, size=s.shape)
+            s = np.where(np.repeat(vis, 2, axis=1), s + noise, 0.0)
+        return s, vis
+
+    return observe
+
+
+def teach_goal(
+    observe: FeatureSource, q_goal: Array, s_goal: Array | None, N: int, M: int
+) -> tuple[Array, BoolArray]:
+    """The goal features ``s*`` (shown, unless given) and the markers visible there."""
+    if s_goal is None:
+        sg, vg = observe(q_goal[None, :])
+        s_star, vis_goal = sg[0], vg[0]
+    else:
+        s_star = np.asarray(s_goal, dtype=np.float64).reshape(-1)
+        if s_star.size != M:
+            raise VmjError(f"the goal features have {s_star.size} values, the scene {M}")
+        vis_goal = visible_from_features(s_star)
+    if 2 * int(vis_goal.sum()) < N:
+        raise VmjError(
+            f"the camera sees only {int(vis_goal.sum())} of {M // 2} markers at the goal; "
+            f"at least {-(-N // 2)} are needed to servo {N} joints"
+        )
+    return s_star, vis_goal
+
+
+class Measurement:
+    """The live measurement outliers of a run, drawn from their own random stream.
+
+    :meth:`see` is called once per frame, in step order: each condition whose start
+    step has come draws one uniform number and, below its fraction, corrupts the
+    frame (conditions apply in the order given).  The draws depend only on the seed
+    and the steps, never on the estimator or the control law.
+    """
+
+    def __init__(self, specs: Sequence[OutlierSpec], rng: np.random.Generator, shift_px: float):
+        self.specs = tuple(specs)
+        self.rng = rng
+        self.shift_px = shift_px
+
+    def see(self, step: int, s: Array, vis: BoolArray) -> tuple[Array, BoolArray, bool]:
+        """``(s_seen, visible_seen, corrupted)`` of the true frame ``s``, ``vis`` at ``step``."""
+        corrupted = False
+        for spec in self.specs:
+            if spec.start > step or self.rng.random() >= spec.fraction:
+                continue
+            c = corrupt_rows(
+                s[None, :],
+                vis[None, :],
+                np.zeros(1, dtype=np.int64),
+                KINDS[spec.kind],
+                self.rng,
+                self.shift_px,
+            )
+            s, vis, corrupted = c.s[0], c.visible[0], True
+        return s, vis, corrupted
