@@ -1,4 +1,5 @@
-"""Sessions: tests, lint, typecheck (the default), demo, bench, reproduce, servo_stats.
+"""Sessions: tests, lint, typecheck (the default); demo, bench, reproduce, beyond, reproduce_servo,
+servo_stats, core, your_robot, reliability.
 
 ``nox -l`` lists them; ``nox -s NAME`` runs one.
 """
@@ -45,7 +46,7 @@ def typecheck(session: nox.Session) -> None:
 @nox.session(python=PY)
 def demo(session: nox.Session) -> None:
     """A small end-to-end run of the pipeline on the built-in simulation."""
-    session.install("-e", ".")
+    session.install("-e", ".[sim,plot]")
     session.run("bash", "datasets/demo.sh", external=True)
 
 
@@ -59,17 +60,58 @@ def bench(session: nox.Session) -> None:
     session.run("python", "benchmarks/bench_estimate_process.py", *quick)
     session.run("python", "benchmarks/bench_image.py", *quick)
     session.run("python", "benchmarks/bench_servo.py", *quick)
+    session.run("python", "benchmarks/bench_weighting.py", *quick)
+    session.run("python", "benchmarks/bench_sweep.py", *quick)
 
 
 @nox.session(python=PY)
 def reproduce(session: nox.Session) -> None:
-    """Figures 5 and 6 of the paper: the outlier sweep, figures and docs/reproduction.md."""
-    session.install("-e", ".")
+    """Figures 5 and 6 of the paper and the study beyond it: plans, figures, docs/reproduction.md.
+
+    The beyond-paper study (``datasets/beyond-paper/study.sh``) writes a fragment that the
+    pipeline includes in docs/reproduction.md, so it runs first.
+    """
+    session.install("-e", ".[all]")
+    session.run("bash", "datasets/beyond-paper/study.sh", external=True)
     session.run("bash", "datasets/paper-fig5-6/pipeline.sh", external=True)
+
+
+@nox.session(python=PY)
+def beyond(session: nox.Session) -> None:
+    """The study beyond the paper alone (weightings, ransac start, K auto): docs/beyond-paper.md."""
+    session.install("-e", ".[all]")
+    session.run("bash", "datasets/beyond-paper/study.sh", external=True)
+
+
+@nox.session(python=PY)
+def reproduce_servo(session: nox.Session) -> None:
+    """The servo scenarios (paper-fig7, paper-fig8, ...): figures and tables of docs/servo.md."""
+    session.install("-e", ".[all]")
+    session.run("bash", "datasets/servo/reproduce.sh", external=True)
+
+
+@nox.session(python=PY)
+def core(session: nox.Session) -> None:
+    """A core-only install (no extras) in a fresh virtualenv imports and estimates a CSV log."""
+    session.run("bash", "datasets/your-robot/core-install-check.sh", external=True)
+
+
+@nox.session(python=PY)
+def your_robot(session: nox.Session) -> None:
+    """docs/your-robot.md: import a logged arm (CSV, NPZ), estimate, corrupt, report (core only)."""
+    session.install("-e", ".")
+    session.run("bash", "datasets/your-robot/walkthrough.sh", external=True)
+
+
+@nox.session(python=PY)
+def reliability(session: nox.Session) -> None:
+    """The bad-input matrix, run and counted into docs/reliability.md."""
+    session.install("-e", ".[test]")
+    session.run("python", "datasets/reliability/matrix_table.py", "docs/reliability.md")
 
 
 @nox.session(python=PY)
 def servo_stats(session: nox.Session) -> None:
     """Success rates of the servo loop over many random start/goal pairs."""
-    session.install("-e", ".")
+    session.install("-e", ".[all]")
     session.run("bash", "datasets/servo/stats.sh", external=True)

@@ -32,7 +32,10 @@ from vmj.servo.options import ESTIMATORS, ServoOptions
 from vmj.sim.babble import MODES, REFERENCES
 from vmj.sim.scene import SOURCES
 
-COMMANDS = ("collect", "corrupt", "estimate", "servo", "servo-stats", "servo-plot", "report")
+COMMANDS = (
+    "collect", "import", "corrupt", "estimate", "servo", "servo-stats", "servo-plot", "report",
+    "sweep",
+)  # fmt: skip
 
 
 def _one_line(err: str) -> str:
@@ -92,7 +95,7 @@ def _complete(
         ("vmj servo-", ["servo-stats", "servo-plot"]),
         ("vmj collect --mode ", ["uniform", "walk"]),
         ("vmj collect --reference o", ["orthogonal"]),
-        ("vmj corrupt --type ", ["occlusion", "mistracking"]),
+        ("vmj corrupt --type ", list(KINDS)),
         ("vmj estimate --init l", ["literal"]),
         ("vmj servo --backend n", ["numpy", "numba"]),
         ("vmj estimate --estimator lls,irls-c", ["lls,irls-cauchy"]),
@@ -330,7 +333,7 @@ def test_servo_defaults_are_the_library_defaults() -> None:
     d = _defaults("servo")
     assert d["k"] == str(loop.k)
     for name, value in loop.to_dict().items():
-        if name not in ("k", "outliers"):
+        if name not in ("k", "outliers", "measurement_outliers"):  # parsed from text
             assert d[name] == value, name
     d, lib = _defaults("servo-stats"), StatsOptions()
     assert (d["trials"], d["seed"]) == (lib.trials, lib.seed)
@@ -346,3 +349,26 @@ def test_starting_the_cli_imports_neither_scipy_nor_pyarrow() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout == "[]\n"
+
+
+def test_a_command_loads_only_its_own_module() -> None:
+    code = (
+        "import sys, typer.main\n"
+        "from vmj.cli.app import build_app\n"
+        "typer.main.get_command(build_app(['estimate']))\n"
+        "loaded = {m for m in sys.modules if m.startswith('vmj.cli.') or m.split('.')[0] in"
+        " ('pandas', 'rich', 'scipy', 'pyarrow')}\n"
+        "print(sorted(loaded))\n"
+        "print(sorted(m for m in sys.modules if m.startswith(('vmj.sim', 'vmj.servo'))))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    cli = ["vmj.cli._choices", "vmj.cli._common", "vmj.cli._guard", "vmj.cli._options"]
+    assert out.stdout == f"{sorted([*cli, 'vmj.cli.app', 'vmj.cli.estimate'])}\n[]\n"
+
+
+def test_the_version_loads_no_command() -> None:
+    code = (
+        "import sys\nfrom vmj.cli import main\nmain(['--version'])\nprint('numpy' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout == f"vmj {__version__}\nFalse\n"

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -11,7 +14,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from vmj import SCHEMA_VERSION, __version__
-from vmj.data import io
+from vmj.data import _files, io
 from vmj.errors import VmjError
 
 
@@ -81,7 +84,7 @@ def test_same_columns_same_bytes(tmp_path: Path, rng: np.random.Generator) -> No
 def test_provenance_chains_the_steps_of_the_inputs(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(io, "_COMMAND_LINE", None)
+    monkeypatch.setattr(_files, "_COMMAND_LINE", None)
     io.set_command_line(["corrupt", "m.parquet"])
     parent = {"steps": [{"command": ["vmj", "collect"], "step": "collect", "seed": 1}]}
     prov = io.provenance({"step": "corrupt", "seed": np.int64(3)}, [parent])
@@ -137,12 +140,93 @@ def test_read_rejects_foreign_files(tmp_path: Path) -> None:
         io.read_table(tmp_path / "empty.parquet")
 
 
-def test_bad_metadata_is_refused(tmp_path: Path) -> None:
-    path = tmp_path / "meta.parquet"
-    table = pa.table({"q_0": [0.0], "s_0": [0.0]}).replace_schema_metadata({b"vmj": b"{oops"})
+def _with_metadata(path: Path, raw: bytes) -> Path:
+    table = pa.table({"q_0": [0.0], "s_0": [0.0]}).replace_schema_metadata({b"vmj": raw})
     pq.write_table(table, path)
-    with pytest.raises(VmjError, match="'vmj' metadata is not valid JSON"):
-        io.read_table(path)
+    return path
+
+
+GOOD = {"vmj_version": "1", "schema_version": 1, "steps": [{"step": "collect", "command": ["vmj"]}]}
+NESTED = {"inputs": {"memory": {"path": "m", "provenance": {"steps": "collect"}}}}
+
+_BAD = "the 'vmj' metadata is malformed: "
+MALFORMED = [
+    (b"{oops", "the 'vmj' metadata is not valid JSON"),
+    (b"[1, 2]", _BAD + "it is an array, expected an object"),
+    (b'"text"', _BAD + "it is a string, expected an object"),
+    (b"null", _BAD + "it is null, expected an object"),
+    (b'{"steps": null}', _BAD + "steps is null, expected an array"),
+    (b'{"steps": {}}', _BAD + "steps is an object, expected an array"),
+    (b'{"steps": [[]]}', _BAD + "steps[0] is an array, expected an object"),
+    (b'{"steps": ["x"]}', _BAD + "steps[0] is a string, expected an object"),
+    (b'{"steps": [{"step": null}]}', _BAD + "steps[0].step is null, expected a string"),
+    (b'{"steps": [{"command": "vmj"}]}', _BAD + "steps[0].command is a string, expected an array"),
+    (b'{"steps": [{"command": [1]}]}', _BAD + "steps[0].command is not an array of strings"),
+    (b'{"steps": [{"inputs": []}]}', _BAD + "steps[0].inputs is an array, expected an object"),
+    (b'{"steps": [{"inputs": {"m": 3}}]}',
+     _BAD + "steps[0].inputs.m is an integer, expected an object"),
+    (b'{"steps": [{"options": null}]}', _BAD + "steps[0].options is null, expected an object"),
+    (b'{"steps": [{"scene": [1]}]}', _BAD + "steps[0].scene is an array, expected an object"),
+    (b'{"schema_version": "1"}', _BAD + "schema_version is a string, expected an integer"),
+    (b'{"schema_version": true}', _BAD + "schema_version is a boolean, expected an integer"),
+    (b'{"vmj_version": 1.5}', _BAD + "vmj_version is a number, expected a string"),
+    (json.dumps({"steps": [NESTED]}).encode(),
+     _BAD + "steps[0].inputs.memory.provenance.steps is a string, expected an array"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("raw", "problem"), MALFORMED)
+def test_malformed_provenance_is_reported_and_ignored_where_informational(
+    tmp_path: Path, raw: bytes, problem: str
+) -> None:
+    path = _with_metadata(tmp_path / "meta.parquet", raw)
+    t = io.read_table(path)
+    assert t.provenance == {} and t.provenance_error == f"{path}: {problem}"
+    assert t.n_rows == 1  # the data is still read
+    from vmj.data._files import take_notes
+
+    assert take_notes() == [f"{path}: {problem}; ignored"]
+    for source in (t, path):  # where a command needs it: one line
+        with pytest.raises(VmjError) as info:
+            io.read_provenance(source)
+        assert str(info.value) == f"{path}: {problem}"
+
+
+def test_valid_provenance_shapes_are_accepted(tmp_path: Path) -> None:
+    nested = {"steps": [{"step": "estimate", "inputs": {"memory": {"provenance": GOOD}}}]}
+    values: list[dict[str, Any]] = [GOOD, {}, {"steps": []}, {"x": [1]}, nested]
+    for value in values:
+        path = _with_metadata(tmp_path / "ok.parquet", json.dumps(value).encode())
+        t = io.read_table(path)
+        assert t.provenance == value and t.provenance_error is None
+        assert io.check_provenance(value) is None
+    assert io.read_provenance(path) == nested
+    assert io.find_step(nested, "estimate") == nested["steps"][0]
+    assert io.find_step(nested, "collect") is None
+    from vmj.data._files import take_notes
+
+    assert take_notes() == []
+
+
+def test_a_file_without_provenance_is_refused_only_where_it_is_needed(tmp_path: Path) -> None:
+    path = tmp_path / "foreign.parquet"
+    pq.write_table(pa.table({"q_0": [0.0], "s_0": [0.0]}), path)
+    t = io.read_table(path)
+    assert t.provenance == {} and t.provenance_error is None
+    with pytest.raises(VmjError, match=r"has no 'vmj' provenance metadata: not written by vmj$"):
+        io.read_provenance(t)
+
+
+def test_results_provenance_is_checked_too(tmp_path: Path) -> None:
+    cols: dict[str, np.ndarray] = {c: np.zeros(2) for c in io.RESULT_COLUMNS}
+    path = tmp_path / "r.parquet"
+    table = pa.table(cols).replace_schema_metadata({b"vmj": b'{"steps": [null]}'})
+    pq.write_table(table, path)
+    t = io.read_results(path, scored=False)
+    assert t.provenance == {}
+    assert t.provenance_error == (
+        f"{path}: the 'vmj' metadata is malformed: steps[0] is null, expected an object"
+    )
 
 
 def test_reference_columns_must_be_complete(tmp_path: Path) -> None:
@@ -207,3 +291,50 @@ def test_check_writable(tmp_path: Path) -> None:
         io.check_writable(tmp_path)
     with pytest.raises(VmjError, match="does not exist"), io.atomic_path(tmp_path / "a" / "b"):
         pass
+
+
+COLUMNS = [
+    np.array([1.5, np.nan, -np.inf, 0.0]),
+    np.arange(5, dtype=np.int64),
+    np.arange(3, dtype=np.int32),
+    np.arange(4, dtype=np.uint8),
+    np.array([1.0, 2.0], dtype=np.float32),
+    np.array([True, False, True] * 5),
+    np.array(["lls", "irls-gm", ""]),
+    np.array(["lls", "é"], dtype=object),
+    np.array([None, "a"], dtype=object),
+    np.zeros(0),
+    np.zeros(0, dtype=bool),
+]
+
+
+@pytest.mark.parametrize("values", COLUMNS, ids=lambda v: f"{v.dtype}-{len(v)}")
+def test_arrow_columns_are_pyarrows_own(values: np.ndarray) -> None:
+    ours, theirs = io.arrow_array(values), pa.array(values)
+    ours.validate(full=True)
+    assert ours.type == theirs.type and ours.null_count == theirs.null_count
+    assert repr(ours.to_pylist()) == repr(theirs.to_pylist())  # NaN-aware equality
+    chunked = pa.chunked_array([theirs, theirs.slice(1)])
+    back, expected = io.numpy_column(chunked), chunked.to_numpy()
+    assert back.dtype == expected.dtype and back.shape == expected.shape
+    assert repr(back.tolist()) == repr(expected.tolist())
+    one = pa.chunked_array([theirs.slice(1)])
+    assert io.numpy_column(one).flags.writeable == one.to_numpy().flags.writeable
+
+
+def test_reading_and_writing_never_import_pandas(tmp_path: Path) -> None:
+    code = (
+        "import sys, numpy as np\n"
+        "from vmj.data import io\n"
+        "vis = np.ones((3, 1), bool)\n"
+        "cols = io.visual_motor_columns(np.zeros((3, 2)), np.ones((3, 2)), visible=vis)\n"
+        "cols['estimator'] = np.array(['lls', 'irls-gm', 'lls'], dtype=object)\n"
+        "io.write_table('t.parquet', cols, {'steps': []})\n"
+        "t = io.read_table('t.parquet')\n"
+        "assert list(t.columns['estimator']) == ['lls', 'irls-gm', 'lls']\n"
+        "print(sorted({'pandas', 'pyarrow.dataset'} & set(sys.modules)))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True
+    )
+    assert out.stdout == "[]\n"

@@ -106,3 +106,41 @@ def test_a_file_that_is_no_memory_is_refused(tmp_path: Path, scene: Scene) -> No
     io.write_table(path, {"a": np.zeros(3)}, {})
     with pytest.raises(VmjError, match="not a visual-motor memory file"):
         load_memory(path, scene)
+
+
+@pytest.mark.parametrize(
+    "raw",
+    [b"[]", b'"memory"', b'{"steps": null}', b'{"steps": [{"scene": []}]}', b"{broken"],
+)
+def test_a_tampered_provenance_is_ignored_with_a_note(
+    tmp_path: Path, scene: Scene, raw: bytes
+) -> None:
+    import pyarrow.parquet as pq
+
+    from vmj.data._files import take_notes
+
+    path = tmp_path / "m.parquet"
+    data = _write_memory(path, scene)
+    table = pq.read_table(path)
+    pq.write_table(table.replace_schema_metadata({b"vmj": raw}), path)
+    take_notes()
+    (q, _), prov, digest = load_memory(path, scene)
+    np.testing.assert_array_equal(q, data["q"])
+    assert prov == {} and digest == io.file_hash(path)
+    notes = take_notes()
+    assert len(notes) == 1 and notes[0].startswith(f"{path}: the 'vmj' metadata is ")
+    assert notes[0].endswith("; ignored")
+
+
+def test_a_memory_from_stdin(tmp_path: Path, scene: Scene, monkeypatch: pytest.MonkeyPatch) -> None:
+    import io as stdio
+    import sys
+
+    path = tmp_path / "m.parquet"
+    data = _write_memory(path, scene)
+    monkeypatch.setattr(sys, "stdin", stdio.TextIOWrapper(stdio.BytesIO(path.read_bytes())))
+    io.set_command_line(["servo", "--memory", "-"])
+    (q, s), prov, digest = load_memory(Path("-"), scene)
+    np.testing.assert_array_equal(q, data["q"])
+    np.testing.assert_array_equal(s, data["s"])
+    assert prov["steps"][-1]["step"] == "collect" and digest == io.file_hash(path)

@@ -6,17 +6,18 @@ names are not written again here: each type is built from the ``OneOf`` rule of 
 parameter in the table of the layer that owns it (:mod:`vmj.params`), so the CLI
 offers exactly what the library accepts.  Type checkers see ``str``, the type the
 library functions take.
+
+Each name is built on first use (a module ``__getattr__``), importing only the table it
+comes from: ``vmj estimate`` reads the estimator's table and never loads the
+simulator's or the servo's.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Literal
+import importlib
+from typing import TYPE_CHECKING, Any, Literal
 
-from vmj.data.outliers import CORRUPT_CONSTRAINTS
-from vmj.estimation.params import ESTIMATOR_CONSTRAINTS
 from vmj.params import OneOf, Table
-from vmj.servo.options import SERVO_CONSTRAINTS
-from vmj.sim.babble import COLLECT_CONSTRAINTS
 
 __all__ = [
     "BACKEND_NAMES",
@@ -38,6 +39,34 @@ __all__ = [
     "names",
 ]
 
+_COLLECT = ("vmj.sim.babble", "COLLECT_CONSTRAINTS")
+_ESTIMATOR = ("vmj.estimation.params", "ESTIMATOR_CONSTRAINTS")
+
+#: each tuple of names: (module, table, parameter) of its ``OneOf`` rule
+_NAMES: dict[str, tuple[str, str, str]] = {
+    "MODE_NAMES": (*_COLLECT, "mode"),
+    "SOURCE_NAMES": (*_COLLECT, "source"),
+    "REFERENCE_NAMES": (*_COLLECT, "reference"),
+    "KIND_NAMES": ("vmj.data.outliers", "CORRUPT_CONSTRAINTS", "type"),
+    "METHOD_NAMES": (*_ESTIMATOR, "method"),
+    "INIT_NAMES": (*_ESTIMATOR, "init"),
+    "SCALE_NAMES": (*_ESTIMATOR, "scale"),
+    "BACKEND_NAMES": (*_ESTIMATOR, "backend"),
+    # the Jacobian sources of the servo: the estimators and the loop's own
+    "ESTIMATOR_NAMES": ("vmj.servo.options", "SERVO_CONSTRAINTS", "estimator"),
+}
+
+#: each choice type: the names it admits
+_TYPES = {
+    "Mode": "MODE_NAMES",
+    "Source": "SOURCE_NAMES",
+    "Reference": "REFERENCE_NAMES",
+    "Kind": "KIND_NAMES",
+    "Init": "INIT_NAMES",
+    "Scale": "SCALE_NAMES",
+    "Backend": "BACKEND_NAMES",
+}
+
 
 def names(table: Table, param: str) -> tuple[str, ...]:
     """The names the ``OneOf`` rule of ``param`` in ``table`` admits."""
@@ -47,18 +76,16 @@ def names(table: Table, param: str) -> tuple[str, ...]:
     raise LookupError(f"{param!r} has no OneOf rule")
 
 
-MODE_NAMES = names(COLLECT_CONSTRAINTS, "mode")
-SOURCE_NAMES = names(COLLECT_CONSTRAINTS, "source")
-REFERENCE_NAMES = names(COLLECT_CONSTRAINTS, "reference")
-KIND_NAMES = names(CORRUPT_CONSTRAINTS, "type")
-METHOD_NAMES = names(ESTIMATOR_CONSTRAINTS, "method")
-INIT_NAMES = names(ESTIMATOR_CONSTRAINTS, "init")
-SCALE_NAMES = names(ESTIMATOR_CONSTRAINTS, "scale")
-BACKEND_NAMES = names(ESTIMATOR_CONSTRAINTS, "backend")
-#: the Jacobian sources of the servo: the estimators and the loop's own
-ESTIMATOR_NAMES = names(SERVO_CONSTRAINTS, "estimator")
-
 if TYPE_CHECKING:
+    MODE_NAMES: tuple[str, ...]
+    SOURCE_NAMES: tuple[str, ...]
+    REFERENCE_NAMES: tuple[str, ...]
+    KIND_NAMES: tuple[str, ...]
+    METHOD_NAMES: tuple[str, ...]
+    INIT_NAMES: tuple[str, ...]
+    SCALE_NAMES: tuple[str, ...]
+    BACKEND_NAMES: tuple[str, ...]
+    ESTIMATOR_NAMES: tuple[str, ...]
     Mode = str
     Source = str
     Reference = str
@@ -66,11 +93,16 @@ if TYPE_CHECKING:
     Init = str
     Scale = str
     Backend = str
-else:
-    Mode = Literal[MODE_NAMES]
-    Source = Literal[SOURCE_NAMES]
-    Reference = Literal[REFERENCE_NAMES]
-    Kind = Literal[KIND_NAMES]
-    Init = Literal[INIT_NAMES]
-    Scale = Literal[SCALE_NAMES]
-    Backend = Literal[BACKEND_NAMES]
+
+
+def __getattr__(name: str) -> Any:
+    """Build a tuple of names, or a choice type, on first use (then it is a global)."""
+    if name in _NAMES:
+        module, table, param = _NAMES[name]
+        value: Any = names(getattr(importlib.import_module(module), table), param)
+    elif name in _TYPES:
+        value = Literal[__getattr__(_TYPES[name])]
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value

@@ -16,26 +16,33 @@ satisfy is checked by the layer that owns the parameter.  A parse error is an
 from __future__ import annotations
 
 import functools
+import inspect
+import json
+import math
+import os
 import sys
+import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import typer
-from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 
+from vmj.cli._guard import (
+    Signalled,
+    check_paths,
+    missing_module,
+    os_error,
+    print_notes,
+    signals_end_the_command,
+    silence_stdout,
+)
 from vmj.errors import ParameterError, VmjError
 
 if TYPE_CHECKING:
     from pathlib import Path
+
+    from rich.console import Console
 
     from vmj._types import Array
     from vmj.sim.scene import Scene
@@ -44,6 +51,7 @@ __all__ = [
     "OptionError",
     "command",
     "complete_names",
+    "emit_json",
     "fail",
     "help_hint",
     "info",
@@ -60,7 +68,26 @@ __all__ = [
 F = TypeVar("F", bound=Callable[..., Any])
 T = TypeVar("T")
 
-stderr = Console(stderr=True, highlight=False, soft_wrap=True)
+
+class _LazyConsole:
+    """The rich console on stderr, made on first use (rich takes a while to import)."""
+
+    def __init__(self) -> None:
+        self._console: Console | None = None
+
+    def get(self) -> Console:
+        if self._console is None:
+            from rich import console
+
+            self._console = console.Console(stderr=True, highlight=False, soft_wrap=True)
+        return self._console
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.get(), name)
+
+
+#: rich output on stderr: ``stderr.print(table)``
+stderr = _LazyConsole()
 
 
 class OptionError(VmjError):
@@ -93,36 +120,112 @@ def option_name(param: str, options: Mapping[str, str]) -> str:
 
 
 def command(
-    app: typer.Typer, name: str, options: Mapping[str, str] | None = None
+    app: typer.Typer,
+    name: str,
+    options: Mapping[str, str] | None = None,
+    *,
+    inputs: Sequence[str] = (),
+    outputs: Sequence[str] = (),
+    directories: Sequence[str] = (),
 ) -> Callable[[F], F]:
     """Register the decorated function as ``vmj NAME`` with one-line errors.
 
     ``options`` maps library parameter names to this command's options where the
     option is not ``--`` + the name with dashes (``{"method": "--estimator"}``).
+    ``inputs`` and ``outputs`` name the function's parameters that hold paths
+    (``Path``, ``Path | None`` or a list of them): before the function runs, an
+    output that is one of the inputs or another output (links followed, ``..``
+    normalised, hard links by inode), a path ending in ``/`` (except the parameters
+    in ``directories``) and two inputs from stdin (``-``) are one-line errors.
+    SIGTERM and SIGHUP end the command like Ctrl-C (temporary files removed, exit
+    128 + the signal); a missing optional module names the extra to install.
     The function itself is returned unchanged (called directly, it raises).
     """
     names = dict(options or {})
 
     def register(func: F) -> F:
+        signature = inspect.signature(func)
+        unknown = [p for p in (*inputs, *outputs) if p not in signature.parameters]
+        if unknown:
+            raise TypeError(f"vmj {name}: no parameter {unknown[0]!r} to check as a path")
+
         @functools.wraps(func)
         def run(*args: Any, **kwargs: Any) -> Any:
+            done = False
             try:
-                return func(*args, **kwargs)
+                with signals_end_the_command():
+                    bound = signature.bind_partial(*args, **kwargs).arguments
+                    stdout = check_paths(func, bound, inputs, outputs, directories, names)
+                    if stdout is not None:
+                        raise OptionError(
+                            f"--json and {stdout} - both write to stdout: give {stdout} a file name"
+                        )
+                    result = func(*args, **kwargs)
+                done = True
+                return result
             except OptionError as exc:
                 fail(f"{exc} {help_hint('vmj ' + name)}")
             except ParameterError as exc:
                 fail(exc.message_for(option_name(exc.param, names)))
             except VmjError as exc:
                 fail(str(exc))
+            except ModuleNotFoundError as exc:
+                fail(missing_module(exc))
+            except BrokenPipeError:
+                silence_stdout()  # the reader of stdout left: end quietly, as a pipe does
+                raise typer.Exit(128 + 13) from None
+            except OSError as exc:
+                fail(os_error(exc))
+            except MemoryError:
+                fail(f"vmj {name} ran out of memory; no output written")
             except KeyboardInterrupt:
                 print("vmj: interrupted; no output written", file=sys.stderr)
                 raise typer.Exit(130) from None
+            except Signalled as exc:
+                print(f"vmj: terminated by {exc.name}; no output written", file=sys.stderr)
+                raise typer.Exit(128 + exc.signum) from None
+            finally:
+                print_notes(done)
             return None
 
         app.command(name)(run)
         return func
 
     return register
+
+
+# ----------------------------------------------------------------------------- json
+
+
+def _jsonable(obj: Any) -> Any:
+    """``obj`` with numpy scalars and arrays as Python values, non-finite floats as None."""
+    if isinstance(obj, Mapping):
+        return {str(key): _jsonable(value) for key, value in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(item) for item in obj]
+    if isinstance(obj, bool) or obj is None or isinstance(obj, str):
+        return obj
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, int):
+        return int(obj)
+    tolist = getattr(obj, "tolist", None)  # numpy scalars and arrays, without importing numpy
+    if callable(tolist):
+        return _jsonable(tolist())
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def emit_json(obj: Any) -> None:
+    """Print ``obj`` as one JSON document on stdout (the ``--json`` summary).
+
+    Keys keep their insertion order; numpy scalars and arrays become Python numbers and
+    lists; NaN and infinities become ``null`` (the output is strict JSON).
+    """
+    text = json.dumps(_jsonable(obj), allow_nan=False)
+    sys.stdout.write(text + "\n")
+    sys.stdout.flush()
 
 
 # -------------------------------------------------------------------------- parsing
@@ -197,25 +300,71 @@ def complete_names(names: Sequence[str]) -> Callable[[str], list[str]]:
 # ------------------------------------------------------------------------- progress
 
 
+#: seconds between two progress lines when stderr is not a terminal
+PLAIN_INTERVAL_S = 5.0
+
+
 @contextmanager
 def progress_bar(
     description: str, total: int, enabled: bool = True
 ) -> Iterator[Callable[[int], None]]:
-    """A rich progress bar on stderr; yields ``advance(n)``."""
+    """Progress on stderr; yields ``advance(n)``.
+
+    A rich bar when stderr is a terminal; otherwise (a log, a pipe) one plain line every
+    :data:`PLAIN_INTERVAL_S` seconds, ``collect (geometric): 1200/5000 (24%), 5 s``,
+    and a last one at the end, so work shorter than that interval prints nothing.
+    """
     if not enabled:
         yield lambda n: None
         return
+    if not stderr.is_terminal:
+        with _plain_progress(description, total) as advance:
+            yield advance
+        return
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
     with Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
         TimeElapsedColumn(),
         TimeRemainingColumn(),
-        console=stderr,
+        console=stderr.get(),
         transient=False,
     ) as progress:
         task = progress.add_task(description, total=total)
         yield lambda n: progress.advance(task, n)
+
+
+@contextmanager
+def _plain_progress(description: str, total: int) -> Iterator[Callable[[int], None]]:
+    start = time.monotonic()
+    state = {"done": 0, "last": start}
+
+    def line(now: float) -> None:
+        done = state["done"]
+        share = f" ({done / total:.0%})" if total > 0 else ""
+        print(f"{description}: {done}/{total}{share}, {now - start:.0f} s", file=sys.stderr)
+        sys.stderr.flush()
+        state["last"] = now
+
+    def advance(n: int) -> None:
+        state["done"] += n
+        now = time.monotonic()
+        if now - state["last"] >= PLAIN_INTERVAL_S:
+            line(now)
+
+    yield advance
+    now = time.monotonic()
+    if now - start >= PLAIN_INTERVAL_S:
+        line(now)
 
 
 def read_memory(

@@ -8,17 +8,18 @@ servo-stats``, and ``--backend`` the same choice wherever it appears.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from vmj.cli._choices import ESTIMATOR_NAMES, METHOD_NAMES, Backend, Source
+from vmj.cli._choices import METHOD_NAMES, Backend
 from vmj.cli._common import complete_names
 
 __all__ = [
     "BackendOption",
     "EstimatorList",
     "Gain",
+    "JsonOption",
     "KList",
     "Legs",
     "MaxIter",
@@ -35,6 +36,8 @@ __all__ = [
     "Tol",
 ]
 
+#: ``--json``: one JSON document on stdout (:func:`vmj.cli._common.emit_json`)
+JsonOption = Annotated[bool, typer.Option("--json", help="Print a JSON summary on stdout.")]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress or summary on stderr.")]
 _K = typer.Option(
     "--k",
@@ -50,12 +53,6 @@ BackendOption = Annotated[
     Backend,
     typer.Option(
         "--backend", help="IRLS kernel; auto: numba for big batches and in the servo, else numpy."
-    ),
-]
-SourceOption = Annotated[
-    Source,
-    typer.Option(
-        "--source", help="Features: geometric (exact projection) or image (render + track)."
     ),
 ]
 NoisePx = Annotated[float, typer.Option("--noise-px", help="Gaussian pixel noise (std, px).")]
@@ -92,5 +89,33 @@ def _estimator_option(names: tuple[str, ...]) -> Any:
 
 #: ``vmj estimate``: the estimators of the library
 MethodList = Annotated[str, _estimator_option(METHOD_NAMES)]
-#: ``vmj servo`` (one of them) and ``vmj servo-stats``: every Jacobian source of the loop
-EstimatorList = Annotated[str, _estimator_option(ESTIMATOR_NAMES)]
+
+if TYPE_CHECKING:
+    #: ``vmj servo`` (one of them) and ``vmj servo-stats``: every Jacobian source of the loop
+    EstimatorList = str
+    #: ``--source``: geometric or image features
+    SourceOption = str
+
+
+def __getattr__(name: str) -> Any:
+    """The options whose choices come from the servo's and the simulator's tables.
+
+    Built on first use, so a command without them (``vmj estimate``) does not load
+    those layers.
+    """
+    from vmj.cli import _choices
+
+    if name == "EstimatorList":
+        value: Any = Annotated[str, _estimator_option(_choices.ESTIMATOR_NAMES)]
+    elif name == "SourceOption":
+        value = Annotated[
+            _choices.Source,
+            typer.Option(
+                "--source",
+                help="Features: geometric (exact projection) or image (render + track).",
+            ),
+        ]
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value

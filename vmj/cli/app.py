@@ -5,30 +5,79 @@ with its one command; this module adds them to the root (typer's one file per
 command), which owns ``--version``, shell completion and the usage shown by a bare
 ``vmj``.  :func:`main` is the console entry point: it records the command line for
 the provenance and turns usage errors into one line ending with the command's help.
+
+A process imports only the command it runs: ``vmj estimate ...`` builds a root with
+the ``estimate`` module alone (the others, and what they import, stay unloaded);
+``app``, a bare ``vmj``, ``--help`` and shell completion load every command.  A new
+command is one entry of :data:`COMMANDS`.
 """
 
 from __future__ import annotations
 
+import importlib
+import os
 import sys
+from collections.abc import Iterable
+from typing import Any
 
 import typer
+from typer.models import TyperInfo
 
 from vmj import __version__
-from vmj.cli import collect, corrupt, estimate, report, servo, servo_plot, servo_stats
 from vmj.cli._common import help_hint
 
-__all__ = ["app", "main"]
+__all__ = ["COMMANDS", "app", "build_app", "main"]
 
-app = typer.Typer(
-    name="vmj",
-    help="Robust visual-motor Jacobian estimation for uncalibrated visual servoing.",
-    invoke_without_command=True,
-    pretty_exceptions_enable=False,
-    rich_markup_mode=None,
-)
+#: command -> its module in ``vmj.cli``, in the order ``vmj --help`` lists them
+COMMANDS = {
+    "collect": "collect",
+    "import": "import_",
+    "corrupt": "corrupt",
+    "estimate": "estimate",
+    "servo": "servo",
+    "servo-stats": "servo_stats",
+    "servo-plot": "servo_plot",
+    "report": "report",
+    "sweep": "sweep",
+}
 
-for _module in (collect, corrupt, estimate, servo, servo_stats, servo_plot, report):
-    app.add_typer(_module.app)
+
+def _command_apps(names: Iterable[str]) -> list[TyperInfo]:
+    return [TyperInfo(importlib.import_module(f"vmj.cli.{COMMANDS[name]}").app) for name in names]
+
+
+class _Root(typer.Typer):
+    """The root app; its commands are imported when typer first asks for them."""
+
+    def __init__(self, names: Iterable[str], **kwargs: Any) -> None:
+        self._names = list(names)
+        self._groups: list[TyperInfo] | None = None
+        super().__init__(**kwargs)
+
+    @property
+    def registered_groups(self) -> list[TyperInfo]:
+        if self._groups is None:
+            self._groups = _command_apps(self._names)
+        return self._groups
+
+    @registered_groups.setter
+    def registered_groups(self, value: list[TyperInfo]) -> None:
+        if value:  # typer's __init__ sets [], before anything is loaded
+            self._groups = list(value)
+
+
+def build_app(names: Iterable[str] = tuple(COMMANDS)) -> typer.Typer:
+    """The ``vmj`` root with the commands ``names`` (imported on first use)."""
+    root = _Root(
+        names,
+        name="vmj",
+        help="Robust visual-motor Jacobian estimation for uncalibrated visual servoing.",
+        invoke_without_command=True,
+        pretty_exceptions_enable=False,
+        rich_markup_mode=None,
+    )
+    root.callback()(_root)
+    return root
 
 
 def _version(value: bool) -> None:
@@ -37,7 +86,6 @@ def _version(value: bool) -> None:
         raise typer.Exit()
 
 
-@app.callback()
 def _root(
     ctx: typer.Context,
     version: bool = typer.Option(
@@ -71,12 +119,19 @@ def main(argv: list[str] | None = None) -> int:
     A usage error (an unknown option, a value of the wrong type or not among the
     choices) is one line on stderr naming the command's help, exit code 2.
     """
-    from vmj.data.io import set_command_line
+    from vmj.data._files import set_command_line
 
     argv = list(sys.argv[1:] if argv is None else argv)
     set_command_line(argv)
+    completing = any(key.endswith("_COMPLETE") for key in os.environ if key.startswith("_VMJ"))
+    if argv[:1] == ["--version"]:
+        root = build_app([])  # the version needs no command
+    elif argv and argv[0] in COMMANDS and not completing:
+        root = build_app([argv[0]])
+    else:
+        root = app
     try:
-        rc = app(args=_fill_optional_values(argv), prog_name="vmj", standalone_mode=False)
+        rc = root(args=_fill_optional_values(argv), prog_name="vmj", standalone_mode=False)
     except typer.Exit as exc:
         return int(exc.exit_code or 0)
     except typer.Abort:
@@ -89,3 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vmj: error: {message} {help_hint(path)}", file=sys.stderr)
         return 2
     return rc if isinstance(rc, int) else 0
+
+
+#: the whole application (every command): for tests, completion and the usage
+app = build_app()

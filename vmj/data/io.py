@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,22 +23,44 @@ import numpy as np
 
 from vmj import SCHEMA_VERSION, __version__
 from vmj._types import Array, BoolArray, IntArray
-from vmj.data._files import atomic_path, check_writable, file_hash
+from vmj.data._arrow import arrow_array, numpy_column
+from vmj.data._files import (
+    STDIO,
+    atomic_path,
+    atomic_paths,
+    check_writable,
+    command_line,
+    figure_format,
+    file_hash,
+    note,
+    read_parquet,
+    read_schema,
+    set_command_line,
+)
+from vmj.data._provenance import check_provenance, parse_provenance
 from vmj.errors import VmjError
 
 __all__ = [
     "METADATA_KEY",
     "RESULT_COLUMNS",
+    "STDIO",
     "Table",
+    "arrow_array",
     "atomic_path",
+    "atomic_paths",
     "check_finite",
+    "check_provenance",
     "check_writable",
     "clean_columns",
     "command_line",
+    "figure_format",
     "file_hash",
+    "find_step",
     "j_columns",
+    "numpy_column",
     "provenance",
     "q_columns",
+    "read_provenance",
     "read_results",
     "read_table",
     "s_columns",
@@ -77,25 +98,6 @@ def j_columns(m: int, n: int) -> list[str]:
     return [f"J_{i}_{j}" for i in range(m) for j in range(n)]
 
 
-_COMMAND_LINE: list[str] | None = None
-
-
-def set_command_line(argv: list[str]) -> None:
-    """Record the command line the CLI was called with (for provenance)."""
-    global _COMMAND_LINE
-    _COMMAND_LINE = ["vmj", *argv]
-
-
-def command_line() -> list[str]:
-    """The full command line, as typed (program name reduced to ``vmj``)."""
-    if _COMMAND_LINE is not None:
-        return list(_COMMAND_LINE)
-    argv = list(sys.argv)
-    if argv:
-        argv[0] = "vmj"
-    return argv
-
-
 def provenance(step: dict[str, Any], parents: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     """Provenance of a file: the vmj version, schema, and every pipeline step so far.
 
@@ -113,8 +115,11 @@ class Table:
     """A visual-motor table read from Parquet: named numpy columns plus provenance."""
 
     columns: dict[str, np.ndarray]
+    #: the validated provenance; ``{}`` when the file has none or a malformed one
     provenance: dict[str, Any] = field(default_factory=dict)
     path: str = ""
+    #: what is wrong with the file's ``vmj`` metadata (None: valid or absent)
+    provenance_error: str | None = None
 
     @property
     def n_rows(self) -> int:
@@ -197,32 +202,18 @@ def read_table(path: str | os.PathLike[str], *, kind: str = "visual-motor") -> T
     NaN/inf in ``s`` is checked by :func:`check_finite` where it matters.
     """
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
     p = Path(path)
-    if not p.exists():
-        raise VmjError(f"{p}: no such file")
-    if p.is_dir():
-        raise VmjError(f"{p}: is a directory, expected a Parquet file")
-    try:
-        table = pq.read_table(p)
-    except (pa.ArrowInvalid, pa.ArrowException, OSError) as exc:
-        raise VmjError(f"{p}: not a readable Parquet file ({_first_line(exc)})") from None
-    meta = table.schema.metadata or {}
-    prov: dict[str, Any] = {}
-    if METADATA_KEY in meta:
-        try:
-            prov = json.loads(meta[METADATA_KEY])
-        except json.JSONDecodeError:
-            raise VmjError(f"{p}: the 'vmj' metadata is not valid JSON") from None
+    table = read_parquet(p)
+    prov, problem = _provenance_of(table.schema.metadata, p)
     columns: dict[str, np.ndarray] = {}
     for name in table.column_names:
         col = table.column(name)
         try:
-            columns[name] = col.to_numpy()
+            columns[name] = numpy_column(col)
         except (pa.ArrowInvalid, pa.ArrowException):
             columns[name] = np.asarray(col.to_pylist(), dtype=object)
-    t = Table(columns=columns, provenance=prov, path=str(p))
+    t = Table(columns=columns, provenance=prov, path=str(p), provenance_error=problem)
     qn, sn = t.indexed("q"), t.indexed("s")
     if not qn:
         raise VmjError(f"{p}: no joint columns q_0 .. q_(N-1): not a {kind} file")
@@ -240,6 +231,47 @@ def read_table(path: str | os.PathLike[str], *, kind: str = "visual-motor") -> T
     return t
 
 
+def _provenance_of(
+    meta: Mapping[bytes, bytes] | None, p: Path
+) -> tuple[dict[str, Any], str | None]:
+    """The validated provenance of a file and what is wrong with it (noted for the CLI)."""
+    prov, problem = parse_provenance((meta or {}).get(METADATA_KEY))
+    if problem is not None:
+        problem = f"{p}: {problem}"
+        note(f"{problem}; ignored")
+    return prov, problem
+
+
+def read_provenance(source: str | os.PathLike[str] | Table) -> dict[str, Any]:
+    """The provenance of a file (or of a :class:`Table` read), for a command that needs it.
+
+    Raises :class:`VmjError` (one line) when the file has no ``vmj`` metadata or a
+    malformed one (see ``docs/data-format.md`` for its shape); the value returned is
+    checked: ``steps`` is a list of objects with ``step`` and ``command``, ``inputs``
+    an object of objects, and so on.
+    """
+    if isinstance(source, Table):
+        where, prov, problem = source.path, source.provenance, source.provenance_error
+    else:
+        p = Path(source)
+        where = str(p)
+        prov, problem = parse_provenance((read_schema(p).metadata or {}).get(METADATA_KEY))
+        problem = f"{p}: {problem}" if problem is not None else None
+    if problem is not None:
+        raise VmjError(problem)
+    if not prov:
+        raise VmjError(f"{where}: has no 'vmj' provenance metadata: not written by vmj")
+    return prov
+
+
+def find_step(prov: Mapping[str, Any], name: str) -> dict[str, Any] | None:
+    """The last step called ``name`` of a validated provenance (None if there is none)."""
+    for step in reversed(prov.get("steps", [])):
+        if step.get("step") == name:
+            return dict(step)
+    return None
+
+
 def check_finite(a: Array, what: str) -> None:
     bad = ~np.isfinite(a)
     if bad.any():
@@ -247,11 +279,6 @@ def check_finite(a: Array, what: str) -> None:
         raise VmjError(
             f"{what} contain NaN or inf ({int(bad.any(axis=-1).sum())} rows, first at row {row})"
         )
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__
 
 
 def write_table(
@@ -265,7 +292,7 @@ def write_table(
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    arrays = {name: pa.array(np.ascontiguousarray(values)) for name, values in columns.items()}
+    arrays = {name: arrow_array(values) for name, values in columns.items()}
     table = pa.table(arrays)
     meta = {METADATA_KEY: json.dumps(prov, sort_keys=True, default=_json_default).encode()}
     table = table.replace_schema_metadata(meta)
@@ -332,22 +359,13 @@ RESULT_COLUMNS = ("query", "estimator", "k", "iterations", "converged", "status"
 
 def read_results(path: str | os.PathLike[str], *, scored: bool = True) -> Table:
     """Read a ``vmj estimate`` results file (long form); checks its core columns."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     p = Path(path)
-    if not p.exists():
-        raise VmjError(f"{p}: no such file")
-    try:
-        schema = pq.read_schema(p)
-    except (pa.ArrowInvalid, pa.ArrowException, OSError) as exc:
-        raise VmjError(f"{p}: not a readable Parquet file ({_first_line(exc)})") from None
+    schema = read_schema(p)
     need = list(RESULT_COLUMNS) + (["error"] if scored else [])
     missing = [c for c in need if c not in schema.names]
     if missing:
         raise VmjError(
             f"{p}: column {missing[0]} is missing: not a scored vmj estimate results file"
         )
-    meta = schema.metadata or {}
-    prov = json.loads(meta[METADATA_KEY]) if METADATA_KEY in meta else {}
-    return Table(columns={}, provenance=prov, path=str(p))
+    prov, problem = _provenance_of(schema.metadata, p)
+    return Table(columns={}, provenance=prov, path=str(p), provenance_error=problem)
