@@ -64,6 +64,7 @@ __all__ = [
     "read_results",
     "read_table",
     "s_columns",
+    "schema_metadata",
     "set_command_line",
     "visible_columns",
     "visual_motor_columns",
@@ -293,9 +294,7 @@ def write_table(
     import pyarrow.parquet as pq
 
     arrays = {name: arrow_array(values) for name, values in columns.items()}
-    table = pa.table(arrays)
-    meta = {METADATA_KEY: json.dumps(prov, sort_keys=True, default=_json_default).encode()}
-    table = table.replace_schema_metadata(meta)
+    table = pa.table(arrays).replace_schema_metadata(schema_metadata(prov))
     floats = [n for n, a in arrays.items() if pa.types.is_floating(a.type)]
     with atomic_path(path) as tmp:
         # Dictionary encoding only costs time on float data; byte-stream-split + zstd
@@ -307,6 +306,11 @@ def write_table(
             use_dictionary=False,
             use_byte_stream_split=floats or False,
         )
+
+
+def schema_metadata(prov: dict[str, Any]) -> dict[bytes, bytes]:
+    """The Parquet schema metadata of a vmj file: its provenance as JSON under ``vmj``."""
+    return {METADATA_KEY: json.dumps(prov, sort_keys=True, default=_json_default).encode()}
 
 
 def _json_default(o: Any) -> Any:

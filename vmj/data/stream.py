@@ -19,7 +19,6 @@ not fit stops at once, not when the disk is full.
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import shutil
 from collections.abc import Iterator, Mapping
@@ -28,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from vmj.data.io import METADATA_KEY, _json_default, atomic_path
+from vmj.data.io import arrow_array, atomic_path, schema_metadata
 from vmj.errors import ParameterError, VmjError
 
 if TYPE_CHECKING:
@@ -102,9 +101,7 @@ class TableStream:
         label: str = "",
     ) -> None:
         self._tmp = tmp
-        self._meta = {
-            METADATA_KEY: json.dumps(prov, sort_keys=True, default=_json_default).encode()
-        }
+        self._meta = schema_metadata(prov)
         self._expected = expected_rows
         self._compression = compression
         self._label = label or str(tmp)
@@ -119,7 +116,7 @@ class TableStream:
         """Append rows: named columns (in the contract's order) of equal length."""
         import pyarrow as pa
 
-        arrays = {name: pa.array(np.ascontiguousarray(v)) for name, v in columns.items()}
+        arrays = {name: arrow_array(v) for name, v in columns.items()}
         lengths = {len(a) for a in arrays.values()}
         if len(lengths) != 1:
             raise VmjError(f"{self._label}: columns of different lengths {sorted(lengths)}")

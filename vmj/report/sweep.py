@@ -161,7 +161,11 @@ def _series(rows: list[SweepRow], kind: str, est: str, k: int) -> tuple[Array, A
 
 
 def kinds_of(rows: list[SweepRow]) -> list[str]:
-    return [k for k in TYPE_LABEL if any(r.kind == k for r in rows)]
+    """The outlier types of ``rows`` in the order of :data:`TYPE_LABEL`, then any other;
+    ``["none"]`` when every memory was clean (one panel, one table)."""
+    seen = list(dict.fromkeys(r.kind for r in rows if r.kind != "none"))
+    kinds = [k for k in TYPE_LABEL if k in seen] + [k for k in seen if k not in TYPE_LABEL]
+    return kinds or ["none"]
 
 
 def plot_sweep(
