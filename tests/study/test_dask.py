@@ -1,0 +1,129 @@
+"""The same plan on a real Dask cluster, and a sweep killed halfway, give the same dataset."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import RunVmj
+from tests.study.conftest import SMALL_PLAN, dataset
+
+_BIN = Path(sys.executable).parent
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+@pytest.fixture
+def scheduler(tmp_path: Path) -> Iterator[str]:
+    """A scheduler and one worker started as a user does: ``dask scheduler``, ``dask worker``."""
+    address = f"tcp://127.0.0.1:{_free_port()}"
+    log = (tmp_path / "dask.log").open("wb")
+    procs = [
+        subprocess.Popen(
+            [
+                _BIN / "dask",
+                "scheduler",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                address.rsplit(":")[-1],
+                "--no-dashboard",
+            ],
+            stdout=log,
+            stderr=log,
+        ),
+    ]
+    try:
+        procs.append(
+            subprocess.Popen(
+                [
+                    _BIN / "dask",
+                    "worker",
+                    address,
+                    "--nworkers",
+                    "1",
+                    "--nthreads",
+                    "1",
+                    "--no-dashboard",
+                ],
+                stdout=log,
+                stderr=log,
+            )
+        )
+        yield address
+    finally:
+        for p in reversed(procs):
+            _stop(p)
+        log.close()
+
+
+def test_a_cluster_matches_one_process(
+    tmp_path: Path, vmj: RunVmj, small_plan: Path, scheduler: str
+) -> None:
+    one, dask = tmp_path / "one", tmp_path / "dask"
+    r = vmj("sweep", small_plan, "-o", one, "-q")
+    assert r.code == 0, r.err
+    r = vmj("sweep", small_plan, "-o", dask, "--scheduler", scheduler, "-q")
+    assert r.code == 0, r.err
+    assert dataset(dask).equals(dataset(one))
+    assert dataset(one).num_rows == 8 * 2 * 2 * 30
+
+
+def test_a_local_cluster_matches_one_process(tmp_path: Path, vmj: RunVmj, small_plan: Path) -> None:
+    one, local = tmp_path / "one", tmp_path / "local"
+    assert vmj("sweep", small_plan, "-o", one, "-q").code == 0
+    r = vmj("sweep", small_plan, "-o", local, "--workers", 2, "-q")
+    assert r.code == 0, r.err
+    assert dataset(local).equals(dataset(one))
+
+
+#: one memory, 2 types x 20 fractions: 40 cells
+KILL_PLAN = SMALL_PLAN.replace("fraction = [0.0, 0.3]", f"fraction = {[i / 40 for i in range(20)]}")
+KILL_PLAN = KILL_PLAN.replace("seed = [1, 2]", "seed = 1")
+
+
+def test_a_killed_sweep_resumes_to_the_same_dataset(tmp_path: Path, vmj: RunVmj) -> None:
+    plan = tmp_path / "plan.toml"
+    plan.write_text(KILL_PLAN)
+    killed, whole = tmp_path / "killed", tmp_path / "whole"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "vmj", "sweep", plan, "-o", killed, "-q"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    deadline = time.monotonic() + 60
+    while len(list((killed / "results").rglob("part-*.parquet"))) < 3:
+        assert proc.poll() is None and time.monotonic() < deadline, "the sweep ended too soon"
+        time.sleep(0.005)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = len(list((killed / "results").rglob("part-*.parquet")))
+    assert 3 <= done < 40, done  # killed halfway: some cells written, whole ones only
+    r = vmj("sweep", plan, "-o", killed, "-q", "--json")
+    assert r.code == 0, r.err
+    assert f'"computed": {40 - done}' in r.out and f'"skipped": {done}' in r.out
+    assert not list((killed / "results").rglob(".*.tmp"))
+    assert vmj("sweep", plan, "-o", whole, "-q").code == 0
+    assert dataset(killed).equals(dataset(whole))

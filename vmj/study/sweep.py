@@ -1,0 +1,164 @@
+"""``vmj sweep`` as a library call: a plan file to a dataset directory, resumable.
+
+:func:`load` reads and checks a plan and builds its grid (every value checked before
+any work); :func:`dry_run` describes the cells and estimates the time;
+:func:`sweep` computes the unfinished cells (in-process, on a local Dask cluster of
+``workers`` processes, or on the cluster at ``scheduler``) and records the provenance.
+The plan's keys come from ``schema``: the commands' options, as the CLI reads them.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from vmj.errors import VmjError
+from vmj.params import Interval, Table, validate
+from vmj.study.cells import Cell, grid
+from vmj.study.dataset import SweepDir, partition_schema
+from vmj.study.execute import run_cells
+from vmj.study.plan import Plan, Schema, parse_plan
+from vmj.study.runners import InProcess, Runner, dask_runner
+
+__all__ = ["SWEEP_CONSTRAINTS", "Loaded", "SweepSummary", "dry_run", "estimate_seconds", "load",
+           "sweep"]  # fmt: skip
+
+#: the rules of the execution parameters
+SWEEP_CONSTRAINTS: Table = {"workers": [Interval(int, 1, None)]}
+
+#: seconds of one core per unit of work (measured on the reference machine; a guide)
+_COST = {
+    "pair": 2e-5,  # one geometric pair collected
+    "frame": 1 / 85,  # one rendered and tracked frame
+    "neighbour": 6e-7,  # one neighbour of one query with one estimator
+    "servo_step": 1 / 500,  # one geometric servo step with a memory estimator
+    "cluster": 2.0,  # starting a local cluster
+}
+
+
+@dataclass(frozen=True)
+class Loaded:
+    """A checked plan, its text and its grid."""
+
+    plan: Plan
+    text: str
+    cells: list[Cell]
+
+
+def load(path: Path, schema: Schema) -> Loaded:
+    """Read the plan at ``path``, check it against ``schema`` and build every cell."""
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise VmjError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise VmjError(f"{path}: cannot read the plan ({exc})") from None
+    plan = parse_plan(text, schema, str(path))
+    return Loaded(plan, text, grid(plan))
+
+
+def _frames(spec: Any) -> float:
+    o = spec.options
+    per = 1.0 + (2 * spec.scene.n_joints if o.reference == "orthogonal" else 0)
+    return float(o.n * per * (_COST["frame"] if o.source == "image" else _COST["pair"]))
+
+
+def estimate_seconds(cells: list[Cell], workers: int) -> float:
+    """A rough wall-clock estimate of computing ``cells`` on ``workers`` cores."""
+    collect: dict[str, float] = {}
+    cells_s = 0.0
+    for cell in cells:
+        for r in (cell.memory, cell.queries):
+            if r is not None:
+                collect[r.key] = _frames(r.spec)
+        if cell.estimate is not None and cell.queries is not None:
+            o = cell.estimate.options
+            widths = [k if isinstance(k, int) else 200 for k in o.ks] or [200]
+            cells_s += (
+                cell.queries.spec.options.n * len(o.methods) * sum(widths) * _COST["neighbour"]
+            )
+        if cell.servo is not None:
+            o2 = cell.servo.options
+            per = _COST["frame"] if o2.source == "image" else _COST["servo_step"]
+            cells_s += o2.steps * o2.legs * per
+    start = _COST["cluster"] if workers > 1 else 0.0
+    return start + (sum(collect.values()) + cells_s) / workers
+
+
+def dry_run(loaded: Loaded, out: Path) -> list[dict[str, Any]]:
+    """The cells, each with whether it is finished in ``out`` already."""
+    folder = SweepDir(out)
+    return [
+        {"cell": c.path, "key": c.key, "done": folder.done(c.path, c.key)} for c in loaded.cells
+    ]
+
+
+@dataclass(frozen=True)
+class SweepSummary:
+    """What a sweep did: cells computed and skipped, seconds, per-stage seconds."""
+
+    cells: int
+    computed: int
+    skipped: int
+    seconds: float
+    stages: dict[str, float]
+
+
+def sweep(
+    loaded: Loaded,
+    out: Path,
+    *,
+    workers: int = 1,
+    scheduler: str | None = None,
+    force: bool = False,
+    progress: Callable[[int], None] | None = None,
+    start: Callable[[int], None] | None = None,
+) -> SweepSummary:
+    """Compute the plan's unfinished cells into ``out`` (all of them with ``force``).
+
+    ``start(n)`` is called with the number of cells to compute before the work, then
+    ``progress(1)`` after each cell written.
+    """
+    validate({"workers": workers}, SWEEP_CONSTRAINTS)
+    if scheduler is not None and workers != 1:
+        raise VmjError("give workers or scheduler, not both")
+    distributed = scheduler is not None or workers > 1
+    t0 = time.perf_counter()
+    folder = SweepDir(out)
+    plan = loaded.plan.to_dict()
+    folder.check(plan, force)
+    todo = loaded.cells if force else [c for c in loaded.cells if not folder.done(c.path, c.key)]
+    # the cluster first: a missing extra or an unreachable scheduler leaves no file behind
+    runner: AbstractContextManager[Runner] = (
+        dask_runner(workers if scheduler is None else None, scheduler)
+        if distributed and todo
+        else nullcontext(InProcess())
+    )
+    with runner as run_on:
+        folder.prepare(loaded.text, plan, force)
+        running = {id(c) for c in todo}
+        for c in loaded.cells:
+            if id(c) not in running:
+                folder.prune(c.path, c.key)
+        if start is not None:
+            start(len(todo))
+        # on a cluster of its own, the shared work runs here while the cluster starts
+        local = InProcess() if scheduler is None else None
+        timing_d = run_cells(todo, folder, run_on, progress, local=local).to_dict()
+    seconds = time.perf_counter() - t0
+    schema = partition_schema(loaded.cells[0].parts) if loaded.cells else {}
+    folder.write_provenance(
+        {
+            "plan": plan,
+            "complete": True,
+            "partition_schema": schema,
+            "cells": [{"cell": c.path, "key": c.key} for c in loaded.cells],
+            "run": {"computed": len(todo), "seconds": round(seconds, 3), **timing_d},
+        }
+    )
+    return SweepSummary(len(loaded.cells), len(todo), len(loaded.cells) - len(todo), seconds,
+                        dict(timing_d["stages_s"]))  # fmt: skip
