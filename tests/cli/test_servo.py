@@ -173,7 +173,7 @@ def test_require_converged_sets_the_exit_status(tmp_path: Path, vmj: RunVmj) -> 
 def test_scenarios_listed_and_overridden(tmp_path: Path, vmj: RunVmj) -> None:
     r = vmj("servo", "--list-scenarios")
     names = [line.split("\t")[0] for line in r.out.splitlines()]
-    assert r.code == 0 and {"default", "paper-fig7", "paper-fig8"} <= set(names)
+    assert r.code == 0 and {"default", "marker-leaves", "paper-fig7", "paper-fig8"} <= set(names)
     out = tmp_path / "run.parquet"
     r = vmj("servo", "--scenario", "paper-fig8", "--estimator", "analytic", "--steps", 30,
             "-o", out, "-q")  # fmt: skip
@@ -204,7 +204,9 @@ def test_a_scenario_file_of_ones_own(tmp_path: Path, vmj: RunVmj) -> None:
     bad.write_text("[servo\n")
     assert "is not valid TOML" in _one_error_line(vmj("servo", "--scenario", bad, "-o", out).err)
     line = _one_error_line(vmj("servo", "--scenario", "nope", "-o", out).err)
-    assert line.startswith("vmj: error: unknown scenario 'nope'; choose default, paper-fig7")
+    assert line.startswith(
+        "vmj: error: unknown scenario 'nope'; choose default, marker-leaves, paper-fig7"
+    )
 
 
 @pytest.mark.parametrize(
