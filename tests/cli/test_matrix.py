@@ -145,7 +145,7 @@ def _nan_at(name: str, value: float) -> Callable[[pa.Table], pa.Table]:
 
 
 #: spoilers of a Parquet input: name -> (src, dst) -> None
-SPOILERS: dict[str, Callable[[Path, Path], None]] = {
+SPOILERS: dict[str, Callable[[Path, Path], object]] = {
     "missing": lambda src, dst: None,
     "empty": lambda src, dst: dst.write_bytes(b""),
     "text": lambda src, dst: dst.write_text("q_1,q_2\n0.1,0.2\n"),
@@ -168,7 +168,7 @@ SPOILERS: dict[str, Callable[[Path, Path], None]] = {
 }
 
 #: provenance fields with the wrong shape (an array, a string, null) or missing
-TAMPERED: dict[str, Callable[[Path, Path], None]] = {
+TAMPERED: dict[str, Callable[[Path, Path], object]] = {
     "steps-ints": lambda s, d: _rewrite(s, d, _provenance_field(("steps",), [1, 2])),
     "steps-null": lambda s, d: _rewrite(s, d, _provenance_field(("steps",), None)),
     "steps-string": lambda s, d: _rewrite(s, d, _provenance_field(("steps",), "collect")),
@@ -733,7 +733,7 @@ def _setup(case: Case, good: Path, d: Path) -> list[str]:
     return ["memory.parquet" if a == "{in}" else a for a in argv]
 
 
-def _spoiler(name: str) -> Callable[[Path, Path], None]:
+def _spoiler(name: str) -> Callable[[Path, Path], object]:
     return (
         TAMPERED[name.removeprefix("tampered-")] if name.startswith("tampered-") else SPOILERS[name]
     )
@@ -800,14 +800,16 @@ def test_informational_provenance(
 # -- cases that need a process of their own ---------------------------------------------
 
 
-def _run(argv: list[str], cwd: Path, **kw: object) -> subprocess.CompletedProcess[str]:
+def _run(
+    argv: list[str], cwd: Path, preexec_fn: Callable[[], object] | None = None
+) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "vmj", *argv],
         cwd=cwd,
         capture_output=True,
         text=True,
         timeout=120,
-        **kw,  # type: ignore[arg-type]
+        preexec_fn=preexec_fn,
     )
 
 

@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -47,7 +49,7 @@ memories = st.fixed_dictionaries(
 )
 
 
-def _fit(m: dict[str, object], Q: np.ndarray, S: np.ndarray) -> LocalJacobianEstimator:
+def _fit(m: Mapping[str, object], Q: np.ndarray, S: np.ndarray) -> LocalJacobianEstimator:
     n_rows, n_joints = Q.shape
     k = max(n_joints + 1, int(float(m["k_share"]) * n_rows))  # type: ignore[arg-type]
     est = LocalJacobianEstimator(method=str(m["method"]), k=k, backend="numpy")
