@@ -18,7 +18,7 @@ PY = "3.11"
 RUFF = "ruff==0.17.7"
 MYPY = "mypy==2.4.1"
 PANDAS_STUBS = "pandas-stubs==3.1.2.261202"
-LINTED = ("vmj", "tests", "benchmarks", "noxfile.py")
+LINTED = ("vmj", "tests", "benchmarks", "datasets", "noxfile.py")
 
 
 @nox.session(python=PY)

@@ -231,6 +231,8 @@ DEFAULTS: dict[str, Any] = {
     "scale": "fixed",
     "backend": "auto",
     "exclude_self": False,
+    "weighting": "pair",
+    "seed": 0,
 }
 
 
@@ -248,7 +250,8 @@ def test_get_params_come_from_the_signature() -> None:
     }
     assert repr(est) == (
         "LocalJacobianEstimator(method='lls', k=None, radius=0.3, tol=1e-06, max_iter=100, "
-        "init='centred', scale='fixed', backend='auto', exclude_self=True)"
+        "init='centred', scale='fixed', backend='auto', exclude_self=True, "
+        "weighting='pair', seed=0)"
     )
 
     class Wider(LocalJacobianEstimator):

@@ -28,6 +28,8 @@ GOOD: dict[str, Any] = {
     "scale": "fixed",
     "backend": "auto",
     "exclude_self": False,
+    "weighting": "pair",
+    "seed": 0,
 }
 
 #: (parameter, a value its rule rejects, the rule as the message states it)
@@ -43,10 +45,13 @@ BAD: list[tuple[str, Any, str]] = [
     ("tol", float("nan"), "a finite number >= 0"),
     ("max_iter", 0, "an integer >= 1"),
     ("max_iter", 10.0, "an integer >= 1"),
-    ("init", "median", "one of centred, literal, ones"),
+    ("init", "median", "one of centred, literal, ones, ransac"),
     ("scale", "mad", "one of fixed, residual"),
     ("backend", "cuda", "one of auto, numpy, numba"),
     ("exclude_self", 1, "True or False"),
+    ("weighting", "row", "one of pair, marker, feature"),
+    ("seed", -1, "an integer >= 0"),
+    ("seed", 1.5, "an integer >= 0"),
 ]
 
 

@@ -25,7 +25,7 @@ from vmj.estimation.result import (
     TINY,
 )
 
-__all__ = ["mad_scale", "run", "wls"]
+__all__ = ["initial_weights", "mad_scale", "run", "solve_normal", "wls"]
 
 
 def _masked_median(x: Array, valid: BoolArray) -> Array:
@@ -34,6 +34,8 @@ def _masked_median(x: Array, valid: BoolArray) -> Array:
     Sort-based so that the compiled kernel can reproduce it exactly.
     """
     n = valid.sum(axis=1)
+    if x.shape[1] == 0:  # no neighbour at all (an empty radius ball)
+        return np.full(x.shape[0], np.nan)
     xs = np.sort(np.where(valid, x, np.inf), axis=1)
     lo = np.maximum((n - 1) // 2, 0)[:, None]
     hi = np.minimum(n // 2, x.shape[1] - 1)[:, None]
@@ -71,10 +73,16 @@ def wls(dQ: Array, dS: Array, w: Array, rcond: float) -> tuple[Array, IntArray, 
     dropped, giving the minimum-norm solution ``J^T = G^+ dQ^T W dS``.  Returns
     ``J`` ``(B, M, N)``, the rank and ``cond = sqrt(lam_max / lam_min)`` (inf if rank < N).
     """
-    N = dQ.shape[2]
     A = np.swapaxes(dQ * w[..., None], 1, 2)  # (B, N, K)
     G = A @ dQ
     R = A @ dS
+    return solve_normal(G, R, rcond)
+
+
+def solve_normal(G: Array, R: Array, rcond: float) -> tuple[Array, IntArray, Array]:
+    """The minimum-norm solution ``J^T = G^+ R`` of normal equations ``G`` ``(B, N, N)``,
+    ``R`` ``(B, N, M)`` by the eigen pseudo-inverse of :func:`wls`: ``(J, rank, cond)``."""
+    N = G.shape[2]
     lam, V = np.linalg.eigh(G)
     lmax = lam[:, -1]
     keep = lam > (rcond * rcond) * lmax[:, None]
@@ -99,7 +107,7 @@ def _fro(A: Array) -> Array:
     return fro
 
 
-def _initial_weights(
+def initial_weights(
     dQ: Array,
     dS: Array,
     valid: BoolArray,
@@ -150,6 +158,7 @@ def _chunk(
     max_iter: int,
     J0: Array | None,
     rcond: float,
+    start: tuple[Array, Array, IntArray] | None = None,
 ) -> tuple[Array, IntArray, BoolArray, IntArray, Array, Array, IntArray, Array]:
     B, K, N = dQ.shape
     M = dS.shape[2]
@@ -158,7 +167,10 @@ def _chunk(
     conv_out = np.zeros(B, dtype=bool)
     cond_out = np.full(B, np.nan)
     rank_out = np.zeros(B, dtype=np.int64)
-    w0, sigma, flags = _initial_weights(dQ, dS, valid, norm, init, scale, J0)
+    if start is None:
+        w0, sigma, flags = initial_weights(dQ, dS, valid, norm, init, scale, J0)
+    else:  # given initial weights and scale (the ransac start)
+        w0, sigma, flags = start[0], start[1].copy(), start[2].copy()
     w_out = np.zeros((B, K))
     sigma_out = sigma.copy()
 
@@ -216,11 +228,14 @@ def run(
     J0: Array | None,
     rcond: float,
     chunk: int,
+    start: tuple[Array, Array, IntArray] | None = None,
 ) -> tuple[Array, IntArray, BoolArray, IntArray, Array, Array, IntArray, Array]:
     """IRLS of every query, ``chunk`` queries a pass; returns the same tuple as the kernel.
 
     ``(J, iterations, converged, flags, sigma, cond, rank, w)``; ``skip`` marks the
-    queries not to iterate (non-finite or too few neighbours).
+    queries not to iterate (non-finite or too few neighbours).  ``start`` =
+    ``(w0, sigma, flags)`` replaces the eq. (7)/(8) start (``init`` and ``J0`` are then
+    not used): the ransac start of :mod:`vmj.estimation._ransac`.
     """
     B, K, N = dQ.shape
     M = dS.shape[2]
@@ -247,6 +262,7 @@ def run(
             max_iter,
             None if J0 is None else J0[sl],
             rcond,
+            None if start is None else (start[0][sl], start[1][sl], start[2][sl]),
         )
         J[sl], it[sl], conv[sl], flags[sl], sigma[sl], cond[sl], rank[sl], w[sl] = out
     return J, it, conv, flags, sigma, cond, rank, w

@@ -34,6 +34,7 @@ from vmj.estimation.params import (
     METHODS,
     check_estimator_params,
     check_k,
+    check_weighting,
 )
 from vmj.estimation.result import Fit
 from vmj.params import check
@@ -88,6 +89,10 @@ class LocalJacobianEstimator:
     radius : open-ball radius ``r`` of eq. (5) (varying neighbourhood sizes).
     tol, max_iter, init, scale, backend : passed to :func:`vmj.estimation.irls.irls`
         (``backend="auto"`` is resolved per call with the work ``B * K``).
+    weighting : ``"pair"`` (one weight per neighbour, the paper), ``"marker"`` (per
+        neighbour and marker; needs an even number of features) or ``"feature"``; for
+        the ``irls-*`` methods only (``lls`` accepts and ignores it).
+    seed : seeds the random subsets of ``init="ransac"`` (ignored by the other inits).
     exclude_self : ask for one neighbour more and drop the nearest when it is at
         distance 0 (the query itself is in the memory), else the farthest; in radius
         mode, drop the neighbours at distance 0.  The paper assumes ``d_c`` not in D.
@@ -106,6 +111,8 @@ class LocalJacobianEstimator:
         scale: str = "fixed",
         backend: str = "auto",
         exclude_self: bool = False,
+        weighting: str = "pair",
+        seed: int = 0,
     ) -> None:
         self.method = method
         self.k = k
@@ -116,6 +123,8 @@ class LocalJacobianEstimator:
         self.scale = scale
         self.backend = backend
         self.exclude_self = exclude_self
+        self.weighting = weighting
+        self.seed = seed
 
     # ------------------------------------------------------------------ parameters
 
@@ -145,10 +154,12 @@ class LocalJacobianEstimator:
         args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
         return f"{type(self).__name__}({args})"
 
-    def _check_params(self, n_joints: int, n_rows: int | None) -> None:
+    def _check_params(self, n_joints: int, n_rows: int | None, n_features: int) -> None:
         check_estimator_params(self.get_params())
         if self.k is not None:
             check_k(self.k, n_joints, n_rows)
+        if self.method != "lls":  # lls accepts and ignores the weighting
+            check_weighting(self.weighting, n_features)
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "index_"):
@@ -163,7 +174,7 @@ class LocalJacobianEstimator:
         if Q.shape[0] != S.shape[0]:
             raise VmjError(f"Q has {Q.shape[0]} rows but S has {S.shape[0]}.")
         P, N = Q.shape
-        self._check_params(N, P)
+        self._check_params(N, P, S.shape[1])
         self._start(N, S.shape[1], max(1024, P))
         self._append(Q, S)
         if self.index_.n_tree < self.index_.size:
@@ -182,7 +193,7 @@ class LocalJacobianEstimator:
         if q2.shape[0] != s2.shape[0]:
             raise VmjError(f"q has {q2.shape[0]} rows but s has {s2.shape[0]}.")
         if not fitted:
-            self._check_params(q2.shape[1], None)  # the memory is still growing
+            self._check_params(q2.shape[1], None, s2.shape[1])  # the memory is still growing
             self._start(q2.shape[1], s2.shape[1], 1024)
         self._append(q2, s2)
         return self
@@ -230,7 +241,7 @@ class LocalJacobianEstimator:
     def neighbours(self, q_c: Array) -> tuple[IntArray, BoolArray]:
         """Step A.2: neighbour indices ``(B, K)`` into the memory and their validity mask."""
         self._check_fitted()
-        self._check_params(self.n_joints_, self.index_.size)
+        self._check_params(self.n_joints_, self.index_.size, self.n_features_)
         return self._neighbours(_as_rows(q_c, "q_c", self.n_joints_))
 
     def _neighbours(self, q_c: Array) -> tuple[IntArray, BoolArray]:
@@ -288,7 +299,7 @@ class LocalJacobianEstimator:
         ``Fit.neighbours`` holds the memory indices used (-1 where padded).
         """
         self._check_fitted()
-        self._check_params(self.n_joints_, self.index_.size)
+        self._check_params(self.n_joints_, self.index_.size, self.n_features_)
         q_c = _as_rows(q_c, "q_c", self.n_joints_)
         s_c = _as_rows(s_c, "s_c", self.n_features_)
         if q_c.shape[0] != s_c.shape[0]:
@@ -314,6 +325,8 @@ class LocalJacobianEstimator:
                 max_iter=self.max_iter,
                 J0=J0,
                 backend=self.backend,  # type: ignore[arg-type]
+                weighting=self.weighting,  # type: ignore[arg-type]
+                seed=self.seed,
             )
         fit.neighbours = np.where(valid, idx, -1)
         return fit

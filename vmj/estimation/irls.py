@@ -37,10 +37,11 @@ import numpy as np
 
 from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
-from vmj.estimation import _irls_numpy
+from vmj.estimation import _irls_blocks, _irls_numpy, _ransac
+from vmj.estimation._blocks import block_width, concat, merge, split
 from vmj.estimation._irls_numpy import mad_scale
 from vmj.estimation.norms import NORMS, Norm
-from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, resolve_backend
+from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, check_weighting, resolve_backend
 from vmj.estimation.result import (
     COND_LIMIT,
     F_NON_FINITE,
@@ -53,15 +54,17 @@ from vmj.estimation.result import (
 )
 from vmj.params import validate
 
-Init = Literal["centred", "literal", "ones"]
+Init = Literal["centred", "literal", "ones", "ransac"]
 Scale = Literal["fixed", "residual"]
 Backend = Literal["auto", "numpy", "numba"]
+Weighting = Literal["pair", "marker", "feature"]
 
 __all__ = [
     "CHUNK",
     "Backend",
     "Init",
     "Scale",
+    "Weighting",
     "check_options",
     "check_stack",
     "differences",
@@ -151,10 +154,26 @@ def resolve_norm(norm: Norm | str) -> Norm:
     return norm
 
 
-def check_options(init: str, scale: str, tol: float, max_iter: int, backend: str = "numpy") -> None:
+def check_options(
+    init: str,
+    scale: str,
+    tol: float,
+    max_iter: int,
+    backend: str = "numpy",
+    weighting: str = "pair",
+    seed: int = 0,
+) -> None:
     """The IRLS options against :data:`~vmj.estimation.params.ESTIMATOR_CONSTRAINTS`."""
     validate(
-        {"tol": tol, "max_iter": max_iter, "init": init, "scale": scale, "backend": backend},
+        {
+            "tol": tol,
+            "max_iter": max_iter,
+            "init": init,
+            "scale": scale,
+            "backend": backend,
+            "weighting": weighting,
+            "seed": seed,
+        },
         ESTIMATOR_CONSTRAINTS,
     )
 
@@ -218,22 +237,70 @@ def irls(
     rcond: float = RCOND,
     cond_limit: float = COND_LIMIT,
     chunk: int = CHUNK,
+    weighting: Weighting = "pair",
+    seed: int = 0,
 ) -> Fit:
     """Robust M-estimation of one Jacobian per query by IRLS (eq. 6, Fig. 4).
 
     See the module docstring and ``docs/estimation.md`` for the algorithm and the
     reading of the paper it implements.  Every query is independent: the result of
-    a query does not depend on the other queries of the batch.
+    a query does not depend on the other queries of the batch.  ``weighting`` =
+    ``"marker"``/``"feature"`` fits each marker's (or feature's) rows of J with its own
+    weights (:mod:`vmj.estimation._blocks`; ``Fit.rows_ok`` says which rows could be
+    estimated); ``init="ransac"`` starts from random minimal subsets drawn from
+    ``seed`` (:mod:`vmj.estimation._ransac`, numpy backend only).
     """
     norm = resolve_norm(norm)
-    check_options(init, scale, tol, max_iter, backend)
+    check_options(init, scale, tol, max_iter, backend, weighting, seed)
     dQ, dS, valid, J0, flags0 = check_stack(dQ, dS, valid, J0)
-    N = dQ.shape[2]
+    B, K, N = dQ.shape
+    M = dS.shape[2]
+    check_weighting(weighting, M)
     skip = (flags0 & (F_NON_FINITE | F_TOO_FEW)) != 0
-    if _kernel(backend, norm, dQ.shape[0] * dQ.shape[1]) == "numba":
+    kernel = _kernel(backend, norm, B * K, init)
+    d = block_width(weighting, M)
+    args = (norm, init, scale, float(tol), int(max_iter), float(rcond))
+    if weighting == "pair":
+        start = None if init != "ransac" else _ransac.start(dQ, dS, valid, skip, d, seed, rcond)
+        out = _run(kernel, dQ, dS, valid, skip, J0, args, chunk, start)
+        return _finish(out, flags0, valid, norm, cond_limit, N)
+    L = M // d
+    step = max(int(chunk), 1)
+    fits = []
+    for lo in range(0, max(B, 1), step):
+        sl = slice(lo, min(lo + step, B))
+        cQ, cS, cv, cskip = dQ[sl], dS[sl], valid[sl], skip[sl]
+        cJ0 = None if J0 is None else J0[sl]
+        start = None
+        if init == "ransac":
+            start = _ransac.start(cQ, cS, cv, cskip, d, seed, rcond)
+        if kernel == "numba":
+            bQ, bS, bv, bskip, bJ0 = split(cQ, cS, cv, cskip, cJ0, d)
+            out = _run(kernel, bQ, bS, bv, bskip, bJ0, args, step * L, None)
+        else:
+            out = _irls_blocks.run(cQ, cS, cv, cskip, *args[:5], cJ0, args[5], d, start)
+        fb = _finish(out, np.repeat(flags0[sl], L), np.repeat(cv, L, axis=0), norm, cond_limit, N)
+        fits.append(merge(fb, cQ.shape[0], L, d, flags0[sl], cskip))
+    return concat(fits)
+
+
+def _run(
+    kernel: str,
+    dQ: Array,
+    dS: Array,
+    valid: BoolArray,
+    skip: BoolArray,
+    J0: Array | None,
+    args: tuple[Norm, str, str, float, int, float],
+    chunk: int,
+    start: tuple[Array, Array, IntArray] | None,
+) -> tuple[Array, IntArray, BoolArray, IntArray, Array, Array, IntArray, Array]:
+    """One backend run over a stack of problems: the kernel's output tuple."""
+    norm, init, scale, tol, max_iter, rcond = args
+    if kernel == "numba":
         from vmj.estimation import _irls_numba
 
-        out = _irls_numba.run(
+        return _irls_numba.run(
             dQ,
             dS,
             valid,
@@ -241,26 +308,24 @@ def irls(
             norm,
             INIT_CODES[init],
             SCALE_CODES[scale],
-            float(tol),
-            int(max_iter),
+            tol,
+            max_iter,
             J0,
-            float(rcond),
+            rcond,
         )
-    else:
-        out = _irls_numpy.run(
-            dQ,
-            dS,
-            valid,
-            skip,
-            norm,
-            init,
-            scale,
-            float(tol),
-            int(max_iter),
-            J0,
-            float(rcond),
-            chunk,
-        )
+    return _irls_numpy.run(
+        dQ, dS, valid, skip, norm, init, scale, tol, max_iter, J0, rcond, chunk, start
+    )
+
+
+def _finish(
+    out: tuple[Array, IntArray, BoolArray, IntArray, Array, Array, IntArray, Array],
+    flags0: IntArray,
+    valid: BoolArray,
+    norm: Norm,
+    cond_limit: float,
+    N: int,
+) -> Fit:
     J, it, conv, flags, sigma, cond, rank, w = out
     return finish(
         J,
@@ -278,10 +343,11 @@ def irls(
     )
 
 
-def _kernel(backend: str, norm: Norm, work: int) -> Literal["numpy", "numba"]:
-    """The backend that runs: :func:`resolve_backend`, and numpy for a norm without a kernel."""
-    if norm.KERNEL_CODE < 0:
+def _kernel(backend: str, norm: Norm, work: int, init: str) -> Literal["numpy", "numba"]:
+    """The backend that runs: :func:`resolve_backend` (numpy for the ransac start), and
+    numpy for a norm without a kernel."""
+    if norm.KERNEL_CODE < 0 and init != "ransac":
         if backend == "numba":
             raise VmjError(f"the numba backend does not know the norm {type(norm).__name__}")
         return "numpy"
-    return resolve_backend(backend, work)
+    return resolve_backend(backend, work, init=init)

@@ -12,15 +12,26 @@ index, so both indexes return exactly what a brute-force search returns.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
-from scipy.spatial import cKDTree
 
 from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
 from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, check_k
 from vmj.params import check
 
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
+
 __all__ = ["GrowingIndex", "NeighbourIndex", "brute_knn", "brute_radius"]
+
+
+def _tree(points: Array) -> Any:
+    """A ``scipy.spatial.cKDTree`` over ``points`` (scipy imported here, on first use)."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(points, balanced_tree=False)
 
 
 def _as_queries(q_c: Array, n_dims: int) -> Array:
@@ -97,7 +108,7 @@ class NeighbourIndex:
         if not np.all(np.isfinite(q)):
             raise VmjError("the memory contains NaN or infinite joint values.")
         self.q = np.ascontiguousarray(q)
-        self._tree = cKDTree(self.q, balanced_tree=False)
+        self._tree = _tree(self.q)
 
     @property
     def size(self) -> int:
@@ -207,7 +218,7 @@ class GrowingIndex:
         if self._size == 0:
             return
         # copy: the tree must not see later writes into reused storage
-        self._tree = cKDTree(self._data[: self._size].copy(), balanced_tree=False)
+        self._tree = _tree(self._data[: self._size].copy())
         self._n_tree = self._size
         self.n_rebuilds += 1
 

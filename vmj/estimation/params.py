@@ -11,11 +11,12 @@ Pure: no I/O, nothing printed; numpy and numba are not imported at module level.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from typing import Any, Literal
 
 from vmj.errors import ParameterError, VmjError
-from vmj.params import InstanceOf, Interval, OneOf, Table, check, validate
+from vmj.params import SEED, InstanceOf, Interval, OneOf, Table, check, validate
 
 __all__ = [
     "BACKENDS",
@@ -24,8 +25,11 @@ __all__ = [
     "METHODS",
     "NUMBA_MIN_WORK",
     "SCALES",
+    "WEIGHTINGS",
     "check_estimator_params",
     "check_k",
+    "check_weighting",
+    "kernels_compiled",
     "numba_available",
     "resolve_backend",
 ]
@@ -40,8 +44,12 @@ METHODS: tuple[str, ...] = (
     "irls-gm",
     "irls-cauchy",
 )
-#: initial weights of IRLS (eq. 8): centred cut, the paper's literal cut, all ones
-INITS: tuple[str, ...] = ("centred", "literal", "ones")
+#: initial weights of IRLS (eq. 8): centred cut, the paper's literal cut, all ones, and the
+#: high-breakdown start from random minimal subsets (not in the paper)
+INITS: tuple[str, ...] = ("centred", "literal", "ones", "ransac")
+#: IRLS weights: one per neighbour (the paper), per (neighbour, marker) or per
+#: (neighbour, feature); marker needs the features in (u, v) pairs (M even)
+WEIGHTINGS: tuple[str, ...] = ("pair", "marker", "feature")
 #: IRLS scale: eq. (7) fixed from ``||ds_k||``, or re-estimated from the residuals
 SCALES: tuple[str, ...] = ("fixed", "residual")
 #: IRLS kernels; ``auto`` is resolved by :func:`resolve_backend`
@@ -61,6 +69,8 @@ ESTIMATOR_CONSTRAINTS: Table = {
     "scale": [OneOf(*SCALES)],
     "backend": [OneOf(*BACKENDS)],
     "exclude_self": [InstanceOf(bool)],
+    "weighting": [OneOf(*WEIGHTINGS)],
+    "seed": SEED,
 }
 
 
@@ -100,6 +110,60 @@ def check_k(k: int, n_joints: int, n_rows: int | None = None) -> None:
         raise ParameterError("k", k, f"at most {n_rows}, the number of pairs in the memory")
 
 
+def check_weighting(weighting: str, n_features: int) -> None:
+    """The data-dependent rule for ``weighting``: ``marker`` needs an even ``n_features``.
+
+    Raises :class:`~vmj.errors.ParameterError` naming ``weighting``.
+    """
+    check("weighting", weighting, ESTIMATOR_CONSTRAINTS["weighting"])
+    if weighting == "marker" and n_features % 2 != 0:
+        raise ParameterError(
+            "weighting",
+            weighting,
+            f"'pair' or 'feature' for {n_features} features "
+            "('marker' needs the features in (u, v) pairs, an even number)",
+        )
+
+
+def kernels_compiled() -> bool:
+    """Whether numba's on-disk cache already holds the compiled IRLS kernel.
+
+    ``False`` means the first ``backend="numba"`` call of this process will compile
+    (several seconds; the CLI can say so first).  Looks for the ``cache=True`` index
+    files numba writes beside (or, for a read-only install, instead of) the kernel's
+    ``__pycache__``; imports neither numba nor numpy.
+    """
+    import sys
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    source = here / "_irls_numba.py"
+    try:
+        lines = source.read_text(encoding="utf-8").splitlines()
+        mtime = source.stat().st_mtime
+    except OSError:
+        return False
+    # numba names the index "<module>.<function>-<first line, decorator included>.pyXY.nbi"
+    first = next((i for i, ln in enumerate(lines) if ln.startswith("def _kernel(")), None)
+    if first is None:
+        return False
+    while first > 0 and lines[first - 1].startswith("@"):
+        first -= 1
+    name = f"_irls_numba._kernel-{first + 1}.py{sys.version_info[0]}{sys.version_info[1]}.nbi"
+    dirs = [here / "__pycache__"]
+    cache_dir = os.environ.get("NUMBA_CACHE_DIR")
+    if cache_dir:
+        dirs.append(Path(cache_dir))
+    for d in dirs:
+        for index in [d / name, *d.glob(f"**/{name}")]:
+            try:
+                if index.stat().st_mtime >= mtime:
+                    return True
+            except OSError:
+                continue
+    return False
+
+
 def numba_available() -> bool:
     """Whether numba can be imported (imports it on the first call: about 0.5 s)."""
     try:
@@ -109,7 +173,9 @@ def numba_available() -> bool:
     return True
 
 
-def resolve_backend(backend: str, work: int, *, online: bool = False) -> Literal["numpy", "numba"]:
+def resolve_backend(
+    backend: str, work: int, *, online: bool = False, init: str = "centred"
+) -> Literal["numpy", "numba"]:
     """The IRLS kernel for ``backend``: ``"numpy"`` or ``"numba"``.
 
     ``"numpy"`` and ``"numba"`` are returned as given (``"numba"`` without numba is a
@@ -119,8 +185,16 @@ def resolve_backend(backend: str, work: int, *, online: bool = False) -> Literal
     compiled code costs about 0.5 s per process; a one-shot batch below the threshold
     finishes sooner in numpy, while an online estimator (the servo: hundreds of calls
     in one process) repays the load.  Numba is imported only when it would be used.
+    ``init="ransac"`` runs on numpy only: ``"auto"`` is then ``"numpy"`` and ``"numba"``
+    a :class:`~vmj.errors.ParameterError` naming ``backend``.
     """
     check("backend", backend, ESTIMATOR_CONSTRAINTS["backend"])
+    if init == "ransac":
+        if backend == "numba":
+            raise ParameterError(
+                "backend", backend, "'numpy' or 'auto' with init='ransac' (numpy only)"
+            )
+        return "numpy"
     if backend == "numpy":
         return "numpy"
     if backend == "numba":

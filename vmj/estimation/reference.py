@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from vmj._types import Array, BoolArray
+from vmj.errors import VmjError
 from vmj.estimation.irls import Init, Scale, check_options, check_stack, resolve_norm
 from vmj.estimation.norms import Norm
 from vmj.estimation.result import (
@@ -137,6 +138,8 @@ def irls_loop(
     del backend
     norm = resolve_norm(norm)
     check_options(init, scale, tol, max_iter)
+    if init == "ransac":
+        raise VmjError("the reference loop has no ransac start (init='ransac' is irls's own)")
     dQ, dS, valid, J0, flags = check_stack(dQ, dS, valid, J0)
     B, K, N = dQ.shape
     M = dS.shape[2]

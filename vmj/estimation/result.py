@@ -23,6 +23,7 @@ __all__ = [
     "F_INIT_DEGENERATE",
     "F_NON_FINITE",
     "F_RANK_DEFICIENT",
+    "F_ROWS_UNESTIMATED",
     "F_TOO_FEW",
     "F_ZERO_SCALE",
     "INIT_CODES",
@@ -38,6 +39,7 @@ __all__ = [
     "Fit",
     "Status",
     "finish",
+    "status_from_flags",
 ]
 
 #: B in eq. (7): 1 / Phi^-1(3/4)
@@ -74,6 +76,9 @@ class Status(IntEnum):
     TOO_FEW_NEIGHBOURS = 6
     #: a valid neighbour has a NaN/inf difference: J is NaN, no iteration
     NON_FINITE = 7
+    #: marker/feature weighting: a block (a marker's or a feature's rows of J) has fewer
+    #: than 2 N effective inliers; those rows are NaN and ``Fit.rows_ok`` is False there
+    ROWS_UNESTIMATED = 8
 
 
 STATUS_NAMES: dict[int, str] = {int(s): s.name.lower() for s in Status}
@@ -82,6 +87,7 @@ STATUS_NAMES: dict[int, str] = {int(s): s.name.lower() for s in Status}
 PRECEDENCE: tuple[Status, ...] = (
     Status.NON_FINITE,
     Status.TOO_FEW_NEIGHBOURS,
+    Status.ROWS_UNESTIMATED,
     Status.ALL_WEIGHTS_ZERO,
     Status.RANK_DEFICIENT,
     Status.ILL_CONDITIONED,
@@ -97,6 +103,7 @@ F_TOO_FEW = 1 << int(Status.TOO_FEW_NEIGHBOURS)
 F_NON_FINITE = 1 << int(Status.NON_FINITE)
 F_RANK_DEFICIENT = 1 << int(Status.RANK_DEFICIENT)
 F_ILL_CONDITIONED = 1 << int(Status.ILL_CONDITIONED)
+F_ROWS_UNESTIMATED = 1 << int(Status.ROWS_UNESTIMATED)
 
 #: integer codes of ``init`` and ``scale`` for the compiled kernel
 INIT_CODES: dict[str, int] = {"centred": 0, "literal": 1, "ones": 2}
@@ -114,6 +121,11 @@ class Fit:
     ``flags`` has bit ``1 << code`` set for every :class:`Status` condition met;
     ``status`` is the most severe one (:data:`PRECEDENCE`).  ``neighbours`` holds the
     memory indices used (-1 where padded) when an estimator filled it.
+
+    ``rows_ok`` ``(B, M)`` is set by the marker and feature weightings: False where a
+    row of J could not be estimated (its block had fewer than 2 N effective inliers,
+    or the whole query was skipped); those rows of ``J`` are NaN.  It is ``None`` for
+    pair weighting and LLS, where every row of a solved query is estimated.
     """
 
     J: Array
@@ -127,6 +139,7 @@ class Fit:
     flags: IntArray
     rank: IntArray
     neighbours: IntArray | None = None
+    rows_ok: BoolArray | None = None
 
     def __len__(self) -> int:
         return int(self.J.shape[0])
@@ -139,6 +152,17 @@ class Fit:
     def status_names(self) -> list[str]:
         """``STATUS_NAMES`` of every query's status."""
         return [STATUS_NAMES[int(s)] for s in self.status]
+
+
+def status_from_flags(flags: IntArray) -> NDArray[np.int8]:
+    """Per query, the first :data:`PRECEDENCE` status whose bit is set in ``flags`` (else OK)."""
+    status = np.zeros(len(flags), dtype=np.int8)
+    assigned = np.zeros(len(flags), dtype=bool)
+    for s in PRECEDENCE:
+        hit = ~assigned & ((flags & (1 << int(s))) != 0)
+        status[hit] = int(s)
+        assigned |= hit
+    return status
 
 
 def finish(
@@ -167,12 +191,7 @@ def finish(
     cond = np.where(skipped, np.nan, cond)
     sigma = np.where((flags & F_NON_FINITE) != 0, np.nan, sigma)
     weights = np.where(skipped[:, None], 0.0, weights)
-    status = np.zeros(len(flags), dtype=np.int8)
-    assigned = np.zeros(len(flags), dtype=bool)
-    for s in PRECEDENCE:
-        hit = ~assigned & ((flags & (1 << int(s))) != 0)
-        status[hit] = int(s)
-        assigned |= hit
+    status = status_from_flags(flags)
     n_inliers = (valid & (weights >= inlier_weight)).sum(axis=1).astype(np.int64)
     return Fit(
         J=J,
