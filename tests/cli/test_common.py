@@ -360,3 +360,54 @@ def test_a_reader_that_left_ends_the_writer_quietly(tmp_path: Path) -> None:
     )
     assert r.stderr == "141\n"  # 128 + SIGPIPE, and no message, no traceback
     assert list(tmp_path.iterdir()) == []
+
+
+# -- the note before numba's first compile -------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("backend", "work", "online", "compiled", "expected"),
+    [
+        ("auto", 10**7, False, False, True),  # a big batch: numba, not cached yet
+        ("auto", 10**7, False, True, False),  # cached: nothing to say
+        ("auto", 10, False, False, False),  # a small batch runs on numpy
+        ("auto", 0, True, False, True),  # the servo (online) uses numba
+        ("numba", 10, False, False, True),
+        ("numpy", 10**7, False, False, False),
+    ],
+)
+def test_kernel_note(
+    backend: str,
+    work: int,
+    online: bool,
+    compiled: bool,
+    expected: bool,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    import importlib.util
+
+    from vmj.cli import _common
+    from vmj.estimation import params
+
+    monkeypatch.setattr(params, "kernels_compiled", lambda: compiled)
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name: object())
+    _common.kernel_note(backend, work, online=online)
+    err = capsys.readouterr().err
+    assert ("compiling the IRLS kernel" in err) is expected
+    _common.kernel_note(backend, work, online=online, quiet=True)
+    assert capsys.readouterr().err == ""
+
+
+def test_kernel_note_without_numba(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import importlib.util
+
+    from vmj.cli import _common
+    from vmj.estimation import params
+
+    monkeypatch.setattr(params, "kernels_compiled", lambda: False)
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name: None)
+    _common.kernel_note("auto", 10**7)
+    assert capsys.readouterr().err == ""

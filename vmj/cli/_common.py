@@ -55,6 +55,7 @@ __all__ = [
     "fail",
     "help_hint",
     "info",
+    "kernel_note",
     "one_value",
     "option_name",
     "parse_floats",
@@ -112,6 +113,27 @@ def info(message: str, quiet: bool = False) -> None:
     """A summary line on stderr (rich), unless ``quiet``."""
     if not quiet:
         stderr.print(message)
+
+
+def kernel_note(backend: str, work: int, *, online: bool = False, quiet: bool = False) -> None:
+    """One line before numba compiles the IRLS kernel for the first time on this machine.
+
+    The first compile takes about ten seconds (cached on disk afterwards); without the line
+    a first run looks stuck.  Printed only when the run will use numba (``backend`` and
+    ``work`` as :func:`vmj.estimation.params.resolve_backend` decides) and its on-disk
+    cache is not there yet; numba itself is not imported here.
+    """
+    if quiet or backend == "numpy":
+        return
+    from importlib.util import find_spec
+
+    from vmj.estimation.params import NUMBA_MIN_WORK, kernels_compiled
+
+    if backend == "auto" and not online and work < NUMBA_MIN_WORK:
+        return
+    if find_spec("numba") is None or kernels_compiled():
+        return
+    info("compiling the IRLS kernel (numba) for its first use here: about 10 s, cached afterwards")
 
 
 def option_name(param: str, options: Mapping[str, str]) -> str:

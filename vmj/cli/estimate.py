@@ -14,6 +14,7 @@ from vmj.cli._common import (
     command,
     emit_json,
     info,
+    kernel_note,
     parse_ints,
     progress_bar,
     split_list,
@@ -126,6 +127,8 @@ def estimate_command(
     J_ref = qry.jacobians() if qry.has_reference else None
     t0 = time.perf_counter()
     total = len(opts.methods) * max(len(ks), 1) * q_c.shape[0]
+    if any(m != "lls" for m in opts.methods) and opts.init != "ransac":
+        kernel_note(opts.backend, q_c.shape[0] * max(ks or (200,)), quiet=quiet)
     with progress_bar("estimate", total, enabled=not quiet and total >= 20_000) as advance:
         res = run(opts, mem_q, mem_s, q_c, s_c, J_ref, progress=advance)
     dt = time.perf_counter() - t0

@@ -12,6 +12,7 @@ from vmj.cli._common import (
     command,
     emit_json,
     info,
+    kernel_note,
     one_value,
     parse_floats,
     parse_ints,
@@ -316,6 +317,8 @@ class _Run:
         opts = self.opts
         mem, inputs, parents = self._memory(memory)
         show = not self.quiet and opts.source == "image"
+        if opts.estimator.startswith("irls-"):
+            kernel_note(opts.backend, 0, online=True, quiet=self.quiet)
         with progress_bar(f"servo ({opts.source})", opts.steps + 1, enabled=show) as advance:
             result = servo(self.scene, opts, start, goal, mem, progress=advance)
         step: dict[str, Any] = {

@@ -12,6 +12,7 @@ import typer
 from vmj.cli._common import (
     command,
     info,
+    kernel_note,
     one_value,
     parse_floats,
     parse_ints,
@@ -155,6 +156,8 @@ def _run(
     mem, inputs, parents = _memory(memory, memory_n, memory_half_width, opts.seed, scene)
     total = len(opts.estimators) * len(opts.conditions) * len(opts.controls) * opts.trials
     t0 = time.perf_counter()
+    if any(e.startswith("irls-") for e in opts.estimators):
+        kernel_note(opts.base.backend, 0, online=True, quiet=quiet)
     with progress_bar("servo-stats", total, enabled=not quiet) as advance:
         results = run_stats(scene, mem, opts, progress=advance)
     dt = time.perf_counter() - t0
