@@ -1,0 +1,124 @@
+"""The ransac start: trial count, subsets, determinism, robustness, backend rule, floors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vmj.errors import ParameterError
+from vmj.estimation import _ransac
+from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.estimation.irls import irls
+
+from .test_irls import linear_stack
+
+
+def frame_outliers(rng: np.random.Generator, dS: np.ndarray, frac: float) -> np.ndarray:
+    """Whole-frame outliers: every feature pair of a neighbour moved by one 100 px shift."""
+    bad = dS.copy()
+    b, k, _m = dS.shape
+    for i in range(b):
+        rows = rng.choice(k, round(frac * k), replace=False)
+        a = rng.uniform(0, 2 * np.pi, rows.size)
+        bad[i, rows, 0::2] += 100.0 * np.cos(a)[:, None]
+        bad[i, rows, 1::2] += 100.0 * np.sin(a)[:, None]
+    return bad
+
+
+def test_trial_count_rule() -> None:
+    assert [_ransac.n_trials(n) for n in (1, 2, 4, 5, 6, 9)] == [7, 17, 72, 146, 200, 200]
+    # 72 trials of 4 at 50 % outliers: at least one clean subset with probability >= 0.99
+    assert 1 - (1 - 0.5**4) ** 72 >= 0.99 > 1 - (1 - 0.5**4) ** 71
+
+
+def test_subsets_are_distinct_valid_neighbours() -> None:
+    rng = np.random.default_rng(0)
+    valid = rng.random((30, 40)) < 0.5
+    valid[:, :6] = True
+    u = rng.random((30, 50, 4))
+    cols = _ransac._subsets(u, valid)
+    assert cols.shape == (30, 50, 4)
+    assert np.take_along_axis(valid, cols.reshape(30, -1), 1).all()
+    s = np.sort(cols, axis=2)
+    assert (np.diff(s, axis=2) > 0).all()
+    # every valid neighbour of a query gets drawn at some point
+    big = _ransac._subsets(rng.random((30, 2000, 4)), valid)
+    for b in range(30):
+        assert set(np.unique(big[b])) == set(np.flatnonzero(valid[b]))
+
+
+def test_same_seed_same_fit_other_seed_other_start() -> None:
+    rng = np.random.default_rng(1)
+    dQ, dS, _ = linear_stack(rng, b=10, k=80, noise=1.0)
+    dS = frame_outliers(rng, dS, 0.5)
+    a = irls(dQ, dS, "gm", init="ransac", seed=3)
+    b = irls(dQ, dS, "gm", init="ransac", seed=3)
+    c = irls(dQ, dS, "gm", init="ransac", seed=4)
+    for name in ("J", "weights", "sigma", "iterations", "status"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert not np.array_equal(a.sigma, c.sigma)  # other subsets, other best trial and scale
+
+
+def test_a_query_start_does_not_depend_on_the_batch() -> None:
+    rng = np.random.default_rng(2)
+    dQ, dS, _ = linear_stack(rng, b=12, k=60, noise=1.0)
+    dS = frame_outliers(rng, dS, 0.4)
+    for weighting in ("pair", "marker"):
+        whole = irls(dQ, dS, "gm", init="ransac", weighting=weighting, chunk=5)
+        order = rng.permutation(12)
+        part = irls(dQ[order], dS[order], "gm", init="ransac", weighting=weighting)
+        np.testing.assert_array_equal(part.J, whole.J[order])
+
+
+def test_ransac_start_holds_60_percent_frame_outliers_other_n_and_m() -> None:
+    rng = np.random.default_rng(3)
+    dQ, dS, J = linear_stack(rng, b=30, k=200, n=6, m=10, noise=1.0)
+    bad = frame_outliers(rng, dS, 0.6)
+
+    def err(fit_J: np.ndarray) -> float:
+        return float(np.mean(np.linalg.norm(fit_J - J, axis=(1, 2))))
+
+    clean = err(irls(dQ, dS, "gm").J)
+    start = err(irls(dQ, bad, "gm", init="ransac").J)
+    assert start <= 2.0 * clean
+    assert err(irls(dQ, dS, "gm", init="ransac").J) <= 1.1 * clean
+
+
+def test_ransac_runs_on_numpy_only() -> None:
+    rng = np.random.default_rng(4)
+    dQ, dS, _ = linear_stack(rng, b=3, k=30)
+    with pytest.raises(
+        ParameterError, match=r"^backend must be 'numpy' or 'auto' with init='ransac'"
+    ):
+        irls(dQ, dS, "gm", init="ransac", backend="numba")
+    auto = irls(dQ, dS, "gm", init="ransac", backend="auto")
+    np.testing.assert_array_equal(auto.J, irls(dQ, dS, "gm", init="ransac", backend="numpy").J)
+
+
+def test_the_seed_rule_and_the_estimator() -> None:
+    rng = np.random.default_rng(5)
+    Q = rng.uniform(-1, 1, (400, 4))
+    S = Q @ rng.normal(0, 100, (4, 8))
+    with pytest.raises(ParameterError, match=r"^seed must be an integer >= 0"):
+        irls(np.zeros((1, 5, 4)), np.zeros((1, 5, 8)), "gm", init="ransac", seed=-1)
+    est = LocalJacobianEstimator(k=40, init="ransac", seed=9).fit(Q, S)
+    fit = est.predict(Q[:5] + 0.01, S[:5])
+    twin = LocalJacobianEstimator(**est.get_params()).fit(Q, S).predict(Q[:5] + 0.01, S[:5])
+    np.testing.assert_array_equal(fit.J, twin.J)
+
+
+def test_the_reference_loop_refuses_the_ransac_start() -> None:
+    from vmj.errors import VmjError
+    from vmj.estimation.reference import irls_loop
+
+    with pytest.raises(VmjError, match="no ransac start"):
+        irls_loop(np.zeros((1, 5, 4)), np.zeros((1, 5, 8)), "gm", init="ransac")
+
+
+def test_resolve_backend_knows_the_ransac_start() -> None:
+    from vmj.estimation.params import resolve_backend
+
+    assert resolve_backend("auto", 10**9, online=True, init="ransac") == "numpy"
+    assert resolve_backend("numpy", 10, init="ransac") == "numpy"
+    with pytest.raises(ParameterError, match=r"^backend must be 'numpy' or 'auto'"):
+        resolve_backend("numba", 10, init="ransac")

@@ -1,0 +1,262 @@
+"""The high-breakdown start of IRLS (``init="ransac"``): random minimal subsets, LQS scoring.
+
+For each query, ``T`` = :func:`n_trials` random subsets of ``N`` distinct valid
+neighbours are drawn; with the query itself (``dq = ds = 0``, the origin of every
+difference) that is the minimal set of ``N + 1`` points of the local model, and the
+subset's Jacobian is its exact solve (the minimum-norm solution if the subset is
+singular).  Every trial is scored on every valid neighbour by a low-coverage order
+statistic: the ``h``-th smallest residual norm, ``h = max(N + 1, ceil(COVERAGE * n))``
+of ``n`` valid neighbours (coverage 25 %: up to 75 % outliers can be outvoted).  For
+marker/feature weighting the residual norm is the block's (a marker's (u, v), or one
+feature), so each block picks its own best trial among the query's shared subsets.
+
+The best trial's residual norms ``e_k`` give the start: the scale
+``sigma_r = 1.4826 * e_(h)`` and the binary weights ``w_k = [e_k <= 2.5 sigma_r]`` (the
+eq. 8 cut on the residuals of the best subset).  A zero ``sigma_r`` (noise-free data)
+falls back to the eq. (7) scale (flag ZERO_SCALE), a start keeping fewer than N
+neighbours to all-ones weights (INIT_DEGENERATE), as for the other inits.
+
+Deterministic: query ``b``'s subsets come from ``np.random.default_rng((seed, crc))``
+with ``crc`` the CRC-32 of its own joint differences ``dQ`` and mask, so a query's start
+depends on ``seed`` and its neighbourhood only, not on the other queries of the batch,
+their order, or the order of the features.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+
+import numpy as np
+
+from vmj._types import Array, BoolArray, IntArray
+from vmj.estimation._irls_numpy import mad_scale, wls
+from vmj.estimation.result import (
+    F_INIT_DEGENERATE,
+    F_ZERO_SCALE,
+    INIT_CUTOFF,
+    MAD_CONSTANT,
+    SCALE_REL_TINY,
+)
+
+__all__ = [
+    "CONFIDENCE",
+    "COVERAGE",
+    "MAX_TRIALS",
+    "OUTLIER_RATE",
+    "SCORE_NEIGHBOURS",
+    "n_trials",
+    "start",
+]
+
+#: the trial count gives this probability of at least one outlier-free subset ...
+CONFIDENCE = 0.99
+#: ... at this fraction of outlying neighbours
+OUTLIER_RATE = 0.5
+#: the cap on the number of trials
+MAX_TRIALS = 200
+#: the order statistic that scores a trial: the ``ceil(COVERAGE * n)``-th smallest residual
+COVERAGE = 0.25
+#: a trial is scored on this many valid neighbours (all of them when fewer)
+SCORE_NEIGHBOURS = 64
+#: elements of the (queries, blocks, trials, neighbours) score array per pass
+_PASS_ELEMENTS = 4_000_000
+
+
+def n_trials(n_joints: int) -> int:
+    """Subsets per query: ``ceil(log(1 - 0.99) / log(1 - 0.5**N))``, at most 200.
+
+    72 for N = 4, 146 for N = 5, 200 (the cap: 95.6 % confidence) for N = 6.
+    """
+    p_good = (1.0 - OUTLIER_RATE) ** n_joints
+    if p_good >= 1.0:
+        return 1
+    t = math.ceil(math.log(1.0 - CONFIDENCE) / math.log1p(-p_good))
+    return max(1, min(MAX_TRIALS, t))
+
+
+def _uniforms(dQ: Array, valid: BoolArray, seed: int, T: int) -> Array:
+    """``(B, T, N)`` uniforms, each query's from its own generator (seed, CRC of its dQ)."""
+    B, _, N = dQ.shape
+    u = np.empty((B, T, N))
+    for b in range(B):
+        crc = zlib.crc32(valid[b].tobytes())
+        crc = zlib.crc32(np.ascontiguousarray(dQ[b]).tobytes(), crc)
+        u[b] = np.random.default_rng((int(seed), crc)).random((T, N))
+    return u
+
+
+def _subsets(u: Array, valid: BoolArray) -> IntArray:
+    """``(B, T, N)`` column indices: N distinct valid neighbours per trial, from ``u``.
+
+    Draw ``j`` picks uniformly among the ``n - j`` positions not yet taken (the position
+    is shifted past each earlier pick, in increasing order).
+    """
+    B, T, N = u.shape
+    n = np.maximum(valid.sum(axis=1), N)[:, None]  # queries with n < N are skipped anyway
+    picks = np.empty((B, T, N), dtype=np.int64)
+    for j in range(N):
+        r = np.minimum(np.floor(u[..., j] * (n - j)).astype(np.int64), n - j - 1)
+        prior = np.sort(picks[..., :j], axis=2)
+        for i in range(j):
+            r = r + (r >= prior[..., i])
+        picks[..., j] = r
+    order = np.argsort(~valid, axis=1, kind="stable")  # valid columns first, in order
+    cols: IntArray = np.take_along_axis(
+        order, np.minimum(picks, valid.shape[1] - 1).reshape(B, -1), 1
+    )
+    return cols.reshape(B, T, N)
+
+
+def _order_stat(v: Array, h: IntArray) -> Array:
+    """``v[..., k]``'s ``h``-th smallest along the last axis (``h`` broadcast on axis 0)."""
+    part = np.sort(v, axis=-1)  # numpy's vectorised sort beats partition at these sizes
+    idx = np.broadcast_to((h - 1).reshape((-1,) + (1,) * (v.ndim - 1)), (*v.shape[:-1], 1))
+    out: Array = np.take_along_axis(part, idx, -1)[..., 0]
+    return out
+
+
+def _scores(dQ: Array, dS: Array, valid: BoolArray, J: Array, d: int, h: IntArray) -> Array:
+    """``(B, L, T)`` order-statistic scores of the trial Jacobians ``J`` ``(B, T, M, N)``.
+
+    Squared block residual norms by expansion,
+    ``||ds - J dq||^2 = ||ds||^2 - 2 <J, ds dq^T> + dq^T J^T J dq``, so that the work is
+    matrix products of size (trials x neighbours); only the ranking uses them.
+    """
+    B, K, N = dQ.shape
+    T, M = J.shape[1], J.shape[2]
+    L = M // d
+    x2 = np.swapaxes((dS * dS).reshape(B, K, L, d).sum(axis=3), 1, 2)[:, :, None, :]
+    dQt = np.swapaxes(dQ, 1, 2)  # (B, N, K)
+    C = np.swapaxes(dS, 1, 2)[:, :, None, :] * dQt[:, None, :, :]  # (B, M, N, K), contiguous
+    Jr = J.reshape(B, T, L, d, N)
+    Jl = np.ascontiguousarray(np.swapaxes(Jr.reshape(B, T, L, d * N), 1, 2))  # (B, L, T, dN)
+    e2 = Jl @ C.reshape(B, L, d * N, K)  # (B, L, T, K): <J, ds dq^T>
+    e2 *= -2.0
+    H = np.swapaxes(Jr, 3, 4) @ Jr  # (B, T, L, N, N): J_l^T J_l
+    if L > 1:
+        H = np.ascontiguousarray(np.swapaxes(H, 1, 2))
+    D = dQt[:, :, None, :] * dQt[:, None, :, :]  # (B, N, N, K)
+    e2 += (H.reshape(B, L * T, N * N) @ D.reshape(B, N * N, K)).reshape(B, L, T, K)
+    e2 += x2
+    np.maximum(e2, 0.0, out=e2)
+    if not valid.all():
+        e2[np.broadcast_to(~valid[:, None, None, :], e2.shape)] = np.inf
+    return _order_stat(e2, h)
+
+
+def _solve(sQ: Array, sS: Array, rcond: float) -> Array:
+    """Exact solves ``dQ_S J^T = dS_S`` of the ``(n, N, N)`` subsets: ``J`` ``(n, M, N)``.
+
+    By the inverse of each ``N x N`` subset (LU); if any subset is exactly singular,
+    the minimum-norm solution of every subset instead (:func:`~vmj.estimation._irls_numpy.wls`).
+    """
+    try:
+        Jt = np.linalg.inv(sQ) @ sS  # (n, N, M)
+    except np.linalg.LinAlgError:
+        J, _, _ = wls(sQ, sS, np.ones(sQ.shape[:2]), rcond)
+        return J
+    return np.ascontiguousarray(np.swapaxes(Jt, 1, 2))
+
+
+def _best(dQ: Array, dS: Array, valid: BoolArray, d: int, seed: int, rcond: float) -> Array:
+    """``(B, M, N)``: for each block, the rows of its best trial's Jacobian."""
+    B, K, N = dQ.shape
+    M = dS.shape[2]
+    L = M // d
+    T = n_trials(N)
+    cols = _subsets(_uniforms(dQ, valid, seed, T), valid)  # (B, T, N)
+    flat = cols.reshape(B, T * N)
+    sQ = np.take_along_axis(dQ, flat[..., None], 1).reshape(B * T, N, N)
+    sS = np.take_along_axis(dS, flat[..., None], 1).reshape(B * T, N, M)
+    J = _solve(sQ, sS, rcond).reshape(B, T, M, N)
+    # score on SCORE_NEIGHBOURS valid neighbours, evenly spaced in the valid order
+    n = valid.sum(axis=1)
+    ks = min(SCORE_NEIGHBOURS, K)
+    pos = (np.arange(ks)[None, :] * np.maximum(n, 1)[:, None]) // ks
+    sc = np.take_along_axis(np.argsort(~valid, axis=1, kind="stable"), pos, 1)
+    qS = np.take_along_axis(dQ, sc[..., None], 1)
+    sS2 = np.take_along_axis(dS, sc[..., None], 1)
+    vS = np.take_along_axis(valid, sc, 1)
+    hs = np.clip(np.ceil(COVERAGE * np.minimum(n, ks)).astype(np.int64), N + 1, ks)
+    best = np.empty((B, L), dtype=np.int64)
+    step = max(1, _PASS_ELEMENTS // max(1, L * T * ks))
+    for lo in range(0, B, step):
+        sl = slice(lo, min(lo + step, B))
+        best[sl] = np.argmin(_scores(qS[sl], sS2[sl], vS[sl], J[sl], d, hs[sl]), axis=2)
+    rows = np.repeat(best, d, axis=1)  # (B, M): the trial of each row's block
+    Jb: Array = J[np.arange(B)[:, None], rows, np.arange(M)[None, :]]  # (B, M, N)
+    return Jb
+
+
+def _block_residuals(dQ: Array, dS: Array, J: Array, d: int) -> Array:
+    """``(B*L, K)`` residual norms of every block under ``J`` ``(B, M, N)``."""
+    B, K, _ = dQ.shape
+    L = dS.shape[2] // d
+    E = dS - dQ @ np.swapaxes(J, 1, 2)
+    e = np.sqrt((E * E).reshape(B, K, L, d).sum(axis=3))
+    out: Array = np.swapaxes(e, 1, 2).reshape(B * L, K)
+    return out
+
+
+def _cut(
+    e: Array, v: BoolArray, h: IntArray, floor: Array, sig7: Array
+) -> tuple[Array, Array, BoolArray]:
+    """``sigma = 1.4826 e_(h)`` (eq. 7's ``sig7`` where that is 0) and ``w = [e <= 2.5 sigma]``."""
+    if e.shape[1] == 0:
+        return np.zeros(e.shape), sig7.copy(), np.zeros(e.shape[0], dtype=bool)
+    sigma = MAD_CONSTANT * _order_stat(np.where(v, e, np.inf), h)
+    sigma = np.where(np.isfinite(sigma), sigma, 0.0)
+    zero = ~(sigma > floor)
+    sigma = np.where(zero, sig7, sigma)
+    w0 = (v & (e <= INIT_CUTOFF * sigma[:, None])).astype(np.float64)
+    return w0, sigma, zero
+
+
+def start(
+    dQ: Array,
+    dS: Array,
+    valid: BoolArray,
+    skip: BoolArray,
+    d: int,
+    seed: int,
+    rcond: float,
+) -> tuple[Array, Array, IntArray]:
+    """The ransac start of every block of every query, as flattened block problems.
+
+    ``dQ`` ``(B, K, N)``, ``dS`` ``(B, K, M)``; ``d`` is the block width (``M`` for pair
+    weighting, 2 for marker, 1 for feature).  Returns ``(w0, sigma, flags)`` of the
+    ``B * L`` problems (block ``l`` of query ``b`` at ``b * L + l``): ``(B*L, K)``,
+    ``(B*L,)``, ``(B*L,)``.  Skipped queries get all-ones weights (they are not iterated).
+    """
+    B, K, N = dQ.shape
+    M = dS.shape[2]
+    L = M // d
+    n = valid.sum(axis=1)
+    h = np.minimum(np.maximum(N + 1, np.ceil(COVERAGE * n).astype(np.int64)), np.maximum(n, 1))
+    run = ~skip & (n >= N) & (K >= N)
+    Jb = np.zeros((B, M, N))
+    if run.any():
+        Jb[run] = _best(dQ[run], dS[run], valid[run], d, seed, rcond)
+    x = np.sqrt((dS * dS).reshape(B, K, L, d).sum(axis=3))
+    x = np.swapaxes(x, 1, 2).reshape(B * L, K)
+    v = np.repeat(valid, L, axis=0)
+    hh = np.repeat(h, L)
+    sig7, _, _ = mad_scale(x, v)
+    floor = SCALE_REL_TINY * np.where(v, x, 0.0).max(axis=1, initial=0.0)
+    e = _block_residuals(dQ, dS, Jb, d)
+    w0, sigma, zero = _cut(e, v, hh, floor, sig7)
+    # local optimisation: refit each block on its start inliers, cut again on the refit
+    bQ = np.repeat(dQ, L, axis=0)
+    bS = np.swapaxes(dS.reshape(B, K, L, d), 1, 2).reshape(B * L, K, d)
+    J1, _, _ = wls(bQ, bS, w0, rcond)
+    e1 = _block_residuals(dQ, dS, J1.reshape(B, M, N), d)
+    w0, sigma, zero = _cut(e1, v, hh, floor, sig7)
+    flags = np.where(zero, F_ZERO_SCALE, 0).astype(np.int64)
+    degenerate = (w0 > 0).sum(axis=1) < N
+    w0[degenerate] = v[degenerate]
+    flags[degenerate] |= F_INIT_DEGENERATE
+    off = np.repeat(~run, L)
+    flags[off] = 0
+    sigma[off] = sig7[off]
+    return w0, sigma, flags
