@@ -133,3 +133,55 @@ def test_bad_inputs_raise_vmj_error() -> None:
         grow.knn(np.zeros((1, 2)), 1)
     with pytest.raises(VmjError):
         grow.extend(np.zeros((1, 3)))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_exhaustive_small_searches_equal_the_tree(
+    seed: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Small k-nearest searches skip the tree (and the scipy import): same neighbours."""
+    from vmj.estimation import neighbours
+
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-1, 1, (700, 4))
+    q[350:400] = q[:50]  # exact duplicates: ties broken by the lower index either way
+    q_c = np.vstack([rng.uniform(-1, 1, (300, 4)), q[:20]])
+    small = neighbours.NeighbourIndex(q)
+    assert len(q_c) * small.size <= neighbours.BRUTE_MAX_WORK
+    idx_b, dist_b = small.knn(q_c, 57)
+    assert small._tree_ is None  # no tree was built
+    monkeypatch.setattr(neighbours, "BRUTE_MAX_WORK", 0)
+    idx_t, dist_t = neighbours.NeighbourIndex(q).knn(q_c, 57)
+    np.testing.assert_array_equal(idx_b, idx_t)
+    np.testing.assert_array_equal(dist_b, dist_t)
+    ref_idx, ref_dist = neighbours.brute_knn(q, q_c, 57)
+    np.testing.assert_array_equal(idx_b, ref_idx)
+    np.testing.assert_array_equal(dist_b, ref_dist)
+    # the whole memory as neighbours
+    np.testing.assert_array_equal(small.knn(q_c, 700)[0], neighbours.brute_knn(q, q_c, 700)[0])
+
+
+def test_growing_index_small_searches_equal_the_tree(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The estimator's index too: exhaustive before a tree is needed, the same neighbours."""
+    from vmj.estimation import neighbours
+
+    rng = np.random.default_rng(7)
+    q = rng.uniform(-1, 1, (1500, 4))
+    q[700:760] = q[:60]
+    q_c = rng.uniform(-1, 1, (200, 4))
+
+    def search() -> tuple[np.ndarray, np.ndarray, bool]:
+        index = neighbours.GrowingIndex(4, rebuild_every=1024)
+        index.extend(q[:1100])  # 1024 in the tree (rebuilt at 1024), the rest in the buffer
+        index.extend(q[1100:])
+        idx, dist = index.knn(q_c, 80)
+        return idx, dist, index._tree_ is None
+
+    idx_b, dist_b, no_tree = search()
+    assert no_tree
+    monkeypatch.setattr(neighbours, "BRUTE_MAX_ROWS", 0)
+    idx_t, dist_t, no_tree = search()
+    assert not no_tree
+    np.testing.assert_array_equal(idx_b, idx_t)
+    np.testing.assert_array_equal(dist_b, dist_t)
+    np.testing.assert_array_equal(idx_b, neighbours.brute_knn(q, q_c, 80)[0])

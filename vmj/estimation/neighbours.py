@@ -98,8 +98,38 @@ def _check_r(r: float) -> float:
     return float(r)
 
 
+#: a k-nearest search of B queries in P rows, before any tree is built, is exhaustive (no
+#: tree) up to B * P distances and P rows: below these, numpy does it faster than importing
+#: scipy.spatial and building the tree (a one-shot ``vmj estimate`` of a 2,000-pair memory)
+BRUTE_MAX_WORK = 1 << 23
+BRUTE_MAX_ROWS = 1 << 12
+#: queries per block of an exhaustive search (bounds its temporary arrays)
+BRUTE_BLOCK = 256
+
+
+def _brute(n_queries: int, n_rows: int) -> bool:
+    """Whether a k-nearest search before any tree exists is exhaustive (see BRUTE_MAX_*)."""
+    return n_rows <= BRUTE_MAX_ROWS and n_queries * n_rows <= BRUTE_MAX_WORK
+
+
+def _brute_candidates(pts: Array, q_c: Array, kk: int) -> IntArray:
+    """The ``kk`` nearest rows of every query, unordered (an exhaustive search in blocks)."""
+    out = np.empty((len(q_c), kk), dtype=np.int64)
+    for lo in range(0, len(q_c), BRUTE_BLOCK):
+        q = q_c[lo : lo + BRUTE_BLOCK]
+        d = q[:, None, :] - pts[None, :, :]
+        d2 = np.einsum("bpn,bpn->bp", d, d)
+        if kk < len(pts):
+            out[lo : lo + len(q)] = np.argpartition(d2, kk - 1, axis=1)[:, :kk]
+        else:
+            out[lo : lo + len(q)] = np.arange(len(pts), dtype=np.int64)
+    return out
+
+
 class NeighbourIndex:
-    """A static k-d tree over memory joint rows ``q`` ``(P, N)``."""
+    """A static index over memory joint rows ``q`` ``(P, N)``: a k-d tree, built on first
+    need; small k-nearest searches (``B * P <= BRUTE_MAX_WORK``) are exhaustive instead,
+    with the same result (the candidates are re-ranked the one canonical way)."""
 
     def __init__(self, q: Array) -> None:
         q = np.asarray(q, dtype=np.float64)
@@ -108,7 +138,13 @@ class NeighbourIndex:
         if not np.all(np.isfinite(q)):
             raise VmjError("the memory contains NaN or infinite joint values.")
         self.q = np.ascontiguousarray(q)
-        self._tree = _tree(self.q)
+        self._tree_: Any = None
+
+    @property
+    def _tree(self) -> Any:
+        if self._tree_ is None:
+            self._tree_ = _tree(self.q)
+        return self._tree_
 
     @property
     def size(self) -> int:
@@ -125,8 +161,11 @@ class NeighbourIndex:
         # ask for one extra so that a tie at the k-th place is resolved by index as in
         # brute force (the tree breaks ties its own way)
         kk = min(k + 1, self.size)
-        _, idx = self._tree.query(q_c, k=kk, workers=-1)
-        idx = np.asarray(idx, dtype=np.int64).reshape(len(q_c), kk)
+        if self._tree_ is None and _brute(len(q_c), self.size):
+            idx = _brute_candidates(self.q, q_c, kk)
+        else:
+            _, idx = self._tree.query(q_c, k=kk, workers=-1)
+            idx = np.asarray(idx, dtype=np.int64).reshape(len(q_c), kk)
         return _select(idx, _dist(q_c, self.q, idx), k)
 
     def radius(self, q_c: Array, r: float, max_k: int | None = None) -> tuple[IntArray, BoolArray]:
@@ -167,7 +206,7 @@ class GrowingIndex:
         self._data = np.empty((max(int(capacity), 1), self._n_dims))
         self._size = 0
         self._n_tree = 0
-        self._tree: cKDTree | None = None
+        self._tree_: cKDTree | None = None
         self.n_rebuilds = 0
 
     @property
@@ -217,18 +256,31 @@ class GrowingIndex:
         """Put every stored row in the tree (empties the buffer)."""
         if self._size == 0:
             return
-        # copy: the tree must not see later writes into reused storage
-        self._tree = _tree(self._data[: self._size].copy())
+        # the tree itself is built on first need (_tree); rows below n_tree never change
+        self._tree_ = None
         self._n_tree = self._size
         self.n_rebuilds += 1
+
+    @property
+    def _tree(self) -> cKDTree | None:
+        """The k-d tree over the first ``n_tree`` rows (built here on first use)."""
+        if self._tree_ is None and self._n_tree > 0:
+            # copy: the tree must not see later writes into reused storage
+            self._tree_ = _tree(self._data[: self._n_tree].copy())
+        return self._tree_
 
     def _candidates(self, q_c: Array, k: int) -> IntArray:
         B = len(q_c)
         parts = []
-        if self._n_tree > 0 and self._tree is not None:
+        if self._n_tree > 0:
             kk = min(k + 1, self._n_tree)
-            _, it = self._tree.query(q_c, k=kk, workers=-1)
-            parts.append(np.asarray(it, dtype=np.int64).reshape(B, kk))
+            if self._tree_ is None and _brute(B, self._n_tree):
+                parts.append(_brute_candidates(self._data[: self._n_tree], q_c, kk))
+            else:
+                tree = self._tree
+                assert tree is not None
+                _, it = tree.query(q_c, k=kk, workers=-1)
+                parts.append(np.asarray(it, dtype=np.int64).reshape(B, kk))
         if self._size > self._n_tree:
             buf = np.arange(self._n_tree, self._size, dtype=np.int64)
             parts.append(np.broadcast_to(buf, (B, buf.size)))
@@ -248,8 +300,9 @@ class GrowingIndex:
         if self._size == 0:
             return np.zeros((len(q_c), 0), dtype=np.int64), np.zeros((len(q_c), 0), dtype=bool)
         cand: list[list[int]] = [[] for _ in range(len(q_c))]
-        if self._n_tree > 0 and self._tree is not None:
-            cand = [list(c) for c in self._tree.query_ball_point(q_c, r, workers=-1)]
+        tree = self._tree
+        if self._n_tree > 0 and tree is not None:
+            cand = [list(c) for c in tree.query_ball_point(q_c, r, workers=-1)]
         buf = np.arange(self._n_tree, self._size, dtype=np.int64)
         out = []
         for b in range(len(q_c)):
