@@ -6,9 +6,10 @@ Workload (issue 8's setting): the built-in WAM scene, a memory of P = 2000 unifo
 babbling pairs with 1 px feature noise (vmj.sim.babble.collect, seed 1), 1000 noise-free
 queries with exact reference Jacobians (seed 2), K = 200, IRLS-GM.  Times: the IRLS of all
 queries (given their neighbourhoods, numpy backend, best of ``--repeat`` rounds that
-interleave the settings) for every
-weighting and init, as ratios to pair weighting with the paper's start measured in the
-same run.  Errors: mean ``||J - J_ref||_F`` over the queries on the clean memory and on
+interleave the settings) for every weighting and init, as ratios to pair weighting with
+the paper's start measured in the same run, with the IRLS iteration counts; then the
+ransac start alone per weighting.  Errors: mean ``||J - J_ref||_F`` over the queries on
+the clean memory and on
 corrupted copies (vmj.data.outliers.corrupt_fraction, seed 3): one bad marker in 90 % of
 the rows (occlusion, mistracking), two in 40 %, 60 % whole-frame outliers; each as a
 ratio to the paper's IRLS-GM (pair weighting, centred start) on the clean memory.
@@ -26,8 +27,11 @@ from typing import Any
 import numpy as np
 
 from vmj.data.outliers import KINDS, corrupt_fraction
+from vmj.estimation import _ransac
+from vmj.estimation._blocks import block_width
 from vmj.estimation.estimator import LocalJacobianEstimator
 from vmj.estimation.irls import Init, Weighting, differences, irls
+from vmj.estimation.result import RCOND
 from vmj.sim.babble import CollectOptions, collect
 from vmj.sim.scene import default_scene
 
@@ -82,6 +86,13 @@ def main() -> None:
             f"  {key[0]:8s} {key[1]:8s} {best[key]:8.3f} s   x{best[key] / base:5.2f} of pair   "
             f"iterations median {np.median(it):.0f} max {it.max()}"
         )
+
+    # the ransac start alone (subsets, scores, refit; no IRLS), same rounds rule
+    valid, skip = np.ones(dQ.shape[:2], dtype=bool), np.zeros(n_q, dtype=bool)
+    for weighting in ("pair", "marker", "feature"):
+        d = block_width(weighting, dS.shape[2])
+        t, _ = timed(partial(_ransac.start, dQ, dS, valid, skip, d, 0, RCOND), repeat)
+        print(f"  {weighting:8s} ransac start alone {t:8.3f} s   x{t / base:5.2f} of pair")
 
     def err(S_mem: np.ndarray, weighting: Weighting, init: Init) -> float:
         dS_m = differences(q_c, s_c, Q[idx], S_mem[idx])[1]

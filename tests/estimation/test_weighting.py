@@ -225,3 +225,64 @@ def test_issue_floors_on_the_wam_scene() -> None:
         assert err(corrupt(kind, 0.9), "marker") <= 1.5 * clean
         assert err(corrupt(kind, 0.4, 2), "marker") <= 1.5 * clean
     assert err(corrupt("frame", 0.6), init="ransac") <= 2.0 * clean
+
+
+def _normal_matrices(rng: np.random.Generator, n: int = 4) -> np.ndarray:
+    """Normal matrices ``A^T A`` with condition numbers of ``A`` from 1 to 1e9, and
+    exactly singular ones (a zero column of ``A``)."""
+    G = []
+    for c in (1.0, 1e2, 1e4, 1e6, 1e7, 1e8, 1e9):
+        U, _ = np.linalg.qr(rng.normal(size=(20, n)))
+        V, _ = np.linalg.qr(rng.normal(size=(n, n)))
+        A = U @ np.diag(np.geomspace(1.0, 1.0 / c, n)) @ V.T
+        G.append(A.T @ A)
+    A = rng.normal(size=(20, n))
+    A[:, 1] = 0.0
+    G.append(A.T @ A)
+    return np.stack(G)
+
+
+@pytest.mark.parametrize("singular", [False, True])
+def test_the_block_solve_equals_the_eigen_pseudo_inverse(singular: bool) -> None:
+    """The inverse where tr(G) tr(G^-1) proves no eigenvalue is cut, the eigen
+    pseudo-inverse elsewhere (and for a whole stack holding an exactly singular G)."""
+    from vmj.estimation._irls_blocks import _solve_small
+    from vmj.estimation._irls_numpy import solve_normal
+    from vmj.estimation.result import RCOND
+
+    rng = np.random.default_rng(21)
+    G = _normal_matrices(rng)
+    if not singular:
+        G = G[:-1]
+    R = rng.normal(size=(G.shape[0], 4, 2))
+    X = _solve_small(G, R, RCOND)
+    Jt, rank, _cond = solve_normal(G, R, RCOND)
+    expect = np.swapaxes(Jt, 1, 2)
+    for i in range(G.shape[0]):  # to rounding: cond(G)^2 * eps relative at most
+        scale = np.abs(expect[i]).max()
+        c2 = np.linalg.cond(G[i]) if rank[i] == 4 else 1.0
+        np.testing.assert_allclose(X[i], expect[i], rtol=0, atol=1e-15 * max(c2, 1.0) * scale)
+    if singular:
+        # the min-norm solution: nothing along the unseen joint
+        assert rank[-1] == 3 and np.abs(X[-1][1]).max() < 1e-12 * np.abs(X[-1]).max()
+
+
+def test_block_rank_and_cond_are_those_of_the_last_solve() -> None:
+    """rank/cond come from the final weights: equal to the weighted dQ's, per block."""
+    rng = np.random.default_rng(22)
+    dQ, dS, _ = linear_stack(rng, b=4, k=40, noise=1.0)
+    near = 1e-5 * np.abs(dQ[1]).max() * rng.normal(size=40)
+    dQ[1, :, 3] = dQ[1, :, 0] + near  # one ill-conditioned neighbourhood (cond ~ 1e5)
+    dQ[2, :, 3] = 0.0  # one rank-deficient one
+    for backend in ("numpy", "numba"):
+        fit = irls(dQ, dS, "gm", weighting="marker", backend=backend)
+        raw = irls(dQ, dS[:, :, 4:6], "gm", backend=backend)  # block 2 on its own
+        np.testing.assert_array_equal(fit.rank, [4, 4, 3, 4])
+        assert fit.status_names()[2] == "rank_deficient"
+        assert fit.status_names()[1] == "ill_conditioned"
+        for b in (0, 1, 3):
+            w = np.sqrt(raw.weights[b])[:, None]
+            np.testing.assert_allclose(raw.cond[b], np.linalg.cond(w * dQ[b]), rtol=1e-5)
+        for b, tol in ((0, 1e-8), (1, 1e-4), (2, 1e-8), (3, 1e-8)):  # cond^2 eps at b = 1
+            Jr = raw.J[b]
+            np.testing.assert_allclose(fit.J[b, 4:6], Jr, rtol=0, atol=tol * np.abs(Jr).max())

@@ -3,12 +3,15 @@
 The ``L`` blocks of a query share its ``dQ``, so their normal matrices are one
 product per query, ``G_l = sum_k w_kl dq_k dq_k^T`` = ``W (L, K) @ D (K, N*N)``, and
 their right-hand sides one ``dQ^T (W-weighted dS)``; the ``L`` small systems are
-solved together by the eigen pseudo-inverse of
-:func:`vmj.estimation._irls_numpy.solve_normal` (its products by broadcasting), and
-the residuals of all blocks come from one ``dS - dQ J^T``.  Each block keeps its own
+solved together, by their inverse where ``tr(G) ||G^-1||_F`` proves that the eigen
+pseudo-inverse of :func:`vmj.estimation._irls_numpy.solve_normal` would keep every
+eigenvalue (the same solution to rounding), by that pseudo-inverse elsewhere; the
+residuals of all blocks come from one ``dS - dQ J^T``.  Each block keeps its own
 scale, weights, stopping test and flags: the algorithm is the pair IRLS of
 :mod:`vmj.estimation._irls_numpy` on each block's columns (what the compiled backend
-runs, block by block), reordered sums aside.  Returns the per-block tuple that
+runs, block by block), reordered sums aside.  A block's outputs are written when it
+stops; its rank and condition number come from one eigenvalue decomposition of its
+last solve's normal matrix, after the loop.  Returns the per-block tuple that
 :func:`vmj.estimation._blocks.merge` reads.
 """
 
@@ -23,12 +26,17 @@ from vmj.estimation._irls_numpy import initial_weights, mad_scale
 from vmj.estimation.norms import Norm
 from vmj.estimation.result import F_ALL_WEIGHTS_ZERO, TINY
 
-__all__ = ["run"]
+__all__ = ["block_norms", "run"]
 
 Out = tuple[Array, IntArray, BoolArray, IntArray, Array, Array, IntArray, Array]
 
+#: a normal matrix solves by its inverse when ``tr(G) ||G^-1||_F`` (at least its
+#: ``lam_max / lam_min``) is below ``SAFE_COND / rcond**2``: 100 times inside the
+#: eigenvalue cut-off, so the inverse is the pseudo-inverse there
+SAFE_COND = 1e-2
 
-def _block_norms(E: Array, L: int, d: int) -> Array:
+
+def block_norms(E: Array, L: int, d: int) -> Array:
     """``(B, L, K)`` norms of each block of the rows of ``E`` ``(B, K, M)``."""
     B, K, _ = E.shape
     if d == 1:
@@ -36,42 +44,72 @@ def _block_norms(E: Array, L: int, d: int) -> Array:
         return e
     if d == 2:
         e2 = E[:, :, 0::2] ** 2 + E[:, :, 1::2] ** 2
+    elif L == 1:
+        e2 = np.einsum("bkm,bkm->bk", E, E)[:, :, None]
     else:
         e2 = (E * E).reshape(B, K, L, d).sum(axis=3)
     out: Array = np.sqrt(np.swapaxes(e2, 1, 2))
     return out
 
 
-def _solve(
-    dQ: Array, dS: Array, D: Array, W: Array, d: int, rcond: float
-) -> tuple[Array, IntArray, Array]:
-    """Every block's weighted solve: ``J`` ``(B, M, N)``, rank and cond ``(B, L)``."""
-    B, K, N = dQ.shape
+def _solve(dQ: Array, dS: Array, D: Array, W: Array, d: int, rcond: float) -> Array:
+    """Every block's weighted solve: ``J`` ``(B, M, N)``, from ``W`` ``(B, L, K)`` and
+    ``D`` ``(B, K, N*N)``."""
+    B, _K, N = dQ.shape
     M = dS.shape[2]
     L = M // d
     G = (W @ D).reshape(B * L, N, N)
-    WS = (dS.reshape(B, K, L, d) * np.swapaxes(W, 1, 2)[..., None]).reshape(B, K, M)
-    R = np.swapaxes(dQ, 1, 2) @ WS  # (B, N, M)
-    R = np.swapaxes(R.reshape(B, N, L, d), 1, 2).reshape(B * L, N, d)
-    Jb, rank, cond = _solve_small(G, R, rcond)  # (B*L, d, N)
-    return Jb.reshape(B, M, N), rank.reshape(B, L), cond.reshape(B, L)
+    WS = dS * np.repeat(np.swapaxes(W, 1, 2), d, axis=2)  # (B, K, M): w_kl on block l
+    Rt = (np.swapaxes(WS, 1, 2) @ dQ).reshape(B * L, d, N)  # R^T of every block, a view
+    J: Array = np.swapaxes(_solve_small(G, np.swapaxes(Rt, 1, 2), rcond), 1, 2)
+    return np.ascontiguousarray(J).reshape(B, M, N)
 
 
-def _solve_small(G: Array, R: Array, rcond: float) -> tuple[Array, IntArray, Array]:
-    """:func:`~vmj.estimation._irls_numpy.solve_normal` for many tiny systems: the same
-    eigen pseudo-inverse, its products by broadcasting (numpy's stacked matmul is slow
-    on ``(N, N) @ (N, d)`` matrices)."""
-    N = G.shape[2]
+def _solve_small(G: Array, R: Array, rcond: float) -> Array:
+    """``G^+ R`` for many tiny systems ``G`` ``(n, N, N)``, ``R`` ``(n, N, d)``.
+
+    The eigen pseudo-inverse of :func:`~vmj.estimation._irls_numpy.solve_normal` keeps
+    every eigenvalue of a ``G`` with ``tr(G) ||G^-1||_F < SAFE_COND / rcond**2``: that
+    product bounds ``lam_max / lam_min`` from above, so there the pseudo-inverse is the
+    inverse, and ``G^-1 R`` (LU) is the same solution to rounding at a fraction of the
+    cost.  A nearly singular ``G`` gives a computed inverse of huge norm whatever its
+    signs, so it fails the test.  The other systems (and every system of a stack with
+    an exactly singular one) take the eigen pseudo-inverse.
+    """
+    try:
+        Gi = np.linalg.inv(G)
+    except np.linalg.LinAlgError:
+        return _eig_solve(G, R, rcond)
+    with np.errstate(over="ignore", invalid="ignore"):
+        gi = np.sqrt(np.einsum("nij,nij->n", Gi, Gi))  # ||G^-1||_F >= 1 / lam_min
+        bound = np.trace(G, axis1=1, axis2=2) * gi
+        X: Array = Gi @ R
+    slow = ~(bound < SAFE_COND / (rcond * rcond))
+    if slow.any():
+        X[slow] = _eig_solve(G[slow], R[slow], rcond)
+    return X
+
+
+def _eig_solve(G: Array, R: Array, rcond: float) -> Array:
+    """The eigen pseudo-inverse of :func:`~vmj.estimation._irls_numpy.solve_normal`, its
+    products by broadcasting (numpy's stacked matmul is slow on ``(N, N) @ (N, d)``)."""
     lam, V = np.linalg.eigh(G)
-    lmax = lam[:, -1]
-    keep = lam > (rcond * rcond) * lmax[:, None]
+    keep = lam > (rcond * rcond) * lam[:, -1:]
     inv = np.divide(1.0, lam, out=np.zeros_like(lam), where=keep)
     T = (V[:, :, :, None] * R[:, :, None, :]).sum(axis=1) * inv[:, :, None]  # (n, N, d)
-    Jt = (V[:, :, :, None] * T[:, None, :, :]).sum(axis=2)  # (n, N, d)
-    rank = keep.sum(axis=1).astype(np.int64)
-    lmin = lam[:, 0]
-    ratio = np.divide(lmax, lmin, out=np.full_like(lmax, np.inf), where=rank == N)
-    return np.ascontiguousarray(np.swapaxes(Jt, 1, 2)), rank, np.sqrt(ratio)
+    X: Array = (V[:, :, :, None] * T[:, None, :, :]).sum(axis=2)  # (n, N, d)
+    return X
+
+
+def _diagnostics(G: Array, rcond: float) -> tuple[IntArray, Array]:
+    """Rank and ``cond = sqrt(lam_max / lam_min)`` of normal matrices ``G`` ``(n, N, N)``,
+    by the rule of :func:`~vmj.estimation._irls_numpy.solve_normal`."""
+    N = G.shape[2]
+    lam = np.linalg.eigvalsh(G)
+    lmax = lam[:, -1]
+    rank = (lam > (rcond * rcond) * lmax[:, None]).sum(axis=1).astype(np.int64)
+    ratio = np.divide(lmax, lam[:, 0], out=np.full_like(lmax, np.inf), where=rank == N)
+    return rank, np.sqrt(ratio)
 
 
 def run(
@@ -98,13 +136,16 @@ def run(
     B, K, N = dQ.shape
     M = dS.shape[2]
     L = M // d
-    bS = np.swapaxes(dS.reshape(B, K, L, d), 1, 2).reshape(B * L, K, d)
     bv = np.repeat(valid, L, axis=0)
     if start is None:
-        bJ0 = None if J0 is None else J0.reshape(B * L, d, N)
-        # dQ per block only for J0's residuals (otherwise initial_weights reads just N)
-        bQ = np.repeat(dQ, L, axis=0) if J0 is not None else np.zeros((B * L, 0, N))
-        w0, sig0, flags = initial_weights(bQ, bS, bv, norm, init, scale, bJ0)
+        x = block_norms(dS, L, d).reshape(B * L, K)  # ||ds_kl|| of every block
+        if J0 is None:  # initial_weights reads only N and x
+            bQ, bS, bJ0 = np.zeros((B * L, 0, N)), np.zeros((B * L, K, 0)), None
+        else:  # dQ and ds per block for J0's residuals
+            bQ = np.repeat(dQ, L, axis=0)
+            bS = np.swapaxes(dS.reshape(B, K, L, d), 1, 2).reshape(B * L, K, d)
+            bJ0 = J0.reshape(B * L, d, N)
+        w0, sig0, flags = initial_weights(bQ, bS, bv, norm, init, scale, bJ0, x)
     else:
         w0, sig0, flags = start[0], start[1].copy(), start[2].copy()
     J_out = np.zeros((B, M, N))
@@ -118,17 +159,23 @@ def run(
     act = np.flatnonzero(~skip)
     if act.size:
         D = (dQ[:, :, :, None] * dQ[:, :, None, :]).reshape(B, K, N * N)
+        every = act.size == B  # no copies when every query is iterated
         s = (
-            dQ[act],
-            dS[act],
-            D[act],
-            valid[act],
+            dQ if every else dQ[act],
+            dS if every else dS[act],
+            D if every else D[act],
+            valid if every else valid[act],
             sig0.reshape(B, L)[act],
-            w0.reshape(B, L, K)[act],
+            # (B, L, K) weights held in (B, K, L) memory, as the loop's own weights are
+            np.swapaxes(np.ascontiguousarray(np.swapaxes(w0.reshape(B, L, K)[act], 1, 2)), 1, 2),
         )
         Jp = np.zeros((act.size, M, N)) if J0 is None else J0[act]
-        outs = (J_out, it, conv, cond_out, rank_out, w_out, sig_out, flags)
+        outs = (J_out, it, conv, w_out, sig_out, flags)
         _iterate(act, s, Jp, outs, norm, scale, tol, max_iter, rcond, d)
+        # rank and cond of each block's last solve, from the weights it used
+        G = ((w_out if every else w_out[act]) @ s[2]).reshape(act.size * L, N, N)
+        rank, cond = _diagnostics(G, rcond)
+        rank_out[act], cond_out[act] = rank.reshape(-1, L), cond.reshape(-1, L)
     return (
         J_out.reshape(B * L, d, N),
         it.reshape(-1),
@@ -139,6 +186,21 @@ def run(
         rank_out.reshape(-1),
         w_out.reshape(B * L, K),
     )
+
+
+def _write(
+    stop: BoolArray, act: IntArray, J: Array, W: Array, sig: Array, t: int, outs: tuple[Any, ...]
+) -> None:
+    """The outputs of the blocks that stop at solve ``t`` (``stop`` ``(B, L)``)."""
+    J_out, it_out, _, w_out, sig_out, _ = outs
+    B, M, N = J.shape
+    L = stop.shape[1]
+    qi, li = np.nonzero(stop)
+    r = act[qi]
+    J_out.reshape(-1, L, M // L, N)[r, li] = J.reshape(B, L, M // L, N)[qi, li]
+    it_out[r, li] = t
+    w_out[r, li] = W[qi, li]
+    sig_out[r, li] = sig[qi, li]
 
 
 def _iterate(
@@ -153,55 +215,43 @@ def _iterate(
     rcond: float,
     d: int,
 ) -> None:
-    """Fig. 4's loop on the active queries' blocks; writes the live blocks' outputs."""
-    J_out, it_out, conv_out, cond_out, rank_out, w_out, sig_out, flags = outs
+    """Fig. 4's loop on the active queries' blocks; writes each block's outputs when it
+    stops (converged, all weights zero, or the iteration cap)."""
+    conv_out, flags = outs[2], outs[5]
     dQ, dS, D, valid, sig, W = s
     B, K, N = dQ.shape
     M = dS.shape[2]
     L = M // d
+    masked = not valid.all()
     vl = np.broadcast_to(valid[:, None, :], (B, L, K))
     live = np.ones((B, L), dtype=bool)
     for t in range(1, max_iter + 1):
-        J, rank, cond = _solve(dQ, dS, D, W, d, rcond)
-        rows = act[live.any(axis=1)]
-        lv = live[live.any(axis=1)]
-        Jb = J.reshape(B, L, d, N)
-        if lv.all():  # every block of these queries is live: plain row writes
-            sel = live.any(axis=1)
-            J_out.reshape(-1, L, d, N)[rows] = Jb[sel]
-            it_out[rows] = t
-            cond_out[rows] = cond[sel]
-            rank_out[rows] = rank[sel]
-            w_out[rows] = W[sel]
-            sig_out[rows] = sig[sel]
-        else:
-            qi, li = np.nonzero(live)
-            r = act[qi]
-            J_out.reshape(-1, L, d, N)[r, li] = Jb[qi, li]
-            it_out[r, li] = t
-            cond_out[r, li] = cond[qi, li]
-            rank_out[r, li] = rank[qi, li]
-            w_out[r, li] = W[qi, li]
-            sig_out[r, li] = sig[qi, li]
+        J = _solve(dQ, dS, D, W, d, rcond)  # (B, M, N)
         diff = (J - Jp).reshape(B, L, d * N)
-        fro_d = np.sqrt(np.einsum("blj,blj->bl", diff, diff))
         Jf = J.reshape(B, L, d * N)
+        fro_d = np.sqrt(np.einsum("blj,blj->bl", diff, diff))
         fro_j = np.sqrt(np.einsum("blj,blj->bl", Jf, Jf))
-        done = fro_d <= tol * np.maximum(fro_j, TINY)
-        hit = live & done
-        conv_out[act[np.nonzero(hit)[0]], np.nonzero(hit)[1]] = True
-        live &= ~done
-        if t == max_iter or not live.any():
+        hit = live & (fro_d <= tol * np.maximum(fro_j, TINY))
+        qi, li = np.nonzero(hit)
+        conv_out[act[qi], li] = True
+        stop = hit if t < max_iter else live
+        _write(stop, act, J, W, sig, t, outs)
+        live &= ~stop
+        if not live.any():
             return
-        e = _block_norms(dS - dQ @ np.swapaxes(J, 1, 2), L, d)  # (B, L, K)
+        e = _residual_norms(dQ, dS, J, L, d)  # (B, L, K)
+        W_prev, sig_prev = W, sig
         if scale == "residual":
             sig_e, _, zero_e = mad_scale(e.reshape(B * L, K), vl.reshape(B * L, K))
             sig = np.where(zero_e.reshape(B, L), sig, sig_e.reshape(B, L))
-        W = np.where(vl, norm.weights(e / sig[..., None]), 0.0)
+        W = norm.weights(e / sig[..., None])
+        if masked:
+            W = np.where(vl, W, 0.0)
         allzero = live & ~(W > 0).any(axis=2)
         if allzero.any():
             zq, zl = np.nonzero(allzero)
             flags[act[zq], zl] |= F_ALL_WEIGHTS_ZERO
+            _write(allzero, act, J, W_prev, sig_prev, t, outs)
             live &= ~allzero
             if not live.any():
                 return
@@ -209,6 +259,13 @@ def _iterate(
         alive = live.any(axis=1)
         if alive.sum() < 0.5 * B:  # compact the working set (queries with a live block)
             act, live, Jp = act[alive], live[alive], Jp[alive]
-            dQ, dS, D, vl = dQ[alive], dS[alive], D[alive], vl[alive]
+            dQ, dS, D, vl, valid = dQ[alive], dS[alive], D[alive], vl[alive], valid[alive]
             sig, W = sig[alive], W[alive]
             B = act.size
+
+
+def _residual_norms(dQ: Array, dS: Array, J: Array, L: int, d: int) -> Array:
+    """``(B, L, K)`` norms of each block of the residuals ``dS - dQ J^T``."""
+    E = np.matmul(dQ, np.swapaxes(J, 1, 2))
+    np.subtract(dS, E, out=E)
+    return block_norms(E, L, d)

@@ -115,13 +115,16 @@ def initial_weights(
     init: str,
     scale: str,
     J0: Array | None,
+    x: Array | None = None,
 ) -> tuple[Array, Array, IntArray]:
     """Eq. (7) scale and eq. (8) (or warm-start) weights, with the fallbacks.
 
-    Returns ``(w0, sigma, flags)``.
+    ``x`` ``(B, K)``: the norms ``||ds_k||`` when the caller has them.  Returns
+    ``(w0, sigma, flags)``.
     """
     N = dQ.shape[2]
-    x = np.sqrt(np.einsum("bkm,bkm->bk", dS, dS))
+    if x is None:
+        x = np.sqrt(np.einsum("bkm,bkm->bk", dS, dS))
     sigma, med, zero = mad_scale(x, valid)
     flags = np.where(zero, F_ZERO_SCALE, 0).astype(np.int64)
     if J0 is not None:

@@ -30,6 +30,7 @@ import zlib
 import numpy as np
 
 from vmj._types import Array, BoolArray, IntArray
+from vmj.estimation._irls_blocks import block_norms
 from vmj.estimation._irls_numpy import mad_scale, wls
 from vmj.estimation.result import (
     F_INIT_DEGENERATE,
@@ -60,7 +61,7 @@ COVERAGE = 0.25
 #: a trial is scored on this many valid neighbours (all of them when fewer)
 SCORE_NEIGHBOURS = 64
 #: elements of the (queries, blocks, trials, neighbours) score array per pass
-_PASS_ELEMENTS = 4_000_000
+_PASS_ELEMENTS = 250_000
 
 
 def n_trials(n_joints: int) -> int:
@@ -116,26 +117,36 @@ def _order_stat(v: Array, h: IntArray) -> Array:
     return out
 
 
-def _scores(dQ: Array, dS: Array, valid: BoolArray, J: Array, d: int, h: IntArray) -> Array:
-    """``(B, L, T)`` order-statistic scores of the trial Jacobians ``J`` ``(B, T, M, N)``.
+def _scores(dQ: Array, dS: Array, valid: BoolArray, Jt: Array, d: int, h: IntArray) -> Array:
+    """``(B, L, T)`` order-statistic scores of the trial Jacobians, ``Jt`` ``(B, T, N, M)``
+    (each trial's ``J^T``).
 
     Squared block residual norms by expansion,
     ``||ds - J dq||^2 = ||ds||^2 - 2 <J, ds dq^T> + dq^T J^T J dq``, so that the work is
     matrix products of size (trials x neighbours); only the ranking uses them.
     """
     B, K, N = dQ.shape
-    T, M = J.shape[1], J.shape[2]
+    T, M = Jt.shape[1], Jt.shape[3]
     L = M // d
     x2 = np.swapaxes((dS * dS).reshape(B, K, L, d).sum(axis=3), 1, 2)[:, :, None, :]
     dQt = np.swapaxes(dQ, 1, 2)  # (B, N, K)
-    C = np.swapaxes(dS, 1, 2)[:, :, None, :] * dQt[:, None, :, :]  # (B, M, N, K), contiguous
-    Jr = J.reshape(B, T, L, d, N)
-    Jl = np.ascontiguousarray(np.swapaxes(Jr.reshape(B, T, L, d * N), 1, 2))  # (B, L, T, dN)
-    e2 = Jl @ C.reshape(B, L, d * N, K)  # (B, L, T, K): <J, ds dq^T>
+    dSt = np.swapaxes(dS, 1, 2).reshape(B, L, 1, d, K)
+    C = (dQt[:, None, :, None, :] * dSt).reshape(B, L, N * d, K)  # (l, n, j, k) order
+    if L == 1:
+        Jl = Jt.reshape(B, 1, T, N * d)  # a view
+    else:
+        Jl = np.ascontiguousarray(np.transpose(Jt.reshape(B, T, N, L, d), (0, 3, 1, 2, 4))).reshape(
+            B, L, T, N * d
+        )
+    e2 = Jl @ C  # (B, L, T, K): <J, ds dq^T>
     e2 *= -2.0
-    H = np.swapaxes(Jr, 3, 4) @ Jr  # (B, T, L, N, N): J_l^T J_l
-    if L > 1:
-        H = np.ascontiguousarray(np.swapaxes(H, 1, 2))
+    J5 = Jl.reshape(B, L, T, N, d)
+    if d <= 2:  # J_l^T J_l (B, L, T, N, N): sums of d outer products beat tiny matmuls
+        H = J5[..., :, None, 0] * J5[..., None, :, 0]
+        for j in range(1, d):
+            H += J5[..., :, None, j] * J5[..., None, :, j]
+    else:
+        H = J5 @ np.swapaxes(J5, 3, 4)
     D = dQt[:, :, None, :] * dQt[:, None, :, :]  # (B, N, N, K)
     e2 += (H.reshape(B, L * T, N * N) @ D.reshape(B, N * N, K)).reshape(B, L, T, K)
     e2 += x2
@@ -146,17 +157,26 @@ def _scores(dQ: Array, dS: Array, valid: BoolArray, J: Array, d: int, h: IntArra
 
 
 def _solve(sQ: Array, sS: Array, rcond: float) -> Array:
-    """Exact solves ``dQ_S J^T = dS_S`` of the ``(n, N, N)`` subsets: ``J`` ``(n, M, N)``.
+    """Exact solves ``dQ_S J^T = dS_S`` of the ``(n, N, N)`` subsets: ``J^T`` ``(n, N, M)``.
 
     By the inverse of each ``N x N`` subset (LU); if any subset is exactly singular,
     the minimum-norm solution of every subset instead (:func:`~vmj.estimation._irls_numpy.wls`).
     """
     try:
-        Jt = np.linalg.inv(sQ) @ sS  # (n, N, M)
+        Jt: Array = np.linalg.inv(sQ) @ sS  # (n, N, M)
     except np.linalg.LinAlgError:
         J, _, _ = wls(sQ, sS, np.ones(sQ.shape[:2]), rcond)
-        return J
-    return np.ascontiguousarray(np.swapaxes(Jt, 1, 2))
+        Jt = np.swapaxes(J, 1, 2)
+    return Jt
+
+
+def _rows(A: Array, idx: IntArray) -> Array:
+    """``A[b, idx[b, j]]`` ``(B, J, X)`` of ``A`` ``(B, K, X)``: one ``np.take`` on flat row
+    numbers (several times faster than ``take_along_axis`` here)."""
+    B, K, X = A.shape
+    flat = (idx + K * np.arange(B)[:, None]).reshape(-1)
+    out: Array = np.take(A.reshape(B * K, X), flat, axis=0).reshape(B, idx.shape[1], X)
+    return out
 
 
 def _best(dQ: Array, dS: Array, valid: BoolArray, d: int, seed: int, rcond: float) -> Array:
@@ -167,25 +187,25 @@ def _best(dQ: Array, dS: Array, valid: BoolArray, d: int, seed: int, rcond: floa
     T = n_trials(N)
     cols = _subsets(_uniforms(dQ, valid, seed, T), valid)  # (B, T, N)
     flat = cols.reshape(B, T * N)
-    sQ = np.take_along_axis(dQ, flat[..., None], 1).reshape(B * T, N, N)
-    sS = np.take_along_axis(dS, flat[..., None], 1).reshape(B * T, N, M)
-    J = _solve(sQ, sS, rcond).reshape(B, T, M, N)
+    sQ = _rows(dQ, flat).reshape(B * T, N, N)
+    sS = _rows(dS, flat).reshape(B * T, N, M)
+    Jt = _solve(sQ, sS, rcond).reshape(B, T, N, M)
     # score on SCORE_NEIGHBOURS valid neighbours, evenly spaced in the valid order
     n = valid.sum(axis=1)
     ks = min(SCORE_NEIGHBOURS, K)
     pos = (np.arange(ks)[None, :] * np.maximum(n, 1)[:, None]) // ks
     sc = np.take_along_axis(np.argsort(~valid, axis=1, kind="stable"), pos, 1)
-    qS = np.take_along_axis(dQ, sc[..., None], 1)
-    sS2 = np.take_along_axis(dS, sc[..., None], 1)
+    qS = _rows(dQ, sc)
+    sS2 = _rows(dS, sc)
     vS = np.take_along_axis(valid, sc, 1)
     hs = np.clip(np.ceil(COVERAGE * np.minimum(n, ks)).astype(np.int64), N + 1, ks)
     best = np.empty((B, L), dtype=np.int64)
     step = max(1, _PASS_ELEMENTS // max(1, L * T * ks))
     for lo in range(0, B, step):
         sl = slice(lo, min(lo + step, B))
-        best[sl] = np.argmin(_scores(qS[sl], sS2[sl], vS[sl], J[sl], d, hs[sl]), axis=2)
+        best[sl] = np.argmin(_scores(qS[sl], sS2[sl], vS[sl], Jt[sl], d, hs[sl]), axis=2)
     rows = np.repeat(best, d, axis=1)  # (B, M): the trial of each row's block
-    Jb: Array = J[np.arange(B)[:, None], rows, np.arange(M)[None, :]]  # (B, M, N)
+    Jb: Array = Jt[np.arange(B)[:, None], rows, :, np.arange(M)[None, :]]  # (B, M, N)
     return Jb
 
 
@@ -193,9 +213,9 @@ def _block_residuals(dQ: Array, dS: Array, J: Array, d: int) -> Array:
     """``(B*L, K)`` residual norms of every block under ``J`` ``(B, M, N)``."""
     B, K, _ = dQ.shape
     L = dS.shape[2] // d
-    E = dS - dQ @ np.swapaxes(J, 1, 2)
-    e = np.sqrt((E * E).reshape(B, K, L, d).sum(axis=3))
-    out: Array = np.swapaxes(e, 1, 2).reshape(B * L, K)
+    E = np.matmul(dQ, np.swapaxes(J, 1, 2))
+    np.subtract(dS, E, out=E)
+    out: Array = block_norms(E, L, d).reshape(B * L, K)
     return out
 
 
@@ -236,10 +256,11 @@ def start(
     h = np.minimum(np.maximum(N + 1, np.ceil(COVERAGE * n).astype(np.int64)), np.maximum(n, 1))
     run = ~skip & (n >= N) & (K >= N)
     Jb = np.zeros((B, M, N))
-    if run.any():
+    if run.all():
+        Jb = _best(dQ, dS, valid, d, seed, rcond)
+    elif run.any():
         Jb[run] = _best(dQ[run], dS[run], valid[run], d, seed, rcond)
-    x = np.sqrt((dS * dS).reshape(B, K, L, d).sum(axis=3))
-    x = np.swapaxes(x, 1, 2).reshape(B * L, K)
+    x = block_norms(dS, L, d).reshape(B * L, K)
     v = np.repeat(valid, L, axis=0)
     hh = np.repeat(h, L)
     sig7, _, _ = mad_scale(x, v)
@@ -247,9 +268,12 @@ def start(
     e = _block_residuals(dQ, dS, Jb, d)
     w0, sigma, zero = _cut(e, v, hh, floor, sig7)
     # local optimisation: refit each block on its start inliers, cut again on the refit
-    bQ = np.repeat(dQ, L, axis=0)
-    bS = np.swapaxes(dS.reshape(B, K, L, d), 1, 2).reshape(B * L, K, d)
-    J1, _, _ = wls(bQ, bS, w0, rcond)
+    if L == 1:
+        J1, _, _ = wls(dQ, dS, w0, rcond)
+    else:
+        bQ = np.repeat(dQ, L, axis=0)
+        bS = np.swapaxes(dS.reshape(B, K, L, d), 1, 2).reshape(B * L, K, d)
+        J1, _, _ = wls(bQ, bS, w0, rcond)
     e1 = _block_residuals(dQ, dS, J1.reshape(B, M, N), d)
     w0, sigma, zero = _cut(e1, v, hh, floor, sig7)
     flags = np.where(zero, F_ZERO_SCALE, 0).astype(np.int64)

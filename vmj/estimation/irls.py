@@ -265,7 +265,7 @@ def irls(
         out = _run(kernel, dQ, dS, valid, skip, J0, args, chunk, start)
         return _finish(out, flags0, valid, norm, cond_limit, N)
     L = M // d
-    step = max(int(chunk), 1)
+    step = _block_chunk(chunk, L)
     fits = []
     for lo in range(0, max(B, 1), step):
         sl = slice(lo, min(lo + step, B))
@@ -282,6 +282,12 @@ def irls(
         fb = _finish(out, np.repeat(flags0[sl], L), np.repeat(cv, L, axis=0), norm, cond_limit, N)
         fits.append(merge(fb, cQ.shape[0], L, d, flags0[sl], cskip))
     return concat(fits)
+
+
+def _block_chunk(chunk: int, n_blocks: int) -> int:
+    """Queries a pass for marker/feature weighting: ``chunk`` block problems' worth of
+    data, ``2 * chunk / L`` queries (at least 1): a pass's arrays then stay in cache."""
+    return max(1, (2 * max(int(chunk), 1)) // max(n_blocks, 1))
 
 
 def _run(
