@@ -1,6 +1,6 @@
 """The Fig. 5 study as separate processes (the old shell loop) vs one `vmj sweep`.
 
-    python benchmarks/bench_sweep.py [--quick]
+    python benchmarks/bench_sweep.py [--quick] [--repeat N] [--doc FILE]
 
 The study of datasets/paper-fig5-6/fig5.toml: 2 outlier types x 11 fractions x LLS /
 IRLS-BW / IRLS-GM x K = 100, 200 on a memory of P = 2000 pairs and 1000 queries
@@ -13,15 +13,21 @@ IRLS-BW / IRLS-GM x K = 100, 200 on a memory of P = 2000 pairs and 1000 queries
     cluster of two processes, its start-up included), (d) (c) run again on its finished
     directory (the resumed run).
 
-Printed: wall seconds, the per-stage split (a: per command; b, c: the worker seconds
-of collect, neighbours, corrupt, estimate (IRLS) and write from the sweep's JSON
-summary), and the ratios against (a).  The results of (a), (b) and (c) are checked equal
-(one cell against the command's file; (b) against (c) whole).
+(b) and (c) run ``--repeat`` times (default 3) and their median is printed (the
+machine's other work moves single runs by seconds); (a) runs once (it takes one core
+for half a minute).  Printed: wall seconds, the per-stage split (a: per command; b, c:
+the worker seconds of collect, neighbours, corrupt, estimate (IRLS) and write from the
+sweep's JSON summary), the ratios against (a), the CPU seconds of every process, and
+the floor the arithmetic sets: (b)'s estimate seconds shared by the cores.  The results
+of (a), (b) and (c) are checked equal (one cell against the command's file; (b) against
+(c) whole).
+
+``--doc FILE`` also writes the table into FILE between the lines
+``<!-- bench_sweep: begin -->`` and ``<!-- bench_sweep: end -->`` (docs/sweep.md).
 """
 
 from __future__ import annotations
 
-import itertools
 import json
 import os
 import resource
@@ -106,13 +112,47 @@ def plan_text(quick: bool) -> str:
     return text
 
 
-def line(name: str, seconds: float, base: float, split: dict[str, float]) -> None:
+def line(name: str, seconds: float, base: float, split: dict[str, float]) -> str:
     parts = ", ".join(f"{k} {v:.2f}" for k, v in split.items())
-    print(f"{name:<34} {seconds:7.2f} s  {base / seconds:6.1f}x   ({parts})")
+    return f"{name:<34} {seconds:7.2f} s  {base / seconds:6.1f}x   ({parts})"
+
+
+def median_run(
+    runs: list[tuple[float, dict[str, Any], float]],
+) -> tuple[float, dict[str, Any], float]:
+    """The run of median wall time (of an odd count; the lower middle of an even one)."""
+    return sorted(runs, key=lambda r: r[0])[(len(runs) - 1) // 2]
+
+
+def timed_sweeps(plan_path: Path, tmp: Path, workers: int, repeat: int) -> list[Any]:
+    """``repeat`` sweeps into fresh directories: (wall, JSON summary, CPU seconds) each."""
+    runs = []
+    for i in range(repeat):
+        cpu = cpu_seconds()
+        seconds, summary = sweep(plan_path, tmp / f"w{workers}-{i}", workers)
+        runs.append((seconds, summary, cpu_seconds() - cpu))
+    return runs
+
+
+def write_doc(path: Path, lines: list[str]) -> None:
+    """Replace the block between the bench_sweep markers of ``path`` by ``lines``."""
+    begin, end = "<!-- bench_sweep: begin -->", "<!-- bench_sweep: end -->"
+    text = path.read_text()
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    block = "\n".join(["", "```", *lines, "```", ""])
+    path.write_text(head + begin + "\n" + block + end + tail)
+
+
+def option(name: str, default: str | None) -> str | None:
+    args = sys.argv[1:]
+    return args[args.index(name) + 1] if name in args else default
 
 
 def main() -> None:
     quick = "--quick" in sys.argv[1:]
+    repeat = int(option("--repeat", "3") or 3)
+    doc = option("--doc", None)
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -124,39 +164,51 @@ def main() -> None:
         sweep(plan_path, tmp / "warm", 1)
         loop_dir = tmp / "loop"
         loop_dir.mkdir()
-        cpu = [cpu_seconds()]
+        cpu = cpu_seconds()
         base, loop_split = shell_loop(plan, loop_dir)
-        cpu.append(cpu_seconds())
-        one_s, one = sweep(plan_path, tmp / "one", 1)
-        cpu.append(cpu_seconds())
-        two_s, two = sweep(plan_path, tmp / "two", 2)
-        cpu.append(cpu_seconds())
-        resumed_s, resumed = sweep(plan_path, tmp / "two", 2)
+        base_cpu = cpu_seconds() - cpu
+        one_s, one, one_cpu = median_run(ones := timed_sweeps(plan_path, tmp, 1, repeat))
+        two_s, two, two_cpu = median_run(twos := timed_sweeps(plan_path, tmp, 2, repeat))
+        two_dir = tmp / f"w2-{twos.index((two_s, two, two_cpu))}"
+        resumed_s, resumed = sweep(plan_path, two_dir, 2)
         assert resumed["computed"] == 0 and resumed["skipped"] == n_cells
-        assert rows(tmp / "one").equals(rows(tmp / "two")), "workers 1 and 2 differ"
+        assert rows(tmp / "w1-0").equals(rows(two_dir)), "workers 1 and 2 differ"
         kind, f = plan["corrupt"]["type"][-1], plan["corrupt"]["fraction"][-1]
         cell = f"corrupt_type={kind}/corrupt_fraction={f!r}"
-        (part,) = (tmp / "two" / "results" / cell).glob("part-*.parquet")
+        (part,) = (two_dir / "results" / cell).glob("part-*.parquet")
         by_hand = pq.read_table(loop_dir / f"results-{kind}-{f}.parquet")
         assert pq.read_table(part).drop(["cell"]).equals(by_hand), "sweep != commands"
 
-    print(f"{os.cpu_count()} cores; load average {load_before:.1f} before, "
-          f"{os.getloadavg()[0]:.1f} after (other work on the machine slows (c) most)")  # fmt: skip
     q = plan["queries"]["n"]
-    print(f"Fig. 5 study: {n_cells} cells (types x fractions) x 3 estimators x K = 100, 200; "
-          f"P = {plan['memory']['n']}, {q} queries{' (quick)' if quick else ''}")  # fmt: skip
-    print(f"{'':<34} {'wall':>9}  {'vs (a)':>7}   (per stage, s)")
-    line("(a) separate processes", base, base, loop_split)
-    line("(b) vmj sweep --workers 1", one_s, base, one["stages_s"])
-    line("(c) vmj sweep --workers 2", two_s, base, two["stages_s"])
-    line("(d) (c) resumed, finished", resumed_s, base, {})
-    used = [b - a for a, b in itertools.pairwise(cpu)]
-    print(f"CPU seconds (all processes): (a) {used[0]:.1f}, (b) {used[1]:.1f}, (c) {used[2]:.1f};"
-          f" (a) / (c) = {used[0] / used[2]:.1f}x; on {os.cpu_count()} otherwise idle cores "
-          f"(c) would be about {used[0] / (used[2] / 2):.1f}x faster than (a)")  # fmt: skip
-    print(f"resumed / first run (c): {resumed_s / two_s:.3f} (floor < 0.2)")
-    print(f"speed-up of (c) over (a): {base / two_s:.1f}x (floor >= 5x)")
-    print("results: (b) == (c) row for row; a sweep cell == its vmj corrupt + estimate file")
+    cores = os.cpu_count() or 1
+    floor = one["stages_s"]["estimate"] / 2
+    out = [
+        f"{cores} cores; load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after "
+        "(other work on the machine slows (c) most)",
+        f"Fig. 5 study: {n_cells} cells (types x fractions) x 3 estimators x K = 100, 200; "
+        f"P = {plan['memory']['n']}, {q} queries{' (quick)' if quick else ''}",
+        f"(b), (c): median of {repeat} runs (walls (b) "
+        + ", ".join(f"{r[0]:.2f}" for r in ones)
+        + "; (c) "
+        + ", ".join(f"{r[0]:.2f}" for r in twos)
+        + ")",
+        f"{'':<34} {'wall':>9}  {'vs (a)':>7}   (per stage, s)",
+        line("(a) separate processes", base, base, loop_split),
+        line("(b) vmj sweep --workers 1", one_s, base, one["stages_s"]),
+        line("(c) vmj sweep --workers 2", two_s, base, two["stages_s"]),
+        line("(d) (c) resumed, finished", resumed_s, base, {}),
+        f"CPU seconds (all processes): (a) {base_cpu:.1f}, (b) {one_cpu:.1f}, (c) {two_cpu:.1f}",
+        f"arithmetic: the estimate of (b) takes {one['stages_s']['estimate']:.2f} s of one core; "
+        f"shared by 2 cores {floor:.2f} s: (a) / that = {base / floor:.1f}x, the speed-up of (c) "
+        "were start-up, collection, search and writing free",
+        f"resumed / first run (c): {resumed_s / two_s:.3f} (floor < 0.2)",
+        f"speed-up of (c) over (a): {base / two_s:.1f}x (floor >= 5x)",
+        "results: (b) == (c) row for row; a sweep cell == its vmj corrupt + estimate file",
+    ]
+    print("\n".join(out))
+    if doc is not None:
+        write_doc(Path(doc), ["$ python benchmarks/bench_sweep.py" + (" --quick" if quick else ""),
+                              *out])  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -67,6 +67,8 @@ def scheduler(tmp_path: Path) -> Iterator[str]:
                     "1",
                     "--nthreads",
                     "1",
+                    "--preload",  # as docs/sweep.md says
+                    "vmj.study.shared",
                     "--no-dashboard",
                 ],
                 stdout=log,
@@ -127,3 +129,41 @@ def test_a_killed_sweep_resumes_to_the_same_dataset(tmp_path: Path, vmj: RunVmj)
     assert not list((killed / "results").rglob(".*.tmp"))
     assert vmj("sweep", plan, "-o", whole, "-q").code == 0
     assert dataset(killed).equals(dataset(whole))
+
+
+def _imported(names: tuple[str, ...]) -> list[bool]:
+    return [name in sys.modules for name in names]
+
+
+def test_local_workers_import_the_cells_modules_as_they_start() -> None:
+    from vmj.study.execute import worker_modules
+    from vmj.study.runners import dask_runner
+
+    modules = worker_modules([])  # an estimate plan's
+    assert "vmj.study.shared" in modules
+    with dask_runner(1, None, modules) as runner:
+        (seen,) = runner.client.run(_imported, (*modules, "vmj.servo.loop")).values()
+    assert seen == [True] * len(modules) + [False]  # before any task, and only those
+
+
+SERVO_PLAN = """
+[servo]
+estimator = ["lls", "broyden"]
+seed = [0, 1]
+steps = 40
+outliers = "occlusion:0.3@0"
+"""
+
+
+def test_a_servo_plan_on_a_local_cluster_matches_one_process(tmp_path: Path) -> None:
+    """A servo plan shares nothing before its first task (the cluster may still be starting)."""
+    from vmj.cli.sweep import plan_schema
+    from vmj.study.sweep import load, sweep
+
+    plan = tmp_path / "servo.toml"
+    plan.write_text(SERVO_PLAN)
+    loaded = load(plan, plan_schema())
+    one = sweep(loaded, tmp_path / "one")
+    two = sweep(loaded, tmp_path / "two", workers=2)
+    assert one.computed == two.computed == 4
+    assert dataset(tmp_path / "two").equals(dataset(tmp_path / "one"))

@@ -47,8 +47,9 @@ def test_cells_equal_the_commands_by_hand(
     assert len(list((out / "inputs").glob("queries-*.parquet"))) == 1
     t = dataset(out)
     assert t.num_rows == 8 * 2 * 2 * 30
+    # (2, mistracking, 0.0) has the numbers of (2, occlusion, 0.0): one estimate serves both
     for mem_seed, kind, fraction in [(1, "occlusion", 0.3), (2, "mistracking", 0.3),
-                                     (2, "occlusion", 0.0)]:  # fmt: skip
+                                     (2, "occlusion", 0.0), (2, "mistracking", 0.0)]:  # fmt: skip
         cell = f"memory_seed={mem_seed}/corrupt_type={kind}/corrupt_fraction={fraction!r}"
         files = list((out / "results" / cell).glob("part-*.parquet"))
         assert len(files) == 1
@@ -165,3 +166,20 @@ def test_a_scenario_gives_what_the_plan_leaves_out(
     assert (row["status"], row["steps"]) == (want["status"], want["steps"])
     assert row["final_image_error_px"] == want["final_image_error_px"]
     assert row["memory_size_start"] == want["memory_size_start"] == 300
+
+
+def test_a_cell_the_data_refuses_fails_after_the_cells_before_it(
+    tmp_path: Path, schema: Schema
+) -> None:
+    plan = tmp_path / "plan.toml"
+    plan.write_text(SMALL_PLAN.replace("seed = [1, 2]", "seed = 1").replace(
+        'type = ["occlusion", "mistracking"]', 'type = "occlusion"\nmarkers = [1, 9]'))  # fmt: skip
+    out = tmp_path / "sweep"
+    loaded = load(plan, schema)
+    first = ["corrupt_markers=1/corrupt_fraction=0.0", "corrupt_markers=1/corrupt_fraction=0.3"]
+    assert [c.path for c in loaded.cells][:2] == first
+    with pytest.raises(VmjError, match="marker"):
+        sweep(loaded, out)
+    done = sorted(p.parent.relative_to(out / "results").as_posix()
+                  for p in (out / "results").rglob("part-*.parquet"))  # fmt: skip
+    assert done == first  # the cells before the refused one are kept

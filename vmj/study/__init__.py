@@ -7,7 +7,10 @@
   (:class:`~vmj.sim.babble.CollectOptions`, ``corrupt_table``, ``EstimateOptions``,
   :class:`~vmj.servo.options.ServoOptions`), every value checked by the library's rules.
 - ``work.py`` — the pure pieces a worker runs: collect, neighbour search, estimate, servo.
-- ``execute.py`` — the shared work once, then the cells, writing each as it finishes.
+- ``shared.py`` — a cell's estimate from its (memory, queries) pair's shared neighbours
+  and joint differences: the kernels ``vmj estimate`` calls, the same bytes.
+- ``execute.py`` — the shared work once, then the cells (memories with the same numbers
+  estimated once), writing each as it finishes.
 - ``runners.py`` — where tasks run: this process, a local Dask cluster, a scheduler's.
 - ``cells.py`` — the grid: every cell of a plan, checked, keyed and placed.
 - ``sweep.py`` — ``vmj sweep`` as a library call: load, dry run, run, provenance.

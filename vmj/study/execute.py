@@ -8,12 +8,14 @@ The driving process reads and writes every file; the workers compute
    corruption moves features, never joints, so every type, fraction, estimator and
    K of the pair shares them;
 3. per cell: the memory corrupted here (milliseconds) when the cell is handed out, the
-   estimate on a worker, the cell's file written as soon as it comes back.  Servo plans
+   estimate on a worker (from the pair's neighbourhoods and ``dQ``,
+   :mod:`vmj.study.shared`), the cell's file written as soon as it comes back.  Servo plans
    run one loop a cell.
 """
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
@@ -23,12 +25,24 @@ from typing import Any
 import numpy as np
 
 from vmj.data import io
-from vmj.study import work
+from vmj.errors import VmjError
+from vmj.study import shared, work
 from vmj.study.cells import Cell, Recipe
 from vmj.study.dataset import SweepDir
 from vmj.study.runners import Runner, Task
 
-__all__ = ["Timing", "run_cells"]
+__all__ = ["Timing", "run_cells", "worker_modules"]
+
+#: the modules the tasks of an estimate plan run (a local cluster's workers import them
+#: as they start, while this process does the shared work)
+_ESTIMATE_MODULES = ("vmj.study.shared", "vmj.estimation.batch", "vmj.estimation.irls",
+                     "vmj.estimation.metrics")  # fmt: skip
+_SERVO_MODULES = ("vmj.study.work", "vmj.servo.loop")
+
+
+def worker_modules(cells: Sequence[Cell]) -> tuple[str, ...]:
+    """The modules the workers import to run ``cells``."""
+    return _SERVO_MODULES if cells and cells[0].servo is not None else _ESTIMATE_MODULES
 
 
 @dataclass
@@ -127,8 +141,8 @@ def _search_key(cell: Cell) -> tuple[str, str, str]:
 
 def _searches(
     cells: Sequence[Cell], tables: dict[str, io.Table], ctx: _Context
-) -> dict[tuple[str, str, str], Any]:
-    """One neighbour search per (memory, queries, search parameters), shared."""
+) -> dict[tuple[str, str, str], shared.Neighbourhoods]:
+    """One neighbour search per (memory, queries, search parameters), and its ``dQ``."""
     firsts: dict[tuple[str, str, str], Cell] = {}
     for cell in cells:
         firsts.setdefault(_search_key(cell), cell)
@@ -139,8 +153,12 @@ def _searches(
         tasks.append((sk, work.search, args))
     found = {}
     for sk, (neighbours, seconds) in ctx.local.stream(tasks):
-        ctx.timing.add("neighbours", seconds)
-        found[sk] = neighbours
+        t0 = time.perf_counter()
+        cell = firsts[sk]
+        assert cell.memory is not None and cell.queries is not None and cell.estimate
+        mem, qry = tables[cell.memory.key], tables[cell.queries.key]
+        found[sk] = shared.neighbourhoods(cell.estimate.options, mem, qry, neighbours)
+        ctx.timing.add("neighbours", seconds + time.perf_counter() - t0)
     return found
 
 
@@ -158,22 +176,62 @@ def _finish(ctx: _Context, tag: tuple[Cell, dict[str, Any], list[Any]], result: 
     ctx.progress(1)
 
 
+def _content(cell: Cell, mem: io.Table) -> tuple[str, ...]:
+    """What a cell's numbers depend on: its pair, estimate and memory arrays (not names)."""
+    assert cell.queries is not None
+    h = hashlib.sha256()
+    for a in (mem.q, mem.s):
+        h.update(f"{a.shape}{a.dtype.str}".encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    return (*_search_key(cell), cell.queries.key, repr(cell.estimate), h.hexdigest())
+
+
+Tag = tuple[Cell, dict[str, Any], list[Any]]
+
+
+def _groups(
+    cells: Sequence[Cell], tables: dict[str, io.Table], ctx: _Context
+) -> list[list[tuple[Cell, Tag | None, Any]]]:
+    """The cells whose corrupted memories hold the same numbers (a fraction of 0 of every
+    type), each with its provenance step and memory provenance: one estimate a group.
+
+    A cell whose corruption breaks a rule only the data checks is a group of its own: it
+    fails when it is handed out, after the cells before it (which are kept).
+    """
+    groups: dict[tuple[str, ...], list[tuple[Cell, Tag | None, Any]]] = {}
+    for cell in cells:
+        assert cell.memory is not None and cell.queries is not None
+        try:
+            mem = _corrupted(cell, tables[cell.memory.key], ctx.timing)
+        except VmjError:
+            groups[("fails", cell.key, cell.path)] = [(cell, None, None)]
+            continue
+        qry = tables[cell.queries.key]
+        tag = (cell, _estimate_step(cell, mem, qry), [qry.provenance])
+        groups.setdefault(_content(cell, mem), []).append((cell, tag, mem.provenance))
+    return list(groups.values())
+
+
 def _estimate_cells(cells: Sequence[Cell], ctx: _Context) -> None:
     tables = _tables(cells, ctx)
-    found = {sk: ctx.runner.share(nb) for sk, nb in _searches(cells, tables, ctx).items()}
-    shared = {c.queries.key: ctx.runner.share(tables[c.queries.key]) for c in cells if c.queries}
+    searched = _searches(cells, tables, ctx)
+    groups = _groups(cells, tables, ctx)  # before sharing: a cluster may still be starting
+    found = {sk: ctx.runner.share(nb) for sk, nb in searched.items()}
+    queries = {c.queries.key: ctx.runner.share(tables[c.queries.key]) for c in cells if c.queries}
 
-    def tasks() -> Iterator[Task]:  # each memory corrupted when its cell is handed out
-        for cell in cells:
+    def tasks() -> Iterator[Task]:  # each memory corrupted (again) when handed out
+        for group in groups:
+            cell = group[0][0]
             assert cell.memory is not None and cell.queries is not None
             mem = _corrupted(cell, tables[cell.memory.key], ctx.timing)
-            qry = tables[cell.queries.key]
-            tag = (cell, _estimate_step(cell, mem, qry), [qry.provenance])
-            args = (cell.estimate, mem, shared[cell.queries.key], found[_search_key(cell)])
-            yield tag, work.estimate_columns, args
+            args = (cell.estimate, mem, queries[cell.queries.key], found[_search_key(cell)],
+                    [prov for _, _, prov in group])  # fmt: skip
+            yield [tag for _, tag, _ in group], shared.estimate_columns, args
 
-    for tag, result in ctx.runner.stream(tasks()):
-        _finish(ctx, tag, result)
+    for tags, (cols, seconds, more) in ctx.runner.stream(tasks()):
+        for i, (tag, one) in enumerate(zip(tags, cols, strict=True)):
+            assert tag is not None  # a cell that fails never comes back
+            _finish(ctx, tag, (one, seconds if i == 0 else 0.0, more))
 
 
 def _servo_step(cell: Cell, inputs: dict[str, Any]) -> dict[str, Any]:
@@ -195,7 +253,7 @@ def _servo_cells(cells: Sequence[Cell], ctx: _Context) -> None:
     from vmj.data.memory import load_memory
 
     _tables(cells, ctx)  # each memory collected once; load_memory checks it per scene
-    shared: dict[str, Any] = {}
+    memories: dict[str, Any] = {}
 
     def tasks() -> Iterator[Task]:
         for cell in cells:
@@ -204,9 +262,9 @@ def _servo_cells(cells: Sequence[Cell], ctx: _Context) -> None:
                 assert cell.servo is not None
                 path = ctx.out.input_file("memory", cell.memory.key)
                 arrays, prov, digest = load_memory(path, cell.servo.scene)
-                if cell.memory.key not in shared:
-                    shared[cell.memory.key] = ctx.runner.share(arrays)
-                mem = shared[cell.memory.key]
+                if cell.memory.key not in memories:
+                    memories[cell.memory.key] = ctx.runner.share(arrays)
+                mem = memories[cell.memory.key]
                 inputs = {"memory": {"path": str(path), "hash": digest, "pairs": len(arrays[0])}}
                 parents = [prov]
             yield (cell, _servo_step(cell, inputs), parents), _servo_columns, (cell.servo, mem)

@@ -12,8 +12,9 @@ are the same bytes either way.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import logging
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from typing import Any, Protocol
@@ -82,7 +83,8 @@ class DaskRunner:
         return self.client.scatter(value, broadcast=False)
 
     def stream(self, tasks: Iterable[Task]) -> Iterator[tuple[Any, Any]]:
-        done = import_distributed().as_completed()
+        client = self.client  # waits for a cluster still starting (a servo plan shares nothing)
+        done = import_distributed().as_completed(loop=client.loop)
         tags: dict[Any, Any] = {}
         for tag, fn, args in tasks:
             future = self.submit(fn, *args)
@@ -115,10 +117,11 @@ _LOCAL_CONFIG = {
 }
 
 
-def _local_cluster(workers: int) -> tuple[Any, Any]:
-    """A local cluster of ``workers`` processes and its client."""
+def _local_cluster(workers: int, preload: Sequence[str]) -> tuple[Any, Any]:
+    """A local cluster of ``workers`` processes importing ``preload`` as they start."""
     dist, dask = import_distributed(), importlib.import_module("dask")
-    with dask.config.set(_LOCAL_CONFIG):  # read when the workers are spawned, below
+    config = _LOCAL_CONFIG | {"distributed.worker.preload": list(preload)}
+    with dask.config.set(config):  # read when the workers are spawned, below
         cluster = dist.LocalCluster(
             n_workers=workers,
             threads_per_worker=1,
@@ -134,14 +137,17 @@ def _local_cluster(workers: int) -> tuple[Any, Any]:
 
 
 @contextmanager
-def dask_runner(workers: int | None, scheduler: str | None) -> Iterator[DaskRunner]:
+def dask_runner(
+    workers: int | None, scheduler: str | None, preload: Sequence[str] = ()
+) -> Iterator[DaskRunner]:
     """A client of a new local cluster of ``workers`` processes, or of ``scheduler``.
 
-    The local cluster starts in the background: its workers spawn and import while
-    this process does the shared work (the first task waits for them).
+    The local cluster starts in the background (``distributed`` is imported there
+    too): its workers spawn and import ``preload`` (the modules of the tasks) while this
+    process does the shared work; the first task waits for them.
     """
-    dist = import_distributed()
     if scheduler is not None:
+        dist = import_distributed()
         try:
             client = dist.Client(scheduler, timeout="10s")
         except OSError as exc:  # a time-out, a refused connection
@@ -149,9 +155,11 @@ def dask_runner(workers: int | None, scheduler: str | None) -> Iterator[DaskRunn
         with client:
             yield DaskRunner(lambda: client, _window(client))
         return
+    if importlib.util.find_spec("distributed") is None:
+        import_distributed()  # the missing extra's error, here and now
     n = int(workers or 1)
     with ThreadPoolExecutor(1) as pool:
-        started = pool.submit(_local_cluster, n)
+        started = pool.submit(_local_cluster, n, preload)
         try:
             yield DaskRunner(lambda: started.result()[1], max(2, 2 * n))
         finally:

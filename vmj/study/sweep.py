@@ -20,7 +20,7 @@ from vmj.errors import VmjError
 from vmj.params import Interval, Table, validate
 from vmj.study.cells import Cell, grid
 from vmj.study.dataset import SweepDir, partition_schema
-from vmj.study.execute import run_cells
+from vmj.study.execute import run_cells, worker_modules
 from vmj.study.plan import Plan, Schema, parse_plan
 from vmj.study.runners import InProcess, Runner, dask_runner
 
@@ -134,7 +134,7 @@ def sweep(
     todo = loaded.cells if force else [c for c in loaded.cells if not folder.done(c.path, c.key)]
     # the cluster first: a missing extra or an unreachable scheduler leaves no file behind
     runner: AbstractContextManager[Runner] = (
-        dask_runner(workers if scheduler is None else None, scheduler)
+        dask_runner(workers if scheduler is None else None, scheduler, worker_modules(todo))
         if distributed and todo
         else nullcontext(InProcess())
     )

@@ -9,6 +9,7 @@ the process that drives the sweep reads and writes them.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -17,7 +18,7 @@ from vmj._types import Array, BoolArray, IntArray
 from vmj.data import io
 from vmj.study.build import CollectSpec, EstimateSpec, ServoSpec
 
-__all__ = ["collect_columns", "estimate_columns", "search", "servo_row"]
+__all__ = ["checked_arrays", "collect_columns", "estimate_columns", "search", "servo_row"]
 
 Neighbours = tuple[IntArray, BoolArray]
 
@@ -40,7 +41,7 @@ def collect_columns(spec: CollectSpec) -> tuple[dict[str, np.ndarray], float]:
     return cols, time.perf_counter() - t0
 
 
-def _arrays(mem: io.Table, qry: io.Table) -> tuple[Array, Array, Array, Array, Array | None]:
+def checked_arrays(mem: io.Table, qry: io.Table) -> tuple[Array, Array, Array, Array, Array | None]:
     """The arrays ``vmj estimate`` takes from its two files, with its checks."""
     mem_s, s_c = mem.s, qry.s
     io.check_finite(mem_s, f"{mem.path}: feature columns s_*")
@@ -57,24 +58,31 @@ def search(spec: EstimateSpec, mem: io.Table, qry: io.Table) -> tuple[Neighbours
     from vmj.estimation.batch import search as find
 
     t0 = time.perf_counter()
-    mem_q, mem_s, q_c, _, _ = _arrays(mem, qry)
+    mem_q, mem_s, q_c, _, _ = checked_arrays(mem, qry)
     found = find(spec.options, mem_q, mem_s, q_c)
     return found, time.perf_counter() - t0
 
 
 def estimate_columns(
-    spec: EstimateSpec, mem: io.Table, qry: io.Table, neighbours: Neighbours | None
-) -> tuple[dict[str, np.ndarray], float, dict[str, Any]]:
+    spec: EstimateSpec,
+    mem: io.Table,
+    qry: io.Table,
+    neighbours: Neighbours | None,
+    provenances: Sequence[Any] | None = None,
+) -> tuple[list[dict[str, np.ndarray]], float, dict[str, Any]]:
     """``vmj estimate``'s result columns for the memory ``mem`` and queries ``qry``.
 
-    Also returns the seconds it took and what the provenance step adds (``k_auto``).
+    One set of columns per memory provenance of ``provenances`` (default: ``mem``'s; the
+    memories of a sweep with the same pairs differ only in the ``corruption_*``
+    columns), the seconds it took and what the provenance step adds (``k_auto``).
     """
     from vmj.estimation.batch import memory_corruption, run
 
     t0 = time.perf_counter()
-    mem_q, mem_s, q_c, s_c, J_ref = _arrays(mem, qry)
+    mem_q, mem_s, q_c, s_c, J_ref = checked_arrays(mem, qry)
     res = run(spec.options, mem_q, mem_s, q_c, s_c, J_ref, neighbours=neighbours)
-    cols = res.columns(spec.save_jacobians, memory_corruption(mem.provenance))
+    given = [mem.provenance] if provenances is None else provenances
+    cols = [res.columns(spec.save_jacobians, memory_corruption(p)) for p in given]
     step: dict[str, Any] = {} if res.k_choice is None else {"k_auto": res.k_choice}
     return cols, time.perf_counter() - t0, step
 
