@@ -183,3 +183,29 @@ def test_a_cell_the_data_refuses_fails_after_the_cells_before_it(
     done = sorted(p.parent.relative_to(out / "results").as_posix()
                   for p in (out / "results").rglob("part-*.parquet"))  # fmt: skip
     assert done == first  # the cells before the refused one are kept
+
+
+def test_cell_keys_follow_the_code(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A resumed sweep recomputes its cells when vmj's source changed (not only its version)."""
+    from vmj.study import dataset
+
+    key = dataset.digest({"corrupt": {"fraction": 0.1}})
+    assert key == dataset.digest({"corrupt": {"fraction": 0.1}})
+    assert key != dataset.digest({"corrupt": {"fraction": 0.2}})
+    monkeypatch.setattr(dataset, "code_fingerprint", lambda: "another checkout")
+    assert dataset.digest({"corrupt": {"fraction": 0.1}}) != key
+
+
+def test_code_fingerprint_hashes_the_package_source() -> None:
+    import hashlib
+    from pathlib import Path
+
+    import vmj
+    from vmj.study.dataset import code_fingerprint
+
+    root = Path(vmj.__file__).resolve().parent
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0")
+        h.update(path.read_bytes())
+    assert code_fingerprint() == h.hexdigest()[:16]

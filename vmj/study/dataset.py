@@ -17,6 +17,7 @@ live in the directory names only (pyarrow's ``write_to_dataset`` convention).
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import os
@@ -49,9 +50,28 @@ def _plain(value: Any) -> Any:
     return value
 
 
+@functools.cache
+def code_fingerprint() -> str:
+    """A hash of the vmj package's own source (every ``.py`` file under ``vmj/``).
+
+    Part of every cell's key: a sweep resumed after the code changed (an edit between two
+    runs of a development checkout, not only a new version) recomputes its cells instead
+    of reusing results the new code would not give.
+    """
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0")
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def digest(*parts: Any) -> str:
-    """A short stable key of ``parts`` (canonical JSON) and the vmj and schema versions."""
-    text = json.dumps([__version__, SCHEMA_VERSION, _plain(parts)], sort_keys=True)
+    """A short stable key of ``parts`` (canonical JSON), the vmj and schema versions and the
+    code's fingerprint (:func:`code_fingerprint`)."""
+    text = json.dumps(
+        [__version__, SCHEMA_VERSION, code_fingerprint(), _plain(parts)], sort_keys=True
+    )
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -144,6 +164,7 @@ class SweepDir:
         body = {
             "vmj_version": __version__,
             "schema_version": SCHEMA_VERSION,
+            "code": code_fingerprint(),
             "command": io.command_line(),
             **_plain(record),
         }
