@@ -26,7 +26,7 @@ import numpy as np
 from vmj._types import Array, BoolArray, IntArray
 from vmj.estimation.result import F_ROWS_UNESTIMATED, Fit, status_from_flags
 
-__all__ = ["block_width", "concat", "merge", "min_inliers", "split"]
+__all__ = ["block_width", "merge", "min_inliers", "split"]
 
 
 def min_inliers(n_joints: int) -> int:
@@ -85,24 +85,4 @@ def merge(fb: Fit, B: int, L: int, d: int, flags0: IntArray, skip: BoolArray) ->
         flags=flags.astype(np.int64),
         rank=np.where(any_ok, rank, 0).astype(np.int64),
         rows_ok=rows_ok,
-    )
-
-
-def concat(fits: list[Fit]) -> Fit:
-    """The fits of consecutive chunks of queries as one (same neighbourhood width)."""
-    if len(fits) == 1:
-        return fits[0]
-    rows = [f.rows_ok for f in fits if f.rows_ok is not None]
-    return Fit(
-        J=np.concatenate([f.J for f in fits]),
-        iterations=np.concatenate([f.iterations for f in fits]),
-        converged=np.concatenate([f.converged for f in fits]),
-        status=np.concatenate([f.status for f in fits]),
-        sigma=np.concatenate([f.sigma for f in fits]),
-        n_inliers=np.concatenate([f.n_inliers for f in fits]),
-        cond=np.concatenate([f.cond for f in fits]),
-        weights=np.concatenate([f.weights for f in fits]),
-        flags=np.concatenate([f.flags for f in fits]),
-        rank=np.concatenate([f.rank for f in fits]),
-        rows_ok=np.concatenate(rows) if len(rows) == len(fits) else None,
     )

@@ -24,7 +24,7 @@ from vmj.estimation.kselect import CANDIDATES, VALIDATION, KChoice, candidates, 
 from vmj.estimation.metrics import frobenius_error, rel_error, worst_direction_error
 from vmj.estimation.options import EstimateOptions
 from vmj.estimation.params import check_estimator_params, check_k, resolve_backend
-from vmj.estimation.result import Fit
+from vmj.estimation.result import Fit, concat_fits
 
 __all__ = [
     "CHUNK",
@@ -42,41 +42,6 @@ __all__ = [
 
 #: queries per predict call (and per progress-bar step)
 CHUNK = 1024
-
-
-def _concat(fits: list[Fit], width: int) -> Fit:
-    """Stack fits whose neighbour counts may differ (pad weights/neighbours)."""
-
-    def pad(a: np.ndarray, fill: float) -> np.ndarray:
-        out = np.full((a.shape[0], width), fill, dtype=a.dtype)
-        out[:, : a.shape[1]] = a
-        return out
-
-    return Fit(
-        J=np.concatenate([f.J for f in fits]),
-        iterations=np.concatenate([f.iterations for f in fits]),
-        converged=np.concatenate([f.converged for f in fits]),
-        status=np.concatenate([f.status for f in fits]),
-        sigma=np.concatenate([f.sigma for f in fits]),
-        n_inliers=np.concatenate([f.n_inliers for f in fits]),
-        cond=np.concatenate([f.cond for f in fits]),
-        weights=np.concatenate([pad(f.weights, 0.0) for f in fits]),
-        flags=np.concatenate([f.flags for f in fits]),
-        rank=np.concatenate([f.rank for f in fits]),
-        neighbours=np.concatenate(
-            [pad(f.neighbours, -1) for f in fits if f.neighbours is not None]
-        ),
-        rows_ok=_rows_ok(fits),
-    )
-
-
-def _rows_ok(fits: list[Fit]) -> BoolArray | None:
-    """The fits' ``rows_ok`` stacked (all True for a fit without one); None if none has one."""
-    if all(f.rows_ok is None for f in fits):
-        return None
-    return np.concatenate(
-        [f.rows_ok if f.rows_ok is not None else np.ones(f.J.shape[:2], dtype=bool) for f in fits]
-    )
 
 
 def check_options(opts: EstimateOptions, n_joints: int, n_rows: int) -> None:
@@ -125,7 +90,7 @@ def _predict_chunks(
         parts.append(est.predict(q_c[sl], s_c[sl], neighbours=(idx[sl], valid[sl])))
         if progress is not None:
             progress(sl.stop - sl.start)
-    return _concat(parts, idx.shape[1]) if len(parts) > 1 else parts[0]
+    return concat_fits(parts, idx.shape[1]) if len(parts) > 1 else parts[0]
 
 
 def _backend(opts: EstimateOptions, work: int) -> str:
@@ -203,7 +168,7 @@ def run(
             method_col.extend([method] * B)
             k_col.append(np.full(B, -1 if k is None else k, dtype=np.int64))
     width = max(f.weights.shape[1] for f in fits)
-    fit = _concat(fits, width) if len(fits) > 1 else fits[0]
+    fit = concat_fits(fits, width) if len(fits) > 1 else fits[0]
     res = Results(
         method=method_col,
         k=np.concatenate(k_col),

@@ -38,7 +38,7 @@ import numpy as np
 from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
 from vmj.estimation import _irls_blocks, _irls_numpy, _ransac
-from vmj.estimation._blocks import block_width, concat, merge, split
+from vmj.estimation._blocks import block_width, merge, split
 from vmj.estimation._irls_numpy import mad_scale
 from vmj.estimation.norms import NORMS, Norm
 from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, check_weighting, resolve_backend
@@ -50,6 +50,7 @@ from vmj.estimation.result import (
     RCOND,
     SCALE_CODES,
     Fit,
+    concat_fits,
     finish,
 )
 from vmj.params import validate
@@ -281,7 +282,7 @@ def irls(
             out = _irls_blocks.run(cQ, cS, cv, cskip, *args[:5], cJ0, args[5], d, start)
         fb = _finish(out, np.repeat(flags0[sl], L), np.repeat(cv, L, axis=0), norm, cond_limit, N)
         fits.append(merge(fb, cQ.shape[0], L, d, flags0[sl], cskip))
-    return concat(fits)
+    return concat_fits(fits)
 
 
 def _block_chunk(chunk: int, n_blocks: int) -> int:

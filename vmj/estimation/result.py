@@ -38,6 +38,7 @@ __all__ = [
     "TINY",
     "Fit",
     "Status",
+    "concat_fits",
     "finish",
     "status_from_flags",
 ]
@@ -204,4 +205,49 @@ def finish(
         weights=weights.astype(np.float64),
         flags=flags.astype(np.int64),
         rank=rank.astype(np.int64),
+    )
+
+
+def concat_fits(fits: list[Fit], width: int | None = None) -> Fit:
+    """The fits of consecutive chunks of queries as one.
+
+    With ``width``, chunks whose neighbourhoods are narrower are padded to it (weights 0,
+    neighbours -1). ``rows_ok`` is stacked (all True for a fit without one), or None when
+    no fit has one; ``neighbours`` likewise (None when no fit has them).
+    """
+    if len(fits) == 1 and width is None:
+        return fits[0]
+
+    def pad(a: np.ndarray, fill: float) -> np.ndarray:
+        if width is None:
+            return a
+        out = np.full((a.shape[0], width), fill, dtype=a.dtype)
+        out[:, : a.shape[1]] = a
+        return out
+
+    def stack(name: str) -> np.ndarray:
+        return np.concatenate([getattr(f, name) for f in fits])
+
+    rows_ok = None
+    if any(f.rows_ok is not None for f in fits):
+        rows_ok = np.concatenate(
+            [f.rows_ok if f.rows_ok is not None else np.ones(f.J.shape[:2], bool) for f in fits]
+        )
+    neighbours = None
+    if any(f.neighbours is not None for f in fits):
+        given = [f.neighbours for f in fits if f.neighbours is not None]
+        neighbours = np.concatenate([pad(a, -1) for a in given])
+    return Fit(
+        J=stack("J"),
+        iterations=stack("iterations"),
+        converged=stack("converged"),
+        status=stack("status"),
+        sigma=stack("sigma"),
+        n_inliers=stack("n_inliers"),
+        cond=stack("cond"),
+        weights=np.concatenate([pad(f.weights, 0.0) for f in fits]),
+        flags=stack("flags"),
+        rank=stack("rank"),
+        neighbours=neighbours,
+        rows_ok=rows_ok,
     )
