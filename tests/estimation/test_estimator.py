@@ -329,6 +329,31 @@ def test_predict_with_precomputed_neighbours_equals_predict() -> None:
     np.testing.assert_array_equal(got.neighbours, ref.neighbours)
 
 
+def test_fit_stacks_equals_predict() -> None:
+    """The kernel step on stacks formed outside (a sweep shares them) is predict's."""
+    from vmj.estimation.irls import differences
+
+    rng = np.random.default_rng(12)
+    Q, S, J, c = linear_memory(rng, P=800, N=4, M=8)
+    S = S + rng.normal(0, 2.0, size=S.shape)
+    S[rng.random(800) < 0.3, 2:4] += 60.0  # mistracked marker
+    q_c = rng.uniform(-0.8, 0.8, size=(30, 4))
+    s_c = q_c @ J.T + c
+    for params in ({"method": "lls"}, {"method": "irls-gm", "weighting": "marker"},
+                   {"method": "irls-bw", "init": "ransac", "seed": 4}):  # fmt: skip
+        est = LocalJacobianEstimator(k=60, **params).fit(Q, S)
+        ref = est.predict(q_c, s_c)
+        idx, valid = est.neighbours(q_c)
+        safe = np.where(valid, idx, 0)
+        dQ, dS = differences(q_c, s_c, Q[safe], S[safe])
+        unfitted = LocalJacobianEstimator(k=60, **params)  # needs no memory
+        got = unfitted.fit_stacks(dQ, dS, valid)
+        for name in ("J", "iterations", "status", "sigma", "weights", "cond", "flags"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(ref, name), name)
+    with pytest.raises(ParameterError):
+        LocalJacobianEstimator(k=60, tol=-1.0).fit_stacks(dQ, dS, valid)
+
+
 def test_precomputed_neighbours_are_checked() -> None:
     rng = np.random.default_rng(11)
     Q, S, _, _ = linear_memory(rng, P=100, N=4, M=6)

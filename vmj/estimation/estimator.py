@@ -310,23 +310,36 @@ class LocalJacobianEstimator:
             idx, valid = self._given_neighbours(neighbours, q_c.shape[0])
         safe = np.where(valid, idx, 0)
         dQ, dS = differences(q_c, s_c, self.index_.data[safe], self.memory_s_[safe])
-        norm = method_norm(self.method)
-        if norm is None:
-            fit = lls(dQ, dS, valid=valid)
-        else:
-            fit = irls(
-                dQ,
-                dS,
-                norm,
-                valid=valid,
-                init=self.init,  # type: ignore[arg-type]
-                scale=self.scale,  # type: ignore[arg-type]
-                tol=self.tol,
-                max_iter=self.max_iter,
-                J0=J0,
-                backend=self.backend,  # type: ignore[arg-type]
-                weighting=self.weighting,  # type: ignore[arg-type]
-                seed=self.seed,
-            )
+        fit = self._solve(dQ, dS, valid, J0)
         fit.neighbours = np.where(valid, idx, -1)
         return fit
+
+    def fit_stacks(self, dQ: Array, dS: Array, valid: BoolArray, J0: Array | None = None) -> Fit:
+        """Steps A.3-A.5 on difference stacks already formed: ``dQ (B, K, N)``, ``dS (B, K, M)``
+        (:func:`~vmj.estimation.irls.differences` of the neighbours) and ``valid (B, K)``.
+
+        The kernel call :meth:`predict` makes after its search, with this estimator's
+        parameters; for callers that share the stacks across estimators (a sweep: the
+        neighbours and ``dQ`` of one memory serve every cell).  No memory is needed.
+        """
+        check_estimator_params(self.get_params())
+        return self._solve(dQ, dS, valid, J0)
+
+    def _solve(self, dQ: Array, dS: Array, valid: BoolArray, J0: Array | None) -> Fit:
+        norm = method_norm(self.method)
+        if norm is None:
+            return lls(dQ, dS, valid=valid)
+        return irls(
+            dQ,
+            dS,
+            norm,
+            valid=valid,
+            init=self.init,  # type: ignore[arg-type]
+            scale=self.scale,  # type: ignore[arg-type]
+            tol=self.tol,
+            max_iter=self.max_iter,
+            J0=J0,
+            backend=self.backend,  # type: ignore[arg-type]
+            weighting=self.weighting,  # type: ignore[arg-type]
+            seed=self.seed,
+        )

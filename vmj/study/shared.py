@@ -9,9 +9,9 @@ and K (each ``predict`` call).  In a sweep most of that is the same from call to
 - within a cell, ``dS`` of the widest K serves every estimator, and its first K columns
   every smaller K (:func:`estimate_columns`, once a cell).
 
-The fits are then the kernels ``predict`` calls (:func:`~vmj.estimation.irls.lls`,
-:func:`~vmj.estimation.irls.irls`) with the arguments it gives them, on the same
-chunks of queries, so the numbers are the same bytes (``tests/study`` checks them
+The fits are then :meth:`~vmj.estimation.estimator.LocalJacobianEstimator.fit_stacks`,
+the kernel call ``predict`` makes after its search, on the same chunks of queries, so the
+numbers are the same bytes (``tests/study`` checks them
 against ``vmj corrupt`` and ``vmj estimate`` run by hand).  Options this road does not
 know (a radius, ``k = "auto"``, an estimator parameter it does not pass on) go through
 :func:`~vmj.estimation.batch.run` with the shared neighbours, as before.
@@ -83,21 +83,15 @@ def _fits_of(
 ) -> list[Any]:
     """The fits of one (estimator, K), a ``predict`` call per chunk as ``batch.run`` makes."""
     from vmj.estimation.batch import CHUNK
-    from vmj.estimation.estimator import method_norm
-    from vmj.estimation.irls import irls, lls
+    from vmj.estimation.estimator import LocalJacobianEstimator
 
-    norm = method_norm(method)
-    p = opts.estimator_params(method, dq.shape[1]) | {"backend": backend}
+    est = LocalJacobianEstimator(
+        **opts.estimator_params(method, dq.shape[1]) | {"backend": backend}
+    )
     fits = []
     for lo in range(0, dq.shape[0], CHUNK):
         sl = slice(lo, min(lo + CHUNK, dq.shape[0]))
-        if norm is None:
-            fits.append(lls(dq[sl], ds[sl], valid=valid[sl]))
-        else:
-            fits.append(irls(dq[sl], ds[sl], norm, valid=valid[sl], init=p["init"],
-                             scale=p["scale"], tol=p["tol"], max_iter=p["max_iter"],
-                             backend=p["backend"], weighting=p["weighting"],
-                             seed=p["seed"]))  # fmt: skip
+        fits.append(est.fit_stacks(dq[sl], ds[sl], valid[sl]))
     return fits
 
 
