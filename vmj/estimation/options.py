@@ -6,10 +6,13 @@ scipy with it) so that the command line reads its defaults from here at start-up
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 __all__ = ["EstimateOptions"]
+
+#: the options that are the same estimator parameter for every (method, k) pair
+_ESTIMATOR_FIELDS = ("radius", "tol", "max_iter", "init", "scale", "backend", "weighting", "seed")
 
 
 @dataclass(frozen=True)
@@ -37,18 +40,10 @@ class EstimateOptions:
     seed: int = 0
 
     def to_dict(self) -> dict[str, Any]:
+        """Every field, tuples as lists (the provenance of ``vmj estimate``)."""
         return {
-            "methods": list(self.methods),
-            "ks": list(self.ks),
-            "radius": self.radius,
-            "tol": self.tol,
-            "max_iter": self.max_iter,
-            "init": self.init,
-            "scale": self.scale,
-            "backend": self.backend,
-            "k_auto": self.k_auto,
-            "weighting": self.weighting,
-            "seed": self.seed,
+            f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v
+            for f in fields(self)
         }
 
     def settings(self) -> list[int | None]:
@@ -57,15 +52,4 @@ class EstimateOptions:
 
     def estimator_params(self, method: str, k: int | None) -> dict[str, Any]:
         """The :class:`LocalJacobianEstimator` parameters of one (method, k) pair."""
-        return {
-            "method": method,
-            "k": k,
-            "radius": self.radius,
-            "tol": self.tol,
-            "max_iter": self.max_iter,
-            "init": self.init,
-            "scale": self.scale,
-            "backend": self.backend,
-            "weighting": self.weighting,
-            "seed": self.seed,
-        }
+        return {"method": method, "k": k} | {n: getattr(self, n) for n in _ESTIMATOR_FIELDS}
