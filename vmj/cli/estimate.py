@@ -128,7 +128,7 @@ def estimate_command(
     t0 = time.perf_counter()
     total = len(opts.methods) * max(len(ks), 1) * q_c.shape[0]
     if any(m != "lls" for m in opts.methods) and opts.init != "ransac":
-        kernel_note(opts.backend, q_c.shape[0] * max(ks or (200,)), quiet=quiet)
+        kernel_note(opts.backend, q_c.shape[0] * max(ks or _D.ks), quiet=quiet)  # ~ the widest K
     with progress_bar("estimate", total, enabled=not quiet and total >= 20_000) as advance:
         res = run(opts, mem_q, mem_s, q_c, s_c, J_ref, progress=advance)
     dt = time.perf_counter() - t0
