@@ -863,7 +863,7 @@ def test_file_size_limit(argv: list[str], good: Path, tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
 def test_signal_while_working(sig: signal.Signals, tmp_path: Path) -> None:
-    """A signal mid-run: exit 128 + signal, no output and no temporary file."""
+    """A signal mid-write: exit 128 + signal, no output and no temporary file."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "vmj", "collect", "--n", "3000000", "-o", "big.parquet", "-q"],
         cwd=tmp_path,
@@ -871,7 +871,13 @@ def test_signal_while_working(sig: signal.Signals, tmp_path: Path) -> None:
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(2.5)
+    # signal once the temporary output exists (the command is writing), not after a fixed
+    # sleep: on a loaded machine the interpreter may still be importing then
+    deadline = time.monotonic() + 60
+    while not any(p.name.endswith(".tmp") for p in tmp_path.iterdir()):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "no temporary output after 60 s"
+        time.sleep(0.05)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 128 + int(sig), err
