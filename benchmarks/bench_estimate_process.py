@@ -114,11 +114,11 @@ def statsmodels_seconds(dQ: object, dS: object, n_sub: int) -> float:
 
 def main() -> None:
     quick = "--quick" in sys.argv
+    from tests.estimation.oracle import irls_loop
     from vmj.data import io
     from vmj.estimation.irls import differences
     from vmj.estimation.neighbours import NeighbourIndex
     from vmj.estimation.norms import NORMS
-    from vmj.estimation.reference import irls_loop
 
     with tempfile.TemporaryDirectory() as d:
         D = Path(d)

@@ -28,9 +28,9 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from tests.estimation.oracle import irls_loop
 from vmj.estimation.irls import differences, irls, lls
 from vmj.estimation.neighbours import GrowingIndex, NeighbourIndex
-from vmj.estimation.reference import irls_loop
 from vmj.estimation.result import Fit
 from vmj.sim.features import exact_jacobian, geometric_features
 from vmj.sim.scene import default_scene

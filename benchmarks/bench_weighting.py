@@ -28,9 +28,9 @@ import numpy as np
 
 from vmj.data.outliers import KINDS, corrupt_fraction
 from vmj.estimation import _ransac
-from vmj.estimation._blocks import block_width
 from vmj.estimation.estimator import LocalJacobianEstimator
 from vmj.estimation.irls import Init, Weighting, differences, irls
+from vmj.estimation.layouts import LAYOUTS
 from vmj.estimation.result import RCOND
 from vmj.sim.babble import CollectOptions, collect
 from vmj.sim.scene import default_scene
@@ -90,7 +90,7 @@ def main() -> None:
     # the ransac start alone (subsets, scores, refit; no IRLS), same rounds rule
     valid, skip = np.ones(dQ.shape[:2], dtype=bool), np.zeros(n_q, dtype=bool)
     for weighting in ("pair", "marker", "feature"):
-        d = block_width(weighting, dS.shape[2])
+        d = LAYOUTS[weighting].width(dS.shape[2])
         t, _ = timed(partial(_ransac.start, dQ, dS, valid, skip, d, 0, RCOND), repeat)
         print(f"  {weighting:8s} ransac start alone {t:8.3f} s   x{t / base:5.2f} of pair")
 

@@ -456,8 +456,8 @@ def test_checker_exempts_only_the_lazy_exports_of_the_package_top() -> None:
 
 def test_checker_finds_cycles() -> None:
     imports = [
-        _imp("vmj.estimation.irls", "vmj.estimation._irls_numba"),
-        _imp("vmj.estimation._irls_numba", "vmj.estimation.irls"),
+        _imp("vmj.estimation.irls", "vmj.estimation._kernel"),
+        _imp("vmj.estimation._kernel", "vmj.estimation.irls"),
         _imp("vmj.estimation.batch", "vmj.estimation.irls"),
         _imp("vmj.sim.a", "vmj.sim.b"),
         _imp("vmj.sim.b", "vmj.sim.c"),
@@ -466,7 +466,7 @@ def test_checker_finds_cycles() -> None:
         _imp("vmj.data.b", "vmj.data.a"),
     ]
     assert find_cycles(import_graph(imports)) == [
-        ["vmj.estimation._irls_numba", "vmj.estimation.irls"],
+        ["vmj.estimation._kernel", "vmj.estimation.irls"],
         ["vmj.sim.a", "vmj.sim.b", "vmj.sim.c"],
     ]
     assert find_cycles(import_graph(imports[2:4] + imports[6:])) == []

@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 OPTIONAL = sorted(EXTRAS)
 
 #: modules that import an optional module at their top, by design (imported only when used)
-NEEDS_EXTRA = {"vmj.estimation._irls_numba", "vmj.estimation._numba_solve"}
+NEEDS_EXTRA = {"vmj.estimation._kernel"}
 
 
 @pytest.fixture(scope="module")

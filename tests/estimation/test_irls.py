@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.estimation.oracle import irls_loop
 from vmj.errors import VmjError
 from vmj.estimation.irls import differences, irls, lls, mad_scale
 from vmj.estimation.norms import NORMS, GemanMcClure, TukeyBiweight
-from vmj.estimation.reference import irls_loop
 from vmj.estimation.result import STATUS_NAMES, Fit, Status
 
 B, K, N, M = 12, 60, 4, 16

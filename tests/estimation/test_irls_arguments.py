@@ -8,13 +8,13 @@ import sys
 import numpy as np
 import pytest
 
+from tests.estimation.oracle import irls_loop
 from vmj.errors import ParameterError, VmjError
-from vmj.estimation import _irls_numpy
+from vmj.estimation import _loop
 from vmj.estimation import params as estimation_params
 from vmj.estimation.irls import irls, lls
 from vmj.estimation.norms import Norm
 from vmj.estimation.params import NUMBA_MIN_WORK, numba_available
-from vmj.estimation.reference import irls_loop
 
 K, N, M = 60, 4, 16
 
@@ -92,7 +92,7 @@ def test_auto_backend_switches_to_numba_at_the_threshold(monkeypatch: pytest.Mon
     def no_numpy(*args: object, **kwargs: object) -> None:
         raise AssertionError("the numpy backend ran")
 
-    monkeypatch.setattr(_irls_numpy, "run", no_numpy)
+    monkeypatch.setattr(_loop, "run", no_numpy)
     monkeypatch.setattr(estimation_params, "NUMBA_MIN_WORK", 10 * 30)
     fit = irls(dQ, dS, "gm")  # work = B * K = 300: numba
     np.testing.assert_allclose(fit.J, J, rtol=1e-9)

@@ -84,17 +84,6 @@ def test_ransac_start_holds_60_percent_frame_outliers_other_n_and_m() -> None:
     assert err(irls(dQ, dS, "gm", init="ransac").J) <= 1.1 * clean
 
 
-def test_ransac_runs_on_numpy_only() -> None:
-    rng = np.random.default_rng(4)
-    dQ, dS, _ = linear_stack(rng, b=3, k=30)
-    with pytest.raises(
-        ParameterError, match=r"^backend must be 'numpy' or 'auto' with init='ransac'"
-    ):
-        irls(dQ, dS, "gm", init="ransac", backend="numba")
-    auto = irls(dQ, dS, "gm", init="ransac", backend="auto")
-    np.testing.assert_array_equal(auto.J, irls(dQ, dS, "gm", init="ransac", backend="numpy").J)
-
-
 def test_the_seed_rule_and_the_estimator() -> None:
     rng = np.random.default_rng(5)
     Q = rng.uniform(-1, 1, (400, 4))
@@ -108,17 +97,22 @@ def test_the_seed_rule_and_the_estimator() -> None:
 
 
 def test_the_reference_loop_refuses_the_ransac_start() -> None:
+    from tests.estimation.oracle import irls_loop
     from vmj.errors import VmjError
-    from vmj.estimation.reference import irls_loop
 
     with pytest.raises(VmjError, match="no ransac start"):
         irls_loop(np.zeros((1, 5, 4)), np.zeros((1, 5, 8)), "gm", init="ransac")
 
 
-def test_resolve_backend_knows_the_ransac_start() -> None:
-    from vmj.estimation.params import resolve_backend
-
-    assert resolve_backend("auto", 10**9, online=True, init="ransac") == "numpy"
-    assert resolve_backend("numpy", 10, init="ransac") == "numpy"
-    with pytest.raises(ParameterError, match=r"^backend must be 'numpy' or 'auto'"):
-        resolve_backend("numba", 10, init="ransac")
+def test_the_ransac_start_feeds_both_backends_alike() -> None:
+    rng = np.random.default_rng(12)
+    dQ = rng.normal(size=(40, 60, 4)) * 0.05
+    J = rng.normal(size=(40, 8, 4)) * 50
+    dS = np.einsum("bmn,bkn->bkm", J, dQ) + rng.normal(0, 0.5, (40, 60, 8))
+    dS = frame_outliers(rng, dS, 0.5)
+    for weighting in ("pair", "marker"):
+        a = irls(dQ, dS, "gm", init="ransac", backend="numpy", weighting=weighting, seed=4)
+        b = irls(dQ, dS, "gm", init="ransac", backend="numba", weighting=weighting, seed=4)
+        np.testing.assert_allclose(b.J, a.J, rtol=1e-9, atol=1e-9)
+        np.testing.assert_array_equal(b.iterations, a.iterations)
+        np.testing.assert_array_equal(b.status, a.status)

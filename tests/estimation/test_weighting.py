@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.estimation.oracle import irls_loop
 from vmj.errors import ParameterError
 from vmj.estimation.estimator import LocalJacobianEstimator
 from vmj.estimation.irls import irls, lls
-from vmj.estimation.reference import irls_loop
 from vmj.estimation.result import PRECEDENCE, STATUS_NAMES, Status
 
 from .test_irls import add_outliers, linear_stack
@@ -246,8 +246,7 @@ def _normal_matrices(rng: np.random.Generator, n: int = 4) -> np.ndarray:
 def test_the_block_solve_equals_the_eigen_pseudo_inverse(singular: bool) -> None:
     """The inverse where tr(G) tr(G^-1) proves no eigenvalue is cut, the eigen
     pseudo-inverse elsewhere (and for a whole stack holding an exactly singular G)."""
-    from vmj.estimation._irls_blocks import _solve_small
-    from vmj.estimation._irls_numpy import solve_normal
+    from vmj.estimation.layouts import _solve_small, solve_normal
     from vmj.estimation.result import RCOND
 
     rng = np.random.default_rng(21)

@@ -30,8 +30,7 @@ import zlib
 import numpy as np
 
 from vmj._types import Array, BoolArray, IntArray
-from vmj.estimation._irls_blocks import block_norms
-from vmj.estimation._irls_numpy import mad_scale, wls
+from vmj.estimation.layouts import block_norms, wls
 from vmj.estimation.result import (
     F_INIT_DEGENERATE,
     F_ZERO_SCALE,
@@ -39,6 +38,7 @@ from vmj.estimation.result import (
     MAD_CONSTANT,
     SCALE_REL_TINY,
 )
+from vmj.estimation.scale import mad_scale
 
 __all__ = [
     "CONFIDENCE",

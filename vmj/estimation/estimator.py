@@ -26,7 +26,8 @@ import numpy as np
 
 from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
-from vmj.estimation.irls import differences, irls, lls
+from vmj.estimation.config import IrlsConfig
+from vmj.estimation.irls import differences, lls, resolve, run
 from vmj.estimation.neighbours import GrowingIndex
 from vmj.estimation.norms import NORMS, Norm
 from vmj.estimation.params import (
@@ -155,11 +156,17 @@ class LocalJacobianEstimator:
         return f"{type(self).__name__}({args})"
 
     def _check_params(self, n_joints: int, n_rows: int | None, n_features: int) -> None:
-        check_estimator_params(self.get_params())
-        if self.k is not None:
+        """Every parameter against its rule, once per distinct (parameters, data shape)
+        (a servo's predict per step repeats only the k-vs-memory rule)."""
+        params = self.get_params()
+        key = (tuple(map(repr, params.values())), n_joints, n_features)
+        if getattr(self, "_checked", None) != key:
+            check_estimator_params(params)
+            if self.method != "lls":  # lls accepts and ignores the weighting
+                check_weighting(self.weighting, n_features)
+            self._checked = key
+        if self.k is not None:  # the memory's size changes between calls
             check_k(self.k, n_joints, n_rows)
-        if self.method != "lls":  # lls accepts and ignores the weighting
-            check_weighting(self.weighting, n_features)
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "index_"):
@@ -325,21 +332,30 @@ class LocalJacobianEstimator:
         check_estimator_params(self.get_params())
         return self._solve(dQ, dS, valid, J0)
 
-    def _solve(self, dQ: Array, dS: Array, valid: BoolArray, J0: Array | None) -> Fit:
+    def config(self, work: int = 0, *, online: bool = False) -> IrlsConfig | None:
+        """The resolved :class:`~vmj.estimation.config.IrlsConfig` of this estimator's
+        parameters for a batch of ``work`` queries x neighbours (``None`` for ``lls``).
+
+        Checks nothing: the parameters were checked by :meth:`fit`/:meth:`predict`."""
         norm = method_norm(self.method)
         if norm is None:
-            return lls(dQ, dS, valid=valid)
-        return irls(
-            dQ,
-            dS,
+            return None
+        return resolve(
             norm,
-            valid=valid,
-            init=self.init,  # type: ignore[arg-type]
-            scale=self.scale,  # type: ignore[arg-type]
+            init=self.init,
+            scale=self.scale,
+            weighting=self.weighting,
             tol=self.tol,
             max_iter=self.max_iter,
-            J0=J0,
-            backend=self.backend,  # type: ignore[arg-type]
-            weighting=self.weighting,  # type: ignore[arg-type]
+            backend=self.backend,
             seed=self.seed,
+            work=work,
+            online=online,
+            checked=True,
         )
+
+    def _solve(self, dQ: Array, dS: Array, valid: BoolArray, J0: Array | None) -> Fit:
+        cfg = self.config(int(dQ.shape[0] * dQ.shape[1]))
+        if cfg is None:
+            return lls(dQ, dS, valid=valid)
+        return run(cfg, dQ, dS, valid, J0)

@@ -8,25 +8,16 @@ with one Jacobian ``(M, N)`` per query and per-query diagnostics.  Degenerate
 neighbourhoods never raise: they get a :class:`~vmj.estimation.result.Status` code
 (see ``docs/estimation.md``).
 
-Algorithm (one weight per neighbour, the standard IRLS the paper's Fig. 4 intends):
-
-1. ``x_k = ||ds_k||``; ``sigma = 1.4826 med_k |x_k - med_j x_j|`` over valid neighbours
-   (eq. 7).  ``sigma`` is fixed (``scale="fixed"``, the paper) or re-estimated from the
-   residual norms every iteration (``scale="residual"``).
-2. Initial binary weights (eq. 8): ``|x_k - med x| <= 2.5 sigma`` (``init="centred"``,
-   default), ``x_k <= 2.5 sigma`` (``"literal"``), or all ones (``"ones"``); with a warm
-   start ``J0`` the norm's weights of ``J0``'s residuals.
-3. Repeat: ``J = argmin sum_k w_k ||ds_k - J dq_k||**2`` (min-norm, pseudo-inverse of
-   the weighted normal equations), ``e_k = ||ds_k - J dq_k||`` (unweighted system),
-   ``w_k = norm.weights(e_k / sigma)``, until ``||J_t - J_{t-1}||_F <= tol ||J_t||_F``.
-
-Backends: ``"numpy"`` (:mod:`vmj.estimation._irls_numpy`: batched normal equations,
-chunks of queries, converged queries frozen), ``"numba"`` (the fused compiled kernel
-:mod:`vmj.estimation._irls_numba`, imported lazily) and ``"auto"``
-(:func:`vmj.estimation.params.resolve_backend` with the work ``B * K``).  The
-arguments are checked against :data:`vmj.estimation.params.ESTIMATOR_CONSTRAINTS`.
-:func:`vmj.estimation.reference.irls_loop` is the per-query reference both backends
-are tested against.
+The IRLS core is one algorithm over plain values resolved once (:func:`resolve`, an
+:class:`~vmj.estimation.config.IrlsConfig`): the norm (:data:`~vmj.estimation.norms.NORMS`),
+the start (:data:`~vmj.estimation.starts.STARTS`, or the warm start of a ``J0``), the
+scale rule, the block layout (:data:`~vmj.estimation.layouts.LAYOUTS`), tol and max_iter,
+and the backend (:func:`~vmj.estimation.params.resolve_backend`).  :func:`run` takes the
+queries in passes; each pass is started in numpy (:func:`~vmj.estimation.starts.start_of`)
+and iterated by the numpy loop (:mod:`vmj.estimation._loop`) or the compiled kernel
+(:mod:`vmj.estimation._kernel`, imported only when used); the per-block outputs become
+one :class:`~vmj.estimation.result.Fit` (:func:`~vmj.estimation.result.finish`, then
+:func:`~vmj.estimation.layouts.merge` for marker/feature weighting).
 """
 
 from __future__ import annotations
@@ -37,22 +28,22 @@ import numpy as np
 
 from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
-from vmj.estimation import _irls_blocks, _irls_numpy, _ransac
-from vmj.estimation._blocks import block_width, merge, split
-from vmj.estimation._irls_numpy import mad_scale
+from vmj.estimation import _loop
+from vmj.estimation.config import CHUNK, IrlsConfig, LoopOut, Problem
+from vmj.estimation.layouts import LAYOUTS, merge, wls
 from vmj.estimation.norms import NORMS, Norm
 from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, check_weighting, resolve_backend
 from vmj.estimation.result import (
     COND_LIMIT,
     F_NON_FINITE,
     F_TOO_FEW,
-    INIT_CODES,
     RCOND,
-    SCALE_CODES,
     Fit,
     concat_fits,
     finish,
 )
+from vmj.estimation.scale import mad_scale
+from vmj.estimation.starts import start_of
 from vmj.params import validate
 
 Init = Literal["centred", "literal", "ones", "ransac"]
@@ -66,17 +57,15 @@ __all__ = [
     "Init",
     "Scale",
     "Weighting",
-    "check_options",
     "check_stack",
     "differences",
     "irls",
     "lls",
     "mad_scale",
+    "resolve",
     "resolve_norm",
+    "run",
 ]
-
-#: default number of queries per vectorised pass of the numpy backend
-CHUNK = 256
 
 
 def differences(q_c: Array, s_c: Array, q_nb: Array, s_nb: Array) -> tuple[Array, Array]:
@@ -155,27 +144,61 @@ def resolve_norm(norm: Norm | str) -> Norm:
     return norm
 
 
-def check_options(
-    init: str,
-    scale: str,
-    tol: float,
-    max_iter: int,
-    backend: str = "numpy",
+def resolve(
+    norm: Norm | str,
+    *,
+    init: str = "centred",
+    scale: str = "fixed",
     weighting: str = "pair",
+    tol: float = 1e-6,
+    max_iter: int = 100,
+    backend: str = "auto",
     seed: int = 0,
-) -> None:
-    """The IRLS options against :data:`~vmj.estimation.params.ESTIMATOR_CONSTRAINTS`."""
-    validate(
-        {
-            "tol": tol,
-            "max_iter": max_iter,
-            "init": init,
-            "scale": scale,
-            "backend": backend,
-            "weighting": weighting,
-            "seed": seed,
-        },
-        ESTIMATOR_CONSTRAINTS,
+    work: int = 0,
+    online: bool = False,
+    rcond: float = RCOND,
+    cond_limit: float = COND_LIMIT,
+    chunk: int = CHUNK,
+    checked: bool = False,
+) -> IrlsConfig:
+    """The :class:`IrlsConfig` of these parameters, each checked against its one rule
+    (:data:`~vmj.estimation.params.ESTIMATOR_CONSTRAINTS`) unless ``checked`` says the
+    caller did (the estimator checks its parameters once, in ``fit``/``predict``);
+    ``backend="auto"`` resolved for ``work`` (queries x neighbours of one batch) and
+    ``online``.  A norm without a kernel code runs on numpy (``backend="numba"`` is then
+    an error)."""
+    norm = resolve_norm(norm)
+    if not checked:
+        validate(
+            {
+                "tol": tol,
+                "max_iter": max_iter,
+                "init": init,
+                "scale": scale,
+                "backend": backend,
+                "weighting": weighting,
+                "seed": seed,
+            },
+            ESTIMATOR_CONSTRAINTS,
+        )
+    if norm.KERNEL_CODE < 0:
+        if backend == "numba":
+            raise VmjError(f"the numba backend does not know the norm {type(norm).__name__}")
+        kernel = "numpy"
+    else:
+        kernel = resolve_backend(backend, work, online=online)
+    return IrlsConfig(
+        norm=norm,
+        start=init,
+        scale=scale,
+        layout=LAYOUTS[weighting],
+        tol=float(tol),
+        max_iter=int(max_iter),
+        backend=kernel,
+        seed=int(seed),
+        rcond=float(rcond),
+        cond_limit=float(cond_limit),
+        chunk=int(chunk),
     )
 
 
@@ -205,9 +228,9 @@ def lls(
     cond = np.full(B, np.nan)
     for lo in range(0, B, CHUNK):
         sl = slice(lo, min(lo + CHUNK, B))
-        J[sl], rank[sl], cond[sl] = _irls_numpy.wls(dQ[sl], dS[sl], w[sl], rcond)
+        J[sl], rank[sl], cond[sl] = wls(dQ[sl], dS[sl], w[sl], rcond)
     skipped = (flags & (F_NON_FINITE | F_TOO_FEW)) != 0
-    return finish(
+    out = LoopOut(
         J,
         np.where(skipped, 0, 1).astype(np.int64),
         ~skipped,
@@ -216,11 +239,8 @@ def lls(
         cond,
         rank,
         w,
-        valid,
-        0.5,
-        cond_limit,
-        N,
     )
+    return finish(out, np.zeros_like(flags), valid, 0.5, cond_limit)
 
 
 def irls(
@@ -243,118 +263,85 @@ def irls(
 ) -> Fit:
     """Robust M-estimation of one Jacobian per query by IRLS (eq. 6, Fig. 4).
 
-    See the module docstring and ``docs/estimation.md`` for the algorithm and the
-    reading of the paper it implements.  Every query is independent: the result of
-    a query does not depend on the other queries of the batch.  ``weighting`` =
-    ``"marker"``/``"feature"`` fits each marker's (or feature's) rows of J with its own
-    weights (:mod:`vmj.estimation._blocks`; ``Fit.rows_ok`` says which rows could be
-    estimated); ``init="ransac"`` starts from random minimal subsets drawn from
-    ``seed`` (:mod:`vmj.estimation._ransac`, numpy backend only).
+    :func:`resolve` then :func:`run`.  See the module docstring and
+    ``docs/estimation.md`` for the algorithm and the reading of the paper it
+    implements.  Every query is independent: the result of a query does not depend on
+    the other queries of the batch.  ``weighting`` = ``"marker"``/``"feature"`` fits each
+    marker's (or feature's) rows of J with its own weights (``Fit.rows_ok`` says which
+    rows could be estimated); ``init="ransac"`` starts from random minimal subsets drawn
+    from ``seed`` (:mod:`vmj.estimation._ransac`).
     """
-    norm = resolve_norm(norm)
-    check_options(init, scale, tol, max_iter, backend, weighting, seed)
+    dQ = np.asarray(dQ)
+    work = int(dQ.shape[0] * dQ.shape[1]) if dQ.ndim == 3 else 0
+    cfg = resolve(
+        norm,
+        init=init,
+        scale=scale,
+        weighting=weighting,
+        tol=tol,
+        max_iter=max_iter,
+        backend=backend,
+        seed=seed,
+        work=work,
+        rcond=rcond,
+        cond_limit=cond_limit,
+        chunk=chunk,
+    )
+    return run(cfg, dQ, dS, valid, J0)
+
+
+def run(
+    cfg: IrlsConfig,
+    dQ: Array,
+    dS: Array,
+    valid: BoolArray | None = None,
+    J0: Array | None = None,
+) -> Fit:
+    """IRLS of every query under the resolved ``cfg`` (no option is checked again).
+
+    The queries go in passes (:meth:`IrlsConfig.queries_per_pass`); each is started
+    (:func:`~vmj.estimation.starts.start_of`) and iterated by ``cfg.backend``.
+    """
     dQ, dS, valid, J0, flags0 = check_stack(dQ, dS, valid, J0)
-    B, K, N = dQ.shape
+    B, _K, _N = dQ.shape
     M = dS.shape[2]
-    check_weighting(weighting, M)
+    check_weighting(cfg.layout.name, M)
     skip = (flags0 & (F_NON_FINITE | F_TOO_FEW)) != 0
-    kernel = _kernel(backend, norm, B * K, init)
-    d = block_width(weighting, M)
-    args = (norm, init, scale, float(tol), int(max_iter), float(rcond))
-    if weighting == "pair":
-        start = None if init != "ransac" else _ransac.start(dQ, dS, valid, skip, d, seed, rcond)
-        out = _run(kernel, dQ, dS, valid, skip, J0, args, chunk, start)
-        return _finish(out, flags0, valid, norm, cond_limit, N)
+    d = cfg.block_width(M)
     L = M // d
-    step = _block_chunk(chunk, L)
+    if cfg.backend == "numba":
+        from vmj.estimation import _kernel
+
+        loop = _kernel.run
+        step = max(B, 1)  # the kernel holds no (B, K, M) temporaries: one pass
+    else:
+        loop = _loop.run
+        step = cfg.queries_per_pass(L)
     fits = []
     for lo in range(0, max(B, 1), step):
         sl = slice(lo, min(lo + step, B))
-        cQ, cS, cv, cskip = dQ[sl], dS[sl], valid[sl], skip[sl]
-        cJ0 = None if J0 is None else J0[sl]
-        start = None
-        if init == "ransac":
-            start = _ransac.start(cQ, cS, cv, cskip, d, seed, rcond)
-        if kernel == "numba":
-            bQ, bS, bv, bskip, bJ0 = split(cQ, cS, cv, cskip, cJ0, d)
-            out = _run(kernel, bQ, bS, bv, bskip, bJ0, args, step * L, None)
-        else:
-            out = _irls_blocks.run(cQ, cS, cv, cskip, *args[:5], cJ0, args[5], d, start)
-        fb = _finish(out, np.repeat(flags0[sl], L), np.repeat(cv, L, axis=0), norm, cond_limit, N)
-        fits.append(merge(fb, cQ.shape[0], L, d, flags0[sl], cskip))
+        p = Problem(dQ[sl], dS[sl], valid[sl], skip[sl], None if J0 is None else J0[sl])
+        out = loop(p, start_of(p, cfg), cfg)
+        fits.append(_fit(out, p, flags0[sl], cfg))
     return concat_fits(fits)
 
 
-def _block_chunk(chunk: int, n_blocks: int) -> int:
-    """Queries a pass for marker/feature weighting: ``chunk`` block problems' worth of
-    data, ``2 * chunk / L`` queries (at least 1): a pass's arrays then stay in cache."""
-    return max(1, (2 * max(int(chunk), 1)) // max(n_blocks, 1))
-
-
-def _run(
-    kernel: str,
-    dQ: Array,
-    dS: Array,
-    valid: BoolArray,
-    skip: BoolArray,
-    J0: Array | None,
-    args: tuple[Norm, str, str, float, int, float],
-    chunk: int,
-    start: tuple[Array, Array, IntArray] | None,
-) -> tuple[Array, IntArray, BoolArray, IntArray, Array, Array, IntArray, Array]:
-    """One backend run over a stack of problems: the kernel's output tuple."""
-    norm, init, scale, tol, max_iter, rcond = args
-    if kernel == "numba":
-        from vmj.estimation import _irls_numba
-
-        return _irls_numba.run(
-            dQ,
-            dS,
-            valid,
-            skip,
-            norm,
-            INIT_CODES[init],
-            SCALE_CODES[scale],
-            tol,
-            max_iter,
-            J0,
-            rcond,
-        )
-    return _irls_numpy.run(
-        dQ, dS, valid, skip, norm, init, scale, tol, max_iter, J0, rcond, chunk, start
+def _fit(out: LoopOut, p: Problem, flags0: IntArray, cfg: IrlsConfig) -> Fit:
+    """The per-block outputs of a pass as one :class:`Fit` per query."""
+    B, K, N = p.dQ.shape
+    L = out.iterations.shape[1]
+    flat = LoopOut(
+        out.J.reshape(B * L, -1, N),
+        out.iterations.reshape(-1),
+        out.converged.reshape(-1),
+        out.flags.reshape(-1),
+        out.sigma.reshape(-1),
+        out.cond.reshape(-1),
+        out.rank.reshape(-1),
+        out.weights.reshape(B * L, K),
     )
-
-
-def _finish(
-    out: tuple[Array, IntArray, BoolArray, IntArray, Array, Array, IntArray, Array],
-    flags0: IntArray,
-    valid: BoolArray,
-    norm: Norm,
-    cond_limit: float,
-    N: int,
-) -> Fit:
-    J, it, conv, flags, sigma, cond, rank, w = out
-    return finish(
-        J,
-        it,
-        conv,
-        flags | flags0,
-        sigma,
-        cond,
-        rank,
-        w,
-        valid,
-        norm.inlier_weight(),
-        cond_limit,
-        N,
-    )
-
-
-def _kernel(backend: str, norm: Norm, work: int, init: str) -> Literal["numpy", "numba"]:
-    """The backend that runs: :func:`resolve_backend` (numpy for the ransac start), and
-    numpy for a norm without a kernel."""
-    if norm.KERNEL_CODE < 0 and init != "ransac":
-        if backend == "numba":
-            raise VmjError(f"the numba backend does not know the norm {type(norm).__name__}")
-        return "numpy"
-    return resolve_backend(backend, work, init=init)
+    valid = p.valid if L == 1 else np.repeat(p.valid, L, axis=0)
+    fb = finish(flat, np.repeat(flags0, L), valid, cfg.norm.inlier_weight(), cfg.cond_limit)
+    if not cfg.layout.blocked:
+        return fb
+    return merge(fb, B, L, out.J.shape[1] // L, flags0, p.skip)

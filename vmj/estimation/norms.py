@@ -8,8 +8,12 @@ function accepts any real ``z`` and is symmetric (``rho``, ``weights`` even, ``p
 odd).
 
 Each class stores its tuning constant unchanged as an attribute.  ``KERNEL_CODE``
-and :meth:`Norm.kernel_params` describe the norm to the compiled (numba) kernel;
-a user subclass without a code runs on the numpy backend only.
+and :meth:`Norm.kernel_params` describe the norm to the compiled (numba) kernel, whose
+``weight`` has one branch per code; a norm without a code (``-1``) runs on the numpy
+backend only, and a code the kernel does not know is an error, never another norm.
+
+A new norm is one class here and one entry in :data:`NORMS` (plus, to run compiled, a
+code and one branch in ``weight`` of :mod:`vmj.estimation._kernel`).
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ __all__ = [
     "LeastSquares",
     "Norm",
     "TukeyBiweight",
+    "method_label",
 ]
 
 
@@ -40,7 +45,10 @@ def _f(z: ArrayLike) -> Array:
 class Norm:
     """Base class: subclasses implement ``rho``, ``psi`` and ``weights``."""
 
+    #: the registry key: the method is ``irls-<name>``
     name: str = "norm"
+    #: the short label of reports and figures (``IRLS-<label>``)
+    label: str = "NORM"
     #: integer id understood by the fused numba kernel (-1: numpy backend only)
     KERNEL_CODE: ClassVar[int] = -1
 
@@ -70,6 +78,7 @@ class LeastSquares(Norm):
     """``rho = z**2 / 2``, ``psi = z``, ``w = 1``."""
 
     name = "ls"
+    label = "LS"
     KERNEL_CODE = 0
 
     def rho(self, z: ArrayLike) -> Array:
@@ -93,6 +102,7 @@ class L1(Norm):
     """
 
     name = "l1"
+    label = "L1"
     KERNEL_CODE = 1
 
     def __init__(self, eps: float = 1e-6) -> None:
@@ -118,6 +128,7 @@ class Huber(Norm):
     """``rho = z**2/2`` for ``|z| <= t``, else ``t|z| - t**2/2``; ``w = min(1, t/|z|)``."""
 
     name = "huber"
+    label = "HUBER"
     KERNEL_CODE = 2
 
     def __init__(self, t: float = 1.345) -> None:
@@ -144,6 +155,7 @@ class TukeyBiweight(Norm):
     ``w = (1 - (z/c)**2)**2`` inside, 0 outside (``c = 4.6851``: 95 % Gaussian efficiency)."""
 
     name = "bw"
+    label = "BW"
     KERNEL_CODE = 3
 
     def __init__(self, c: float = 4.6851) -> None:
@@ -173,6 +185,7 @@ class GemanMcClure(Norm):
     ``psi = 2 c**2 z / (c**2 + z**2)**2``, ``w = 2 c**2 / (c**2 + z**2)**2``."""
 
     name = "gm"
+    label = "GM"
     KERNEL_CODE = 4
 
     def __init__(self, c: float = 1.0) -> None:
@@ -200,6 +213,7 @@ class Cauchy(Norm):
     ``w = 1 / (1 + (z/c)**2)`` (``c = 2.3849``: 95 % Gaussian efficiency)."""
 
     name = "cauchy"
+    label = "CAUCHY"
     KERNEL_CODE = 5
 
     def __init__(self, c: float = 2.3849) -> None:
@@ -220,6 +234,9 @@ class Cauchy(Norm):
         return (float(self.c), 0.0)
 
 
+#: the norm registry: method names (``irls-<name>``), CLI choices, the servo's control
+#: norms and report labels all derive from it; a norm with a ``KERNEL_CODE`` of
+#: :data:`vmj.estimation._kernel.KERNEL_CODES` also runs compiled
 NORMS: dict[str, Norm] = {
     "ls": LeastSquares(),
     "l1": L1(),
@@ -228,3 +245,10 @@ NORMS: dict[str, Norm] = {
     "gm": GemanMcClure(),
     "cauchy": Cauchy(),
 }
+
+
+def method_label(method: str) -> str:
+    """The report label of an estimator: ``LLS`` or ``IRLS-<norm label>``."""
+    if method == "lls":
+        return "LLS"
+    return f"IRLS-{NORMS[method.removeprefix('irls-')].label}"

@@ -6,7 +6,7 @@
 :func:`check_k` is the one data-dependent rule for ``k`` and :func:`resolve_backend` the
 one meaning of ``backend="auto"``.
 
-Pure: no I/O, nothing printed; numpy and numba are not imported at module level.
+Pure: no I/O, nothing printed; numba is not imported at module level.
 """
 
 from __future__ import annotations
@@ -16,6 +16,10 @@ from collections.abc import Mapping
 from typing import Any, Literal
 
 from vmj.errors import ParameterError, VmjError
+from vmj.estimation.layouts import LAYOUTS
+from vmj.estimation.norms import NORMS
+from vmj.estimation.scale import SCALES
+from vmj.estimation.starts import STARTS
 from vmj.params import SEED, InstanceOf, Interval, OneOf, Table, check, validate
 
 __all__ = [
@@ -34,24 +38,16 @@ __all__ = [
     "resolve_backend",
 ]
 
-#: the estimators: local least squares (eq. 5) and IRLS (eq. 6) with each norm of Table I
-METHODS: tuple[str, ...] = (
-    "lls",
-    "irls-ls",
-    "irls-l1",
-    "irls-huber",
-    "irls-bw",
-    "irls-gm",
-    "irls-cauchy",
-)
-#: initial weights of IRLS (eq. 8): centred cut, the paper's literal cut, all ones, and the
-#: high-breakdown start from random minimal subsets (not in the paper)
-INITS: tuple[str, ...] = ("centred", "literal", "ones", "ransac")
-#: IRLS weights: one per neighbour (the paper), per (neighbour, marker) or per
-#: (neighbour, feature); marker needs the features in (u, v) pairs (M even)
-WEIGHTINGS: tuple[str, ...] = ("pair", "marker", "feature")
-#: IRLS scale: eq. (7) fixed from ``||ds_k||``, or re-estimated from the residuals
-SCALES: tuple[str, ...] = ("fixed", "residual")
+#: the estimators: local least squares (eq. 5) and IRLS (eq. 6) with each norm of the
+#: registry :data:`vmj.estimation.norms.NORMS`, ``irls-<name>``
+METHODS: tuple[str, ...] = ("lls", *(f"irls-{name}" for name in NORMS))
+#: initial weights of IRLS, the keys of :data:`vmj.estimation.starts.STARTS`: centred cut,
+#: the paper's literal cut, all ones, and the high-breakdown start from random minimal
+#: subsets (not in the paper)
+INITS: tuple[str, ...] = tuple(STARTS)
+#: IRLS weights, the keys of :data:`vmj.estimation.layouts.LAYOUTS`: one per neighbour
+#: (the paper), per (neighbour, marker) or per (neighbour, feature)
+WEIGHTINGS: tuple[str, ...] = tuple(LAYOUTS)
 #: IRLS kernels; ``auto`` is resolved by :func:`resolve_backend`
 BACKENDS: tuple[str, ...] = ("auto", "numpy", "numba")
 
@@ -111,17 +107,17 @@ def check_k(k: int, n_joints: int, n_rows: int | None = None) -> None:
 
 
 def check_weighting(weighting: str, n_features: int) -> None:
-    """The data-dependent rule for ``weighting``: ``marker`` needs an even ``n_features``.
-
-    Raises :class:`~vmj.errors.ParameterError` naming ``weighting``.
-    """
+    """The data-dependent rule for ``weighting``: its layout must cut ``n_features`` rows
+    (``marker`` needs an even ``n_features``).  Raises :class:`~vmj.errors.ParameterError`
+    naming ``weighting``."""
     check("weighting", weighting, ESTIMATOR_CONSTRAINTS["weighting"])
-    if weighting == "marker" and n_features % 2 != 0:
+    why = LAYOUTS[weighting].check(n_features)
+    if why is not None:
+        fits = [name for name, lay in LAYOUTS.items() if lay.check(n_features) is None]
         raise ParameterError(
             "weighting",
             weighting,
-            f"'pair' or 'feature' for {n_features} features "
-            "('marker' needs the features in (u, v) pairs, an even number)",
+            f"{' or '.join(map(repr, fits))} for {n_features} features ({why})",
         )
 
 
@@ -137,7 +133,7 @@ def kernels_compiled() -> bool:
     from pathlib import Path
 
     here = Path(__file__).resolve().parent
-    source = here / "_irls_numba.py"
+    source = here / "_kernel.py"
     try:
         lines = source.read_text(encoding="utf-8").splitlines()
         mtime = source.stat().st_mtime
@@ -149,7 +145,7 @@ def kernels_compiled() -> bool:
         return False
     while first > 0 and lines[first - 1].startswith("@"):
         first -= 1
-    name = f"_irls_numba._kernel-{first + 1}.py{sys.version_info[0]}{sys.version_info[1]}.nbi"
+    name = f"_kernel._kernel-{first + 1}.py{sys.version_info[0]}{sys.version_info[1]}.nbi"
     dirs = [here / "__pycache__"]
     cache_dir = os.environ.get("NUMBA_CACHE_DIR")
     if cache_dir:
@@ -173,10 +169,8 @@ def numba_available() -> bool:
     return True
 
 
-def resolve_backend(
-    backend: str, work: int, *, online: bool = False, init: str = "centred"
-) -> Literal["numpy", "numba"]:
-    """The IRLS kernel for ``backend``: ``"numpy"`` or ``"numba"``.
+def resolve_backend(backend: str, work: int, *, online: bool = False) -> Literal["numpy", "numba"]:
+    """The IRLS kernel for ``backend``: ``"numpy"`` or ``"numba"``, the one rule.
 
     ``"numpy"`` and ``"numba"`` are returned as given (``"numba"`` without numba is a
     :class:`~vmj.errors.VmjError`).  ``"auto"`` is ``"numba"`` when numba is importable
@@ -185,16 +179,9 @@ def resolve_backend(
     compiled code costs about 0.5 s per process; a one-shot batch below the threshold
     finishes sooner in numpy, while an online estimator (the servo: hundreds of calls
     in one process) repays the load.  Numba is imported only when it would be used.
-    ``init="ransac"`` runs on numpy only: ``"auto"`` is then ``"numpy"`` and ``"numba"``
-    a :class:`~vmj.errors.ParameterError` naming ``backend``.
+    Every start, layout and norm with a kernel code runs on both.
     """
     check("backend", backend, ESTIMATOR_CONSTRAINTS["backend"])
-    if init == "ransac":
-        if backend == "numba":
-            raise ParameterError(
-                "backend", backend, "'numpy' or 'auto' with init='ransac' (numpy only)"
-            )
-        return "numpy"
     if backend == "numpy":
         return "numpy"
     if backend == "numba":

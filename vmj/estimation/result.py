@@ -1,15 +1,16 @@
 """What an estimation returns: :class:`Fit`, the :class:`Status` codes, the eq. (7)/(8) constants.
 
-Shared by the numpy backend (:mod:`vmj.estimation.irls`), the compiled kernel
-(:mod:`vmj.estimation._irls_numba`) and the reference loop
-(:mod:`vmj.estimation.reference`), none of which imports another for these names.
-:func:`finish` turns the raw per-query outputs of any of them into a :class:`Fit`.
+Shared by the numpy loop (:mod:`vmj.estimation._loop`), the compiled kernel
+(:mod:`vmj.estimation._kernel`), LLS and the ransac start.  :func:`finish` turns the
+per-problem outputs of either loop (a :class:`~vmj.estimation.config.LoopOut`) into a
+:class:`Fit`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,17 +27,16 @@ __all__ = [
     "F_ROWS_UNESTIMATED",
     "F_TOO_FEW",
     "F_ZERO_SCALE",
-    "INIT_CODES",
     "INIT_CUTOFF",
     "MAD_CONSTANT",
     "MEANAD_CONSTANT",
     "PRECEDENCE",
     "RCOND",
-    "SCALE_CODES",
     "SCALE_REL_TINY",
     "STATUS_NAMES",
     "TINY",
     "Fit",
+    "LoopOut",
     "Status",
     "concat_fits",
     "finish",
@@ -106,9 +106,19 @@ F_RANK_DEFICIENT = 1 << int(Status.RANK_DEFICIENT)
 F_ILL_CONDITIONED = 1 << int(Status.ILL_CONDITIONED)
 F_ROWS_UNESTIMATED = 1 << int(Status.ROWS_UNESTIMATED)
 
-#: integer codes of ``init`` and ``scale`` for the compiled kernel
-INIT_CODES: dict[str, int] = {"centred": 0, "literal": 1, "ones": 2}
-SCALE_CODES: dict[str, int] = {"fixed": 0, "residual": 1}
+
+class LoopOut(NamedTuple):
+    """A loop's outputs per block: ``J`` ``(B, M, N)``; ``(B, L)`` iterations, converged,
+    flags, sigma, cond, rank; ``weights`` ``(B, L, K)`` of the last solve."""
+
+    J: Array
+    iterations: IntArray
+    converged: BoolArray
+    flags: IntArray
+    sigma: Array
+    cond: Array
+    rank: IntArray
+    weights: Array
 
 
 @dataclass
@@ -167,44 +177,36 @@ def status_from_flags(flags: IntArray) -> NDArray[np.int8]:
 
 
 def finish(
-    J: Array,
-    iterations: IntArray,
-    converged: BoolArray,
-    flags: IntArray,
-    sigma: Array,
-    cond: Array,
-    rank: IntArray,
-    weights: Array,
-    valid: BoolArray,
-    inlier_weight: float,
-    cond_limit: float,
-    N: int,
+    out: LoopOut, flags0: IntArray, valid: BoolArray, inlier_weight: float, cond_limit: float
 ) -> Fit:
-    """Shared post-processing: rank/cond flags, NaN for skipped queries, status, inliers."""
+    """Shared post-processing of one problem per row (``out`` with flat per-problem
+    fields, ``J`` ``(n, d, N)``): the flags of the data (``flags0``) joined, rank/cond
+    flags, NaN for skipped problems, status, inliers."""
+    N = out.J.shape[2]
+    flags = out.flags | flags0
     skipped = (flags & (F_NON_FINITE | F_TOO_FEW)) != 0
     solved = ~skipped
-    flags = flags.copy()
     flags[skipped] &= F_NON_FINITE | F_TOO_FEW
-    flags[solved & (rank < N)] |= F_RANK_DEFICIENT
-    flags[solved & (rank == N) & (cond > cond_limit)] |= F_ILL_CONDITIONED
-    J = J.copy()
+    flags[solved & (out.rank < N)] |= F_RANK_DEFICIENT
+    flags[solved & (out.rank == N) & (out.cond > cond_limit)] |= F_ILL_CONDITIONED
+    J = out.J.copy()
     J[skipped] = np.nan
-    cond = np.where(skipped, np.nan, cond)
-    sigma = np.where((flags & F_NON_FINITE) != 0, np.nan, sigma)
-    weights = np.where(skipped[:, None], 0.0, weights)
+    cond = np.where(skipped, np.nan, out.cond)
+    sigma = np.where((flags & F_NON_FINITE) != 0, np.nan, out.sigma)
+    weights = np.where(skipped[:, None], 0.0, out.weights)
     status = status_from_flags(flags)
     n_inliers = (valid & (weights >= inlier_weight)).sum(axis=1).astype(np.int64)
     return Fit(
         J=J,
-        iterations=iterations.astype(np.int64),
-        converged=converged.astype(bool),
+        iterations=out.iterations.astype(np.int64),
+        converged=out.converged.astype(bool),
         status=status,
         sigma=sigma.astype(np.float64),
         n_inliers=n_inliers,
         cond=cond.astype(np.float64),
         weights=weights.astype(np.float64),
         flags=flags.astype(np.int64),
-        rank=rank.astype(np.int64),
+        rank=out.rank.astype(np.int64),
     )
 
 

@@ -1,9 +1,10 @@
-"""The per-query reference IRLS: the test oracle and the benchmark baseline.
+"""The per-query reference IRLS: the test oracle of the core and a benchmark baseline.
 
-:func:`irls_loop` runs the algorithm of :func:`vmj.estimation.irls.irls` one query at a
-time with ``np.median`` and ``np.linalg.lstsq`` on ``sqrt(W) dQ``, written
-independently of the batched backends so that they can be tested against it.  Not
-used by vmj itself.
+:func:`irls_loop` runs the algorithm of :func:`vmj.estimation.irls.irls` (pair
+weighting) one query at a time with ``np.median`` and ``np.linalg.lstsq`` on
+``sqrt(W) dQ``, written independently of the numpy loop and the compiled kernel so that
+both can be tested against it.  It borrows only the input checks and the final
+bookkeeping (:func:`~vmj.estimation.result.finish`) from vmj.
 """
 
 from __future__ import annotations
@@ -12,9 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from vmj._types import Array, BoolArray
+from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
-from vmj.estimation.irls import Init, Scale, check_options, check_stack, resolve_norm
+from vmj.estimation.config import LoopOut
+from vmj.estimation.irls import Init, Scale, check_stack, resolve, resolve_norm
 from vmj.estimation.norms import Norm
 from vmj.estimation.result import (
     COND_LIMIT,
@@ -33,7 +35,7 @@ from vmj.estimation.result import (
     finish,
 )
 
-__all__ = ["irls_loop"]
+__all__ = ["brute_knn", "brute_radius", "irls_loop"]
 
 
 def _scale_of(v: Array) -> tuple[float, float, bool]:
@@ -137,7 +139,7 @@ def irls_loop(
     """
     del backend
     norm = resolve_norm(norm)
-    check_options(init, scale, tol, max_iter)
+    resolve(norm, init=init, scale=scale, tol=tol, max_iter=max_iter, backend="numpy")
     if init == "ransac":
         raise VmjError("the reference loop has no ransac start (init='ransac' is irls's own)")
     dQ, dS, valid, J0, flags = check_stack(dQ, dS, valid, J0)
@@ -171,17 +173,37 @@ def irls_loop(
         cond_out[b], rank_out[b] = cond, rank
         w_out[b][v] = w
         flags[b] |= f
-    return finish(
-        J_out,
-        it_out,
-        conv_out,
-        flags,
-        sigma_out,
-        cond_out,
-        rank_out,
-        w_out,
-        valid,
-        norm.inlier_weight(),
-        cond_limit,
-        N,
-    )
+    out = LoopOut(J_out, it_out, conv_out, flags, sigma_out, cond_out, rank_out, w_out)
+    return finish(out, np.zeros_like(flags), valid, norm.inlier_weight(), cond_limit)
+
+
+# ---------------------------------------------------------------- neighbour search
+# Exhaustive references for vmj.estimation.neighbours, written independently of its
+# search (no candidates, no partition, no tree): the full distance matrix in plain numpy
+# and a stable sort, so rows are ordered by (distance, index).
+
+
+def _distances(pts: Array, q_c: Array) -> Array:
+    """``||q_c[b] - pts[p]||`` for every query and row ``(B, P)``."""
+    pts = np.asarray(pts, dtype=np.float64)
+    q_c = np.atleast_2d(np.asarray(q_c, dtype=np.float64))
+    dist: Array = np.sqrt(((q_c[:, None, :] - pts[None, :, :]) ** 2).sum(axis=2))
+    return dist
+
+
+def brute_knn(pts: Array, q_c: Array, k: int) -> tuple[IntArray, Array]:
+    """The ``k`` nearest rows of ``pts`` to each query, ``(idx, dist)`` ``(B, k)``,
+    sorted by distance, ties by the lower index."""
+    dist = _distances(pts, q_c)
+    order = np.argsort(dist, axis=1, kind="stable")[:, :k].astype(np.int64)
+    return order, np.take_along_axis(dist, order, axis=1)
+
+
+def brute_radius(pts: Array, q_c: Array, r: float) -> list[IntArray]:
+    """Per query, the rows in the open ball ``||q_c - q_p|| < r``, sorted by distance, ties
+    by the lower index."""
+    out: list[IntArray] = []
+    for d in _distances(pts, q_c):
+        order = np.argsort(d, kind="stable").astype(np.int64)
+        out.append(order[d[order] < r])
+    return out

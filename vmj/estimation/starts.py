@@ -1,0 +1,129 @@
+"""The starts of IRLS in one registry: initial weights and scale for every block.
+
+A start is a function ``(problem, config) -> Start``; it runs in numpy and feeds the
+same loop on either backend.  The paper's (eq. 7 scale on ``x_k = ||ds_k||``, eq. 8
+binary weights, computed on each block's ``ds``):
+
+- ``centred`` (default): ``|x_k - med x| <= 2.5 sigma``;
+- ``literal``: ``x_k <= 2.5 sigma``, the paper's text read literally;
+- ``ones``: every valid neighbour;
+- ``ransac``: the high-breakdown start from random minimal subsets
+  (:mod:`vmj.estimation._ransac`), not in the paper;
+
+and the warm start, taken whenever a ``J0`` is given: the norm's weights of ``J0``'s
+residuals (scale from those residuals under ``scale="residual"``), ``J0`` also being the
+previous J of the first stopping test.  Every start falls back to all-ones weights where
+it keeps fewer than N neighbours (``INIT_DEGENERATE``).  A new start is one function
+here and one entry in :data:`STARTS`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from vmj._types import Array, BoolArray, IntArray
+from vmj.estimation import _ransac
+from vmj.estimation.config import IrlsConfig, Problem, Start
+from vmj.estimation.result import F_INIT_DEGENERATE, F_ZERO_SCALE, INIT_CUTOFF
+from vmj.estimation.scale import mad_scale
+
+__all__ = ["STARTS", "WARM", "start_of"]
+
+StartFn = Callable[[Problem, IrlsConfig], Start]
+
+
+def _shape(p: Problem, cfg: IrlsConfig) -> tuple[int, int, int, int, int]:
+    B, K, N = p.dQ.shape
+    M = p.dS.shape[2]
+    d = cfg.block_width(M)
+    return B, K, N, M // d, d
+
+
+def _blocks(p: Problem, cfg: IrlsConfig) -> tuple[Array, BoolArray]:
+    """``x`` ``(B*L, K)``: the block norms of ``ds``; ``v``: the validity of each block."""
+    B, K, _, L, d = _shape(p, cfg)
+    x = cfg.layout.norms(p.dS, L, d).reshape(B * L, K)
+    return x, np.repeat(p.valid, L, axis=0)
+
+
+def _finish(
+    p: Problem, cfg: IrlsConfig, w: Array, v: BoolArray, sigma: Array, flags: IntArray
+) -> Start:
+    """The all-ones fallback where fewer than N neighbours are kept; shapes per block."""
+    B, K, N, L, _ = _shape(p, cfg)
+    kept = (v & (w > 0)).sum(axis=1)
+    degenerate = kept < N
+    if np.any(degenerate):
+        w = np.where(degenerate[:, None], v.astype(np.float64), w)
+        flags[degenerate] |= F_INIT_DEGENERATE
+    return Start(w.reshape(B, L, K), sigma.reshape(B, L), flags.reshape(B, L), p.J0)
+
+
+def _paper(cut: Callable[[Array, Array, Array], BoolArray]) -> StartFn:
+    """An eq. (7)/(8) start with the binary rule ``cut(x, med, sigma)``."""
+
+    def start(p: Problem, cfg: IrlsConfig) -> Start:
+        x, v = _blocks(p, cfg)
+        sigma, med, zero = mad_scale(x, v)
+        flags = np.where(zero, F_ZERO_SCALE, 0).astype(np.int64)
+        w = (v & cut(x, med[:, None], sigma[:, None])).astype(np.float64)
+        return _finish(p, cfg, w, v, sigma, flags)
+
+    return start
+
+
+def warm(p: Problem, cfg: IrlsConfig) -> Start:
+    """The norm's weights of ``J0``'s residuals (see the module docstring)."""
+    assert p.J0 is not None
+    _B, _K, _, L, d = _shape(p, cfg)
+    x, v = _blocks(p, cfg)
+    sigma, _, zero = mad_scale(x, v)
+    flags = np.where(zero, F_ZERO_SCALE, 0).astype(np.int64)
+    e = _residual_norms(p, L, d)
+    if cfg.scale == "residual":
+        sig_e, _, zero_e = mad_scale(e, v)
+        sigma = np.where(zero_e, sigma, sig_e)
+    w = np.where(v, cfg.norm.weights(e / sigma[:, None]), 0.0)
+    return _finish(p, cfg, w, v, sigma, flags)
+
+
+def _residual_norms(p: Problem, L: int, d: int) -> Array:
+    """``(B*L, K)`` norms ``||ds_kl - J0_l dq_k||`` of every block, each block's product
+    formed on its own ``d`` columns (as the loop's first solve would see them)."""
+    assert p.J0 is not None
+    B, K, N = p.dQ.shape
+    if L == 1:
+        bQ, bS, bJ = p.dQ, p.dS, p.J0
+    else:
+        bQ = np.repeat(p.dQ, L, axis=0)
+        bS = np.swapaxes(p.dS.reshape(B, K, L, d), 1, 2).reshape(B * L, K, d)
+        bJ = p.J0.reshape(B * L, d, N)
+    E = bS - bQ @ np.swapaxes(bJ, 1, 2)
+    e: Array = np.sqrt(np.einsum("bkm,bkm->bk", E, E))
+    return e
+
+
+def ransac(p: Problem, cfg: IrlsConfig) -> Start:
+    """The high-breakdown start of :mod:`vmj.estimation._ransac`, block by block."""
+    B, K, _N, L, d = _shape(p, cfg)
+    w0, sigma, flags = _ransac.start(p.dQ, p.dS, p.valid, p.skip, d, cfg.seed, cfg.rcond)
+    return Start(w0.reshape(B, L, K), sigma.reshape(B, L), flags.reshape(B, L), None)
+
+
+#: the starts by ``init`` name (``INITS`` and the CLI choices follow from the keys)
+STARTS: dict[str, StartFn] = {
+    "centred": _paper(lambda x, med, sigma: np.abs(x - med) <= INIT_CUTOFF * sigma),
+    "literal": _paper(lambda x, med, sigma: x <= INIT_CUTOFF * sigma),
+    "ones": _paper(lambda x, med, sigma: np.ones(x.shape, dtype=bool)),
+    "ransac": ransac,
+}
+#: the start taken whenever a warm ``J0`` is given
+WARM: StartFn = warm
+
+
+def start_of(p: Problem, cfg: IrlsConfig) -> Start:
+    """The start of ``p`` under ``cfg``: the warm start if ``p`` has a ``J0``."""
+    fn = WARM if p.J0 is not None else STARTS[cfg.start]
+    return fn(p, cfg)
