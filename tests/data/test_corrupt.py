@@ -18,6 +18,7 @@ from vmj.data.outliers import (
     MISTRACKING,
     OCCLUSION,
     SWAP,
+    OutlierKind,
     candidate_rows,
     corrupt_fraction,
     corrupt_rows,
@@ -202,8 +203,8 @@ def test_foreign_and_missing_inputs(tmp_path: Path, vmj: RunVmj) -> None:
     [
         (
             {"kind": "glare"},
-            "type",
-            "type must be one of occlusion, mistracking, frame, swap, got 'glare'",
+            "kind",
+            "kind must be one of occlusion, mistracking, frame, swap, got 'glare'",
         ),
         ({"fraction": 1.5}, "fraction", "fraction must be a finite number in [0, 1], got 1.5"),
         ({"fraction": float("nan")}, "fraction", "got nan"),
@@ -228,10 +229,16 @@ def test_the_library_call_has_the_same_rules(
 
 
 def test_the_rules_table_names_the_parameters_of_the_file() -> None:
-    assert list(CORRUPT_CONSTRAINTS) == ["type", "fraction", "seed", "shift_px", "markers", "again"]
-    assert KINDS == {"occlusion": 1, "mistracking": 2, "frame": 3, "swap": 4}
+    assert list(CORRUPT_CONSTRAINTS) == ["kind", "fraction", "seed", "shift_px", "markers", "again"]
+    # the codes stored in files: unchanged, whatever else changes
+    assert {name: k.code for name, k in KINDS.items()} == {
+        "occlusion": 1,
+        "mistracking": 2,
+        "frame": 3,
+        "swap": 4,
+    }
     for kind in KINDS:  # every kind the kernels know is a type the table admits
-        assert any(c is not None and c.is_satisfied_by(kind) for c in CORRUPT_CONSTRAINTS["type"])
+        assert any(c is not None and c.is_satisfied_by(kind) for c in CORRUPT_CONSTRAINTS["kind"])
 
 
 def test_corrupt_table_columns_and_step(memory: Path) -> None:
@@ -251,8 +258,8 @@ def test_corrupt_table_columns_and_step(memory: Path) -> None:
     }
     occluded, occlusion_step = corrupt_table(table, "occlusion", 0.1, 4)
     assert occlusion_step["shift_px"] is None  # no shift for Type-1 outliers
-    assert np.sum(occluded["outlier"] == OCCLUSION) == 100
-    assert np.sum(cols["outlier"] == MISTRACKING) == 250
+    assert np.sum(occluded["outlier"] == OCCLUSION.code) == 100
+    assert np.sum(cols["outlier"] == MISTRACKING.code) == 250
 
 
 def test_kernels_refuse_impossible_requests() -> None:
@@ -261,7 +268,9 @@ def test_kernels_refuse_impossible_requests() -> None:
     with pytest.raises(VmjError, match="5 features do not make 3 markers"):
         corrupt_rows(s[:, :5], vis, np.array([0]), OCCLUSION, rng)
     with pytest.raises(VmjError, match="unknown outlier kind 7"):
-        corrupt_rows(s, vis, np.array([0]), 7, rng)
+        corrupt_rows(s, vis, np.array([0]), 7, rng)  # type: ignore[arg-type]
+    with pytest.raises(VmjError, match="unknown outlier kind 'occlusion'"):
+        corrupt_rows(s, vis, np.array([0]), "occlusion", rng)  # type: ignore[arg-type]
     with pytest.raises(VmjError, match="cannot pick 2 rows from 1 candidates"):
         corrupt_fraction(s, vis, 0.5, OCCLUSION, rng, candidates=np.array([3]))
     with pytest.raises(VmjError, match="cannot corrupt 4 markers a row: the features make 3"):
@@ -290,7 +299,7 @@ def _features(rng: np.random.Generator, P: int, L: int, p_lost: float) -> tuple[
 
 
 def _old_corrupt_rows(
-    s: Any, visible: Any, rows: Any, kind: int, rng: np.random.Generator, shift_px: float
+    s: Any, visible: Any, rows: Any, kind: OutlierKind, rng: np.random.Generator, shift_px: float
 ) -> tuple[Any, Any, Any]:
     """The one-marker kernel as it was before ``markers``, frame and swap existed."""
     s, visible = s.copy(), visible.copy()
@@ -312,7 +321,7 @@ def _old_corrupt_rows(
 
 
 @pytest.mark.parametrize("kind", [OCCLUSION, MISTRACKING])
-def test_one_marker_draws_exactly_what_it_always_did(kind: int) -> None:
+def test_one_marker_draws_exactly_what_it_always_did(kind: OutlierKind) -> None:
     s, vis = _features(np.random.default_rng(2), 3000, 8, 0.6)  # some rows see nothing
     assert (vis.sum(axis=1) == 0).any()
     rows = np.random.default_rng(3).permutation(3000)[:2000]
@@ -432,7 +441,7 @@ def test_swap_leaves_a_row_without_a_second_visible_marker_alone() -> None:
     np.testing.assert_array_equal(c.s[1], [2.0, 2.0, 2.0, 2.0, 1.0, 1.0])
 
 
-@pytest.mark.parametrize(("kind", "code"), [("frame", FRAME), ("swap", SWAP)])
+@pytest.mark.parametrize(("kind", "code"), [("frame", 3), ("swap", 4)])
 @pytest.mark.parametrize("markers", [1, 3])
 def test_new_kinds_keep_the_invariants(
     tmp_path: Path, vmj: RunVmj, memory: Path, kind: str, code: int, markers: int
@@ -466,7 +475,7 @@ def test_the_whole_memory_can_be_corrupted(tmp_path: Path, vmj: RunVmj, memory: 
         out = tmp_path / f"{kind}.parquet"
         r = vmj("corrupt", memory, "-o", out, "--type", kind, "--fraction", 1.0)
         assert r.code == 0, r.err
-        assert np.all(io.read_table(out).columns["outlier"] == KINDS[kind])
+        assert np.all(io.read_table(out).columns["outlier"] == KINDS[kind].code)
 
 
 def test_the_step_records_markers_only_when_they_mean_something(memory: Path) -> None:

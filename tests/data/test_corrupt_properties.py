@@ -89,7 +89,7 @@ def _check_corruption(
     old = np.asarray(before.columns.get("outlier", np.zeros(P, np.int8)))
     new = np.flatnonzero(cols["outlier"] != old)
     assert new.size == n_picked(c["fraction"], P)  # exactly round(F * P)
-    assert np.isin(new, candidates).all() and np.all(cols["outlier"][new] == KINDS[c["kind"]])
+    assert np.isin(new, candidates).all() and np.all(cols["outlier"][new] == KINDS[c["kind"]].code)
     assert cols["outlier"].dtype == np.int8
     s0, v0 = before.s, before.visible
     assert v0 is not None

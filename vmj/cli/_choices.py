@@ -47,7 +47,7 @@ _NAMES: dict[str, tuple[str, str, str]] = {
     "MODE_NAMES": (*_COLLECT, "mode"),
     "SOURCE_NAMES": (*_COLLECT, "source"),
     "REFERENCE_NAMES": (*_COLLECT, "reference"),
-    "KIND_NAMES": ("vmj.data.outliers", "CORRUPT_CONSTRAINTS", "type"),
+    "KIND_NAMES": ("vmj.data.outliers", "CORRUPT_CONSTRAINTS", "kind"),
     "METHOD_NAMES": (*_ESTIMATOR, "method"),
     "INIT_NAMES": (*_ESTIMATOR, "init"),
     "SCALE_NAMES": (*_ESTIMATOR, "scale"),

@@ -1,4 +1,4 @@
-"""``vmj corrupt``: inject outliers (occlusion, mistracking, frame, swap) into a memory."""
+"""``vmj corrupt``: inject outliers (a kind of :data:`vmj.data.outliers.KINDS`) into a memory."""
 
 from __future__ import annotations
 
@@ -11,13 +11,20 @@ import typer
 from vmj.cli._choices import Kind
 from vmj.cli._common import OptionError, command, emit_json, info
 from vmj.cli._options import JsonOption, Quiet, ShiftPx
+from vmj.data.outliers import KINDS
 
 __all__ = ["app", "corrupt_command"]
 
 app = typer.Typer()
 
 
-@command(app, "corrupt", inputs=("input",), outputs=("output",))
+def _kinds_help() -> str:
+    """``--type``'s help: every registered kind as ``NAME (HELP)``, the last after "or"."""
+    parts = [f"{name} ({kind.help})" for name, kind in KINDS.items()]
+    return (", ".join(parts[:-1]) + " or " if len(parts) > 1 else "") + parts[-1] + "."
+
+
+@command(app, "corrupt", {"kind": "--type"}, inputs=("input",), outputs=("output",))
 def corrupt_command(
     input: Annotated[
         Path, typer.Argument(help="Visual-motor Parquet file to corrupt (- for stdin).")
@@ -29,9 +36,7 @@ def corrupt_command(
         Kind,
         typer.Option(
             "--type",
-            help="occlusion (Type-1: a marker lost), mistracking (Type-2: a marker moved), "
-            "frame (every visible marker moved together) or swap (a marker takes its "
-            "nearest visible neighbour's place).",
+            help=_kinds_help(),
         ),
     ],
     fraction: Annotated[
@@ -67,7 +72,7 @@ def corrupt_command(
     table = io.read_table(input)
     cols, step = corrupt_table(table, type, fraction, seed, shift_px, again, markers)
     io.write_table(output, cols, io.provenance(step, [table.provenance]))
-    per_row = "" if markers == 1 or type == "frame" else f", {markers} markers a row"
+    per_row = "" if markers == 1 or not KINDS[type].per_marker else f", {markers} markers a row"
     info(
         f"wrote {output}: {step['rows_corrupted']} of {table.n_rows} rows corrupted "
         f"({type}{per_row})",

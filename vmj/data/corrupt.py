@@ -11,12 +11,12 @@ from vmj._types import Array, BoolArray
 from vmj.data import io
 from vmj.data.outliers import (
     CORRUPT_CONSTRAINTS,
-    KINDS,
     NONE,
-    SWAP,
+    OutlierKind,
     candidate_rows,
     corrupt_fraction,
     n_picked,
+    outlier_kind,
 )
 from vmj.errors import ParameterError, VmjError
 from vmj.params import validate
@@ -35,14 +35,14 @@ def corrupt_table(
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """Columns of the corrupted table and the provenance step.
 
-    ``kind`` is the outlier ``type`` (a name of :data:`vmj.data.outliers.KINDS`),
-    ``markers`` the markers corrupted in each picked row (at most the table's markers;
-    ignored by ``frame``, which moves every visible marker); the rules of the parameters
-    are :data:`vmj.data.outliers.CORRUPT_CONSTRAINTS` and what each kind does is
-    :func:`vmj.data.outliers.corrupt_rows`.  Every column is carried over unchanged
-    except the corrupted ``s_*`` values, the corrupted markers' ``visible_*``
-    (occlusion) and the new ``outlier`` and ``s_clean_*`` columns.  A swap needs a
-    second visible marker: its rows are drawn among the rows with two or more.
+    ``kind`` is the outlier kind (a name of :data:`vmj.data.outliers.KINDS`; the
+    ``type`` of the step), ``markers`` the markers corrupted in each picked row (at most
+    the table's markers; ignored by ``frame``, which moves every visible marker); the
+    rules of the parameters are :data:`vmj.data.outliers.CORRUPT_CONSTRAINTS` and what
+    each kind does is its :class:`~vmj.data.outliers.OutlierKind`.  Every column is
+    carried over unchanged except the corrupted ``s_*`` values, the corrupted markers'
+    ``visible_*`` (occlusion) and the new ``outlier`` and ``s_clean_*`` columns.  A kind
+    that needs visible markers (swap: two) draws its rows among the rows that have them.
 
     Corrupting a corrupted file is refused unless ``again``: then the new rows are
     drawn among the rows still clean, ``round(F * P)`` of them (P all rows),
@@ -51,7 +51,7 @@ def corrupt_table(
     """
     validate(
         {
-            "type": kind,
+            "kind": kind,
             "fraction": fraction,
             "seed": seed,
             "shift_px": shift_px,
@@ -88,16 +88,16 @@ def corrupt_table(
         raise VmjError(
             f"cannot corrupt {n} rows: only {candidates.size} of {P} rows are still clean"
         )
-    code = KINDS[kind]
-    if code == SWAP and n > (m := candidate_rows(vis, code, candidates).size):
+    what = outlier_kind(kind)
+    if what.need and n > (m := candidate_rows(vis, what, candidates).size):
         raise VmjError(
-            f"cannot corrupt {n} rows by swap: only {m} of {P} rows are clean and have "
-            "two visible markers"
+            f"cannot corrupt {n} rows by {kind}: only {m} of {P} rows are clean and have "
+            f"{what.need}"
         )
     rng = np.random.default_rng(seed)
-    result = corrupt_fraction(s, vis, fraction, code, rng, shift_px, candidates, markers)
+    result = corrupt_fraction(s, vis, fraction, what, rng, shift_px, candidates, markers)
     outlier = outlier.copy()
-    outlier[result.rows] = code
+    outlier[result.rows] = what.code
     clean = table.matrix(table.indexed("s_clean")) if already else s
     cols = _corrupted_columns(table, result.s, result.visible, outlier, clean)
     step = {
@@ -105,8 +105,8 @@ def corrupt_table(
         "type": kind,
         "fraction": fraction,
         "rows_corrupted": int(n),
-        "shift_px": shift_px if kind in ("mistracking", "frame") else None,
-        **_markers_entry(kind, markers),
+        "shift_px": shift_px if what.shifts else None,
+        **_markers_entry(what, markers),
         "seed": seed,
         "again": again,
         "inputs": {"input": {"path": table.path, "hash": io.file_hash(table.path)}},
@@ -114,12 +114,13 @@ def corrupt_table(
     return cols, step
 
 
-def _markers_entry(kind: str, markers: int) -> dict[str, int | None]:
-    """The step's ``markers``: absent for one marker of occlusion or mistracking (the
-    files written before the option existed), None for frame (every visible marker)."""
-    if kind == "frame":
+def _markers_entry(kind: OutlierKind, markers: int) -> dict[str, int | None]:
+    """The step's ``markers``: absent for one marker of a kind older than the option
+    (occlusion, mistracking: as the files written before it), None for a kind that
+    takes every eligible marker (frame: every visible marker)."""
+    if not kind.per_marker:
         return {"markers": None}
-    if markers == 1 and kind in ("occlusion", "mistracking"):
+    if markers == 1 and kind.legacy_markers:
         return {}
     return {"markers": markers}
 

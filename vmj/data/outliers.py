@@ -1,21 +1,23 @@
 """Outlier injection on feature arrays: the paper's Type-1 and Type-2 outliers and beyond.
 
-Four kinds, each acting on picked rows of a feature array ``s (P, 2L)`` (``u0, v0, u1,
-v1, ...``) and its visibility ``visible (P, L)``:
-
-- occlusion (Type-1): a marker's ``(u, v)`` set to 0, its visibility False;
-- mistracking (Type-2): a marker moved by ``shift_px`` in a random direction;
-- frame: every visible marker of the row moved by one common ``shift_px`` shift in a
-  random direction (a stale frame, a camera jolt);
-- swap: a marker takes the ``(u, v)`` of its nearest other visible marker in that frame
-  (template confusion, the paper's cause of Type-2 outliers).
+Every outlier kind is one :class:`OutlierKind` in the registry :data:`KINDS`: its name,
+the code it writes into a file's ``outlier`` column, its label in reports, which rows
+and markers it may pick and what it does to them.  ``vmj corrupt --type``, the servo's
+``KIND:F@T`` outliers (memory and live), the rules of the parameters, the counts by
+code, the reports and the sweeps all read the registry, so a new kind is one subclass
+here decorated with :func:`register` (and a row of ``docs/data-format.md``).  The kinds
+act on picked rows of a feature array ``s (P, 2L)`` (``u0, v0, u1, v1, ...``) and its
+visibility ``visible (P, L)``: occlusion (Type-1), mistracking (Type-2), frame (the
+whole frame shifted) and swap (a marker in its neighbour's place).
 
 Pure functions: arrays in, arrays out, randomness from the Generator passed in.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
+from typing import ClassVar, TypeVar
 
 import numpy as np
 
@@ -24,7 +26,6 @@ from vmj.errors import VmjError
 from vmj.params import SEED, InstanceOf, Interval, OneOf, Table, check
 
 __all__ = [
-    "CODE_NAMES",
     "CORRUPT_CONSTRAINTS",
     "FRAME",
     "KINDS",
@@ -33,27 +34,235 @@ __all__ = [
     "OCCLUSION",
     "SWAP",
     "Corruption",
+    "OutlierKind",
+    "Picked",
     "candidate_rows",
+    "code_names",
     "corrupt_fraction",
     "corrupt_rows",
+    "kind_label",
     "n_picked",
     "outlier_counts",
+    "outlier_kind",
+    "register",
     "visible_from_features",
 ]
 
-#: the ``outlier`` codes: clean, Type-1 (occlusion), Type-2 (mistracking), frame, swap
-NONE, OCCLUSION, MISTRACKING, FRAME, SWAP = 0, 1, 2, 3, 4
-#: outlier kind by name (the ``type`` of ``vmj corrupt`` and of the servo's outliers)
-KINDS = {"occlusion": OCCLUSION, "mistracking": MISTRACKING, "frame": FRAME, "swap": SWAP}
-#: the name of every ``outlier`` code, ``none`` for clean rows
-CODE_NAMES = {NONE: "none", **{code: name for name, code in KINDS.items()}}
+#: the ``outlier`` code of a clean row (every kind has its own code, 1 to 127)
+NONE = 0
+_COUNT = ("no", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine")
 
-#: the rules (:mod:`vmj.params`) of the corruption parameters: the outlier ``type`` (a
-#: name of :data:`KINDS`), the ``fraction`` F of the rows (``round(F * P)`` of them), the
-#: ``seed`` of the draws, the ``shift_px`` of mistracking and frame outliers, the
-#: ``markers`` corrupted in each row and whether to corrupt ``again``
+
+@dataclass
+class Picked:
+    """The picked rows of a corruption, which a kind's :meth:`OutlierKind.corrupt` changes."""
+
+    uv: Array  # (n, L, 2): their features (u, v) by marker
+    vis: BoolArray  # (n, L): their visibility
+    picks: IntArray  # (draws, n): the marker of each draw, -1 when none was left (frame: none)
+    mask: BoolArray  # (n, L): the markers picked
+
+
+class OutlierKind:
+    """One kind of outlier: what it is called, its code, and what it does to a row.
+
+    A kind picks rows (:meth:`can_change`: those with at least :attr:`min_visible`
+    visible markers), then markers in each picked row (:meth:`eligible`; with
+    :attr:`per_marker`, ``markers`` of them a row, each its own draw; without, every
+    eligible marker), then changes them (:meth:`corrupt`).  Subclass it, set the class
+    attributes, write :meth:`corrupt` and decorate the class with :func:`register`.
+    """
+
+    #: the name: ``vmj corrupt --type NAME``, the servo's ``NAME:F@T``, the files' ``type``
+    name: ClassVar[str]
+    #: the code written into the ``outlier`` column of the rows it corrupted (1 to 127)
+    code: ClassVar[int]
+    #: its title in reports (a figure's panel, a table's heading)
+    label: ClassVar[str]
+    #: what it does, in a few words: ``--type``'s help reads ``NAME (HELP)``
+    help: ClassVar[str]
+    #: it moves markers by ``shift_px`` (the ``corrupt`` step records ``shift_px``)
+    shifts: ClassVar[bool] = False
+    #: ``markers`` markers a row, each its own draw; False: every eligible marker
+    per_marker: ClassVar[bool] = True
+    #: the visible markers a row needs for this kind to change it
+    min_visible: ClassVar[int] = 0
+    #: it is older than ``--markers``: its step omits ``markers`` for one marker a row,
+    #: as the files written before the option did
+    legacy_markers: ClassVar[bool] = False
+
+    def __repr__(self) -> str:
+        return f"<outlier kind {self.name!r} (code {self.code})>"
+
+    @property
+    def need(self) -> str:
+        """What a row needs to be picked, in words (``"two visible markers"``; ``""``)."""
+        n = self.min_visible
+        if n == 0:
+            return ""
+        return f"{_COUNT[n] if n < len(_COUNT) else n} visible marker{'s' if n > 1 else ''}"
+
+    def can_change(self, visible: BoolArray) -> BoolArray:
+        """The rows of ``visible (n, L)`` this kind can change."""
+        ok: BoolArray = np.count_nonzero(visible, axis=1) >= self.min_visible
+        return ok
+
+    def eligible(self, vis_rows: BoolArray) -> BoolArray:
+        """The markers of each row it may pick: the visible ones, or all of them when
+        none is visible (so a picked row really changes); with :attr:`min_visible`, the
+        visible ones of the rows with that many (no marker of any other row)."""
+        counts = vis_rows.sum(axis=1)
+        if self.min_visible:
+            ok: BoolArray = vis_rows & (counts >= self.min_visible)[:, None]
+            return ok
+        eligible: BoolArray = np.where(counts[:, None] > 0, vis_rows, True)
+        return eligible
+
+    def corrupt(self, rows: Picked, rng: np.random.Generator, shift_px: float) -> None:
+        """Change the picked ``rows`` in place (:class:`Picked`); further draws come from
+        ``rng``, after those of the rows and the markers."""
+        raise NotImplementedError
+
+
+#: the registry: every outlier kind by name, in the order they were registered
+KINDS: dict[str, OutlierKind] = {}
+
+_K = TypeVar("_K", bound=type[OutlierKind])
+_NAME = re.compile(r"[a-z][a-z0-9_-]*")
+
+
+def register(cls: _K) -> _K:
+    """Class decorator: add an instance of ``cls`` to :data:`KINDS` under its name.
+
+    The name is lower-case letters, digits, ``_`` and ``-`` (it is typed in the servo's
+    ``KIND:F@T`` grammar), not ``none``; the code is new and fits the int8 column.
+    """
+    kind = cls()
+    if not _NAME.fullmatch(kind.name) or kind.name == "none":
+        raise ValueError(f"outlier kind name {kind.name!r}: lower-case [a-z0-9_-], not 'none'")
+    if kind.name in KINDS:
+        raise ValueError(f"outlier kind {kind.name!r} is already registered")
+    if not 1 <= kind.code <= 127 or kind.code in code_names():
+        raise ValueError(f"outlier kind {kind.name!r}: code {kind.code} is taken or not 1-127")
+    KINDS[kind.name] = kind
+    return cls
+
+
+def outlier_kind(name: str) -> OutlierKind:
+    """The registered kind called ``name``; any other name is a broken ``kind`` rule."""
+    check("kind", name, CORRUPT_CONSTRAINTS["kind"])
+    return KINDS[name]
+
+
+def kind_label(name: str) -> str:
+    """A report's title for ``name``: its kind's label, else the name as written."""
+    kind = KINDS.get(name)
+    return kind.label if kind is not None else name
+
+
+def code_names() -> dict[int, str]:
+    """The name of every ``outlier`` code, ``none`` for clean rows."""
+    return {NONE: "none", **{k.code: name for name, k in KINDS.items()}}
+
+
+@register
+class Occlusion(OutlierKind):
+    """Type-1: each picked marker's (u, v) set to 0 and its visibility to False."""
+
+    name = "occlusion"
+    code = 1
+    label = "Type-1 (occlusion)"
+    help = "Type-1: a marker lost"
+    legacy_markers = True
+
+    def corrupt(self, rows: Picked, rng: np.random.Generator, shift_px: float) -> None:
+        rows.uv[rows.mask] = 0.0
+        rows.vis[rows.mask] = False
+
+
+@register
+class Mistracking(OutlierKind):
+    """Type-2: each picked marker moved by ``shift_px``, each in its own uniformly random
+    direction (``rng.uniform(0, 2 pi, (markers, n))``); the tracker still sees it."""
+
+    name = "mistracking"
+    code = 2
+    label = "Type-2 (mistracking)"
+    help = "Type-2: a marker moved"
+    shifts = True
+    legacy_markers = True
+
+    def corrupt(self, rows: Picked, rng: np.random.Generator, shift_px: float) -> None:
+        angles = rng.uniform(0.0, 2 * np.pi, rows.picks.shape)
+        for j, pick in enumerate(rows.picks):
+            ok = pick >= 0
+            i, m = np.flatnonzero(ok), pick[ok]
+            rows.uv[i, m, 0] += shift_px * np.cos(angles[j, ok])
+            rows.uv[i, m, 1] += shift_px * np.sin(angles[j, ok])
+
+
+@register
+class Frame(OutlierKind):
+    """Every eligible marker of the row moved by one common ``shift_px`` shift in a
+    uniformly random direction (``rng.uniform(0, 2 pi, (n,))``): a stale frame, a jolt."""
+
+    name = "frame"
+    code = 3
+    label = "whole-frame shift"
+    help = "every visible marker moved together"
+    shifts = True
+    per_marker = False
+
+    def corrupt(self, rows: Picked, rng: np.random.Generator, shift_px: float) -> None:
+        angle = rng.uniform(0.0, 2 * np.pi, rows.uv.shape[0])
+        shift = shift_px * np.column_stack([np.cos(angle), np.sin(angle)])
+        np.add(rows.uv, shift[:, None, :], out=rows.uv, where=rows.mask[:, :, None])
+
+
+@register
+class Swap(OutlierKind):
+    """Each picked marker takes the (u, v) of its nearest other visible marker of the row
+    (ties: the lowest index), read before the row was changed: template confusion."""
+
+    name = "swap"
+    code = 4
+    label = "marker swap"
+    help = "a marker takes its nearest visible neighbour's place"
+    min_visible = 2
+
+    def corrupt(self, rows: Picked, rng: np.random.Generator, shift_px: float) -> None:
+        before = rows.uv.copy()
+        for pick in rows.picks:
+            ok = pick >= 0
+            rows.uv[np.flatnonzero(ok), pick[ok]] = _nearest_other(
+                before[ok], rows.vis[ok], pick[ok]
+            )
+
+
+#: the kinds of the paper and beyond, by their registered instances
+OCCLUSION, MISTRACKING, FRAME, SWAP = (
+    KINDS[n] for n in ("occlusion", "mistracking", "frame", "swap")
+)
+
+
+class _RegisteredKind(OneOf):
+    """``OneOf`` the names in :data:`KINDS`, read at each check (a kind registered later,
+    or by a test, is admitted at once)."""
+
+    def __init__(self) -> None:
+        pass
+
+    @property
+    def values(self) -> tuple[str, ...]:
+        return tuple(KINDS)
+
+
+#: the rules (:mod:`vmj.params`) of the corruption parameters: the outlier ``kind`` (a
+#: name of :data:`KINDS`; ``vmj corrupt --type``), the ``fraction`` F of the rows
+#: (``round(F * P)`` of them), the ``seed`` of the draws, the ``shift_px`` of kinds that
+#: shift markers, the ``markers`` corrupted in each row and whether to corrupt ``again``
 CORRUPT_CONSTRAINTS: Table = {
-    "type": [OneOf(*KINDS)],
+    "kind": [_RegisteredKind()],
     "fraction": [Interval(float, 0, 1)],
     "seed": SEED,
     "shift_px": [Interval(float, 0, None, closed="neither")],
@@ -68,7 +277,7 @@ class Corruption:
     visible: BoolArray  # updated visibility (a copy)
     rows: IntArray  # picked rows, in the order they were drawn
     markers: IntArray  # the first marker corrupted in each picked row (-1: none)
-    kind: int
+    kind: OutlierKind
     marker_mask: BoolArray  # (rows, L): the markers corrupted in each picked row
 
 
@@ -88,40 +297,28 @@ def n_picked(fraction: float, n_rows: int) -> int:
 
 
 def outlier_counts(outlier: IntArray) -> dict[str, int]:
-    """Rows of each ``outlier`` code, by name (:data:`CODE_NAMES`), every code listed."""
+    """Rows of each ``outlier`` code, by name (:func:`code_names`), every code listed."""
     codes = np.asarray(outlier, dtype=np.int64)
-    unknown = np.setdiff1d(codes, list(CODE_NAMES))
+    names = code_names()
+    unknown = np.setdiff1d(codes, list(names))
     if unknown.size:
         raise VmjError(f"unknown outlier code {int(unknown[0])} in the outlier column")
-    return {name: int(np.count_nonzero(codes == code)) for code, name in CODE_NAMES.items()}
+    return {name: int(np.count_nonzero(codes == code)) for code, name in names.items()}
 
 
-def candidate_rows(visible: BoolArray, kind: int, candidates: IntArray | None = None) -> IntArray:
-    """The rows (among ``candidates``, default all) that an outlier of ``kind`` can change.
-
-    Every row for occlusion, mistracking and frame; for swap only the rows with at least
-    two visible markers (a marker needs another visible marker to take its place).
-    """
+def candidate_rows(
+    visible: BoolArray, kind: OutlierKind, candidates: IntArray | None = None
+) -> IntArray:
+    """The rows (among ``candidates``, default all) that an outlier of ``kind`` can change
+    (:meth:`OutlierKind.can_change`: every row, for swap those with two visible markers)."""
     pool = (
         np.arange(visible.shape[0], dtype=np.int64)
         if candidates is None
         else np.asarray(candidates, dtype=np.int64)
     )
-    if kind == SWAP:
-        pool = pool[np.count_nonzero(visible[pool], axis=1) >= 2]
+    if kind.min_visible:
+        pool = pool[kind.can_change(visible[pool])]
     return pool
-
-
-def _eligible(vis_rows: BoolArray, kind: int) -> BoolArray:
-    """The markers of each row an outlier may pick: its visible ones, or all of them
-    when none is visible (so a picked row really changes); for swap the visible ones of
-    rows with at least two (no marker of any other row)."""
-    counts = vis_rows.sum(axis=1)
-    if kind == SWAP:
-        ok: BoolArray = vis_rows & (counts >= 2)[:, None]
-        return ok
-    eligible: BoolArray = np.where(counts[:, None] > 0, vis_rows, True)
-    return eligible
 
 
 def _draw_markers(eligible: BoolArray, u: Array) -> IntArray:
@@ -141,12 +338,14 @@ def _draw_markers(eligible: BoolArray, u: Array) -> IntArray:
     return picks
 
 
-def _check_request(s: Array, visible: BoolArray, rows: IntArray, kind: int, markers: int) -> None:
+def _check_request(
+    s: Array, visible: BoolArray, rows: IntArray, kind: OutlierKind, markers: int
+) -> None:
     P, L = visible.shape
     if s.ndim != 2 or s.shape != (P, 2 * L):
         raise VmjError(f"{s.shape[-1]} features do not make {L} markers of (u, v)")
-    if kind not in CODE_NAMES or kind == NONE:
-        raise VmjError(f"unknown outlier kind {kind}")
+    if not isinstance(kind, OutlierKind):
+        raise VmjError(f"unknown outlier kind {kind!r}: give one of vmj.data.outliers.KINDS")
     check("markers", markers, CORRUPT_CONSTRAINTS["markers"])
     if markers > L:
         raise VmjError(f"cannot corrupt {markers} markers a row: the features make {L} markers")
@@ -162,7 +361,7 @@ def corrupt_rows(
     s: Array,
     visible: BoolArray,
     rows: IntArray,
-    kind: int,
+    kind: OutlierKind,
     rng: np.random.Generator,
     shift_px: float = 100.0,
     markers: int = 1,
@@ -170,66 +369,42 @@ def corrupt_rows(
     """Corrupt ``markers`` markers (frame: every visible marker) in each of ``rows``.
 
     Each of the ``markers`` markers of a row is its own uniform draw among the row's
-    eligible markers not drawn yet: its visible markers, or all of them if none is
-    visible (swap: the visible markers of a row with at least two).  A row with fewer
-    eligible markers than ``markers`` has all of them corrupted; a row a swap cannot
-    change (fewer than two visible markers) is left as it is.  Occlusion sets a
-    marker's (u, v) to 0 and its visibility to False; mistracking moves it by
-    ``shift_px`` in a uniformly random direction, its own for each marker; frame moves
-    every eligible marker of the row by one common ``shift_px`` shift in a uniformly
-    random direction; swap gives a marker the (u, v) of its nearest other visible
-    marker of the row (ties: the lowest index), read before the row was changed.
-    Mistracking, frame and swap leave the visibility as it was: the tracker believes it
-    sees the marker.  ``markers`` has no effect on frame outliers.
+    eligible markers not drawn yet (:meth:`OutlierKind.eligible`): its visible markers,
+    or all of them if none is visible (swap: the visible markers of a row with at least
+    two).  A row with fewer eligible markers than ``markers`` has all of them corrupted;
+    a row a swap cannot change (fewer than two visible markers) is left as it is.  A
+    kind without :attr:`~OutlierKind.per_marker` (frame) takes every eligible marker
+    and ignores ``markers``.  What each kind then does is its
+    :meth:`~OutlierKind.corrupt` (occlusion: (u, v) to 0, visibility False;
+    mistracking: each moved by ``shift_px`` its own way; frame: all moved by one common
+    shift; swap: the nearest other visible marker's (u, v)); every kind but occlusion
+    leaves the visibility as it was: the tracker believes it sees the marker.
 
-    The draws: ``rng.random((markers, n))`` for the markers (none for frame), then
-    ``rng.uniform(0, 2 pi, (markers, n))`` for mistracking or ``(n,)`` for frame, so
-    one marker a row draws exactly what it always did.
+    The draws: ``rng.random((markers, n))`` for the markers (none for frame), then the
+    kind's own (``rng.uniform(0, 2 pi, (markers, n))`` for mistracking, ``(n,)`` for
+    frame), so one marker a row draws exactly what it always did.
     """
     s = np.array(s, dtype=np.float64, copy=True)
     visible = np.array(visible, dtype=bool, copy=True)
     rows = np.asarray(rows, dtype=np.int64)
     _check_request(s, visible, rows, kind, markers)
-    L = visible.shape[1]
-    eligible = _eligible(visible[rows], kind)
-    if kind == FRAME:
-        mask = eligible
-        angle = rng.uniform(0.0, 2 * np.pi, rows.size)
-        shift = shift_px * np.column_stack([np.cos(angle), np.sin(angle)])
-        block = s[rows].reshape(rows.size, L, 2)
-        np.add(block, shift[:, None, :], out=block, where=mask[:, :, None])
-        s[rows] = block.reshape(rows.size, 2 * L)
+    n, L = rows.size, visible.shape[1]
+    eligible = kind.eligible(visible[rows])
+    if kind.per_marker:
+        picks = _draw_markers(eligible, rng.random((markers, n)))
+        mask = np.zeros((n, L), dtype=bool)
+        for j in range(markers):
+            ok = picks[j] >= 0
+            mask[np.flatnonzero(ok), picks[j, ok]] = True
+        first = picks[0]
+    else:
+        picks, mask = np.empty((0, n), dtype=np.int64), eligible
         first = np.argmax(mask, axis=1).astype(np.int64)
-        return Corruption(
-            s=s, visible=visible, rows=rows, markers=first, kind=kind, marker_mask=mask
-        )
-    picks = _draw_markers(eligible, rng.random((markers, rows.size)))
-    if kind == MISTRACKING:
-        angles = rng.uniform(0.0, 2 * np.pi, (markers, rows.size))
-    elif kind == SWAP:
-        before = s[rows].reshape(rows.size, L, 2)
-        seen = visible[rows]
-    for j in range(markers):
-        ok = picks[j] >= 0
-        r, m = rows[ok], picks[j, ok]
-        if kind == OCCLUSION:
-            s[r, 2 * m] = 0.0
-            s[r, 2 * m + 1] = 0.0
-            visible[r, m] = False
-        elif kind == MISTRACKING:
-            s[r, 2 * m] += shift_px * np.cos(angles[j, ok])
-            s[r, 2 * m + 1] += shift_px * np.sin(angles[j, ok])
-        else:
-            uv = _nearest_other(before[ok], seen[ok], m)
-            s[r, 2 * m] = uv[:, 0]
-            s[r, 2 * m + 1] = uv[:, 1]
-    mask = np.zeros((rows.size, L), dtype=bool)
-    for j in range(markers):
-        ok = picks[j] >= 0
-        mask[np.flatnonzero(ok), picks[j, ok]] = True
-    return Corruption(
-        s=s, visible=visible, rows=rows, markers=picks[0], kind=kind, marker_mask=mask
-    )
+    picked = Picked(s[rows].reshape(n, L, 2), visible[rows], picks, mask)
+    kind.corrupt(picked, rng, shift_px)
+    s[rows] = picked.uv.reshape(n, 2 * L)
+    visible[rows] = picked.vis
+    return Corruption(s=s, visible=visible, rows=rows, markers=first, kind=kind, marker_mask=mask)
 
 
 def _nearest_other(points: Array, visible: BoolArray, marker: IntArray) -> Array:
@@ -248,7 +423,7 @@ def corrupt_fraction(
     s: Array,
     visible: BoolArray,
     fraction: float,
-    kind: int,
+    kind: OutlierKind,
     rng: np.random.Generator,
     shift_px: float = 100.0,
     candidates: IntArray | None = None,
@@ -261,7 +436,7 @@ def corrupt_fraction(
     n = n_picked(fraction, P)
     pool = candidate_rows(np.asarray(visible, dtype=bool), kind, candidates)
     if n > pool.size:
-        what = " with two visible markers" if kind == SWAP else ""
+        what = f" with {kind.need}" if kind.need else ""
         raise VmjError(f"cannot pick {n} rows from {pool.size} candidates{what}")
     rows = rng.choice(pool, size=n, replace=False) if n else np.empty(0, np.int64)
     return corrupt_rows(s, visible, rows, kind, rng, shift_px, markers)

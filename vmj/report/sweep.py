@@ -14,11 +14,11 @@ import numpy as np
 
 from vmj._types import Array
 from vmj.data import io
+from vmj.data.outliers import KINDS, kind_label
 from vmj.errors import VmjError
 
 __all__ = [
     "ORDER",
-    "TYPE_LABEL",
     "SweepRow",
     "claims",
     "kinds_of",
@@ -27,12 +27,6 @@ __all__ = [
     "table_markdown",
 ]
 
-TYPE_LABEL = {
-    "occlusion": "Type-1 (occlusion)",
-    "mistracking": "Type-2 (mistracking)",
-    "frame": "whole-frame shift",
-    "swap": "marker swap",
-}
 ORDER = ("lls", "irls-ls", "irls-l1", "irls-huber", "irls-cauchy", "irls-bw", "irls-gm")
 
 
@@ -161,10 +155,11 @@ def _series(rows: list[SweepRow], kind: str, est: str, k: int) -> tuple[Array, A
 
 
 def kinds_of(rows: list[SweepRow]) -> list[str]:
-    """The outlier types of ``rows`` in the order of :data:`TYPE_LABEL`, then any other;
-    ``["none"]`` when every memory was clean (one panel, one table)."""
+    """The outlier kinds of ``rows`` in the order of the registry
+    (:data:`vmj.data.outliers.KINDS`), then any other; ``["none"]`` when every memory
+    was clean (one panel, one table)."""
     seen = list(dict.fromkeys(r.kind for r in rows if r.kind != "none"))
-    kinds = [k for k in TYPE_LABEL if k in seen] + [k for k in seen if k not in TYPE_LABEL]
+    kinds = [k for k in KINDS if k in seen] + [k for k in seen if k not in KINDS]
     return kinds or ["none"]
 
 
@@ -218,7 +213,7 @@ def plot_sweep(
                     color=colors.get(e),
                     label=f"{e.upper()} K={k}",
                 )
-        ax.set_title(TYPE_LABEL.get(kind, kind))
+        ax.set_title(kind_label(kind))
         ax.set_xlabel("outliers in the memory (%)")
         ax.set_ylabel(r"mean $\|\hat J - J_{ref}\|_F$ (px/rad)")
         ax.grid(True, alpha=0.3)
@@ -271,7 +266,7 @@ def table_markdown(rows: list[SweepRow]) -> str:
     seeds = max(r.n_seeds for r in rows)
     what = f"mean ± 95 % CI over {seeds} seeds" if seeds > 1 else "mean (median)"
     for kind in kinds_of(rows):
-        label = TYPE_LABEL.get(kind, kind)
+        label = kind_label(kind)
         out.append(f"**{label}** — {what} ||J_hat - J_ref||_F, px/rad\n")
         out.extend(_table(rows, kind, combos, _cell))
         out.append("")
@@ -293,7 +288,7 @@ def claims(rows: list[SweepRow], k_main: int) -> list[str]:
     """The paper's claims, checked against the sweep (computed, not asserted)."""
     lines: list[str] = []
     for kind in kinds_of(rows):
-        label = TYPE_LABEL.get(kind, kind)
+        label = kind_label(kind)
         x, lls = _series(rows, kind, "lls", k_main)
         if x.size >= 3:
             A = np.vstack([x, np.ones_like(x)]).T

@@ -17,7 +17,7 @@ from collections.abc import Iterator, Sequence
 import numpy as np
 
 from vmj._types import Array, BoolArray, FeatureSource
-from vmj.data.outliers import KINDS, corrupt_rows, visible_from_features
+from vmj.data.outliers import corrupt_rows, outlier_kind, visible_from_features
 from vmj.errors import VmjError
 from vmj.servo.options import OutlierSpec, ServoOptions
 from vmj.sim.features import geometric_features
@@ -118,20 +118,21 @@ class Measurement:
 
     def __init__(self, specs: Sequence[OutlierSpec], rng: np.random.Generator, shift_px: float):
         self.specs = tuple(specs)
+        self.kinds = tuple(outlier_kind(spec.kind) for spec in self.specs)
         self.rng = rng
         self.shift_px = shift_px
 
     def see(self, step: int, s: Array, vis: BoolArray) -> tuple[Array, BoolArray, bool]:
         """``(s_seen, visible_seen, corrupted)`` of the true frame ``s``, ``vis`` at ``step``."""
         corrupted = False
-        for spec in self.specs:
+        for spec, kind in zip(self.specs, self.kinds, strict=True):
             if spec.start > step or self.rng.random() >= spec.fraction:
                 continue
             c = corrupt_rows(
                 s[None, :],
                 vis[None, :],
                 np.zeros(1, dtype=np.int64),
-                KINDS[spec.kind],
+                kind,
                 self.rng,
                 self.shift_px,
             )

@@ -79,9 +79,10 @@ class InputError(ParameterError):
 
 # --------------------------------------------------------------------------- outliers
 
-#: the rules of one outlier condition ``KIND:FRACTION@STEP``
+#: the rules of one outlier condition ``KIND:FRACTION@STEP`` (``kind``: the corruption's
+#: rule, a name of the outlier registry :data:`vmj.data.outliers.KINDS`)
 OUTLIER_CONSTRAINTS: Table = {
-    "kind": [OneOf(*KINDS)],
+    "kind": CORRUPT_CONSTRAINTS["kind"],
     "fraction": [Interval(float, 0, 1)],
     "start": [Interval(int, 0, None)],
 }

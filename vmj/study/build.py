@@ -140,7 +140,7 @@ def corrupt_args(kw: Mapping[str, Any]) -> dict[str, Any]:
     """The keyword arguments of :func:`corrupt_table` for these parameters (checked)."""
     _unused(kw, {k for k in kw if _CORRUPT_ARG.get(k, k) in _CORRUPT_PARAMS}, "corrupt")
     args = {_CORRUPT_ARG.get(k, k): v for k, v in kw.items()}
-    validate({k: v for k, v in kw.items() if k in CORRUPT_CONSTRAINTS}, CORRUPT_CONSTRAINTS)
+    validate({k: v for k, v in args.items() if k in CORRUPT_CONSTRAINTS}, CORRUPT_CONSTRAINTS)
     return args
 
 
