@@ -10,7 +10,8 @@ import pytest
 from vmj.errors import ParameterError, VmjError
 from vmj.sim.features import geometric_features
 from vmj.sim.robot import WAM4
-from vmj.sim.scene import DEFAULT_HALF_WIDTH, build_scene, default_scene
+from vmj.sim.robots import WAM4_PRESET
+from vmj.sim.scene import build_scene, default_scene
 
 
 def test_no_arguments_is_the_default_scene() -> None:
@@ -27,7 +28,7 @@ def test_the_box_is_nominal_plus_minus_half_width() -> None:
     assert scene.nominal == (0.1, 0.7, -0.2, 1.2)
     # only the nominal pose is given: the default half-widths
     lo, hi = build_scene(nominal).region
-    np.testing.assert_allclose(hi - lo, 2 * np.array(DEFAULT_HALF_WIDTH), atol=1e-15)
+    np.testing.assert_allclose(hi - lo, 2 * np.array(WAM4_PRESET.half_width), atol=1e-15)
     # the board does not move with the arm's nominal pose
     assert scene.markers == default_scene().markers
 

@@ -36,7 +36,6 @@ __all__ = [
     "collect",
     "collect_chunks",
     "collect_work",
-    "feature_function",
     "sample_uniform",
     "sample_walk",
     "walk_pieces",
@@ -184,33 +183,6 @@ def walk_pieces(
                 rows // episode_length,
                 (rows % episode_length) / CAMERA_HZ,
             )
-
-
-def feature_function(
-    scene: Scene,
-    source: str,
-    noise_px: float,
-    rng: np.random.Generator | None,
-    jobs: int = 1,
-    progress: Callable[[int], None] | None = None,
-) -> FeatureSource:
-    """``q -> (s, visible)`` for the chosen source."""
-    check("source", source, SOURCE_CONSTRAINTS["source"])
-    if source == "geometric":
-
-        def geo(q: Array) -> tuple[Array, BoolArray]:
-            s, vis = geometric_features(scene, q, noise_px, rng)
-            if progress is not None:
-                progress(q.shape[0])
-            return s, vis
-
-        return geo
-    from vmj.sim.image_source import image_features
-
-    def img(q: Array) -> tuple[Array, BoolArray]:
-        return image_features(scene, q, jobs=jobs, noise_px=noise_px, rng=rng, progress=progress)
-
-    return img
 
 
 GEOMETRIC_CHUNK = 32768

@@ -1,4 +1,4 @@
-"""The PyBullet world: the WAM from its DH table, the marker board, the eye-in-hand camera.
+"""The PyBullet world: the arm from its DH table, the marker board, the eye-in-hand camera.
 
 One :class:`Simulation` owns one PyBullet client (``p.DIRECT``, headless) and passes
 ``physicsClientId`` to every call, so several simulations can live in one process.

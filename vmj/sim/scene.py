@@ -1,9 +1,10 @@
-"""The built-in simulated scene: WAM arm, eye-in-hand camera, a board of 8 markers.
+"""The simulated scene: an arm of :mod:`vmj.sim.robots`, its eye-in-hand camera, a marker board.
 
 A :class:`Scene` is plain data (no PyBullet): the robot's DH model, the camera's
 intrinsics and mount on the tool flange, the marker layout in the world, and the
-babbling region (a joint box around a nominal pose).  Everything is overridable
-and everything goes into the provenance of the files vmj writes.
+babbling region (a joint box around a nominal pose).  :func:`build_scene` makes one
+from a robot preset (the WAM, ``wam4``, by default); everything is overridable and
+everything goes into the provenance of the files vmj writes.
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ from vmj._types import Array
 from vmj.errors import ParameterError, VmjError
 from vmj.params import Interval, OneOf, Table, validate
 from vmj.sim.kinematics import transform
-from vmj.sim.robot import WAM4, RobotModel
+from vmj.sim.robot import RobotModel
+from vmj.sim.robots import DEFAULT_ROBOT, PRESETS, RobotPreset, robot_preset
 
 __all__ = [
     "ARUCO_DICTIONARY",
@@ -83,35 +85,14 @@ class Intrinsics:
         }
 
 
-# Camera on the flange: 5 cm beside the tool axis, 3 cm out, looking along tool z,
-# rotated so that image "down" is the tool x axis (world-down at the nominal pose).
-DEFAULT_MOUNT_XYZ = (0.0, 0.05, 0.03)
-DEFAULT_MOUNT_RPY = (0.0, 0.0, -np.pi / 2)
-
-# Nominal pose: shoulder pitched forward, elbow bent, so the camera looks slightly
-# down at a board in front of the robot.  q2 != 0 keeps joints 1 and 3 apart
-# (at q2 = 0 their axes coincide and the Jacobian loses rank).
-DEFAULT_NOMINAL = (0.0, 0.6, 0.0, 1.3)
-DEFAULT_HALF_WIDTH = (0.06, 0.045, 0.06, 0.045)
-
-# Marker centres on the board, in board coordinates (m): x right, y down as seen
-# from the nominal pose.  Irregular on purpose; IDs are ArUco 4x4_50 ids 0..7.
-# The layout is compact (about 160 x 100 px at the nominal pose) so that all eight
-# markers stay in view over the whole default babbling region: 99.98 % of uniform
-# samples in the box see all eight (the eye-in-hand camera turns about 1,700 px per
-# radian of joint 1 or 3, so the box is small in radians but large in pixels).
-DEFAULT_LAYOUT = (
-    (-0.075, -0.05),
-    (-0.025, -0.055),
-    (0.03, -0.045),
-    (0.08, -0.05),
-    (-0.07, 0.045),
-    (-0.02, 0.04),
-    (0.025, 0.05),
-    (0.075, 0.045),
-)
-DEFAULT_MARKER_SIZE = 0.03
-DEFAULT_BOARD_DISTANCE = 0.6
+_WAM = PRESETS[DEFAULT_ROBOT]
+#: the WAM's camera mount and board, under their names from before the robot presets
+#: (scripts building a scene of their own use them; :func:`build_scene` reads the preset)
+DEFAULT_MOUNT_XYZ = _WAM.mount_xyz
+DEFAULT_MOUNT_RPY = _WAM.mount_rpy
+DEFAULT_LAYOUT = _WAM.layout
+DEFAULT_MARKER_SIZE = _WAM.marker_size
+DEFAULT_BOARD_DISTANCE = _WAM.board_distance
 
 
 @dataclass(frozen=True)
@@ -155,12 +136,15 @@ class Markers:
 
 @dataclass(frozen=True)
 class Scene:
-    robot: RobotModel = WAM4
+    """A robot (no default: :func:`build_scene` makes one from a preset), its camera,
+    the markers and the babbling region."""
+
+    robot: RobotModel
+    nominal: tuple[float, ...]
     intrinsics: Intrinsics = field(default_factory=Intrinsics)
     mount_xyz: tuple[float, float, float] = DEFAULT_MOUNT_XYZ
     mount_rpy: tuple[float, float, float] = DEFAULT_MOUNT_RPY
     markers: Markers | None = None
-    nominal: tuple[float, ...] = DEFAULT_NOMINAL
     region_lower: tuple[float, ...] = ()
     region_upper: tuple[float, ...] = ()
 
@@ -232,21 +216,14 @@ def board_markers(
 
 
 def default_scene(**overrides: Any) -> Scene:
-    """The built-in scene, with any field overridden (``intrinsics``, ``nominal``, ...).
+    """The scene of the default robot (:func:`build_scene` with no arguments), with any
+    field overridden (``intrinsics``, ``nominal``, ...).
 
-    Markers are placed relative to the *default* nominal pose and mount, so that
-    overriding the nominal pose moves the arm, not the board.
+    Overriding the nominal pose moves the arm and its babbling box, not the board.
     """
-    markers = board_markers(WAM4, DEFAULT_NOMINAL, DEFAULT_MOUNT_XYZ, DEFAULT_MOUNT_RPY)
-    nominal = np.asarray(overrides.get("nominal", DEFAULT_NOMINAL))
-    half = np.asarray(DEFAULT_HALF_WIDTH)
-    scene = Scene(
-        markers=markers,
-        nominal=tuple(map(float, nominal)),
-        region_lower=tuple(map(float, np.maximum(nominal - half, WAM4.lower_array))),
-        region_upper=tuple(map(float, np.minimum(nominal + half, WAM4.upper_array))),
-    )
-    return replace(scene, **{k: v for k, v in overrides.items() if k != "nominal"})
+    nominal = overrides.pop("nominal", None)
+    scene = build_scene(None if nominal is None else np.asarray(nominal, dtype=np.float64))
+    return replace(scene, **overrides)
 
 
 def _joint_vector(name: str, value: Any, n: int, *, non_negative: bool = False) -> Array:
@@ -265,6 +242,7 @@ def build_scene(
     nominal: Array | None = None,
     half_width: Array | None = None,
     *,
+    robot: str | RobotPreset = DEFAULT_ROBOT,
     width: int = 640,
     height: int = 480,
     fx: float = 800.0,
@@ -272,11 +250,15 @@ def build_scene(
     cx: float | None = None,
     cy: float | None = None,
 ) -> Scene:
-    """The default scene with other intrinsics and another babbling box.
+    """The scene of ``robot`` (a preset of :mod:`vmj.sim.robots`, or its name) with
+    these intrinsics and babbling box.
 
-    The box is ``nominal +- half_width`` (each defaulting to the default scene's),
-    clipped to the joint limits; a box wholly outside them is an error.
+    The box is ``nominal +- half_width`` (each defaulting to the preset's), clipped to
+    the joint limits; a box wholly outside them is an error.  The board faces the
+    camera at the preset's nominal pose, so another ``nominal`` moves the arm, not the
+    board.
     """
+    preset = robot_preset(robot)
     camera = {"width": width, "height": height, "fx": fx, "fy": fy, "cx": cx, "cy": cy}
     validate(camera, SCENE_CONSTRAINTS)
     intr = Intrinsics(
@@ -287,16 +269,28 @@ def build_scene(
         cx=width / 2 if cx is None else cx,
         cy=height / 2 if cy is None else cy,
     )
-    scene = default_scene(intrinsics=intr)
-    if nominal is None and half_width is None:
-        return scene
-    n = scene.n_joints
-    nom = _joint_vector("nominal", scene.nominal if nominal is None else nominal, n)
-    given = DEFAULT_HALF_WIDTH if half_width is None else half_width
+    model = preset.model
+    markers = board_markers(
+        model,
+        preset.nominal,
+        preset.mount_xyz,
+        preset.mount_rpy,
+        distance=preset.board_distance,
+        layout=preset.layout,
+        size=preset.marker_size,
+    )
+    n = model.n_joints
+    nom = _joint_vector("nominal", preset.nominal if nominal is None else nominal, n)
+    given = preset.half_width if half_width is None else half_width
     half = _joint_vector("half_width", given, n, non_negative=True)
     lo, hi = nom - half, nom + half
-    robot = scene.robot
-    if np.any(hi < robot.lower_array) or np.any(lo > robot.upper_array):
+    if np.any(hi < model.lower_array) or np.any(lo > model.upper_array):
         raise VmjError("the babbling region lies outside the joint limits")
-    lo, hi = np.maximum(lo, robot.lower_array), np.minimum(hi, robot.upper_array)
-    return replace(scene, nominal=tuple(map(float, nom))).with_region(lo, hi)
+    return Scene(
+        robot=model,
+        nominal=tuple(map(float, nom)),
+        intrinsics=intr,
+        mount_xyz=preset.mount_xyz,
+        mount_rpy=preset.mount_rpy,
+        markers=markers,
+    ).with_region(np.maximum(lo, model.lower_array), np.minimum(hi, model.upper_array))
