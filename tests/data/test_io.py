@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from vmj import SCHEMA_VERSION, __version__
-from vmj.data import _files, io
+from vmj.data import io
 from vmj.errors import VmjError
 
 
@@ -81,13 +81,10 @@ def test_same_columns_same_bytes(tmp_path: Path, rng: np.random.Generator) -> No
     assert io.file_hash(a) != io.file_hash(b)
 
 
-def test_provenance_chains_the_steps_of_the_inputs(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    monkeypatch.setattr(_files, "_COMMAND_LINE", None)
-    io.set_command_line(["corrupt", "m.parquet"])
+def test_provenance_chains_the_steps_of_the_inputs(tmp_path: Path) -> None:
     parent = {"steps": [{"command": ["vmj", "collect"], "step": "collect", "seed": 1}]}
-    prov = io.provenance({"step": "corrupt", "seed": np.int64(3)}, [parent])
+    with io.run_context(["vmj", "corrupt", "m.parquet"]):
+        prov = io.provenance({"step": "corrupt", "seed": np.int64(3)}, [parent])
     assert prov["vmj_version"] == __version__ and prov["schema_version"] == SCHEMA_VERSION
     assert [s["step"] for s in prov["steps"]] == ["collect", "corrupt"]
     assert prov["steps"][-1]["command"] == ["vmj", "corrupt", "m.parquet"]

@@ -160,7 +160,9 @@ def command(
     normalised, hard links by inode), a path ending in ``/`` (except the parameters
     in ``directories``) and two inputs from stdin (``-``) are one-line errors.
     SIGTERM and SIGHUP end the command like Ctrl-C (temporary files removed, exit
-    128 + the signal); a missing optional module names the extra to install.
+    128 + the signal); a missing optional module names the extra to install.  The
+    command runs in a fresh run context (:func:`vmj.data.io.run_context`: the command
+    line in force, nothing read from stdin yet, no notes), reset when it returns.
     The function itself is returned unchanged (called directly, it raises).
     """
     names = dict(options or {})
@@ -173,6 +175,12 @@ def command(
 
         @functools.wraps(func)
         def run(*args: Any, **kwargs: Any) -> Any:
+            from vmj.data._run import run_context
+
+            with run_context():  # this command's stdin and notes; the command line kept
+                return call(*args, **kwargs)
+
+        def call(*args: Any, **kwargs: Any) -> Any:
             done = False
             try:
                 with signals_end_the_command():

@@ -3,8 +3,9 @@
 Each command module (``vmj/cli/collect.py``, ...) builds its own :class:`typer.Typer`
 with its one command; this module adds them to the root (typer's one file per
 command), which owns ``--version``, shell completion and the usage shown by a bare
-``vmj``.  :func:`main` is the console entry point: it records the command line for
-the provenance and turns usage errors into one line ending with the command's help.
+``vmj``.  :func:`main` is the console entry point: it sets the command line of the
+provenance for the call (:func:`vmj.data.io.run_context`) and turns usage errors into
+one line ending with the command's help.
 
 A process imports only the command it runs: ``vmj estimate ...`` builds a root with
 the ``estimate`` module alone (the others, and what they import, stay unloaded);
@@ -119,10 +120,14 @@ def main(argv: list[str] | None = None) -> int:
     A usage error (an unknown option, a value of the wrong type or not among the
     choices) is one line on stderr naming the command's help, exit code 2.
     """
-    from vmj.data._files import set_command_line
+    from vmj.data._run import run_context
 
     argv = list(sys.argv[1:] if argv is None else argv)
-    set_command_line(argv)
+    with run_context(["vmj", *argv]):  # the provenance's command line, for this call only
+        return _run(argv)
+
+
+def _run(argv: list[str]) -> int:
     completing = any(key.endswith("_COMPLETE") for key in os.environ if key.startswith("_VMJ"))
     if argv[:1] == ["--version"]:
         root = build_app([])  # the version needs no command

@@ -1,6 +1,9 @@
 """File-system helpers of the file contract: hashes, atomic writes, stdin, path checks.
 
 Re-exported by :mod:`vmj.data.io` (``io.atomic_path``, ...), where callers find them.
+The command line, stdin bytes and notes belong to the current run
+(:mod:`vmj.data._run`); ``command_line``, ``note``, ``take_notes`` and
+``set_command_line`` are re-exported from there.
 
 ``-`` as a path means stdin (read whole, once: Parquet needs its footer, and the
 content hash must see the same bytes) or stdout.  An output path is written through
@@ -24,6 +27,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from vmj.data._run import command_line, current_run, note, set_command_line, take_notes
 from vmj.errors import VmjError
 
 __all__ = [
@@ -52,60 +56,24 @@ STDIO = "-"
 #: the temporary file's name keeps at most this much of the target's name
 _TMP_NAME_KEEP = 64
 
-_STDIN: bytes | None = None
-_COMMAND_LINE: list[str] | None = None
-
-
-def set_command_line(argv: list[str]) -> None:
-    """Record the command line the CLI was called with (for provenance); a new command."""
-    global _COMMAND_LINE
-    _COMMAND_LINE = ["vmj", *argv]
-    reset_stdin()
-
-
-def command_line() -> list[str]:
-    """The full command line, as typed (program name reduced to ``vmj``)."""
-    if _COMMAND_LINE is not None:
-        return list(_COMMAND_LINE)
-    argv = list(sys.argv)
-    if argv:
-        argv[0] = "vmj"
-    return argv
-
-
-_NOTES: list[str] = []
-
-
-def note(message: str) -> None:
-    """Record a warning for the CLI to print (a problem ignored, e.g. bad provenance)."""
-    if message not in _NOTES:
-        _NOTES.append(message)
-
-
-def take_notes() -> list[str]:
-    """The warnings recorded since the last call (and forget them)."""
-    notes = list(_NOTES)
-    _NOTES.clear()
-    return notes
-
 
 def read_stdin() -> bytes:
     """The whole of stdin, read once per command (later calls return the same bytes)."""
-    global _STDIN
-    if _STDIN is None:
+    run = current_run()
+    if run.stdin is None:
         stream = sys.stdin
         if stream is None or stream.isatty():
             raise VmjError("-: stdin is a terminal; pipe a file in, e.g. 'vmj ... -o - | vmj ...'")
-        _STDIN = stream.buffer.read()
-        if not _STDIN:
+        data = stream.buffer.read()
+        if not data:
             raise VmjError("-: stdin is empty, expected a Parquet file")
-    return _STDIN
+        run.stdin = data
+    return run.stdin
 
 
 def reset_stdin() -> None:
-    """Forget the stdin read so far (a new command starts)."""
-    global _STDIN
-    _STDIN = None
+    """Forget the stdin read so far in the current run."""
+    current_run().stdin = None
 
 
 def file_hash(path: str | os.PathLike[str]) -> str:

@@ -38,12 +38,14 @@ from vmj.data._files import (
     set_command_line,
 )
 from vmj.data._provenance import check_provenance, parse_provenance
+from vmj.data._run import RunContext, current_run, run_context
 from vmj.errors import VmjError
 
 __all__ = [
     "METADATA_KEY",
     "RESULT_COLUMNS",
     "STDIO",
+    "RunContext",
     "Table",
     "arrow_array",
     "atomic_path",
@@ -53,6 +55,7 @@ __all__ = [
     "check_writable",
     "clean_columns",
     "command_line",
+    "current_run",
     "figure_format",
     "file_hash",
     "find_step",
@@ -63,6 +66,7 @@ __all__ = [
     "read_provenance",
     "read_results",
     "read_table",
+    "run_context",
     "s_columns",
     "schema_metadata",
     "set_command_line",
@@ -103,6 +107,8 @@ def provenance(step: dict[str, Any], parents: list[dict[str, Any]] | None = None
     """Provenance of a file: the vmj version, schema, and every pipeline step so far.
 
     ``parents`` are the provenance dicts of the input files; their steps come first.
+    The new step's ``command`` is the command line of the current run
+    (:func:`run_context`).
     """
     steps: list[dict[str, Any]] = []
     for parent in parents or []:
