@@ -72,24 +72,20 @@ def test_notes_belong_to_the_command_that_made_them(tmp_path: Path) -> None:
 
 def test_the_command_line_does_not_outlive_its_call(vmj: RunVmj, tmp_path: Path) -> None:
     a, b = tmp_path / "a.parquet", tmp_path / "b.parquet"
+    before = io.command_line()
     assert vmj("collect", "--n", 5, "--seed", 1, "-o", a).code == 0
     first = ["vmj", "collect", "--n", "5", "--seed", "1", "-o", str(a)]
     assert io.read_provenance(a)["steps"][-1]["command"] == first
-    # run without main (no command line given): the process's, not the last call's
+    assert io.command_line() == before != first  # restored after the call
+    # run without main (no command line given): the one in force, not the last call's
     r = CliRunner().invoke(app, ["collect", "--n", "5", "-o", str(b)], prog_name="vmj")
     assert r.exit_code == 0, r.output
-    assert io.read_provenance(b)["steps"][-1]["command"] == ["vmj", *sys.argv[1:]]
+    assert io.read_provenance(b)["steps"][-1]["command"] == before
     with io.run_context(["vmj", "outer"]):
         assert vmj("collect", "--n", 5, "-o", b).code == 0
-        assert io.command_line() == ["vmj", "outer"]  # restored after the call
-    assert io.read_provenance(b)["steps"][-1]["command"] == [
-        "vmj",
-        "collect",
-        "--n",
-        "5",
-        "-o",
-        str(b),
-    ]
+        assert io.command_line() == ["vmj", "outer"]
+    second = ["vmj", "collect", "--n", "5", "-o", str(b)]
+    assert io.read_provenance(b)["steps"][-1]["command"] == second
 
 
 def test_a_run_context_is_fresh_and_restored(
