@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 import sys
 from pathlib import Path
+from types import UnionType
+from typing import Annotated, Any, Literal, Union, get_args, get_origin, get_type_hints
 
 import pytest
 
@@ -95,3 +98,47 @@ def test_missing_dask_names_the_extra(
     assert r.code == 2
     assert r.err.count("\n") == 1 and "vmj[distributed]" in r.err, r.err
     assert not (tmp_path / "out").exists()
+
+
+#: options of the commands that steer only their own output or files, not the numbers
+_NOT_PLAN_KEYS = {"quiet", "json_out", "again", "list_scenarios", "require_converged"}
+
+
+def _option_keys(func: Any) -> dict[str, tuple[str, Any, bool]]:
+    """A command's options read from its Typer signature: name -> (kind, default, required);
+    paths and output switches left out (how the sweep read its keys before the layers
+    declared them)."""
+    hints = get_type_hints(func, include_extras=True)
+    out = {}
+    for name, param in inspect.signature(func).parameters.items():
+        base = get_args(hints[name])[0] if get_origin(hints[name]) is Annotated else hints[name]
+        args = [a for a in get_args(base) if a is not type(None)]
+        if get_origin(base) in (Union, UnionType) and len(args) == 1:
+            base = args[0]
+        kind = "str" if get_origin(base) is Literal else _KINDS.get(base)
+        if kind is None or name in _NOT_PLAN_KEYS:
+            continue
+        required = param.default is inspect.Parameter.empty
+        out[name] = (kind, None if required else param.default, required)
+    return out
+
+
+_KINDS: dict[Any, str] = {bool: "bool", int: "int", float: "float", str: "str"}
+
+
+def test_the_declared_plan_keys_are_the_commands_options() -> None:
+    # the layers declare the keys (vmj.study.keys); the commands take the same options
+    from vmj.cli.collect import collect_command
+    from vmj.cli.corrupt import corrupt_command
+    from vmj.cli.estimate import estimate_command
+    from vmj.cli.servo import servo_command
+    from vmj.study.keys import plan_schema
+    from vmj.study.plan import COMMANDS
+
+    commands = {"collect": collect_command, "corrupt": corrupt_command,
+                "estimate": estimate_command, "servo": servo_command}  # fmt: skip
+    schema = plan_schema()
+    for section, name in COMMANDS.items():
+        declared = {k.name: (k.kind, k.default, k.required) for k in schema[section].values()}
+        assert declared == _option_keys(commands[name]), section
+        assert all(k.option == "--" + k.name.replace("_", "-") for k in schema[section].values())

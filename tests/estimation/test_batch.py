@@ -317,3 +317,47 @@ def test_weighting_and_ransac_reach_the_estimator() -> None:
                             ({"seed": -1}, "seed must be")):  # fmt: skip
         with pytest.raises(ParameterError, match=message):
             check_options(EstimateOptions(methods=("irls-gm",), ks=(10,), **change), 4, 100)
+
+
+def test_given_neighbourhoods_and_joint_differences_give_the_same_numbers() -> None:
+    Q, S, q_c, s_c, J = problem(4)
+    opts = EstimateOptions(methods=("lls", "irls-bw"), ks=(20, 45), backend="numpy")
+    idx, valid = batch.search(opts, Q, S, q_c)
+    dq = batch.joint_differences(Q, q_c, idx, valid)
+    assert dq.shape == (len(q_c), 45, 4)
+    np.testing.assert_array_equal(dq[3, 7], q_c[3] - Q[idx[3, 7]])
+    own = run(opts, Q, S, q_c, s_c, J)
+    for given in ((idx, valid), batch.Neighbourhoods(idx, valid, dq)):
+        res = run(opts, Q, S, q_c, s_c, J, neighbours=given)
+        np.testing.assert_array_equal(res.fit.J, own.fit.J)
+        np.testing.assert_array_equal(res.fit.neighbours, own.fit.neighbours)
+        assert res.error is not None and own.error is not None
+        assert res.error.tobytes() == own.error.tobytes()
+    # stale joint differences are used as given: the numbers follow them
+    moved = run(opts, Q, S, q_c, s_c, J, neighbours=batch.Neighbourhoods(idx, valid, dq * 2))
+    assert not np.array_equal(moved.fit.J, own.fit.J)
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda i, v, d: (i[:, :30], v[:, :30], None), "neighbours has 30 columns but k = 45"),
+        (lambda i, v, d: (i[1:], v[1:], None), r"neighbours must be \(idx, valid\) of shape"),
+        (lambda i, v, d: (i + 5000, v, None), "neighbours must index the memory's 1200 pairs"),
+        (lambda i, v, d: (i, v, d[:, :, :3]), "joint differences are"),
+    ],
+)
+def test_bad_given_neighbourhoods_are_refused(edit: Any, message: str) -> None:
+    Q, S, q_c, s_c, _ = problem(5)
+    opts = EstimateOptions(methods=("lls",), ks=(45,))
+    idx, valid = batch.search(opts, Q, S, q_c)
+    dq = batch.joint_differences(Q, q_c, idx, valid)
+    with pytest.raises(VmjError, match=message):
+        run(opts, Q, S, q_c, s_c, neighbours=batch.Neighbourhoods(*edit(idx, valid, dq)))
+
+
+def test_queries_with_nan_are_refused() -> None:
+    Q, S, q_c, s_c, _ = problem(6)
+    s_c[2, 1] = np.nan
+    with pytest.raises(VmjError, match="s_c contains NaN or infinite values"):
+        run(EstimateOptions(methods=("lls",), ks=(30,)), Q, S, q_c, s_c)

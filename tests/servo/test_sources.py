@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from vmj._types import Array, FeatureMap
-from vmj.errors import ParameterError
+from vmj.errors import ParameterError, VmjError
 from vmj.estimation.estimator import LocalJacobianEstimator
 from vmj.estimation.params import METHODS, resolve_backend
 from vmj.servo.options import OutlierSpec, ServoOptions
@@ -15,6 +15,7 @@ from vmj.servo.sources import (
     MemorySource,
     SecantSource,
     make_jacobian_source,
+    memory_estimator,
     probe_motions,
 )
 from vmj.sim.babble import CollectOptions, collect
@@ -38,7 +39,8 @@ def _memory_source(
     scene: Scene, method: str, k: int, memory: tuple[Array, Array] | None
 ) -> MemorySource:
     r = scene.robot
-    return MemorySource(method, k, memory, 0.01, r.lower_array, r.upper_array)
+    est = LocalJacobianEstimator(method, k=k)
+    return MemorySource(est, memory, 0.01, r.lower_array, r.upper_array)
 
 
 def test_probe_motions_stay_inside_the_limits(scene: Scene) -> None:
@@ -122,12 +124,53 @@ def test_memory_source_gets_a_concrete_backend(scene: Scene) -> None:
     online = resolve_backend("auto", 0, online=True)
     assert _memory_source(scene, "irls-bw", 50, None).est.get_params()["backend"] == online
     r = scene.robot
-    numpy_src = MemorySource(
-        "irls-bw", 50, None, 0.01, r.lower_array, r.upper_array, backend="numpy"
-    )
+    given = LocalJacobianEstimator("irls-bw", k=50, backend="numpy")
+    numpy_src = MemorySource(given, None, 0.01, r.lower_array, r.upper_array)
     assert numpy_src.est.get_params()["backend"] == "numpy"
     with pytest.raises(ParameterError, match=r"^backend must be one of auto, numpy, numba"):
-        MemorySource("irls-bw", 50, None, 0.01, r.lower_array, r.upper_array, backend="gpu")
+        MemorySource(given.set_params(backend="gpu"), None, 0.01, r.lower_array, r.upper_array)
+
+
+def test_memory_source_works_on_a_clone_of_any_estimator(scene: Scene) -> None:
+    # as RANSACRegressor(estimator=...): every parameter holds, init and scale too, and the
+    # estimator given is never fitted or changed
+    r = scene.robot
+    mem = _memory(scene, 300)
+    given = LocalJacobianEstimator("irls-gm", k=60, init="ransac", scale="residual", seed=2)
+    before = given.get_params()
+    src = MemorySource(given, mem, 0.01, r.lower_array, r.upper_array)
+    assert src.est is not given and src.name == "irls-gm" and src.k == 60
+    want = before | {"backend": "numpy"}  # the ransac start runs on numpy
+    assert src.est.get_params() == want
+    q = np.array(scene.nominal)
+    s = geometric_features(scene, q[None])[0][0]
+    src.start(q, s, _probe(scene))
+    src.warm_start = False  # the first step: the same as one predict of that estimator
+    got = src.step(q, s, s)
+    ref = LocalJacobianEstimator(**want).fit(*mem).predict(q[None], s[None])
+    np.testing.assert_array_equal(got.J, ref.J[0])
+    assert got.iterations == int(ref.iterations[0])
+    assert given.get_params() == before and not hasattr(given, "index_")
+    with pytest.raises(ParameterError, match=r"^k must be an integer >= 1"):
+        MemorySource(LocalJacobianEstimator("lls", k=None, radius=0.2), mem, 0.01,
+                     r.lower_array, r.upper_array)  # fmt: skip
+
+
+def test_memory_estimator_is_the_options_estimator(scene: Scene) -> None:
+    opts = ServoOptions(estimator="irls-bw", k=40, tol=1e-8, max_iter=9, backend="numpy",
+                        weighting="marker")  # fmt: skip
+    est = memory_estimator(opts)
+    assert (
+        est.get_params()
+        == LocalJacobianEstimator(
+            "irls-bw", k=40, tol=1e-8, max_iter=9, backend="numpy", weighting="marker"
+        ).get_params()
+    )
+    given = LocalJacobianEstimator("irls-gm", k=25, scale="residual")
+    src = make_jacobian_source(scene, ServoOptions(estimator="lls"), None, given)
+    assert isinstance(src, MemorySource) and src.name == "irls-gm" and src.k == 25
+    with pytest.raises(VmjError, match="an estimator object is a memory estimator"):
+        make_jacobian_source(scene, ServoOptions(estimator="broyden"), None, given)
 
 
 def test_memory_corruption_keeps_k(scene: Scene) -> None:

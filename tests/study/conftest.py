@@ -8,7 +8,7 @@ import pyarrow as pa
 import pyarrow.dataset as ds
 import pytest
 
-from vmj.cli.sweep import plan_schema
+from vmj.study.keys import plan_schema
 from vmj.study.plan import Schema
 
 #: a small Fig. 5 plan: 2 memories x 2 types x 2 fractions, LLS / BW x K = 20, 40

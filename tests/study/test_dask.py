@@ -157,7 +157,7 @@ outliers = "occlusion:0.3@0"
 
 def test_a_servo_plan_on_a_local_cluster_matches_one_process(tmp_path: Path) -> None:
     """A servo plan shares nothing before its first task (the cluster may still be starting)."""
-    from vmj.cli.sweep import plan_schema
+    from vmj.study.keys import plan_schema
     from vmj.study.sweep import load, sweep
 
     plan = tmp_path / "servo.toml"

@@ -1,4 +1,4 @@
-"""A cell's estimate from its pair's shared neighbourhoods equals ``batch.run``, bit for bit."""
+"""A cell's estimate from its pair's shared neighbourhoods equals ``batch.run``'s own search."""
 
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ def _same(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> None:
 def _both(spec: EstimateSpec, mem: io.Table, bad: io.Table, qry: io.Table) -> tuple[Any, Any]:
     """(the shared road's columns, batch.run's with its own search) for the memory ``bad``."""
     found, _ = work.search(spec, mem, qry)
-    nbh = shared.neighbourhoods(spec.options, mem, qry, found)
+    nbh = shared.neighbourhoods(mem, qry, found)
     cols, seconds, step = shared.estimate_columns(spec, bad, qry, nbh)
     want, seconds_b, step_b = work.estimate_columns(spec, bad, qry, None)
     assert len(cols) == len(want) == 1
@@ -74,7 +74,6 @@ def test_the_shared_road_equals_batch_run(tables: Any, extra: dict[str, Any]) ->
     opts = EstimateOptions(methods=("lls", "irls-bw", "irls-gm"), ks=(15, 40)) if not extra \
         else EstimateOptions(methods=("irls-gm", "lls"), ks=(40, 12), **extra)  # fmt: skip
     spec = EstimateSpec(opts)
-    assert shared.direct(opts)
     (got, seconds, step), (want, _, step_b) = _both(spec, mem, bad, qry)
     _same(got, want)
     assert step == step_b == {} and seconds > 0
@@ -98,14 +97,14 @@ def test_chunks_jacobians_and_unscored_queries(
         assert got["query"].tolist() == list(range(70)) * 4
 
 
-def test_options_off_the_road_go_through_batch_run(tables: Any) -> None:
+def test_radius_and_auto_share_the_neighbourhoods_too(tables: Any) -> None:
     mem, bad, qry = tables
     for opts in (EstimateOptions(methods=("irls-bw",), ks=(), radius=0.3),
-                 EstimateOptions(methods=("lls",), ks=(), k_auto=True)):  # fmt: skip
-        assert not shared.direct(opts)
+                 EstimateOptions(methods=("lls", "irls-gm"), ks=(), k_auto=True)):  # fmt: skip
         spec = EstimateSpec(opts)
+        found = work.search(spec, mem, qry)[0]
+        assert shared.neighbourhoods(mem, qry, found).neighbourhoods.dq is not None
         (got, _, step), (want, _, step_b) = _both(spec, mem, bad, qry)
-        assert shared.neighbourhoods(opts, mem, qry, work.search(spec, mem, qry)[0]).dq is None
         _same(got, want)
         assert step == step_b
 
@@ -113,21 +112,20 @@ def test_options_off_the_road_go_through_batch_run(tables: Any) -> None:
 def test_a_memory_with_other_joints_searches_its_own(tables: Any) -> None:
     mem, bad, qry = tables
     spec = EstimateSpec(EstimateOptions(methods=("irls-bw",), ks=(30,)))
-    nbh = shared.neighbourhoods(spec.options, mem, qry, work.search(spec, mem, qry)[0])
-    assert nbh.dq is not None and nbh.q is not None
+    nbh = shared.neighbourhoods(mem, qry, work.search(spec, mem, qry)[0])
     moved = dict(bad.columns) | {"q_0": bad.columns["q_0"] + 1e-3}  # not the pair's memory
     other = io.Table(columns=moved, provenance=bad.provenance, path=bad.path)
     (got,), _, _ = shared.estimate_columns(spec, other, qry, nbh)
     (want,), _, _ = work.estimate_columns(spec, other, qry, None)
     _same(got, want)
-    (wrong,), _, _ = work.estimate_columns(spec, other, qry, (nbh.idx, nbh.valid))
+    (wrong,), _, _ = work.estimate_columns(spec, other, qry, nbh.neighbourhoods)
     assert not np.array_equal(got["error"], wrong["error"])  # the stale neighbours differ
 
 
 def test_queries_of_another_shape_fail_as_the_command(tables: Any) -> None:
     mem, bad, qry = tables
     spec = EstimateSpec(EstimateOptions(methods=("lls",), ks=(20,)))
-    nbh = shared.neighbourhoods(spec.options, mem, qry, work.search(spec, mem, qry)[0])
+    nbh = shared.neighbourhoods(mem, qry, work.search(spec, mem, qry)[0])
     fewer = io.Table(columns={k: v for k, v in qry.columns.items()
                               if k != "s_15" and not k.startswith("J_")},
                      provenance=qry.provenance, path=qry.path)  # fmt: skip
@@ -139,20 +137,22 @@ def test_dq_is_the_clean_memory_difference(tables: Any) -> None:
     mem, bad, qry = tables
     spec = EstimateSpec(EstimateOptions(methods=("lls",), ks=(9, 17)))
     idx, valid = work.search(spec, mem, qry)[0]
-    nbh = shared.neighbourhoods(spec.options, mem, qry, (idx, valid))
-    assert nbh.dq is not None and nbh.dq.shape == (70, 17, mem.q.shape[1])
+    dq = shared.neighbourhoods(mem, qry, (idx, valid)).neighbourhoods.dq
+    assert dq is not None and dq.shape == (70, 17, mem.q.shape[1])
     b, j = 5, 11  # one neighbour by hand
-    assert np.array_equal(nbh.dq[b, j], qry.q[b] - mem.q[idx[b, j]])
+    assert np.array_equal(dq[b, j], qry.q[b] - mem.q[idx[b, j]])
     assert np.array_equal(bad.q, mem.q)  # the corruption moved no joint
-    # a search narrower than the widest K (not this road's) keeps only the neighbours
-    narrow = dataclasses.replace(spec.options, ks=(9, 30))
-    assert shared.neighbourhoods(narrow, mem, qry, (idx, valid)).dq is None
+    # a search narrower than the widest K is refused, not silently used
+    narrow = EstimateSpec(dataclasses.replace(spec.options, ks=(9, 30)))
+    with pytest.raises(VmjError, match="neighbours has 17 columns but k = 30"):
+        work.estimate_columns(narrow, bad, qry, shared.neighbourhoods(mem, qry, (idx, valid))
+                              .neighbourhoods)  # fmt: skip
 
 
 def test_one_estimate_serves_memories_with_the_same_numbers(tables: Any) -> None:
     mem, bad, qry = tables
     spec = EstimateSpec(EstimateOptions(methods=("lls", "irls-bw"), ks=(10, 25)))
-    nbh = shared.neighbourhoods(spec.options, mem, qry, work.search(spec, mem, qry)[0])
+    nbh = shared.neighbourhoods(mem, qry, work.search(spec, mem, qry)[0])
     copies = []
     for kind in ("occlusion", "swap"):
         cols, step = corrupt_table(mem, kind=kind, fraction=0.0, seed=3)

@@ -221,42 +221,41 @@ def servo_command(
     from vmj.data import io
     from vmj.servo.options import parse_outliers
 
-    values: dict[str, Any] = {
-        "estimator": one_value(
-            split_list(estimator, "--estimator", unique=True), "--estimator", "servo", "estimator"
-        ),
-        "k": one_value(parse_ints(k, "--k"), "--k", "servo", "K"),
-        "outliers": parse_outliers(outliers),
-        "measurement_outliers": parse_outliers(measurement_outliers, "measurement_outliers"),
-    }
-    local = locals()
-    for name in _FIELDS - set(values):
-        values[name] = local[name]
-    given = _given(ctx, _FIELDS)
+    explicit = ServoOptions(
+        estimator=one_value(split_list(estimator, "--estimator", unique=True), "--estimator",
+                            "servo", "estimator"),
+        k=one_value(parse_ints(k, "--k"), "--k", "servo", "K"), steps=steps, seed=seed,
+        gain=gain, max_step=max_step, threshold_px=threshold_px, source=source,
+        noise_px=noise_px, outliers=parse_outliers(outliers), shift_px=shift_px, legs=legs,
+        probe_step=probe_step, alpha=alpha, rho=rho, warm_start=warm_start,
+        diverge_window=diverge_window, diverge_ratio=diverge_ratio,
+        diverge_margin_px=diverge_margin_px, detect_divergence=detect_divergence, tol=tol,
+        max_iter=max_iter, backend=backend,
+        measurement_outliers=parse_outliers(measurement_outliers, "measurement_outliers"),
+        control=control, control_norm=control_norm, control_scale_px=control_scale_px,
+        reset_at=reset_at, weighting=weighting,
+    )  # fmt: skip
     if plot is not None:
         io.figure_format(plot)
     sc = _scenario(scenario)
-    opts = sc.servo_options({n: v for n, v in values.items() if n in given}) if sc else None
-    opts = opts or ServoOptions(**values)
-    scene = (
-        sc.scene(parse_floats(nominal, "--nominal"), parse_floats(half_width, "--half-width"))
-        if sc
-        else build_scene(
-            parse_floats(nominal, "--nominal"), parse_floats(half_width, "--half-width")
-        )
-    )
+    # with a scenario, its file gives what the command line does not
+    given = {n: getattr(explicit, n) for n in _given(ctx, _FIELDS)}
+    opts = sc.servo_options(given) if sc else explicit
+    scene = _scene(sc, nominal, half_width)
     opts.validate(scene.n_joints)
     io.check_writable(output)
     if plot is not None:
         io.check_writable(plot)
-    poses = (
-        _pose(start, "--start", sc, "start"),
-        _pose(goal, "--goal", sc, "goal"),
-    )
-    run = _Run(scene, opts, sc, output, plot, json_out, quiet)
-    result = run.go(memory, *poses)
+    poses = (_pose(start, "--start", sc, "start"), _pose(goal, "--goal", sc, "goal"))
+    result = _Run(scene, opts, sc, output, plot, json_out, quiet).go(memory, *poses)
     if require_converged and result.status != "converged":
         raise typer.Exit(1)
+
+
+def _scene(sc: Scenario | None, nominal: str | None, half_width: str | None) -> Scene:
+    """The scene of the run: the scenario's region, or the default one (given ones win)."""
+    box = parse_floats(nominal, "--nominal"), parse_floats(half_width, "--half-width")
+    return sc.scene(*box) if sc else build_scene(*box)
 
 
 #: the ServoOptions fields that are options of this command under their own name

@@ -1,18 +1,22 @@
 """``vmj estimate`` as a library call: every estimator and K on every query.
 
-The computation goes through :class:`~vmj.estimation.estimator.LocalJacobianEstimator`
-(the same road as the servo and library users).  One estimator holds the memory; the
-neighbours of all queries are searched once (for the largest K, or the radius ball)
-and every (estimator, K) pair reuses them through ``predict(..., neighbours=...)``:
-the K nearest are the first K of the largest-K answer.  ``backend="auto"`` is
-resolved once for the whole batch (:func:`~vmj.estimation.params.resolve_backend`
-with the work ``queries x width``).  The kernels run batched over queries, in chunks
-that also drive the progress bar.
+:func:`run` is the one estimate pipeline (``vmj estimate``, the sweep and the tests call
+it).  The memory goes into a :class:`~vmj.estimation.estimator.LocalJacobianEstimator`
+(the same road as the servo and library users); the neighbours of all queries are
+searched once (for the largest K, or the radius ball; or given, :class:`Neighbourhoods`)
+and, chunk by chunk of queries, the differences ``dQ``, ``dS`` of the widest K are
+formed once and every (estimator, K) pair fits their first K columns with
+:meth:`~vmj.estimation.estimator.LocalJacobianEstimator.fit_stacks` (the kernel call of
+``predict``: the same numbers).  ``backend="auto"`` is resolved once for the whole batch
+(:func:`~vmj.estimation.params.resolve_backend` with the work ``queries x width``).  The
+chunks also drive the progress bar.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -23,7 +27,12 @@ from vmj.estimation.estimator import LocalJacobianEstimator
 from vmj.estimation.kselect import CANDIDATES, VALIDATION, KChoice, candidates, check_auto, select_k
 from vmj.estimation.metrics import frobenius_error, rel_error, worst_direction_error
 from vmj.estimation.options import EstimateOptions
-from vmj.estimation.params import check_estimator_params, check_k, resolve_backend
+from vmj.estimation.params import (
+    check_estimator_params,
+    check_k,
+    check_weighting,
+    resolve_backend,
+)
 from vmj.estimation.result import Fit, concat_fits
 
 __all__ = [
@@ -31,9 +40,11 @@ __all__ = [
     "CLEAN",
     "Corruption",
     "EstimateOptions",
+    "Neighbourhoods",
     "Results",
     "check_options",
     "choose_ks",
+    "joint_differences",
     "memory_corruption",
     "run",
     "search",
@@ -65,7 +76,10 @@ def check_options(opts: EstimateOptions, n_joints: int, n_rows: int) -> None:
                 check_k(k, n_joints, n_rows)
 
 
-def _check_data(mem_q: Array, mem_s: Array, q_c: Array, s_c: Array, J_ref: Array | None) -> None:
+def _check_data(
+    mem_q: Array, mem_s: Array, q_c: Array, s_c: Array, J_ref: Array | None
+) -> tuple[Array, Array]:
+    """The checks of the arrays; the queries as float64 rows."""
     N, M = mem_q.shape[1], mem_s.shape[1]
     if q_c.shape[1] != N:
         raise VmjError(f"the memory has N={N} joints but the queries have N={q_c.shape[1]}")
@@ -73,24 +87,101 @@ def _check_data(mem_q: Array, mem_s: Array, q_c: Array, s_c: Array, J_ref: Array
         raise VmjError(f"the memory has M={M} features but the queries have M={s_c.shape[1]}")
     if J_ref is not None and J_ref.shape[1:] != (M, N):
         raise VmjError(f"reference Jacobians are {J_ref.shape[1:]}, expected ({M}, {N})")
+    if q_c.shape[0] != s_c.shape[0]:
+        raise VmjError(f"q_c has {q_c.shape[0]} rows but s_c has {s_c.shape[0]}.")
+    rows = []
+    for a, what in ((q_c, "q_c"), (s_c, "s_c")):
+        a = np.asarray(a, dtype=np.float64)
+        if not np.all(np.isfinite(a)):
+            raise VmjError(f"{what} contains NaN or infinite values.")
+        rows.append(a)
+    return rows[0], rows[1]
 
 
-def _predict_chunks(
+@dataclass(frozen=True)
+class Neighbourhoods:
+    """A batch's neighbour search (:func:`search`) and, if formed, its joint differences.
+
+    ``idx``, ``valid`` ``(B, K)``: memory rows and their mask; ``dq`` ``(B, K, N)``: the
+    :func:`joint_differences` ``q_c - q_k`` of them, the same for every memory with the
+    same joints (a sweep forms them once for all the corruptions of a memory).
+    """
+
+    idx: IntArray
+    valid: BoolArray
+    dq: Array | None = None
+
+
+def joint_differences(mem_q: Array, q_c: Array, idx: IntArray, valid: BoolArray) -> Array:
+    """``dq_k = q_c - q_k`` ``(B, K, N)`` of the neighbours ``idx`` (0 where not ``valid``
+    picks row 0, as :meth:`~LocalJacobianEstimator.predict` does)."""
+    q_nb = np.asarray(mem_q, dtype=np.float64)[np.where(valid, idx, 0)]
+    dq: Array = np.asarray(q_c, dtype=np.float64)[:, None, :] - q_nb
+    return dq
+
+
+def _given(
+    given: Neighbourhoods | tuple[IntArray, BoolArray], B: int, width: int | None, N: int, P: int
+) -> Neighbourhoods:
+    """Precomputed neighbourhoods checked against the batch: ``B`` rows, at least ``width``."""
+    nbh = given if isinstance(given, Neighbourhoods) else Neighbourhoods(*given)
+    idx, valid = np.asarray(nbh.idx), np.asarray(nbh.valid)
+    if idx.ndim != 2 or idx.shape[0] != B or valid.shape != idx.shape:
+        raise VmjError(
+            f"neighbours must be (idx, valid) of shape ({B}, K), got {idx.shape} and {valid.shape}."
+        )
+    if valid.dtype != np.bool_ or not np.issubdtype(idx.dtype, np.integer):
+        raise VmjError("neighbours must be integer indices and a boolean mask.")
+    if width is not None and idx.shape[1] < width:
+        raise VmjError(f"neighbours has {idx.shape[1]} columns but k = {width}.")
+    used = idx[valid]
+    if used.size and (used.min() < 0 or used.max() >= P):
+        raise VmjError(f"neighbours must index the memory's {P} pairs.")
+    if nbh.dq is not None and nbh.dq.shape != (*idx.shape, N):
+        raise VmjError(f"joint differences are {nbh.dq.shape}, expected {(*idx.shape, N)}.")
+    return Neighbourhoods(idx.astype(np.int64, copy=False), valid, nbh.dq)
+
+
+def _fits(
     est: LocalJacobianEstimator,
+    pairs: list[tuple[dict[str, Any], int | None]],
     q_c: Array,
     s_c: Array,
-    idx: IntArray,
-    valid: BoolArray,
+    nbh: Neighbourhoods,
     progress: Callable[[int], None] | None,
-) -> Fit:
-    B = q_c.shape[0]
-    parts: list[Fit] = []
+) -> list[Fit]:
+    """The fit of every (estimator parameters, k) pair, chunk by chunk of queries.
+
+    Each chunk's differences are formed once for the widest K (``dQ`` only when not
+    given) and every pair fits the first K columns (:meth:`LocalJacobianEstimator.fit_stacks`,
+    the kernel call of :meth:`~LocalJacobianEstimator.predict`: the same numbers).
+    """
+    B, width = nbh.idx.shape
+    mem_q, mem_s = est.memory_q_, est.memory_s_
+    parts: list[list[Fit]] = [[] for _ in pairs]
     for lo in range(0, B, CHUNK):
         sl = slice(lo, min(lo + CHUNK, B))
-        parts.append(est.predict(q_c[sl], s_c[sl], neighbours=(idx[sl], valid[sl])))
-        if progress is not None:
-            progress(sl.stop - sl.start)
-    return concat_fits(parts, idx.shape[1]) if len(parts) > 1 else parts[0]
+        idx, valid = nbh.idx[sl], nbh.valid[sl]
+        safe = np.where(valid, idx, 0)
+        dq_all = nbh.dq[sl] if nbh.dq is not None else q_c[sl, None, :] - mem_q[safe]
+        ds_all = s_c[sl, None, :] - mem_s[safe]
+        stacks: dict[int, tuple[Array, Array, BoolArray, IntArray]] = {}
+        for out, (params, k) in zip(parts, pairs, strict=True):
+            w = width if k is None else k
+            if w not in stacks:  # each K's first columns, once for all estimators
+                stacks[w] = (np.ascontiguousarray(dq_all[:, :w]),
+                             np.ascontiguousarray(ds_all[:, :w]),
+                             valid[:, :w], np.where(valid[:, :w], idx[:, :w], -1))  # fmt: skip
+            dq, ds, ok, used = stacks[w]
+            fit = est.set_params(**params).fit_stacks(dq, ds, ok)
+            fit.neighbours = used
+            out.append(fit)
+            if progress is not None:
+                progress(sl.stop - sl.start)
+    return [
+        concat_fits(p, width if k is None else k) if len(p) > 1 else p[0]
+        for p, (_, k) in zip(parts, pairs, strict=True)
+    ]
 
 
 def _backend(opts: EstimateOptions, work: int) -> str:
@@ -139,39 +230,40 @@ def run(
     J_ref: Array | None = None,
     progress: Callable[[int], None] | None = None,
     *,
-    neighbours: tuple[IntArray, BoolArray] | None = None,
+    neighbours: Neighbourhoods | tuple[IntArray, BoolArray] | None = None,
 ) -> Results:
     """Estimate every query's Jacobian with every estimator and K (or the radius, or auto).
 
-    ``neighbours`` = :func:`search`'s answer for these options (for at least the largest K)
-    skips the search; the numbers are the same.
+    The one estimate pipeline: ``vmj estimate``, the sweep and the tests call it; the
+    columns of a results file are :meth:`Results.columns` of its answer.
+    ``neighbours`` = :func:`search`'s answer for these options (for at least the largest
+    K), maybe with its :func:`joint_differences` (:class:`Neighbourhoods`), skips the
+    search (and the joints' gather); the numbers are the same.
     """
-    _check_data(mem_q, mem_s, q_c, s_c, J_ref)
+    q_c, s_c = _check_data(mem_q, mem_s, q_c, s_c, J_ref)
     check_options(opts, mem_q.shape[1], mem_q.shape[0])
     B = q_c.shape[0]
     chosen = choose_ks(opts, mem_q, mem_s) if opts.k_auto else None
-    idx_all, valid_all = neighbours or search(opts, mem_q, mem_s, q_c, chosen)
-    backend = _backend(opts, B * idx_all.shape[1])
-    widest = idx_all.shape[1] if opts.radius is None else None
+    settings = {m: [chosen[m].k] if chosen else opts.settings() for m in opts.methods}
+    ks = [k for s in settings.values() for k in s if k is not None]
+    widest = max(ks) if ks else None
     est = LocalJacobianEstimator(**opts.estimator_params(opts.methods[0], widest))
     est.fit(mem_q, mem_s)
-    fits: list[Fit] = []
-    method_col: list[str] = []
-    k_col: list[IntArray] = []
-    for method in opts.methods:
-        settings = [chosen[method].k] if chosen is not None else opts.settings()
-        for k in settings:
-            est.set_params(**opts.estimator_params(method, k) | {"backend": backend})
-            idx = idx_all if k is None else idx_all[:, :k]
-            valid = valid_all if k is None else valid_all[:, :k]
-            fits.append(_predict_chunks(est, q_c, s_c, idx, valid, progress))
-            method_col.extend([method] * B)
-            k_col.append(np.full(B, -1 if k is None else k, dtype=np.int64))
+    if any(m != "lls" for m in opts.methods):  # lls accepts and ignores the weighting
+        check_weighting(opts.weighting, mem_s.shape[1])
+    if neighbours is None:
+        nbh = Neighbourhoods(*est.neighbours(q_c))
+    else:
+        nbh = _given(neighbours, B, widest, mem_q.shape[1], mem_q.shape[0])
+    backend = _backend(opts, B * nbh.idx.shape[1])
+    pairs = [(opts.estimator_params(m, k) | {"backend": backend}, k)
+             for m in opts.methods for k in settings[m]]  # fmt: skip
+    fits = _fits(est, pairs, q_c, s_c, nbh, progress)
     width = max(f.weights.shape[1] for f in fits)
     fit = concat_fits(fits, width) if len(fits) > 1 else fits[0]
     res = Results(
-        method=method_col,
-        k=np.concatenate(k_col),
+        method=[p["method"] for p, _ in pairs for _ in range(B)],
+        k=np.concatenate([np.full(B, -1 if k is None else k, dtype=np.int64) for _, k in pairs]),
         query=np.tile(np.arange(B, dtype=np.int64), len(fits)),
         fit=fit,
         error=None,

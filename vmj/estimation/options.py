@@ -7,7 +7,7 @@ scipy with it) so that the command line reads its defaults from here at start-up
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, get_type_hints
 
 __all__ = ["EstimateOptions"]
 
@@ -45,6 +45,18 @@ class EstimateOptions:
             f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v
             for f in fields(self)
         }
+
+    @classmethod
+    def plan_keys(cls) -> dict[str, tuple[Any, Any]]:
+        """The options of ``vmj estimate`` by name, as typed: ``(type, default)`` each.
+
+        ``estimator`` and ``k`` are the comma text of ``methods`` and ``ks`` (``k`` may
+        be ``auto``: ``k_auto``); the others are the fields of the same name.  The keys
+        of a sweep plan's ``[estimate]`` section (:mod:`vmj.study.keys`).
+        """
+        hints, d = get_type_hints(cls), cls()
+        text = {"estimator": (str, ",".join(d.methods)), "k": (str | None, None)}
+        return text | {n: (hints[n], getattr(d, n)) for n in _ESTIMATOR_FIELDS}
 
     def settings(self) -> list[int | None]:
         """The neighbour counts to run: ``ks``, or ``[None]`` for the radius ball."""

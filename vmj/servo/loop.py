@@ -50,6 +50,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vmj._types import Array, FeatureSource
+from vmj.estimation.estimator import LocalJacobianEstimator
 from vmj.servo.log import RunLog
 from vmj.servo.observe import (
     Measurement,
@@ -152,6 +153,7 @@ def servo(
     *,
     features: FeatureSource | None = None,
     jacobian_source: JacobianSource | None = None,
+    estimator: LocalJacobianEstimator | None = None,
     s_goal: Array | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> ServoResult:
@@ -160,8 +162,12 @@ def servo(
     ``start``/``goal`` default to a draw from the babbling region (the ``seed``'s pose
     stream).  ``memory`` is ``(Q (P, N), S (P, M))`` (copied, never modified).
     ``features`` replaces the feature source (``q (B, N) -> (s, visible)``, e.g. to
-    inject lost frames), ``jacobian_source`` the estimator, ``s_goal`` the taught goal
-    features (the goal pose is then only used for the position error).
+    inject lost frames), ``jacobian_source`` the Jacobian source, ``estimator`` (as
+    scikit-learn's ``RANSACRegressor(estimator=...)``; copied, never fitted itself) the
+    memory estimator ``opts`` describes (its ``estimator``, ``k``, ``tol``, ``max_iter``,
+    ``backend``, ``weighting``: any :class:`LocalJacobianEstimator`, ``init`` and ``scale``
+    too), ``s_goal`` the taught goal features (the goal pose is then only used for the
+    position error).
     """
     N, M = scene.n_joints, scene.n_features
     opts.validate(N)
@@ -173,7 +179,7 @@ def servo(
     source = (
         jacobian_source
         if jacobian_source is not None
-        else make_jacobian_source(scene, opts, memory)
+        else make_jacobian_source(scene, opts, memory, estimator)
     )
     with contextlib.ExitStack() as stack:
         stack.enter_context(single_threaded_kernels())

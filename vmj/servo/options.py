@@ -14,7 +14,7 @@ Pure: no I/O, nothing printed.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, get_type_hints
 
 from vmj.data.outliers import CORRUPT_CONSTRAINTS, KINDS
 from vmj.errors import ParameterError
@@ -233,6 +233,21 @@ class ServoOptions:
             )
         if n_joints is not None:
             check_k(self.k, n_joints)
+
+    @classmethod
+    def plan_keys(cls) -> dict[str, tuple[Any, Any]]:
+        """The fields by name as ``vmj servo`` takes them: ``(type, default)`` each.
+
+        ``k`` is typed as text (one value a run), the outlier conditions as their
+        grammar's text (:func:`parse_outliers`); the others are the fields.  The keys of
+        a sweep plan's ``[servo]`` section (:mod:`vmj.study.keys`).
+        """
+        hints, d = get_type_hints(cls), cls()
+        keys = {n: (hints[n], getattr(d, n)) for n in cls.__dataclass_fields__}
+        keys["k"] = (str, str(d.k))
+        for name in ("outliers", "measurement_outliers"):
+            keys[name] = (str | None, None)
+        return keys
 
     def to_dict(self) -> dict[str, Any]:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}

@@ -1,9 +1,10 @@
 """Jacobian sources of the loop: the memory estimators, the secant updates, the exact J.
 
 - :class:`MemorySource`: a :class:`~vmj.estimation.estimator.LocalJacobianEstimator`
-  over the visual-motor memory (A.2-A.7), the new pair appended every step; a memory
-  of fewer than ``N + 1`` pairs is first topped up by ``2N`` orthogonal probing
-  motions about the start (and the start itself); ``k_eff = min(k, P)`` neighbours.
+  (given, or :func:`memory_estimator` of the options) over the visual-motor memory
+  (A.2-A.7), the new pair appended every step; a memory of fewer than ``N + 1`` pairs
+  is first topped up by ``2N`` orthogonal probing motions about the start (and the
+  start itself); ``k_eff = min(k, P)`` neighbours.
 - :class:`SecantSource`: Broyden or RLS (:mod:`vmj.servo.secant`) from an initial J
   measured by the same orthogonal motions.
 - :class:`AnalyticSource`: the simulator's exact Jacobian (the calibrated ceiling).
@@ -20,7 +21,7 @@ from vmj._types import Array, BoolArray, FeatureMap
 from vmj.data.outliers import KINDS, corrupt_fraction, visible_from_features
 from vmj.errors import VmjError
 from vmj.estimation.estimator import LocalJacobianEstimator
-from vmj.estimation.params import resolve_backend
+from vmj.estimation.params import check_k, resolve_backend
 from vmj.estimation.result import Fit
 from vmj.params import check
 from vmj.servo.options import MEMORY_ESTIMATORS, SERVO_CONSTRAINTS, OutlierSpec, ServoOptions
@@ -35,7 +36,9 @@ __all__ = [
     "MemorySource",
     "SecantSource",
     "check_memory",
+    "clone",
     "make_jacobian_source",
+    "memory_estimator",
     "probe_motions",
 ]
 
@@ -124,48 +127,62 @@ def _estimated_rows(fit: Fit, J: Array) -> BoolArray | None:
     return None if bool(ok.all()) else ok
 
 
+def clone(estimator: LocalJacobianEstimator) -> LocalJacobianEstimator:
+    """A fresh, unfitted estimator with the same parameters (``sklearn.base.clone``'s rule:
+    ``type(e)(**e.get_params())``)."""
+    return type(estimator)(**estimator.get_params())
+
+
+def memory_estimator(opts: ServoOptions) -> LocalJacobianEstimator:
+    """The memory estimator ``opts`` describes: the one place the loop's options become a
+    :class:`LocalJacobianEstimator` (the other parameters keep the estimator's defaults)."""
+    return LocalJacobianEstimator(
+        opts.estimator,
+        k=opts.k,
+        tol=opts.tol,
+        max_iter=opts.max_iter,
+        backend=opts.backend,
+        weighting=opts.weighting,
+    )
+
+
 class MemorySource:
     """A :class:`LocalJacobianEstimator` over the visual-motor memory (A.2-A.7).
 
-    ``backend`` is resolved once (:func:`vmj.estimation.params.resolve_backend`,
-    online: the loop calls the estimator every step) and the estimator gets the
-    concrete kernel.  The estimator's ``k`` follows the memory through
-    ``set_params`` (``min(k, P)``); it is never changed from outside otherwise.
+    The source works on a :func:`clone` of ``estimator`` (as scikit-learn's
+    ``RANSACRegressor(estimator=...)``: the one given is never fitted); any of its
+    parameters holds, but it must ask for ``k`` nearest neighbours (the loop uses
+    ``min(k, P)`` of a memory of ``P`` pairs).  ``backend`` is resolved once
+    (:func:`vmj.estimation.params.resolve_backend`, online: the loop calls the estimator
+    every step) and the copy gets the concrete kernel.  Its ``k`` follows the memory
+    through ``set_params``; it is never changed from outside otherwise.
     """
 
     def __init__(
         self,
-        method: str,
-        k: int,
+        estimator: LocalJacobianEstimator,
         memory: tuple[Array, Array] | None,
         probe_step: float,
         lower: Array,
         upper: Array,
         warm_start: bool = True,
-        tol: float = 1e-6,
-        max_iter: int = 100,
-        backend: str = "auto",
-        weighting: str = "pair",
     ) -> None:
-        self.name = method
-        self.k = int(k)
+        self.est = clone(estimator)
+        check("k", self.est.k, SERVO_CONSTRAINTS["k"])
+        self.name = str(self.est.method)
+        self.k = int(self.est.k or 0)  # checked: an integer
         self.memory = memory
         self.probe_step = probe_step
         self.lower, self.upper = lower, upper
-        self.warm_start = warm_start and method != "lls"
-        self.est = LocalJacobianEstimator(
-            method,
-            k=self.k,
-            tol=tol,
-            max_iter=max_iter,
-            backend=resolve_backend(backend, 0, online=True),
-            weighting=weighting,
-        )
+        self.warm_start = warm_start and self.name != "lls"
+        online = resolve_backend(str(self.est.backend), 0, online=True, init=str(self.est.init))
+        self.est.set_params(backend=online)
         self.J_prev: Array | None = None
         self._fitted = False
 
     def start(self, q: Array, s: Array, probe: FeatureMap) -> int:
         N = q.size
+        check_k(self.k, N)
         if self.memory is not None:
             Q, S = self.memory
         else:
@@ -303,25 +320,26 @@ class AnalyticSource:
 
 
 def make_jacobian_source(
-    scene: Scene, opts: ServoOptions, memory: tuple[Array, Array] | None
+    scene: Scene,
+    opts: ServoOptions,
+    memory: tuple[Array, Array] | None,
+    estimator: LocalJacobianEstimator | None = None,
 ) -> JacobianSource:
-    """The source ``opts.estimator`` names, set up from ``opts`` (``memory`` is not copied)."""
+    """The source ``opts.estimator`` names, set up from ``opts`` (``memory`` is not copied).
+
+    ``estimator`` replaces the memory estimator ``opts`` describes
+    (:func:`memory_estimator`); ``opts.estimator`` must then name a memory estimator.
+    """
     check("estimator", opts.estimator, SERVO_CONSTRAINTS["estimator"])
     lower, upper = scene.robot.lower_array, scene.robot.upper_array
-    if opts.estimator in MEMORY_ESTIMATORS:
-        return MemorySource(
-            opts.estimator,
-            opts.k,
-            memory,
-            opts.probe_step,
-            lower,
-            upper,
-            warm_start=opts.warm_start,
-            tol=opts.tol,
-            max_iter=opts.max_iter,
-            backend=opts.backend,
-            weighting=opts.weighting,
+    if estimator is not None and opts.estimator not in MEMORY_ESTIMATORS:
+        raise VmjError(
+            f"an estimator object is a memory estimator, but the options' estimator is "
+            f"{opts.estimator!r} (one of {', '.join(MEMORY_ESTIMATORS)} takes it)"
         )
+    if opts.estimator in MEMORY_ESTIMATORS:
+        local = memory_estimator(opts) if estimator is None else estimator
+        return MemorySource(local, memory, opts.probe_step, lower, upper, opts.warm_start)
     if opts.estimator in ("broyden", "rls"):
         return SecantSource(
             opts.estimator == "rls", opts.alpha, opts.rho, opts.probe_step, lower, upper

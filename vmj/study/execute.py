@@ -8,9 +8,9 @@ The driving process reads and writes every file; the workers compute
    corruption moves features, never joints, so every type, fraction, estimator and
    K of the pair shares them;
 3. per cell: the memory corrupted here (milliseconds) when the cell is handed out, the
-   estimate on a worker (from the pair's neighbourhoods and ``dQ``,
-   :mod:`vmj.study.shared`), the cell's file written as soon as it comes back.  Servo plans
-   run one loop a cell.
+   estimate on a worker (:func:`vmj.study.shared.estimate_columns`, from the pair's
+   neighbourhoods and ``dQ``), the cell's file written as soon as it comes back.  Servo
+   plans run one loop a cell.
 """
 
 from __future__ import annotations
@@ -141,7 +141,7 @@ def _search_key(cell: Cell) -> tuple[str, str, str]:
 
 def _searches(
     cells: Sequence[Cell], tables: dict[str, io.Table], ctx: _Context
-) -> dict[tuple[str, str, str], shared.Neighbourhoods]:
+) -> dict[tuple[str, str, str], shared.Shared]:
     """One neighbour search per (memory, queries, search parameters), and its ``dQ``."""
     firsts: dict[tuple[str, str, str], Cell] = {}
     for cell in cells:
@@ -157,7 +157,7 @@ def _searches(
         cell = firsts[sk]
         assert cell.memory is not None and cell.queries is not None and cell.estimate
         mem, qry = tables[cell.memory.key], tables[cell.queries.key]
-        found[sk] = shared.neighbourhoods(cell.estimate.options, mem, qry, neighbours)
+        found[sk] = shared.neighbourhoods(mem, qry, neighbours)
         ctx.timing.add("neighbours", seconds + time.perf_counter() - t0)
     return found
 

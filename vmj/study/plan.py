@@ -18,8 +18,9 @@ A plan is a TOML document::
 A key is a long option of the section's command with ``_`` for ``-``; its value is what
 one would type after the option (a comma string where the option takes a comma list
 or a joint vector), a TOML list an axis.  Which keys a section takes, their types and
-defaults are the command's own: the CLI reads them from the command and passes them
-here as :class:`Key` tables, so an option added to a command is a plan key at once.
+defaults are declared by the layers (the options dataclasses and the library
+functions the commands call) and read by :mod:`vmj.study.keys` into :class:`Key`
+tables, so a field a layer gains is a plan key at once.
 
 This module checks the form (sections, keys, types, axes); :mod:`vmj.study.build`
 checks the values by the library's rules.  Pure: no I/O besides reading the text given.
@@ -74,7 +75,7 @@ class Key:
     required: bool = False
 
 
-#: section -> key name -> Key (the CLI builds it from the commands)
+#: section -> key name -> Key (:func:`vmj.study.keys.plan_schema`)
 Schema = Mapping[str, Mapping[str, Key]]
 
 

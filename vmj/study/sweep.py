@@ -4,7 +4,7 @@
 any work); :func:`dry_run` describes the cells and estimates the time;
 :func:`sweep` computes the unfinished cells (in-process, on a local Dask cluster of
 ``workers`` processes, or on the cluster at ``scheduler``) and records the provenance.
-The plan's keys come from ``schema``: the commands' options, as the CLI reads them.
+The plan's keys are those the layers declare (:mod:`vmj.study.keys`).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from vmj.params import Interval, Table, validate
 from vmj.study.cells import Cell, grid
 from vmj.study.dataset import SweepDir, partition_schema
 from vmj.study.execute import run_cells, worker_modules
+from vmj.study.keys import plan_schema
 from vmj.study.plan import Plan, Schema, parse_plan
 from vmj.study.runners import InProcess, Runner, dask_runner
 
@@ -49,15 +50,16 @@ class Loaded:
     cells: list[Cell]
 
 
-def load(path: Path, schema: Schema) -> Loaded:
-    """Read the plan at ``path``, check it against ``schema`` and build every cell."""
+def load(path: Path, schema: Schema | None = None) -> Loaded:
+    """Read the plan at ``path``, check it against ``schema`` (default: the keys the layers
+    declare, :func:`vmj.study.keys.plan_schema`) and build every cell."""
     try:
         text = path.read_text()
     except FileNotFoundError:
         raise VmjError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise VmjError(f"{path}: cannot read the plan ({exc})") from None
-    plan = parse_plan(text, schema, str(path))
+    plan = parse_plan(text, plan_schema() if schema is None else schema, str(path))
     return Loaded(plan, text, grid(plan))
 
 

@@ -1,5 +1,8 @@
 """What a worker computes: collect a table, search neighbours, estimate a cell, run a servo.
 
+A cell's estimate is :func:`vmj.estimation.batch.run`, the one pipeline of ``vmj
+estimate`` (with its pair's shared neighbourhoods: :mod:`vmj.study.shared`).
+
 Pure functions of picklable arguments (options, scenes, :class:`~vmj.data.io.Table`
 objects, arrays), returning columns and the seconds they took: the same in this
 process or on a Dask worker, so results do not depend on where they ran.  No files:
@@ -10,7 +13,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -18,7 +21,16 @@ from vmj._types import Array, BoolArray, IntArray
 from vmj.data import io
 from vmj.study.build import CollectSpec, EstimateSpec, ServoSpec
 
-__all__ = ["checked_arrays", "collect_columns", "estimate_columns", "search", "servo_row"]
+if TYPE_CHECKING:
+    from vmj.estimation.batch import Neighbourhoods
+
+__all__ = [
+    "checked_arrays",
+    "collect_columns",
+    "estimate_columns",
+    "search",
+    "servo_row",
+]
 
 Neighbours = tuple[IntArray, BoolArray]
 
@@ -67,14 +79,16 @@ def estimate_columns(
     spec: EstimateSpec,
     mem: io.Table,
     qry: io.Table,
-    neighbours: Neighbours | None,
+    neighbours: Neighbourhoods | Neighbours | None,
     provenances: Sequence[Any] | None = None,
 ) -> tuple[list[dict[str, np.ndarray]], float, dict[str, Any]]:
     """``vmj estimate``'s result columns for the memory ``mem`` and queries ``qry``.
 
-    One set of columns per memory provenance of ``provenances`` (default: ``mem``'s; the
-    memories of a sweep with the same pairs differ only in the ``corruption_*``
-    columns), the seconds it took and what the provenance step adds (``k_auto``).
+    :func:`vmj.estimation.batch.run` with the pair's ``neighbours`` (None: its own
+    search).  One set of columns per memory provenance of ``provenances`` (default:
+    ``mem``'s; the memories of a sweep with the same pairs differ only in the
+    ``corruption_*`` columns), the seconds it took and what the provenance step adds
+    (``k_auto``).
     """
     from vmj.estimation.batch import memory_corruption, run
 
