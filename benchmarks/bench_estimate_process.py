@@ -26,6 +26,9 @@ import time
 from collections import Counter
 from pathlib import Path
 
+# run as `python benchmarks/...`, sys.path[0] is benchmarks/: the root makes `tests` importable
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
 RUNS = 7
 #: modules whose presence after an estimate run is worth printing (each costs an import)
 WATCH = ("pandas", "pyarrow.dataset", "scipy.spatial", "numba", "matplotlib", "rich.progress")
@@ -116,8 +119,8 @@ def main() -> None:
     quick = "--quick" in sys.argv
     from tests.estimation.oracle import irls_loop
     from vmj.data import io
+    from vmj.estimation.estimator import LocalJacobianEstimator
     from vmj.estimation.irls import differences
-    from vmj.estimation.neighbours import NeighbourIndex
     from vmj.estimation.norms import NORMS
 
     with tempfile.TemporaryDirectory() as d:
@@ -141,7 +144,8 @@ def main() -> None:
             for est in ("irls-bw", "irls-gm")
         }
         mem, qry = io.read_table(mem_path), io.read_table(qry_path)
-        idx, _ = NeighbourIndex(mem.q).knn(qry.q, 200)
+        index = LocalJacobianEstimator(k=200).fit(mem.q, mem.s).index_  # as vmj estimate
+        idx, _ = index.knn(qry.q, 200)
         dQ, dS = differences(qry.q, qry.s, mem.q[idx], mem.s[idx])
         loop = {}
         for est, norm in (("irls-gm", "gm"), ("irls-bw", "bw")):

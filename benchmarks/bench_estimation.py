@@ -28,9 +28,12 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+# run as `python benchmarks/...`, sys.path[0] is benchmarks/: the root makes `tests` importable
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
 from tests.estimation.oracle import irls_loop
 from vmj.estimation.irls import differences, irls, lls
-from vmj.estimation.neighbours import GrowingIndex, NeighbourIndex
+from vmj.estimation.neighbours import GrowingIndex
 from vmj.estimation.result import Fit
 from vmj.sim.features import exact_jacobian, geometric_features
 from vmj.sim.scene import default_scene
@@ -65,7 +68,16 @@ def workload(P: int, B: int, rng: np.random.Generator, outliers: float = 0.2) ->
     return {"scene": scene, "Q": Q, "S": S, "q_c": q_c, "s_c": s_c}
 
 
-def stacks(w: dict[str, Any], index: NeighbourIndex, k: int) -> tuple[np.ndarray, np.ndarray]:
+def static_index(Q: np.ndarray) -> GrowingIndex:
+    """The index of a static memory, built as LocalJacobianEstimator.fit builds it."""
+    index = GrowingIndex(Q.shape[1], capacity=max(1024, len(Q)), rebuild_every=1024)
+    index.extend(Q)
+    if index.n_tree < index.size:
+        index.rebuild()
+    return index
+
+
+def stacks(w: dict[str, Any], index: GrowingIndex, k: int) -> tuple[np.ndarray, np.ndarray]:
     idx, _ = index.knn(w["q_c"], k)
     return differences(w["q_c"], w["s_c"], w["Q"][idx], w["S"][idx])
 
@@ -124,7 +136,10 @@ def large_memory(big_P: int, B: int, K: int) -> None:
     print(f"large memory: P = {big_P:,}, {B} queries, K = {K}")
     t, wb = timed(lambda: workload(big_P, B, np.random.default_rng(SEED + 1)))
     row("generate memory (geometric features)", t)
-    t_build, big = timed(lambda: NeighbourIndex(wb["Q"]))
+    # the tree is built on the first search: one query, one neighbour, is the build
+    t_build, big = timed(lambda: static_index(wb["Q"]))
+    t_tree, _ = timed(lambda: big.knn(wb["q_c"][:1], 1))
+    t_build += t_tree
     t_knn, (idx, _) = timed(lambda: big.knn(wb["q_c"], K), repeat=2)
     t_gather, (dQb, dSb) = timed(
         lambda: differences(wb["q_c"], wb["s_c"], wb["Q"][idx], wb["S"][idx])
@@ -187,7 +202,7 @@ def main() -> None:
     print(f"numpy {np.__version__}, cores {os.cpu_count()}, seed {SEED}, quick={args.quick}")
     print(f"workload: WAM scene, P = {P}, {B} queries, K = {K}, 20 % Type-2 outliers\n")
     w = workload(P, B, rng)
-    index = NeighbourIndex(w["Q"])
+    index = static_index(w["Q"])
     dQ, dS = stacks(w, index, K)
     J_ref = exact_jacobian(w["scene"], w["q_c"])
 

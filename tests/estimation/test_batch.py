@@ -95,10 +95,10 @@ def test_auto_backend_is_resolved_once_for_the_batch(monkeypatch: pytest.MonkeyP
     monkeypatch.setattr(batch, "resolve_backend", resolve)
     run(EstimateOptions(methods=("irls-gm", "irls-bw"), ks=(20, 50)), Q, S, q_c, s_c)
     assert seen == [("auto", 30 * 50, False)]  # queries x the widest neighbourhood
-    # the ransac start runs on numpy: "auto" is left to irls, never forced to numba
+    # every start runs on both backends: the one rule's answer holds for ransac too
     monkeypatch.setattr(batch, "resolve_backend", lambda *a, **k: "numba")
     opts = EstimateOptions(methods=("irls-gm",), ks=(20,), init="ransac")
-    ref = LocalJacobianEstimator("irls-gm", k=20, init="ransac", backend="numpy")
+    ref = LocalJacobianEstimator("irls-gm", k=20, init="ransac", backend="numba")
     np.testing.assert_array_equal(
         run(opts, Q, S, q_c, s_c).fit.J, ref.fit(Q, S).predict(q_c, s_c).J
     )

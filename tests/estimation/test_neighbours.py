@@ -1,28 +1,56 @@
-"""Neighbour search: k-d tree and growing index against brute force; the open ball."""
+"""Neighbour search: the growing index, static and growing, against brute force; the open ball."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from tests.estimation.oracle import brute_knn, brute_radius
+from vmj._types import Array, IntArray
 from vmj.errors import ParameterError, VmjError
-from vmj.estimation.neighbours import GrowingIndex, NeighbourIndex, brute_knn, brute_radius
+from vmj.estimation import neighbours
+from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.estimation.neighbours import GrowingIndex
 
 
-def _brute_knn_numpy(pts: np.ndarray, q: np.ndarray, k: int) -> np.ndarray:
-    """An independent brute force: full distance matrix and a stable argsort."""
-    d2 = ((q[:, None, :] - pts[None, :, :]) ** 2).sum(axis=2)
-    return np.argsort(d2, axis=1, kind="stable")[:, :k]
+def static_index(q: Array) -> GrowingIndex:
+    """A static memory, built as :meth:`LocalJacobianEstimator.fit` builds it: every row
+    appended, then rebuilt (so every row is in the tree and the buffer is empty)."""
+    index = GrowingIndex(q.shape[1], capacity=max(1024, len(q)), rebuild_every=1024)
+    index.extend(q)
+    if index.n_tree < index.size:
+        index.rebuild()
+    return index
+
+
+@pytest.mark.parametrize("P", [500, 3000])
+def test_static_index_is_the_estimators_index(P: int) -> None:
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-1, 1, size=(P, 4))
+    fitted = LocalJacobianEstimator(k=20).fit(q, rng.normal(size=(P, 6))).index_
+    index = static_index(q)
+    assert index.size == index.n_tree == fitted.n_tree == fitted.size == P
+    assert index.n_rebuilds == fitted.n_rebuilds == 1
+    np.testing.assert_array_equal(index.data, fitted.data)
+    q_c = rng.uniform(-1, 1, size=(30, 4))
+    (idx, dist), (idx_f, dist_f) = index.knn(q_c, 20), fitted.knn(q_c, 20)
+    np.testing.assert_array_equal(idx, idx_f)
+    np.testing.assert_array_equal(dist, dist_f)
+    (idx, valid), (idx_f, valid_f) = index.radius(q_c, 0.3), fitted.radius(q_c, 0.3)
+    np.testing.assert_array_equal(idx, idx_f)
+    np.testing.assert_array_equal(valid, valid_f)
 
 
 def test_knn_matches_brute_force_and_is_sorted() -> None:
     rng = np.random.default_rng(0)
     pts = rng.uniform(-1, 1, size=(3000, 4))
     q = rng.uniform(-1, 1, size=(200, 4))
-    index = NeighbourIndex(pts)
+    index = static_index(pts)
     idx, dist = index.knn(q, 50)
     assert idx.shape == (200, 50) and idx.dtype == np.int64
-    np.testing.assert_array_equal(idx, _brute_knn_numpy(pts, q, 50))
+    ref_idx, ref_dist = brute_knn(pts, q, 50)
+    np.testing.assert_array_equal(idx, ref_idx)
+    np.testing.assert_allclose(dist, ref_dist, rtol=1e-15)
     np.testing.assert_allclose(dist, np.linalg.norm(q[:, None, :] - pts[idx], axis=2), rtol=1e-15)
     assert (np.diff(dist, axis=1) >= 0).all()
     idx2, dist2 = index.knn(q, 50)  # deterministic
@@ -32,9 +60,14 @@ def test_knn_matches_brute_force_and_is_sorted() -> None:
     assert i1.shape == (1, 1) and i1[0, 0] == idx[0, 0]
 
 
-def test_knn_ties_are_broken_by_index() -> None:
+@pytest.mark.parametrize("tree", [False, True])
+def test_knn_ties_are_broken_by_index(tree: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    if tree:  # force the k-d tree road (by default a search this small is exhaustive)
+        monkeypatch.setattr(neighbours, "BRUTE_MAX_ROWS", 0)
     pts = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0], [3.0, 0.0]])
-    idx, dist = NeighbourIndex(pts).knn(np.zeros((1, 2)), 3)
+    index = static_index(pts)
+    idx, dist = index.knn(np.zeros((1, 2)), 3)
+    assert (index._tree_ is not None) == tree
     np.testing.assert_array_equal(idx, [[0, 1, 2]])
     np.testing.assert_array_equal(dist, [[1.0, 1.0, 1.0]])
 
@@ -42,27 +75,29 @@ def test_knn_ties_are_broken_by_index() -> None:
 def test_radius_is_the_open_ball() -> None:
     # grid points at exactly representable distances 0.5, 1.0 from the origin
     pts = np.array([[0.5, 0.0], [0.0, -0.5], [0.25, 0.0], [1.0, 0.0], [0.0, 0.0], [0.3, 0.4]])
-    index = NeighbourIndex(pts)
+    index = static_index(pts)
     idx, valid = index.radius(np.zeros((1, 2)), 0.5)
     # distance 0.5 (points 0, 1 and 5: 0.3-0.4-0.5) is NOT inside ||q_c - q_p|| < r
     assert sorted(idx[valid].tolist()) == [2, 4]
     idx, valid = index.radius(np.zeros((1, 2)), 0.5000001)
     np.testing.assert_array_equal(idx[0], [4, 2, 0, 1, 5])  # sorted by distance, then index
+    assert valid.all()
 
 
 def test_radius_matches_brute_force_with_padding_and_max_k() -> None:
     rng = np.random.default_rng(1)
     pts = rng.uniform(-1, 1, size=(2000, 4))
     q = rng.uniform(-1, 1, size=(60, 4))
-    index = NeighbourIndex(pts)
+    index = static_index(pts)
     idx, valid = index.radius(q, 0.4)
     ref = brute_radius(pts, q, 0.4)
+    assert min(len(r) for r in ref) < max(len(r) for r in ref)  # padding is exercised
     assert idx.shape[1] == max(len(r) for r in ref)
     for b in range(len(q)):
         np.testing.assert_array_equal(idx[b][valid[b]], ref[b])
         assert (idx[b][~valid[b]] == -1).all()
     idx5, valid5 = index.radius(q, 0.4, max_k=5)
-    assert idx5.shape[1] <= 5
+    assert idx5.shape[1] == 5
     for b in range(len(q)):
         np.testing.assert_array_equal(idx5[b][valid5[b]], ref[b][:5])
 
@@ -80,7 +115,7 @@ def test_growing_index_equals_brute_force_at_every_step() -> None:
         if step % 3 == 0:
             q = row[None, :] + rng.normal(0, 0.05, size=(2, n_dims))
             idx, _ = index.knn(q, k)
-            np.testing.assert_array_equal(idx, _brute_knn_numpy(index.data, q, k))
+            np.testing.assert_array_equal(idx, brute_knn(index.data, q, k)[0])
     assert index.size == 3000
     assert index.n_rebuilds >= 10  # the buffer path and the rebuilds were both exercised
     assert 0 < index.size - index.n_tree < 256
@@ -115,23 +150,35 @@ def test_growing_index_data_is_read_only_and_storage_preallocated() -> None:
 
 
 def test_bad_inputs_raise_vmj_error() -> None:
-    with pytest.raises(VmjError):
-        NeighbourIndex(np.zeros((0, 4)))
+    # an empty memory: the estimator refuses to fit it, and an empty index has no neighbours
+    with pytest.raises(ParameterError, match="k must be at most 0, the number of pairs"):
+        LocalJacobianEstimator().fit(np.zeros((0, 4)), np.zeros((0, 16)))
+    empty = static_index(np.zeros((0, 4)))
+    assert empty.size == empty.n_tree == empty.n_rebuilds == 0
+    with pytest.raises(ParameterError, match="at most 0"):
+        empty.knn(np.zeros((1, 4)), 1)
+    idx, valid = empty.radius(np.zeros((2, 4)), 0.5)
+    assert idx.shape == valid.shape == (2, 0)
+    # a memory with NaN joints
     with pytest.raises(VmjError, match="NaN"):
-        NeighbourIndex(np.array([[0.0, np.nan]]))
-    index = NeighbourIndex(np.zeros((5, 2)))
+        GrowingIndex(2).extend(np.array([[0.0, np.nan]]))
+    with pytest.raises(VmjError, match="Q contains NaN"):
+        LocalJacobianEstimator(k=1).fit(np.array([[0.0, np.nan]]), np.zeros((1, 2)))
+    index = static_index(np.zeros((5, 2)))
     with pytest.raises(ParameterError, match="k must be at most 5"):
         index.knn(np.zeros((1, 2)), 6)
     with pytest.raises(ParameterError, match="k must be an integer >= 1"):
         index.knn(np.zeros((1, 2)), 0)
     with pytest.raises(VmjError, match=r"\(B, 2\)"):
         index.knn(np.zeros((1, 3)), 2)
+    with pytest.raises(VmjError, match="queries contain NaN"):
+        index.knn(np.array([[0.0, np.nan]]), 2)
     with pytest.raises(ParameterError, match=r"radius must be a finite number > 0, got 0\.0"):
         index.radius(np.zeros((1, 2)), 0.0)
     grow = GrowingIndex(2)
     with pytest.raises(ParameterError, match="at most 0"):
         grow.knn(np.zeros((1, 2)), 1)
-    with pytest.raises(VmjError):
+    with pytest.raises(VmjError, match=r"\(b, 2\)"):
         grow.extend(np.zeros((1, 3)))
 
 
@@ -139,41 +186,50 @@ def test_bad_inputs_raise_vmj_error() -> None:
 def test_exhaustive_small_searches_equal_the_tree(
     seed: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Small k-nearest searches skip the tree (and the scipy import): same neighbours."""
-    from vmj.estimation import neighbours
-
+    """A static memory: small k-nearest searches skip the tree (and the scipy import), with
+    the same neighbours and distances as the tree."""
     rng = np.random.default_rng(seed)
     q = rng.uniform(-1, 1, (700, 4))
     q[350:400] = q[:50]  # exact duplicates: ties broken by the lower index either way
     q_c = np.vstack([rng.uniform(-1, 1, (300, 4)), q[:20]])
-    small = neighbours.NeighbourIndex(q)
-    assert len(q_c) * small.size <= neighbours.BRUTE_MAX_WORK
-    idx_b, dist_b = small.knn(q_c, 57)
-    assert small._tree_ is None  # no tree was built
+    assert neighbours._brute(len(q_c), len(q))  # the default decides: exhaustive
+
+    def search() -> tuple[list[tuple[IntArray, Array]], bool]:
+        index = static_index(q)
+        out = [index.knn(q_c, k) for k in (57, 700)]  # 700: the whole memory
+        return out, index._tree_ is None
+
+    brute, no_tree = search()
+    assert no_tree  # no tree was built
     monkeypatch.setattr(neighbours, "BRUTE_MAX_WORK", 0)
-    idx_t, dist_t = neighbours.NeighbourIndex(q).knn(q_c, 57)
-    np.testing.assert_array_equal(idx_b, idx_t)
-    np.testing.assert_array_equal(dist_b, dist_t)
-    ref_idx, ref_dist = neighbours.brute_knn(q, q_c, 57)
-    np.testing.assert_array_equal(idx_b, ref_idx)
-    np.testing.assert_array_equal(dist_b, ref_dist)
-    # the whole memory as neighbours
-    np.testing.assert_array_equal(small.knn(q_c, 700)[0], neighbours.brute_knn(q, q_c, 700)[0])
+    tree, no_tree = search()
+    assert not no_tree
+    for (idx_b, dist_b), (idx_t, dist_t), k in zip(brute, tree, (57, 700), strict=True):
+        np.testing.assert_array_equal(idx_b, idx_t)
+        np.testing.assert_array_equal(dist_b, dist_t)
+        ref_idx, ref_dist = brute_knn(q, q_c, k)
+        np.testing.assert_array_equal(idx_b, ref_idx)
+        np.testing.assert_allclose(dist_b, ref_dist, rtol=1e-15)
+    # the duplicated rows 350..399 never come before their originals 0..49
+    idx = brute[0][0]
+    for b in range(300, 320):
+        where = {int(i): j for j, i in enumerate(idx[b])}
+        assert where[b - 300] == 0 and where[b - 300 + 350] == 1
 
 
 def test_growing_index_small_searches_equal_the_tree(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The estimator's index too: exhaustive before a tree is needed, the same neighbours."""
-    from vmj.estimation import neighbours
-
+    """A growing memory (tree and buffer): exhaustive before a tree is needed, the same
+    neighbours."""
     rng = np.random.default_rng(7)
     q = rng.uniform(-1, 1, (1500, 4))
     q[700:760] = q[:60]
     q_c = rng.uniform(-1, 1, (200, 4))
 
-    def search() -> tuple[np.ndarray, np.ndarray, bool]:
-        index = neighbours.GrowingIndex(4, rebuild_every=1024)
-        index.extend(q[:1100])  # 1024 in the tree (rebuilt at 1024), the rest in the buffer
-        index.extend(q[1100:])
+    def search() -> tuple[IntArray, Array, bool]:
+        index = GrowingIndex(4, rebuild_every=1024)
+        index.extend(q[:1100])  # one batch beyond rebuild_every: all 1100 in the tree
+        index.extend(q[1100:])  # the last 400 in the buffer
+        assert index.n_tree == 1100 < index.size
         idx, dist = index.knn(q_c, 80)
         return idx, dist, index._tree_ is None
 
@@ -184,4 +240,4 @@ def test_growing_index_small_searches_equal_the_tree(monkeypatch: pytest.MonkeyP
     assert not no_tree
     np.testing.assert_array_equal(idx_b, idx_t)
     np.testing.assert_array_equal(dist_b, dist_t)
-    np.testing.assert_array_equal(idx_b, neighbours.brute_knn(q, q_c, 80)[0])
+    np.testing.assert_array_equal(idx_b, brute_knn(q, q_c, 80)[0])

@@ -140,7 +140,8 @@ def test_memory_source_works_on_a_clone_of_any_estimator(scene: Scene) -> None:
     before = given.get_params()
     src = MemorySource(given, mem, 0.01, r.lower_array, r.upper_array)
     assert src.est is not given and src.name == "irls-gm" and src.k == 60
-    want = before | {"backend": "numpy"}  # the ransac start runs on numpy
+    # the one backend rule: online, auto is the compiled kernel (every start runs on it)
+    want = before | {"backend": resolve_backend("auto", 0, online=True)}
     assert src.est.get_params() == want
     q = np.array(scene.nominal)
     s = geometric_features(scene, q[None])[0][0]

@@ -185,8 +185,8 @@ def _fits(
 
 
 def _backend(opts: EstimateOptions, work: int) -> str:
-    """``backend="auto"`` resolved once (the ransac start runs on numpy: left to irls)."""
-    return opts.backend if opts.init == "ransac" else resolve_backend(opts.backend, work)
+    """``backend="auto"`` resolved once, by the one rule (every start runs on both)."""
+    return resolve_backend(opts.backend, work)
 
 
 def choose_ks(opts: EstimateOptions, mem_q: Array, mem_s: Array) -> dict[str, KChoice]:

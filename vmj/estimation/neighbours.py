@@ -1,13 +1,15 @@
 """Joint-space neighbour search for the visual-motor memory (step A.2).
 
-:class:`NeighbourIndex` is a static index (``scipy.spatial.cKDTree``);
-:class:`GrowingIndex` serves a memory that grows by one pair a step (A.7): a tree
-over the older rows plus brute force over a buffer of recent appends, merged, with
-preallocated storage and a rebuild every ``rebuild_every`` appends.
+:class:`GrowingIndex` serves a memory that grows by one pair a step (A.7) as well as a
+static one (:meth:`LocalJacobianEstimator.fit` extends it with every row, then rebuilds):
+a k-d tree (``scipy.spatial.cKDTree``) over the older rows plus brute force over a buffer
+of recent appends, merged, with preallocated storage and a rebuild every
+``rebuild_every`` appends.  Small k-nearest searches before any tree is built are
+exhaustive instead (no scipy import), with the same result.
 
 Distances used to rank neighbours are always recomputed the same way
 (``sqrt(sum((q_c - q_p)**2))`` in numpy) and ties are broken by the lower memory
-index, so both indexes return exactly what a brute-force search returns.
+index, so the index returns exactly what a brute-force search returns.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from vmj.params import check
 if TYPE_CHECKING:
     from scipy.spatial import cKDTree
 
-__all__ = ["GrowingIndex", "NeighbourIndex", "brute_knn", "brute_radius"]
+__all__ = ["GrowingIndex"]
 
 
 def _tree(points: Array) -> Any:
@@ -56,25 +58,6 @@ def _select(idx: IntArray, dist: Array, k: int) -> tuple[IntArray, Array]:
     """The ``k`` smallest per row by (distance, index), sorted."""
     order = np.lexsort((idx, dist), axis=-1)[:, :k]
     return np.take_along_axis(idx, order, 1), np.take_along_axis(dist, order, 1)
-
-
-def brute_knn(pts: Array, q_c: Array, k: int) -> tuple[IntArray, Array]:
-    """Exhaustive k-nearest neighbours (reference for tests)."""
-    q_c = np.atleast_2d(np.asarray(q_c, dtype=np.float64))
-    idx = np.broadcast_to(np.arange(len(pts), dtype=np.int64), (len(q_c), len(pts)))
-    return _select(np.ascontiguousarray(idx), _dist(q_c, pts, idx), k)
-
-
-def brute_radius(pts: Array, q_c: Array, r: float) -> list[IntArray]:
-    """Exhaustive open-ball search: indices with ``||q_c - q_p|| < r``, sorted by distance."""
-    q_c = np.atleast_2d(np.asarray(q_c, dtype=np.float64))
-    idx = np.broadcast_to(np.arange(len(pts), dtype=np.int64), (len(q_c), len(pts)))
-    dist = _dist(q_c, pts, idx)
-    out = []
-    for b in range(len(q_c)):
-        sel = np.flatnonzero(dist[b] < r).astype(np.int64)
-        out.append(sel[np.lexsort((sel, dist[b][sel]))])
-    return out
 
 
 def _pad(lists: list[IntArray], max_k: int | None) -> tuple[IntArray, BoolArray]:
@@ -124,67 +107,6 @@ def _brute_candidates(pts: Array, q_c: Array, kk: int) -> IntArray:
         else:
             out[lo : lo + len(q)] = np.arange(len(pts), dtype=np.int64)
     return out
-
-
-class NeighbourIndex:
-    """A static index over memory joint rows ``q`` ``(P, N)``: a k-d tree, built on first
-    need; small k-nearest searches (``B * P <= BRUTE_MAX_WORK``) are exhaustive instead,
-    with the same result (the candidates are re-ranked the one canonical way)."""
-
-    def __init__(self, q: Array) -> None:
-        q = np.asarray(q, dtype=np.float64)
-        if q.ndim != 2 or q.shape[0] < 1:
-            raise VmjError(f"the memory must be a non-empty (P, N) array, got shape {q.shape}.")
-        if not np.all(np.isfinite(q)):
-            raise VmjError("the memory contains NaN or infinite joint values.")
-        self.q = np.ascontiguousarray(q)
-        self._tree_: Any = None
-
-    @property
-    def _tree(self) -> Any:
-        if self._tree_ is None:
-            self._tree_ = _tree(self.q)
-        return self._tree_
-
-    @property
-    def size(self) -> int:
-        return int(self.q.shape[0])
-
-    @property
-    def n_dims(self) -> int:
-        return int(self.q.shape[1])
-
-    def knn(self, q_c: Array, k: int) -> tuple[IntArray, Array]:
-        """``(idx, dist)`` ``(B, k)`` of the ``k`` nearest memory rows, nearest first."""
-        q_c = _as_queries(q_c, self.n_dims)
-        k = _check_k(k, self.size)
-        # ask for one extra so that a tie at the k-th place is resolved by index as in
-        # brute force (the tree breaks ties its own way)
-        kk = min(k + 1, self.size)
-        if self._tree_ is None and _brute(len(q_c), self.size):
-            idx = _brute_candidates(self.q, q_c, kk)
-        else:
-            _, idx = self._tree.query(q_c, k=kk, workers=-1)
-            idx = np.asarray(idx, dtype=np.int64).reshape(len(q_c), kk)
-        return _select(idx, _dist(q_c, self.q, idx), k)
-
-    def radius(self, q_c: Array, r: float, max_k: int | None = None) -> tuple[IntArray, BoolArray]:
-        """Open ball ``||q_c - q_p|| < r`` of eq. (5): ``idx`` padded with -1 and ``valid``.
-
-        Rows are sorted by distance; with ``max_k`` only the ``max_k`` nearest are kept.
-        The width is the largest neighbourhood (after ``max_k``).
-        """
-        q_c = _as_queries(q_c, self.n_dims)
-        r = _check_r(r)
-        cand = self._tree.query_ball_point(q_c, r, workers=-1)
-        out = []
-        for b in range(len(q_c)):
-            c = np.asarray(cand[b], dtype=np.int64)
-            d = _dist(q_c[b : b + 1], self.q, c[None, :])[0]
-            keep = d < r
-            c, d = c[keep], d[keep]
-            out.append(c[np.lexsort((c, d))])
-        return _pad(out, max_k)
 
 
 class GrowingIndex:
@@ -273,6 +195,8 @@ class GrowingIndex:
         B = len(q_c)
         parts = []
         if self._n_tree > 0:
+            # one extra, so that a tie at the k-th place is resolved by index as in brute
+            # force (the tree breaks ties its own way)
             kk = min(k + 1, self._n_tree)
             if self._tree_ is None and _brute(B, self._n_tree):
                 parts.append(_brute_candidates(self._data[: self._n_tree], q_c, kk))
@@ -294,7 +218,12 @@ class GrowingIndex:
         return _select(idx, _dist(q_c, self._data, idx), k)
 
     def radius(self, q_c: Array, r: float, max_k: int | None = None) -> tuple[IntArray, BoolArray]:
-        """Open-ball search as :meth:`NeighbourIndex.radius`, over tree and buffer."""
+        """Open ball ``||q_c - q_p|| < r`` of eq. (5): ``idx`` padded with -1 and ``valid``.
+
+        Rows are sorted by distance, then index; with ``max_k`` only the ``max_k`` nearest
+        are kept.  The width is the largest neighbourhood (after ``max_k``).  The tree
+        covers the first ``n_tree`` rows, the buffer is searched exhaustively.
+        """
         q_c = _as_queries(q_c, self._n_dims)
         r = _check_r(r)
         if self._size == 0:

@@ -175,7 +175,7 @@ class MemorySource:
         self.probe_step = probe_step
         self.lower, self.upper = lower, upper
         self.warm_start = warm_start and self.name != "lls"
-        online = resolve_backend(str(self.est.backend), 0, online=True, init=str(self.est.init))
+        online = resolve_backend(str(self.est.backend), 0, online=True)
         self.est.set_params(backend=online)
         self.J_prev: Array | None = None
         self._fitted = False

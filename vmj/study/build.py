@@ -35,7 +35,7 @@ from vmj.servo.options import ServoOptions, parse_outliers
 from vmj.servo.poses import check_pose
 from vmj.servo.scenarios import Scenario
 from vmj.sim.babble import CollectOptions, check_region
-from vmj.sim.scene import Scene, build_scene
+from vmj.sim.scene import SCENE_CONSTRAINTS, Scene, build_scene
 
 __all__ = [
     "CollectSpec",
@@ -53,9 +53,7 @@ __all__ = [
 _KEY_OF = {"method": "estimator", "methods": "estimator", "ks": "k", "kind": "type"}
 #: the scene's parameters (vectors as comma text, the camera by name)
 _VECTORS = ("nominal", "half_width")
-_CAMERA = tuple(
-    p.name for p in inspect.signature(build_scene).parameters.values() if p.kind is p.KEYWORD_ONLY
-)
+_CAMERA = tuple(SCENE_CONSTRAINTS)
 
 
 @contextmanager

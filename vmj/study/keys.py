@@ -68,7 +68,7 @@ def key_table(declared: Declared) -> dict[str, Key]:
 
 def _collect() -> Declared:
     from vmj.sim.babble import CollectOptions
-    from vmj.sim.scene import build_scene
+    from vmj.sim.scene import SCENE_CONSTRAINTS, build_scene
 
     hints = get_type_hints(CollectOptions)
     given = _COMMAND_DEFAULTS["collect"]
@@ -76,7 +76,8 @@ def _collect() -> Declared:
         f.name: (hints[f.name], given.get(f.name, f.default)) for f in fields(CollectOptions)
     }
     keys |= {"nominal": _TEXT, "half_width": _TEXT}
-    return keys | _parameters(build_scene, keyword_only=True)
+    camera = _parameters(build_scene, keyword_only=True)
+    return keys | {name: camera[name] for name in SCENE_CONSTRAINTS}  # the camera's rules
 
 
 def _parameters(
@@ -95,13 +96,13 @@ def _corrupt() -> Declared:
     from vmj.data.outliers import CORRUPT_CONSTRAINTS
 
     params = _parameters(corrupt_table)
-    params["type"] = params.pop("kind")  # vmj corrupt --type is corrupt_table's kind
     keys: dict[str, tuple[Any, Any]] = {}
     for name in CORRUPT_CONSTRAINTS:
         if name == "again":  # a switch of the command's input, not of the numbers
             continue
+        key = "type" if name == "kind" else name  # vmj corrupt --type is corrupt_table's kind
         annotation, default = params[name]
-        keys[name] = (annotation, _COMMAND_DEFAULTS["corrupt"].get(name, default))
+        keys[key] = (annotation, _COMMAND_DEFAULTS["corrupt"].get(key, default))
     return keys
 
 
