@@ -122,3 +122,69 @@ def test_every_start_feeds_the_same_loop_on_both_backends(weighting: str, init: 
     b = irls(dQ, dS, "gm", init=init, weighting=weighting, backend="numba", seed=2)  # type: ignore[arg-type]
     np.testing.assert_allclose(b.J, a.J, rtol=1e-9, atol=1e-9 * np.nanmax(np.abs(a.J)))
     np.testing.assert_array_equal(b.iterations, a.iterations)
+
+
+@pytest.mark.parametrize("weighting", ["pair", "marker", "feature"])
+@pytest.mark.parametrize("init", ["centred", "literal", "ones", "warm"])
+def test_each_compiled_start_equals_its_numpy_start(weighting: str, init: str) -> None:
+    # one iteration: the weights of the only solve are the start's, so is the scale
+    dQ, dS = _stack(np.random.default_rng(8), b=20)
+    J0 = None
+    if init == "warm":
+        J0 = irls(dQ, dS, "gm", backend="numpy").J + 0.5
+        init = "centred"
+    for scale in ("fixed", "residual"):
+        kw = {"init": init, "weighting": weighting, "scale": scale, "max_iter": 1, "J0": J0}
+        a = irls(dQ, dS, "bw", backend="numpy", **kw)  # type: ignore[arg-type]
+        b = irls(dQ, dS, "bw", backend="numba", **kw)  # type: ignore[arg-type]
+        np.testing.assert_allclose(b.weights, a.weights, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(b.sigma, a.sigma, rtol=1e-12)
+        np.testing.assert_array_equal(b.flags, a.flags)
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        {"k": 60},
+        {"k": None, "radius": 0.5},
+        {"k": 60, "weighting": "marker"},
+        {"k": 60, "init": "literal", "scale": "residual"},
+        {"k": 60, "init": "ransac", "seed": 3},
+    ],
+)
+def test_predict_by_reference_is_the_stacks_fit_bit_for_bit(params: dict[str, object]) -> None:
+    # the compiled predict forms the differences itself; the sweep and vmj estimate fit the
+    # stacks: the same bytes, so the commands and the library agree
+    from vmj.estimation.estimator import LocalJacobianEstimator
+    from vmj.estimation.irls import differences
+
+    rng = np.random.default_rng(9)
+    Q = rng.uniform(-1, 1, (800, 4))
+    A = rng.normal(size=(8, 4)) * 40
+    S = np.sin(Q) @ A.T + rng.normal(0, 0.5, (800, 8))
+    S[rng.random(800) < 0.3] += 50
+    q = rng.uniform(-1, 1, (50, 4))
+    s = np.sin(q) @ A.T
+    est = LocalJacobianEstimator("irls-gm", backend="numba", **params).fit(Q, S)  # type: ignore[arg-type]
+    fit = est.predict(q, s)
+    idx, valid = est.neighbours(q)
+    safe = np.where(valid, idx, 0)
+    dQ, dS = differences(q, s, Q[safe], S[safe])
+    ref = est.fit_stacks(dQ, dS, valid)
+    for name in ("J", "weights", "sigma", "cond", "iterations", "status", "flags"):
+        np.testing.assert_array_equal(getattr(fit, name), getattr(ref, name), err_msg=name)
+    J0 = np.nan_to_num(fit.J) + 0.1
+    np.testing.assert_array_equal(est.predict(q, s, J0=J0).J, est.fit_stacks(dQ, dS, valid, J0).J)
+
+
+def test_a_difference_that_overflows_is_a_status_by_reference() -> None:
+    from vmj.estimation.estimator import LocalJacobianEstimator
+
+    rng = np.random.default_rng(10)
+    Q = rng.uniform(-1, 1, (200, 4))
+    S = rng.normal(size=(200, 8))
+    S[0] = 1.7e308
+    est = LocalJacobianEstimator("irls-gm", k=200, backend="numba").fit(Q, S)
+    fit = est.predict(Q[:3], np.full((3, 8), -1.7e308))
+    assert list(fit.status_names()) == ["non_finite"] * 3
+    assert np.isnan(fit.J).all()

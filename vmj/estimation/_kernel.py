@@ -24,17 +24,19 @@ from numpy.typing import NDArray
 
 from vmj._types import Array
 from vmj.errors import VmjError
+from vmj.estimation._kernel_solve import mad, residuals, wls
 from vmj.estimation.config import IrlsConfig, LoopOut, Problem, Start
 from vmj.estimation.result import (
     F_ALL_WEIGHTS_ZERO,
-    MAD_CONSTANT,
-    MEANAD_CONSTANT,
-    SCALE_REL_TINY,
+    F_INIT_DEGENERATE,
+    F_NON_FINITE,
+    F_ZERO_SCALE,
+    INIT_CUTOFF,
     TINY,
 )
 from vmj.estimation.scale import SCALES
 
-__all__ = ["KERNEL_CODES", "run", "weights"]
+__all__ = ["KERNEL_CODES", "Memory", "run", "weights"]
 
 #: the norm codes :func:`weight` computes (least squares, L1, Huber, Tukey, GM, Cauchy)
 KERNEL_CODES: tuple[int, ...] = (0, 1, 2, 3, 4, 5)
@@ -78,184 +80,9 @@ def weights(code: int, p: float, z: Array) -> Array:
     return out
 
 
-@njit(cache=True)
-def median_sorted(buf: Array, n: int) -> float:  # pragma: no cover - compiled
-    s = np.sort(buf[:n])
-    med: float = 0.5 * (s[(n - 1) // 2] + s[n // 2])
-    return med
-
-
-@njit(cache=True)
-def mad(
-    v: Array, vidx: NDArray[np.int64], n: int, buf: Array
-) -> tuple[float, float, bool]:  # pragma: no cover - compiled
-    """(sigma, median, zero) of v over vidx[:n], as vmj.estimation._irls_numpy.mad_scale."""
-    xmax = 0.0
-    for j in range(n):
-        buf[j] = v[vidx[j]]
-        if abs(buf[j]) > xmax:
-            xmax = abs(buf[j])
-    med = median_sorted(buf, n)
-    total = 0.0
-    for j in range(n):
-        buf[j] = abs(v[vidx[j]] - med)
-        total += buf[j]
-    sigma = MAD_CONSTANT * median_sorted(buf, n)
-    floor = SCALE_REL_TINY * xmax
-    if sigma > floor:
-        return sigma, med, False
-    meanad = MEANAD_CONSTANT * total / n
-    if meanad > floor:
-        return meanad, med, True
-    return 1.0, med, True
-
-
-@njit(cache=True)
-def jacobi_eigh(A: Array, V: Array, lam: Array) -> None:  # pragma: no cover - compiled
-    """Eigen-decomposition of the small symmetric ``A`` (destroyed) by cyclic Jacobi.
-
-    ``A = V diag(lam) V^T``; no allocation, no LAPACK call (numba's ``np.linalg.eigh``
-    costs tens of microseconds a call in wrappers, more than the whole iteration).
-    """
-    N = A.shape[0]
-    fro = 0.0
-    for i in range(N):
-        for j in range(N):
-            fro += A[i, j] * A[i, j]
-            V[i, j] = 1.0 if i == j else 0.0
-    thresh = 1e-17 * math.sqrt(fro)
-    for _ in range(60):
-        off = 0.0
-        for p in range(N):
-            for q in range(p + 1, N):
-                off += A[p, q] * A[p, q]
-        if math.sqrt(off) <= thresh:
-            break
-        for p in range(N - 1):
-            for q in range(p + 1, N):
-                apq = A[p, q]
-                if apq == 0.0:
-                    continue
-                tau = (A[q, q] - A[p, p]) / (2.0 * apq)
-                if tau >= 0.0:
-                    t = 1.0 / (tau + math.sqrt(1.0 + tau * tau))
-                else:
-                    t = -1.0 / (-tau + math.sqrt(1.0 + tau * tau))
-                c = 1.0 / math.sqrt(1.0 + t * t)
-                s = t * c
-                for k in range(N):  # A <- A J
-                    akp = A[k, p]
-                    akq = A[k, q]
-                    A[k, p] = c * akp - s * akq
-                    A[k, q] = s * akp + c * akq
-                for k in range(N):  # A <- J^T A
-                    apk = A[p, k]
-                    aqk = A[q, k]
-                    A[p, k] = c * apk - s * aqk
-                    A[q, k] = s * apk + c * aqk
-                A[p, q] = 0.0
-                A[q, p] = 0.0
-                for k in range(N):  # V <- V J
-                    vkp = V[k, p]
-                    vkq = V[k, q]
-                    V[k, p] = c * vkp - s * vkq
-                    V[k, q] = s * vkp + c * vkq
-    for i in range(N):
-        lam[i] = A[i, i]
-
-
-@njit(cache=True)
-def wls(
-    dQ: Array,
-    dS: Array,
-    c0: int,
-    vidx: NDArray[np.int64],
-    n: int,
-    w: Array,
-    rcond: float,
-    G: Array,
-    R: Array,
-    Jt: Array,
-    V: Array,
-    lam: Array,
-    T: Array,
-) -> tuple[int, float]:  # pragma: no cover - compiled
-    """Jt = J^T (N, d) of the block at columns ``c0 : c0 + d`` <- min-norm weighted LS;
-    returns (rank, cond).  G, R, V, lam, T: work."""
-    N = G.shape[0]
-    M = R.shape[1]
-    G[:, :] = 0.0
-    R[:, :] = 0.0
-    for j in range(n):
-        k = vidx[j]
-        wk = w[k]
-        if wk == 0.0:
-            continue
-        for a in range(N):
-            qa = wk * dQ[k, a]
-            for c in range(a, N):
-                G[a, c] += qa * dQ[k, c]
-            for m in range(M):
-                R[a, m] += qa * dS[k, c0 + m]
-    for a in range(N):
-        for c in range(a):
-            G[a, c] = G[c, a]
-    jacobi_eigh(G, V, lam)
-    lmax = lam[0]
-    lmin = lam[0]
-    for i in range(1, N):
-        lmax = max(lmax, lam[i])
-        lmin = min(lmin, lam[i])
-    cut = rcond * rcond * lmax
-    rank = 0
-    # T = diag(inv) V^T R  (N, d); Jt = J^T = V T  (N, d).  Inner loops run over the
-    # contiguous feature axis so that they vectorise.
-    for i in range(N):
-        for m in range(M):
-            T[i, m] = 0.0
-        if lam[i] > cut:
-            rank += 1
-            for a in range(N):
-                v = V[a, i]
-                for m in range(M):
-                    T[i, m] += v * R[a, m]
-            inv = 1.0 / lam[i]
-            for m in range(M):
-                T[i, m] *= inv
-    for a in range(N):
-        for m in range(M):
-            Jt[a, m] = 0.0
-        for i in range(N):
-            v = V[a, i]
-            for m in range(M):
-                Jt[a, m] += v * T[i, m]
-    cond = math.sqrt(lmax / lmin) if rank == N else math.inf
-    return rank, cond
-
-
-@njit(cache=True)
-def residuals(
-    dQ: Array, dS: Array, c0: int, vidx: NDArray[np.int64], n: int, Jt: Array, e: Array, r: Array
-) -> None:  # pragma: no cover - compiled
-    """e[k] = ||ds_k - J dq_k|| on the block's columns, for the valid k; r (d,): work."""
-    N, M = Jt.shape
-    for j in range(n):
-        k = vidx[j]
-        for m in range(M):
-            r[m] = dS[k, c0 + m]
-        for a in range(N):
-            qa = dQ[k, a]
-            for m in range(M):
-                r[m] -= qa * Jt[a, m]
-        acc = 0.0
-        for m in range(M):
-            acc += r[m] * r[m]
-        e[k] = math.sqrt(acc)
-
-
 class _Cfg(NamedTuple):
     """The config as the kernel's scalars: norm code and constant, scale rule index,
-    tol, max_iter, rcond, block width."""
+    tol, max_iter, rcond, block width, start code (-1: the start's weights are given)."""
 
     code: int
     p: float
@@ -264,6 +91,86 @@ class _Cfg(NamedTuple):
     max_iter: int
     rcond: float
     d: int
+    start: int
+
+
+class Memory(NamedTuple):
+    """Neighbourhoods by reference: memory rows ``q`` ``(P, N)``, ``s`` ``(P, M)``, the
+    queries ``q_c`` ``(B, N)``, ``s_c`` ``(B, M)`` and neighbour rows ``idx`` ``(B, K)``;
+    the kernel forms ``dq_k = q_c - q_k``, ``ds_k = s_c - s_k`` itself, query by query
+    (no ``(B, K, M)`` stack is made)."""
+
+    q: Array
+    s: Array
+    q_c: Array
+    s_c: Array
+    idx: NDArray[np.int64]
+
+
+@njit(cache=True)
+def _x_scale(
+    Sb: Array, c0: int, d: int, vidx: NDArray[np.int64], n: int, x: Array, buf: Array
+) -> tuple[float, float, bool]:  # pragma: no cover - compiled
+    """Eq. (7) on the block norms ``x_k = ||ds_k||`` of columns ``c0 : c0 + d``."""
+    for j in range(n):
+        k = vidx[j]
+        acc = 0.0
+        for m in range(d):
+            acc += Sb[k, c0 + m] * Sb[k, c0 + m]
+        x[k] = math.sqrt(acc)
+    return mad(x, vidx, n, buf)
+
+
+@njit(cache=True)
+def _start(
+    Qb: Array,
+    Sb: Array,
+    c0: int,
+    vidx: NDArray[np.int64],
+    n: int,
+    cfg: _Cfg,
+    J0b: Array,
+    w: Array,
+    Jp: Array,
+    work: tuple[Array, Array, Array, Array, Array, Array, Array, Array, Array, Array, Array],
+) -> tuple[float, int]:  # pragma: no cover - compiled
+    """A start of :data:`vmj.estimation.starts.STARTS` with a kernel code, on one block:
+    ``w`` (K,) and ``Jp`` (N, d) filled; returns ``(sigma, flags)``.  Statement for
+    statement :mod:`vmj.estimation.starts` (centred 0, literal 1, ones 2, warm 3)."""
+    e, r, buf, x = work[6], work[7], work[8], work[10]
+    N, d = Jp.shape
+    sigma, med, zero = _x_scale(Sb, c0, d, vidx, n, x, buf)
+    flags = F_ZERO_SCALE if zero else 0
+    if cfg.start == 3:  # warm: the norm's weights of J0's residuals
+        for m in range(d):
+            for a in range(N):
+                Jp[a, m] = J0b[c0 + m, a]
+        residuals(Qb, Sb, c0, vidx, n, Jp, e, r)
+        if cfg.scale == 1:
+            sig_e, _, zero_e = mad(e, vidx, n, buf)
+            if not zero_e:
+                sigma = sig_e
+        for j in range(n):
+            k = vidx[j]
+            w[k] = weight(cfg.code, cfg.p, e[k] / sigma)
+    else:
+        for j in range(n):
+            k = vidx[j]
+            if cfg.start == 1:
+                w[k] = 1.0 if x[k] <= INIT_CUTOFF * sigma else 0.0
+            elif cfg.start == 0:
+                w[k] = 1.0 if abs(x[k] - med) <= INIT_CUTOFF * sigma else 0.0
+            else:
+                w[k] = 1.0
+    kept = 0
+    for j in range(n):
+        if w[vidx[j]] > 0.0:
+            kept += 1
+    if kept < N:
+        for j in range(n):
+            w[vidx[j]] = 1.0
+        flags |= F_INIT_DEGENERATE
+    return sigma, flags
 
 
 @njit(cache=True)
@@ -277,16 +184,15 @@ def _block(
     cfg: _Cfg,
     w: Array,
     Jp: Array,
-    work: tuple[Array, Array, Array, Array, Array, Array, Array, Array, Array],
+    work: tuple[Array, Array, Array, Array, Array, Array, Array, Array, Array, Array, Array],
     J_out: Array,
 ) -> tuple[int, bool, float, int, int, float]:  # pragma: no cover - compiled
     """Fig. 4's loop for one block; ``w`` holds the start weights, ``Jp`` (N, d) the
     previous J.  Writes ``J_out`` (M, N) rows ``c0 : c0 + d``; ``w`` ends as the last
     solve's weights.  Returns (iterations, converged, sigma, flags, rank, cond)."""
-    G, R, Jt, V, lam, T, e, r, buf = work
+    G, R, Jt, V, lam, T, e, r, buf, w_used = work[:10]
     N, d = Jp.shape
     K = w.shape[0]
-    w_used = np.empty(K)
     sigma_used = sigma
     rank, cond = 0, math.nan
     for t in range(1, cfg.max_iter + 1):
@@ -329,22 +235,67 @@ def _block(
     return 0, False, sigma_used, 0, rank, cond
 
 
+@njit(cache=True)
+def _gather(
+    prob: tuple[Array, Array, NDArray[np.bool_], NDArray[np.bool_]],
+    mem: tuple[Array, Array, Array, Array, NDArray[np.int64]],
+    by_ref: bool,
+    b: int,
+    Qb: Array,
+    Sb: Array,
+) -> bool:  # pragma: no cover - compiled
+    """Query ``b``'s differences into ``Qb`` (K, N), ``Sb`` (K, M): from the stacks, or
+    formed from the memory rows (``by_ref``).  Returns whether a valid one is not finite."""
+    dQ, dS, valid, _ = prob
+    q, s, q_c, s_c, idx = mem
+    K, N = Qb.shape
+    M = Sb.shape[1]
+    bad = False
+    for k in range(K):
+        if by_ref:
+            if not valid[b, k]:
+                for a in range(N):
+                    Qb[k, a] = 0.0
+                for m in range(M):
+                    Sb[k, m] = 0.0
+                continue
+            row = idx[b, k]
+            for a in range(N):
+                Qb[k, a] = q_c[b, a] - q[row, a]
+                bad |= not math.isfinite(Qb[k, a])
+            for m in range(M):
+                Sb[k, m] = s_c[b, m] - s[row, m]
+                bad |= not math.isfinite(Sb[k, m])
+        else:
+            for a in range(N):
+                Qb[k, a] = dQ[b, k, a]
+            for m in range(M):
+                Sb[k, m] = dS[b, k, m]
+    return bad
+
+
 @njit(cache=True, parallel=True)
 def _kernel(
     prob: tuple[Array, Array, NDArray[np.bool_], NDArray[np.bool_]],
-    start: tuple[Array, Array, Array, bool],
+    mem: tuple[Array, Array, Array, Array, NDArray[np.int64]],
+    by_ref: bool,
+    start: tuple[Array, Array, NDArray[np.int64], Array, bool],
     cfg: _Cfg,
     out: tuple[Array, Array, Array, Array, Array, Array, Array, Array],
 ) -> None:  # pragma: no cover - compiled
-    dQ, dS, valid, skip = prob
-    w0, sig0, J0, has_J0 = start
+    valid, skip = prob[2], prob[3]
+    w0, sig0, flags0, J0, has_J0 = start
     J_out, it_out, conv_out, flags_out, sigma_out, cond_out, rank_out, w_out = out
-    B, K, N = dQ.shape
-    M = dS.shape[2]
+    B, K = valid.shape
+    N, M = J_out.shape[2], J_out.shape[1]
     d = cfg.d
     L = M // d
     for b in prange(B):
-        if skip[b]:
+        Qb = np.empty((K, N))
+        Sb = np.empty((K, M))
+        if _gather(prob, mem, by_ref, b, Qb, Sb):
+            for blk in range(L):
+                flags_out[b, blk] = F_NON_FINITE
             continue
         vidx = np.empty(K, dtype=np.int64)
         n = 0
@@ -362,50 +313,78 @@ def _kernel(
             np.zeros(K),
             np.empty(d),
             np.empty(K),
+            np.zeros(K),
+            np.zeros(K),
         )
         Jp = np.zeros((N, d))
         for blk in range(L):
             c0 = blk * d
             w = w_out[b, blk]
-            for k in range(K):
-                w[k] = w0[b, blk, k]
-            for a in range(N):
-                for m in range(d):
-                    Jp[a, m] = J0[b, c0 + m, a] if has_J0 else 0.0
+            if skip[b]:  # not iterated: the eq. (7) scale of its valid neighbours only
+                if cfg.start >= 0:
+                    sigma_out[b, blk] = (
+                        _x_scale(Sb, c0, d, vidx, n, work[10], work[8])[0] if n > 0 else math.nan
+                    )
+                continue
+            if cfg.start >= 0:
+                sig, f0 = _start(Qb, Sb, c0, vidx, n, cfg, J0[b], w, Jp, work)
+            else:
+                sig, f0 = sig0[b, blk], flags0[b, blk]
+                for k in range(K):
+                    w[k] = w0[b, blk, k]
+                for a in range(N):
+                    for m in range(d):
+                        Jp[a, m] = J0[b, c0 + m, a] if has_J0 else 0.0
             it, conv, sig, f, rank, cond = _block(
-                dQ[b], dS[b], c0, vidx, n, sig0[b, blk], cfg, w, Jp, work, J_out[b]
+                Qb, Sb, c0, vidx, n, sig, cfg, w, Jp, work, J_out[b]
             )
             it_out[b, blk] = it
             conv_out[b, blk] = conv
             sigma_out[b, blk] = sig
-            flags_out[b, blk] |= f
+            flags_out[b, blk] = f0 | f
             rank_out[b, blk] = rank
             cond_out[b, blk] = cond
 
 
-def run(p: Problem, st: Start, cfg: IrlsConfig) -> LoopOut:
-    """The compiled loop on ``p`` from ``st``: the same :class:`LoopOut` as the numpy loop."""
+def run(
+    p: Problem, st: Start | None, cfg: IrlsConfig, start_code: int, mem: Memory | None = None
+) -> LoopOut:
+    """The compiled loop on ``p``: the same :class:`LoopOut` as the numpy loop.
+
+    ``start_code`` >= 0 computes the start in the kernel (``st`` is None); -1 takes the
+    weights, scale and flags of ``st`` (a start without a kernel code, e.g. ransac).  With
+    ``mem`` the differences are formed from the memory rows (``p.dQ``, ``p.dS`` unused: a
+    ``(B, 0, N)`` and ``(B, 0, M)`` shape suffices) and a non-finite one flags its query."""
     code = int(type(cfg.norm).KERNEL_CODE)
     if code not in KERNEL_CODES:
         raise VmjError(
             f"the numba backend does not know the norm {type(cfg.norm).__name__} "
             f"(KERNEL_CODE {code}); use backend='numpy'"
         )
-    B, K, N = p.dQ.shape
+    B, K = p.valid.shape
+    N = p.dQ.shape[2]
     M = p.dS.shape[2]
     d = cfg.block_width(M)
     L = M // d
+    given = st is not None
     out = LoopOut(
         J=np.zeros((B, M, N)),
         iterations=np.zeros((B, L), dtype=np.int64),
         converged=np.zeros((B, L), dtype=bool),
-        flags=np.ascontiguousarray(st.flags.reshape(B, L), dtype=np.int64).copy(),
-        sigma=np.ascontiguousarray(st.sigma.reshape(B, L), dtype=np.float64).copy(),
+        flags=np.zeros((B, L), dtype=np.int64),
+        sigma=np.full((B, L), np.nan),
         cond=np.full((B, L), np.nan),
         rank=np.zeros((B, L), dtype=np.int64),
         weights=np.zeros((B, L, K)),
     )
-    J0 = np.zeros((1, 1, 1)) if st.J_prev is None else np.ascontiguousarray(st.J_prev)
+    J0 = p.J0 if st is None else st.J_prev
+    J0a = np.zeros((B, 1, 1)) if J0 is None else np.ascontiguousarray(J0, dtype=np.float64)
+    if st is not None:
+        out.flags[:] = st.flags.reshape(B, L)
+        out.sigma[:] = st.sigma.reshape(B, L)
+        w0 = np.ascontiguousarray(st.w0, dtype=np.float64)
+    else:
+        w0 = np.zeros((1, 1, 1))
     kcfg = _Cfg(
         code,
         float(cfg.norm.kernel_params()[0]),
@@ -414,20 +393,20 @@ def run(p: Problem, st: Start, cfg: IrlsConfig) -> LoopOut:
         int(cfg.max_iter),
         float(cfg.rcond),
         int(d),
+        -1 if given else int(start_code),
     )
+    e2, e1, ei = np.zeros((1, 1)), np.zeros((1, 1, 1)), np.zeros((1, 1), dtype=np.int64)
+    refs = (e2, e2, e2, e2, ei) if mem is None else tuple(np.ascontiguousarray(a) for a in mem)
     _kernel(
         (
-            np.ascontiguousarray(p.dQ),
-            np.ascontiguousarray(p.dS),
+            e1 if mem is not None else np.ascontiguousarray(p.dQ),
+            e1 if mem is not None else np.ascontiguousarray(p.dS),
             np.ascontiguousarray(p.valid),
             np.ascontiguousarray(p.skip),
         ),
-        (
-            np.ascontiguousarray(st.w0, dtype=np.float64),
-            out.sigma.copy(),
-            J0,
-            st.J_prev is not None,
-        ),
+        refs,  # type: ignore[arg-type]
+        mem is not None,
+        (w0, out.sigma.copy(), out.flags.copy(), J0a, J0 is not None),
         kcfg,
         tuple(out),  # type: ignore[arg-type]
     )

@@ -27,7 +27,7 @@ import numpy as np
 from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
 from vmj.estimation.config import IrlsConfig
-from vmj.estimation.irls import differences, lls, resolve, run
+from vmj.estimation.irls import differences, lls, resolve, run, run_by_reference
 from vmj.estimation.neighbours import GrowingIndex
 from vmj.estimation.norms import NORMS, Norm
 from vmj.estimation.params import (
@@ -315,9 +315,18 @@ class LocalJacobianEstimator:
             idx, valid = self._neighbours(q_c)
         else:
             idx, valid = self._given_neighbours(neighbours, q_c.shape[0])
-        safe = np.where(valid, idx, 0)
-        dQ, dS = differences(q_c, s_c, self.index_.data[safe], self.memory_s_[safe])
-        fit = self._solve(dQ, dS, valid, J0)
+        cfg = self.config(int(idx.shape[0] * idx.shape[1]))
+        if cfg is None:
+            safe = np.where(valid, idx, 0)
+            dQ, dS = differences(q_c, s_c, self.index_.data[safe], self.memory_s_[safe])
+            fit = lls(dQ, dS, valid=valid)
+        else:  # the compiled kernel forms the differences itself; numpy forms the stacks
+            if J0 is not None:
+                J0 = np.asarray(J0, dtype=np.float64)
+                if not np.all(np.isfinite(J0)):
+                    raise VmjError("J0 contains NaN or infinite entries.")
+            memory = (self.index_.data, self.memory_s_)
+            fit = run_by_reference(cfg, memory, (q_c, s_c), idx, valid, J0)
         fit.neighbours = np.where(valid, idx, -1)
         return fit
 

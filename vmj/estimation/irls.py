@@ -43,7 +43,7 @@ from vmj.estimation.result import (
     finish,
 )
 from vmj.estimation.scale import mad_scale
-from vmj.estimation.starts import start_of
+from vmj.estimation.starts import rule_of, start_of
 from vmj.params import validate
 
 Init = Literal["centred", "literal", "ones", "ransac"]
@@ -65,6 +65,7 @@ __all__ = [
     "resolve",
     "resolve_norm",
     "run",
+    "run_by_reference",
 ]
 
 
@@ -309,26 +310,70 @@ def run(
     skip = (flags0 & (F_NON_FINITE | F_TOO_FEW)) != 0
     d = cfg.block_width(M)
     L = M // d
+    fits = []
     if cfg.backend == "numba":
         from vmj.estimation import _kernel
 
-        loop = _kernel.run
-        step = max(B, 1)  # the kernel holds no (B, K, M) temporaries: one pass
-    else:
-        loop = _loop.run
-        step = cfg.queries_per_pass(L)
-    fits = []
+        p = Problem(dQ, dS, valid, skip, J0)  # one pass: the kernel holds no stack temporaries
+        rule = rule_of(p, cfg)
+        st = None if rule.kernel_code >= 0 else rule.fn(p, cfg)
+        fits.append(_fit(_kernel.run(p, st, cfg, rule.kernel_code), p, flags0, cfg))
+        return concat_fits(fits)
+    step = cfg.queries_per_pass(L)
     for lo in range(0, max(B, 1), step):
         sl = slice(lo, min(lo + step, B))
         p = Problem(dQ[sl], dS[sl], valid[sl], skip[sl], None if J0 is None else J0[sl])
-        out = loop(p, start_of(p, cfg), cfg)
+        out = _loop.run(p, start_of(p, cfg), cfg)
         fits.append(_fit(out, p, flags0[sl], cfg))
     return concat_fits(fits)
 
 
+def run_by_reference(
+    cfg: IrlsConfig,
+    memory: tuple[Array, Array],
+    queries: tuple[Array, Array],
+    idx: IntArray,
+    valid: BoolArray,
+    J0: Array | None = None,
+) -> Fit:
+    """:func:`run` on the neighbourhoods ``memory[idx]`` of ``queries``, the compiled
+    kernel forming their differences itself (no ``(B, K, M)`` stack is made).
+
+    The same bytes as :func:`run` on :func:`differences` of the same rows.  For
+    ``cfg.backend == "numba"`` and a start with a compiled twin; any other configuration
+    forms the stacks and calls :func:`run`.  The rows and queries must be finite (the
+    estimator's checks); ``idx`` may hold anything where ``valid`` is False.
+    """
+    q, s = memory
+    q_c, s_c = queries
+    safe = np.where(valid, idx, 0)
+    B = valid.shape[0]
+    N, M = q.shape[1], s.shape[1]
+    p = Problem(np.zeros((B, 0, N)), np.zeros((B, 0, M)), valid, np.zeros(B, bool), J0)
+    if cfg.backend != "numba" or rule_of(p, cfg).kernel_code < 0:
+        dQ, dS = differences(q_c, s_c, q[safe], s[safe])
+        return run(cfg, dQ, dS, valid, J0)
+    from vmj.estimation import _kernel
+
+    check_weighting(cfg.layout.name, M)
+    if J0 is not None and J0.shape != (B, M, N):
+        raise VmjError(f"J0 must be ({B}, {M}, {N}), got {J0.shape}.")
+    flags0 = np.where(valid.sum(axis=1) < N, F_TOO_FEW, 0).astype(np.int64)
+    p = p._replace(skip=flags0 != 0)
+    mem = _kernel.Memory(q, s, q_c, s_c, safe.astype(np.int64))
+    out = _kernel.run(p, None, cfg, rule_of(p, cfg).kernel_code, mem)
+    bad = (out.flags[:, 0] & F_NON_FINITE) != 0  # a difference overflowed
+    if bad.any():
+        flags0 = np.where(bad, F_NON_FINITE, flags0)
+        out.flags[bad] = 0
+        p = p._replace(skip=p.skip | bad)
+    return _fit(out, p, flags0, cfg)
+
+
 def _fit(out: LoopOut, p: Problem, flags0: IntArray, cfg: IrlsConfig) -> Fit:
     """The per-block outputs of a pass as one :class:`Fit` per query."""
-    B, K, N = p.dQ.shape
+    B, K = p.valid.shape
+    N = out.J.shape[2]
     L = out.iterations.shape[1]
     flat = LoopOut(
         out.J.reshape(B * L, -1, N),

@@ -14,12 +14,15 @@ and the warm start, taken whenever a ``J0`` is given: the norm's weights of ``J0
 residuals (scale from those residuals under ``scale="residual"``), ``J0`` also being the
 previous J of the first stopping test.  Every start falls back to all-ones weights where
 it keeps fewer than N neighbours (``INIT_DEGENERATE``).  A new start is one function
-here and one entry in :data:`STARTS`.
+here and one entry in :data:`STARTS`; its compiled twin, if it has one, is a branch of
+``_start`` in :mod:`vmj.estimation._kernel` (without one the compiled backend iterates from
+the numpy start's weights, as for ransac).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -29,7 +32,7 @@ from vmj.estimation.config import IrlsConfig, Problem, Start
 from vmj.estimation.result import F_INIT_DEGENERATE, F_ZERO_SCALE, INIT_CUTOFF
 from vmj.estimation.scale import mad_scale
 
-__all__ = ["STARTS", "WARM", "start_of"]
+__all__ = ["STARTS", "WARM", "StartRule", "rule_of", "start_of"]
 
 StartFn = Callable[[Problem, IrlsConfig], Start]
 
@@ -112,18 +115,31 @@ def ransac(p: Problem, cfg: IrlsConfig) -> Start:
     return Start(w0.reshape(B, L, K), sigma.reshape(B, L), flags.reshape(B, L), None)
 
 
+@dataclass(frozen=True)
+class StartRule:
+    """A start: its numpy function and the code of its compiled twin in the kernel's
+    ``_start`` (``-1``: none; the compiled backend then takes the numpy start's weights)."""
+
+    fn: StartFn
+    kernel_code: int = -1
+
+
 #: the starts by ``init`` name (``INITS`` and the CLI choices follow from the keys)
-STARTS: dict[str, StartFn] = {
-    "centred": _paper(lambda x, med, sigma: np.abs(x - med) <= INIT_CUTOFF * sigma),
-    "literal": _paper(lambda x, med, sigma: x <= INIT_CUTOFF * sigma),
-    "ones": _paper(lambda x, med, sigma: np.ones(x.shape, dtype=bool)),
-    "ransac": ransac,
+STARTS: dict[str, StartRule] = {
+    "centred": StartRule(_paper(lambda x, med, sigma: np.abs(x - med) <= INIT_CUTOFF * sigma), 0),
+    "literal": StartRule(_paper(lambda x, med, sigma: x <= INIT_CUTOFF * sigma), 1),
+    "ones": StartRule(_paper(lambda x, med, sigma: np.ones(x.shape, dtype=bool)), 2),
+    "ransac": StartRule(ransac),
 }
 #: the start taken whenever a warm ``J0`` is given
-WARM: StartFn = warm
+WARM = StartRule(warm, 3)
+
+
+def rule_of(p: Problem, cfg: IrlsConfig) -> StartRule:
+    """The start rule of ``p`` under ``cfg``: the warm start if ``p`` has a ``J0``."""
+    return WARM if p.J0 is not None else STARTS[cfg.start]
 
 
 def start_of(p: Problem, cfg: IrlsConfig) -> Start:
-    """The start of ``p`` under ``cfg``: the warm start if ``p`` has a ``J0``."""
-    fn = WARM if p.J0 is not None else STARTS[cfg.start]
-    return fn(p, cfg)
+    """The numpy start of ``p`` under ``cfg`` (:func:`rule_of`)."""
+    return rule_of(p, cfg).fn(p, cfg)

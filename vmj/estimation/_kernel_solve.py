@@ -1,0 +1,195 @@
+"""The compiled kernel's small pieces (numba, ``cache=True``): the eq. (7) scale with its
+fallbacks, a Jacobi eigen-solver, a block's weighted least-squares solve, residual norms.
+
+Each reproduces its numpy counterpart (:mod:`vmj.estimation.scale`,
+:mod:`vmj.estimation.layouts`) statement for statement.  Used only by
+:mod:`vmj.estimation._kernel`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from vmj._types import Array
+from vmj.estimation.result import MAD_CONSTANT, MEANAD_CONSTANT, SCALE_REL_TINY
+
+__all__ = ["jacobi_eigh", "mad", "median_sorted", "residuals", "wls"]
+
+
+@njit(cache=True)
+def median_sorted(buf: Array, n: int) -> float:  # pragma: no cover - compiled
+    s = np.sort(buf[:n])
+    med: float = 0.5 * (s[(n - 1) // 2] + s[n // 2])
+    return med
+
+
+@njit(cache=True)
+def mad(
+    v: Array, vidx: NDArray[np.int64], n: int, buf: Array
+) -> tuple[float, float, bool]:  # pragma: no cover - compiled
+    """(sigma, median, zero) of v over vidx[:n], as vmj.estimation._irls_numpy.mad_scale."""
+    xmax = 0.0
+    for j in range(n):
+        buf[j] = v[vidx[j]]
+        if abs(buf[j]) > xmax:
+            xmax = abs(buf[j])
+    med = median_sorted(buf, n)
+    total = 0.0
+    for j in range(n):
+        buf[j] = abs(v[vidx[j]] - med)
+        total += buf[j]
+    sigma = MAD_CONSTANT * median_sorted(buf, n)
+    floor = SCALE_REL_TINY * xmax
+    if sigma > floor:
+        return sigma, med, False
+    meanad = MEANAD_CONSTANT * total / n
+    if meanad > floor:
+        return meanad, med, True
+    return 1.0, med, True
+
+
+@njit(cache=True)
+def jacobi_eigh(A: Array, V: Array, lam: Array) -> None:  # pragma: no cover - compiled
+    """Eigen-decomposition of the small symmetric ``A`` (destroyed) by cyclic Jacobi.
+
+    ``A = V diag(lam) V^T``; no allocation, no LAPACK call (numba's ``np.linalg.eigh``
+    costs tens of microseconds a call in wrappers, more than the whole iteration).
+    """
+    N = A.shape[0]
+    fro = 0.0
+    for i in range(N):
+        for j in range(N):
+            fro += A[i, j] * A[i, j]
+            V[i, j] = 1.0 if i == j else 0.0
+    thresh = 1e-17 * math.sqrt(fro)
+    for _ in range(60):
+        off = 0.0
+        for p in range(N):
+            for q in range(p + 1, N):
+                off += A[p, q] * A[p, q]
+        if math.sqrt(off) <= thresh:
+            break
+        for p in range(N - 1):
+            for q in range(p + 1, N):
+                apq = A[p, q]
+                if apq == 0.0:
+                    continue
+                tau = (A[q, q] - A[p, p]) / (2.0 * apq)
+                if tau >= 0.0:
+                    t = 1.0 / (tau + math.sqrt(1.0 + tau * tau))
+                else:
+                    t = -1.0 / (-tau + math.sqrt(1.0 + tau * tau))
+                c = 1.0 / math.sqrt(1.0 + t * t)
+                s = t * c
+                for k in range(N):  # A <- A J
+                    akp = A[k, p]
+                    akq = A[k, q]
+                    A[k, p] = c * akp - s * akq
+                    A[k, q] = s * akp + c * akq
+                for k in range(N):  # A <- J^T A
+                    apk = A[p, k]
+                    aqk = A[q, k]
+                    A[p, k] = c * apk - s * aqk
+                    A[q, k] = s * apk + c * aqk
+                A[p, q] = 0.0
+                A[q, p] = 0.0
+                for k in range(N):  # V <- V J
+                    vkp = V[k, p]
+                    vkq = V[k, q]
+                    V[k, p] = c * vkp - s * vkq
+                    V[k, q] = s * vkp + c * vkq
+    for i in range(N):
+        lam[i] = A[i, i]
+
+
+@njit(cache=True)
+def wls(
+    dQ: Array,
+    dS: Array,
+    c0: int,
+    vidx: NDArray[np.int64],
+    n: int,
+    w: Array,
+    rcond: float,
+    G: Array,
+    R: Array,
+    Jt: Array,
+    V: Array,
+    lam: Array,
+    T: Array,
+) -> tuple[int, float]:  # pragma: no cover - compiled
+    """Jt = J^T (N, d) of the block at columns ``c0 : c0 + d`` <- min-norm weighted LS;
+    returns (rank, cond).  G, R, V, lam, T: work."""
+    N = G.shape[0]
+    M = R.shape[1]
+    G[:, :] = 0.0
+    R[:, :] = 0.0
+    for j in range(n):
+        k = vidx[j]
+        wk = w[k]
+        if wk == 0.0:
+            continue
+        for a in range(N):
+            qa = wk * dQ[k, a]
+            for c in range(a, N):
+                G[a, c] += qa * dQ[k, c]
+            for m in range(M):
+                R[a, m] += qa * dS[k, c0 + m]
+    for a in range(N):
+        for c in range(a):
+            G[a, c] = G[c, a]
+    jacobi_eigh(G, V, lam)
+    lmax = lam[0]
+    lmin = lam[0]
+    for i in range(1, N):
+        lmax = max(lmax, lam[i])
+        lmin = min(lmin, lam[i])
+    cut = rcond * rcond * lmax
+    rank = 0
+    # T = diag(inv) V^T R  (N, d); Jt = J^T = V T  (N, d).  Inner loops run over the
+    # contiguous feature axis so that they vectorise.
+    for i in range(N):
+        for m in range(M):
+            T[i, m] = 0.0
+        if lam[i] > cut:
+            rank += 1
+            for a in range(N):
+                v = V[a, i]
+                for m in range(M):
+                    T[i, m] += v * R[a, m]
+            inv = 1.0 / lam[i]
+            for m in range(M):
+                T[i, m] *= inv
+    for a in range(N):
+        for m in range(M):
+            Jt[a, m] = 0.0
+        for i in range(N):
+            v = V[a, i]
+            for m in range(M):
+                Jt[a, m] += v * T[i, m]
+    cond = math.sqrt(lmax / lmin) if rank == N else math.inf
+    return rank, cond
+
+
+@njit(cache=True)
+def residuals(
+    dQ: Array, dS: Array, c0: int, vidx: NDArray[np.int64], n: int, Jt: Array, e: Array, r: Array
+) -> None:  # pragma: no cover - compiled
+    """e[k] = ||ds_k - J dq_k|| on the block's columns, for the valid k; r (d,): work."""
+    N, M = Jt.shape
+    for j in range(n):
+        k = vidx[j]
+        for m in range(M):
+            r[m] = dS[k, c0 + m]
+        for a in range(N):
+            qa = dQ[k, a]
+            for m in range(M):
+                r[m] -= qa * Jt[a, m]
+        acc = 0.0
+        for m in range(M):
+            acc += r[m] * r[m]
+        e[k] = math.sqrt(acc)
