@@ -255,12 +255,14 @@ class LocalJacobianEstimator:
         P = self.index_.size
         if self.k is not None:
             k = int(self.k)
+            cfg = self.config(int(q_c.shape[0]) * k)
+            compiled = cfg is not None and cfg.backend == "numba"
             if self.exclude_self and k < P:
-                idx, dist = self.index_.knn(q_c, k + 1)
+                idx, dist = self.index_.knn(q_c, k + 1, compiled)
                 drop_first = dist[:, 0] == 0.0
                 idx = np.where(drop_first[:, None], idx[:, 1:], idx[:, :-1])
             else:
-                idx, _ = self.index_.knn(q_c, k)
+                idx, _ = self.index_.knn(q_c, k, compiled)
             return idx, np.ones(idx.shape, dtype=bool)
         assert self.radius is not None
         idx, valid = self.index_.radius(q_c, float(self.radius))

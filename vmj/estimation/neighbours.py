@@ -191,14 +191,18 @@ class GrowingIndex:
             self._tree_ = _tree(self._data[: self._n_tree].copy())
         return self._tree_
 
-    def _candidates(self, q_c: Array, k: int) -> IntArray:
+    def _candidates(self, q_c: Array, k: int, compiled: bool = False) -> IntArray:
         B = len(q_c)
         parts = []
         if self._n_tree > 0:
             # one extra, so that a tie at the k-th place is resolved by index as in brute
             # force (the tree breaks ties its own way)
             kk = min(k + 1, self._n_tree)
-            if self._tree_ is None and _brute(B, self._n_tree):
+            if self._tree_ is None and _brute(B, self._n_tree) and compiled:
+                from vmj.estimation import _kernel_search
+
+                parts.append(_kernel_search.candidates(self._data[: self._n_tree], q_c, kk))
+            elif self._tree_ is None and _brute(B, self._n_tree):
                 parts.append(_brute_candidates(self._data[: self._n_tree], q_c, kk))
             else:
                 tree = self._tree
@@ -210,12 +214,19 @@ class GrowingIndex:
             parts.append(np.broadcast_to(buf, (B, buf.size)))
         return np.ascontiguousarray(np.concatenate(parts, axis=1))
 
-    def knn(self, q_c: Array, k: int) -> tuple[IntArray, Array]:
-        """``(idx, dist)`` ``(B, k)`` of the ``k`` nearest stored rows, nearest first."""
+    def knn(self, q_c: Array, k: int, compiled: bool = False) -> tuple[IntArray, Array]:
+        """``(idx, dist)`` ``(B, k)`` of the ``k`` nearest stored rows, nearest first.
+
+        ``compiled``: an exhaustive search finds its candidates in the compiled kernel
+        (:mod:`vmj.estimation._kernel_search`, numba); the same neighbours either way."""
         q_c = _as_queries(q_c, self._n_dims)
         k = _check_k(k, self._size)
-        idx = self._candidates(q_c, k)
-        return _select(idx, _dist(q_c, self._data, idx), k)
+        idx = self._candidates(q_c, k, compiled)
+        dist = _dist(q_c, self._data, np.maximum(idx, 0))
+        pad = idx < 0
+        if pad.any():  # the compiled candidates' padding: never among the k nearest
+            dist[pad] = np.inf
+        return _select(idx, dist, k)
 
     def radius(self, q_c: Array, r: float, max_k: int | None = None) -> tuple[IntArray, BoolArray]:
         """Open ball ``||q_c - q_p|| < r`` of eq. (5): ``idx`` padded with -1 and ``valid``.
