@@ -188,3 +188,25 @@ def test_a_difference_that_overflows_is_a_status_by_reference() -> None:
     fit = est.predict(Q[:3], np.full((3, 8), -1.7e308))
     assert list(fit.status_names()) == ["non_finite"] * 3
     assert np.isnan(fit.J).all()
+
+
+@pytest.mark.parametrize("grid", [False, True])
+def test_the_compiled_candidate_search_gives_the_same_neighbours(grid: bool) -> None:
+    # exhaustive small searches: candidates from the compiled kernel, ranked the canonical
+    # way, equal the numpy search bit for bit, ties (a grid memory, duplicated rows) included
+    from vmj.estimation.neighbours import GrowingIndex
+
+    rng = np.random.default_rng(11)
+    for trial in range(8):
+        n = int(rng.integers(5, 2500))
+        pts = rng.integers(-3, 4, (n, 4)).astype(float) if grid else rng.uniform(-1, 1, (n, 4))
+        pts[: n // 10] = pts[n // 10 : 2 * (n // 10)]  # duplicated rows
+        q = np.vstack([pts[:5], rng.uniform(-1, 1, (40, 4))])
+        index = GrowingIndex(4, capacity=max(1024, n))
+        index.extend(pts)
+        index.rebuild()
+        for k in sorted({1, int(rng.integers(1, n + 1)), n}):
+            a_idx, a_d = index.knn(q, k)
+            b_idx, b_d = index.knn(q, k, compiled=True)
+            np.testing.assert_array_equal(b_idx, a_idx, err_msg=f"trial {trial} k {k}")
+            np.testing.assert_array_equal(b_d, a_d)

@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from vmj._types import Array
 from vmj.errors import VmjError
-from vmj.estimation._kernel_solve import mad, residuals, wls
+from vmj.estimation._kernel_solve import Neighbourhood, mad, residuals, wls
 from vmj.estimation.config import IrlsConfig, LoopOut, Problem, Start
 from vmj.estimation.result import (
     F_ALL_WEIGHTS_ZERO,
@@ -109,9 +109,10 @@ class Memory(NamedTuple):
 
 @njit(cache=True)
 def _x_scale(
-    Sb: Array, c0: int, d: int, vidx: NDArray[np.int64], n: int, x: Array, buf: Array
+    nb: Neighbourhood, c0: int, d: int, x: Array, buf: Array
 ) -> tuple[float, float, bool]:  # pragma: no cover - compiled
     """Eq. (7) on the block norms ``x_k = ||ds_k||`` of columns ``c0 : c0 + d``."""
+    Sb, vidx, n = nb[1], nb[2], nb[3]
     for j in range(n):
         k = vidx[j]
         acc = 0.0
@@ -123,11 +124,8 @@ def _x_scale(
 
 @njit(cache=True)
 def _start(
-    Qb: Array,
-    Sb: Array,
+    nb: Neighbourhood,
     c0: int,
-    vidx: NDArray[np.int64],
-    n: int,
     cfg: _Cfg,
     J0b: Array,
     w: Array,
@@ -138,14 +136,15 @@ def _start(
     ``w`` (K,) and ``Jp`` (N, d) filled; returns ``(sigma, flags)``.  Statement for
     statement :mod:`vmj.estimation.starts` (centred 0, literal 1, ones 2, warm 3)."""
     e, r, buf, x = work[6], work[7], work[8], work[10]
+    vidx, n = nb[2], nb[3]
     N, d = Jp.shape
-    sigma, med, zero = _x_scale(Sb, c0, d, vidx, n, x, buf)
+    sigma, med, zero = _x_scale(nb, c0, d, x, buf)
     flags = F_ZERO_SCALE if zero else 0
     if cfg.start == 3:  # warm: the norm's weights of J0's residuals
         for m in range(d):
             for a in range(N):
                 Jp[a, m] = J0b[c0 + m, a]
-        residuals(Qb, Sb, c0, vidx, n, Jp, e, r)
+        residuals(nb, c0, Jp, e, r)
         if cfg.scale == 1:
             sig_e, _, zero_e = mad(e, vidx, n, buf)
             if not zero_e:
@@ -175,11 +174,8 @@ def _start(
 
 @njit(cache=True)
 def _block(
-    Qb: Array,
-    Sb: Array,
+    nb: Neighbourhood,
     c0: int,
-    vidx: NDArray[np.int64],
-    n: int,
     sigma: float,
     cfg: _Cfg,
     w: Array,
@@ -191,12 +187,14 @@ def _block(
     previous J.  Writes ``J_out`` (M, N) rows ``c0 : c0 + d``; ``w`` ends as the last
     solve's weights.  Returns (iterations, converged, sigma, flags, rank, cond)."""
     G, R, Jt, V, lam, T, e, r, buf, w_used = work[:10]
+    vidx, n = nb[2], nb[3]
+    ws = (G, R, Jt, V, lam, T)
     N, d = Jp.shape
     K = w.shape[0]
     sigma_used = sigma
     rank, cond = 0, math.nan
     for t in range(1, cfg.max_iter + 1):
-        rank, cond = wls(Qb, Sb, c0, vidx, n, w, cfg.rcond, G, R, Jt, V, lam, T)
+        rank, cond = wls(nb, c0, w, cfg.rcond, ws)
         for m in range(d):
             for a in range(N):
                 J_out[c0 + m, a] = Jt[a, m]
@@ -212,7 +210,7 @@ def _block(
             return t, True, sigma_used, 0, rank, cond
         if t == cfg.max_iter:
             return t, False, sigma_used, 0, rank, cond
-        residuals(Qb, Sb, c0, vidx, n, Jt, e, r)
+        residuals(nb, c0, Jt, e, r)
         if cfg.scale == 1:
             sig_e, _, zero_e = mad(e, vidx, n, buf)
             if not zero_e:
@@ -317,17 +315,18 @@ def _kernel(
             np.zeros(K),
         )
         Jp = np.zeros((N, d))
+        nb = (Qb, Sb, vidx, n)
         for blk in range(L):
             c0 = blk * d
             w = w_out[b, blk]
             if skip[b]:  # not iterated: the eq. (7) scale of its valid neighbours only
                 if cfg.start >= 0:
                     sigma_out[b, blk] = (
-                        _x_scale(Sb, c0, d, vidx, n, work[10], work[8])[0] if n > 0 else math.nan
+                        _x_scale(nb, c0, d, work[10], work[8])[0] if n > 0 else math.nan
                     )
                 continue
             if cfg.start >= 0:
-                sig, f0 = _start(Qb, Sb, c0, vidx, n, cfg, J0[b], w, Jp, work)
+                sig, f0 = _start(nb, c0, cfg, J0[b], w, Jp, work)
             else:
                 sig, f0 = sig0[b, blk], flags0[b, blk]
                 for k in range(K):
@@ -335,9 +334,7 @@ def _kernel(
                 for a in range(N):
                     for m in range(d):
                         Jp[a, m] = J0[b, c0 + m, a] if has_J0 else 0.0
-            it, conv, sig, f, rank, cond = _block(
-                Qb, Sb, c0, vidx, n, sig, cfg, w, Jp, work, J_out[b]
-            )
+            it, conv, sig, f, rank, cond = _block(nb, c0, sig, cfg, w, Jp, work, J_out[b])
             it_out[b, blk] = it
             conv_out[b, blk] = conv
             sigma_out[b, blk] = sig

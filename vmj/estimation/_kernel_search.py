@@ -55,8 +55,9 @@ def _select(a: Array, j: int) -> float:  # pragma: no cover - compiled
         elif j >= i:
             lo = i
         else:
-            return a[j]
-    return a[j]
+            break
+    out: float = a[j]
+    return out
 
 
 @njit(cache=True, parallel=True)

@@ -17,7 +17,13 @@ from numpy.typing import NDArray
 from vmj._types import Array
 from vmj.estimation.result import MAD_CONSTANT, MEANAD_CONSTANT, SCALE_REL_TINY
 
-__all__ = ["jacobi_eigh", "mad", "median_sorted", "residuals", "wls"]
+__all__ = ["Neighbourhood", "Workspace", "jacobi_eigh", "mad", "median_sorted", "residuals", "wls"]
+
+#: one query's neighbourhood in the kernel: ``dq`` (K, N), ``ds`` (K, M), the indices of
+#: the valid neighbours and their count
+Neighbourhood = tuple[Array, Array, NDArray[np.int64], int]
+#: a block solve's buffers: G (N, N), R (N, d), Jt (N, d), V (N, N), lam (N,), T (N, d)
+Workspace = tuple[Array, Array, Array, Array, Array, Array]
 
 
 @njit(cache=True)
@@ -108,22 +114,13 @@ def jacobi_eigh(A: Array, V: Array, lam: Array) -> None:  # pragma: no cover - c
 
 @njit(cache=True)
 def wls(
-    dQ: Array,
-    dS: Array,
-    c0: int,
-    vidx: NDArray[np.int64],
-    n: int,
-    w: Array,
-    rcond: float,
-    G: Array,
-    R: Array,
-    Jt: Array,
-    V: Array,
-    lam: Array,
-    T: Array,
+    nb: Neighbourhood, c0: int, w: Array, rcond: float, ws: Workspace
 ) -> tuple[int, float]:  # pragma: no cover - compiled
-    """Jt = J^T (N, d) of the block at columns ``c0 : c0 + d`` <- min-norm weighted LS;
-    returns (rank, cond).  G, R, V, lam, T: work."""
+    """``Jt = J^T`` (N, d) of the block at columns ``c0 : c0 + d`` of the neighbourhood
+    ``nb`` <- min-norm weighted LS; returns (rank, cond).  ``ws`` = (G, R, Jt, V, lam,
+    T): ``Jt`` is the answer, the rest work."""
+    dQ, dS, vidx, n = nb
+    G, R, Jt, V, lam, T = ws
     N = G.shape[0]
     M = R.shape[1]
     G[:, :] = 0.0
@@ -177,9 +174,10 @@ def wls(
 
 @njit(cache=True)
 def residuals(
-    dQ: Array, dS: Array, c0: int, vidx: NDArray[np.int64], n: int, Jt: Array, e: Array, r: Array
+    nb: Neighbourhood, c0: int, Jt: Array, e: Array, r: Array
 ) -> None:  # pragma: no cover - compiled
     """e[k] = ||ds_k - J dq_k|| on the block's columns, for the valid k; r (d,): work."""
+    dQ, dS, vidx, n = nb
     N, M = Jt.shape
     for j in range(n):
         k = vidx[j]
