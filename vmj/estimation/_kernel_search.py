@@ -1,7 +1,7 @@
 """The compiled candidate search of small k-nearest searches (numba, ``cache=True``).
 
 For every query, the rows of a small memory whose squared distance is at most the
-``kk``-th smallest (times ``1 + SLACK``, so that near-ties at the boundary are all
+``kk``-th smallest (times ``1 + SEARCH_SLACK``, so that near-ties at the boundary are all
 kept), in increasing row order.  The caller ranks them the one canonical way
 (:mod:`vmj.estimation.neighbours`), so the neighbours are exactly an exhaustive numpy
 search's.  Used by the compiled backend only; imported when first used.
@@ -14,12 +14,9 @@ from numba import njit, prange
 from numpy.typing import NDArray
 
 from vmj._types import Array
+from vmj.estimation.result import SEARCH_SLACK
 
-__all__ = ["SLACK", "candidates"]
-
-#: relative slack of the distance threshold: a row within rounding of the ``kk``-th
-#: smallest distance is a candidate too
-SLACK = 1e-9
+__all__ = ["candidates"]
 
 
 @njit(cache=True, inline="always")
@@ -70,7 +67,7 @@ def _thresholds(
         for p in range(P):
             d2[p] = _d2(pts, q_c, b, p)
         t = _select(d2, kk - 1)  # reorders d2: the counting below needs only its values
-        t = t + SLACK * t
+        t = t + SEARCH_SLACK * t
         c = 0
         for p in range(P):
             if d2[p] <= t:

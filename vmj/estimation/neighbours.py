@@ -21,6 +21,7 @@ import numpy as np
 from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
 from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, check_k
+from vmj.estimation.result import SEARCH_SLACK
 from vmj.params import check
 
 if TYPE_CHECKING:
@@ -96,16 +97,31 @@ def _brute(n_queries: int, n_rows: int) -> bool:
 
 
 def _brute_candidates(pts: Array, q_c: Array, kk: int) -> IntArray:
-    """The ``kk`` nearest rows of every query, unordered (an exhaustive search in blocks)."""
-    out = np.empty((len(q_c), kk), dtype=np.int64)
+    """Every row of ``pts`` at most the ``kk``-th smallest distance from each query (with
+    :data:`~vmj.estimation.result.SEARCH_SLACK`), in increasing row order, padded with
+    -1: ``(B, W)``, ``W >= kk``.
+
+    An exhaustive search in blocks of queries; :mod:`vmj.estimation._kernel_search` is
+    the same search compiled."""
+    blocks = []
     for lo in range(0, len(q_c), BRUTE_BLOCK):
         q = q_c[lo : lo + BRUTE_BLOCK]
+        if kk >= len(pts):
+            blocks.append(np.broadcast_to(np.arange(len(pts), dtype=np.int64), (len(q), len(pts))))
+            continue
         d = q[:, None, :] - pts[None, :, :]
         d2 = np.einsum("bpn,bpn->bp", d, d)
-        if kk < len(pts):
-            out[lo : lo + len(q)] = np.argpartition(d2, kk - 1, axis=1)[:, :kk]
-        else:
-            out[lo : lo + len(q)] = np.arange(len(pts), dtype=np.int64)
+        t = np.partition(d2, kk - 1, axis=1)[:, kk - 1]
+        keep = d2 <= (t + SEARCH_SLACK * t)[:, None]
+        count = keep.sum(axis=1)
+        order = np.argsort(~keep, axis=1, kind="stable")[:, : int(count.max())]
+        blocks.append(np.where(np.arange(order.shape[1]) < count[:, None], order, -1))
+    width = max((b.shape[1] for b in blocks), default=kk)
+    out = np.full((len(q_c), width), -1, dtype=np.int64)
+    lo = 0
+    for b in blocks:
+        out[lo : lo + b.shape[0], : b.shape[1]] = b
+        lo += b.shape[0]
     return out
 
 

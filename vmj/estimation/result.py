@@ -33,6 +33,7 @@ __all__ = [
     "PRECEDENCE",
     "RCOND",
     "SCALE_REL_TINY",
+    "SEARCH_SLACK",
     "STATUS_NAMES",
     "TINY",
     "Fit",
@@ -55,6 +56,10 @@ RCOND = 1e-7
 COND_LIMIT = 1e4
 #: a scale at or below this fraction of the largest valid x_k counts as zero
 SCALE_REL_TINY = 1e-12
+#: relative slack of an exhaustive neighbour search's distance threshold: every row within
+#: rounding of the ``kk``-th smallest distance is a candidate, so that ties at the boundary
+#: are all ranked the canonical way (by index), by the numpy and the compiled search alike
+SEARCH_SLACK = 1e-9
 #: the floor of ``||J_t||_F`` in the relative stopping rule
 TINY = float(np.finfo(np.float64).tiny)
 
