@@ -35,6 +35,7 @@ __all__ = [
     "Norm",
     "TukeyBiweight",
     "method_label",
+    "report_order",
 ]
 
 
@@ -49,6 +50,8 @@ class Norm:
     name: str = "norm"
     #: the short label of reports and figures (``IRLS-<label>``)
     label: str = "NORM"
+    #: where reports list the norm's estimator (ascending; ties by name)
+    report_order: int = 99
     #: integer id understood by the fused numba kernel (-1: numpy backend only)
     KERNEL_CODE: ClassVar[int] = -1
 
@@ -78,6 +81,7 @@ class LeastSquares(Norm):
     """``rho = z**2 / 2``, ``psi = z``, ``w = 1``."""
 
     name = "ls"
+    report_order = 1
     label = "LS"
     KERNEL_CODE = 0
 
@@ -102,6 +106,7 @@ class L1(Norm):
     """
 
     name = "l1"
+    report_order = 2
     label = "L1"
     KERNEL_CODE = 1
 
@@ -128,6 +133,7 @@ class Huber(Norm):
     """``rho = z**2/2`` for ``|z| <= t``, else ``t|z| - t**2/2``; ``w = min(1, t/|z|)``."""
 
     name = "huber"
+    report_order = 3
     label = "HUBER"
     KERNEL_CODE = 2
 
@@ -155,6 +161,7 @@ class TukeyBiweight(Norm):
     ``w = (1 - (z/c)**2)**2`` inside, 0 outside (``c = 4.6851``: 95 % Gaussian efficiency)."""
 
     name = "bw"
+    report_order = 5
     label = "BW"
     KERNEL_CODE = 3
 
@@ -185,6 +192,7 @@ class GemanMcClure(Norm):
     ``psi = 2 c**2 z / (c**2 + z**2)**2``, ``w = 2 c**2 / (c**2 + z**2)**2``."""
 
     name = "gm"
+    report_order = 6
     label = "GM"
     KERNEL_CODE = 4
 
@@ -213,6 +221,7 @@ class Cauchy(Norm):
     ``w = 1 / (1 + (z/c)**2)`` (``c = 2.3849``: 95 % Gaussian efficiency)."""
 
     name = "cauchy"
+    report_order = 4
     label = "CAUCHY"
     KERNEL_CODE = 5
 
@@ -245,6 +254,13 @@ NORMS: dict[str, Norm] = {
     "gm": GemanMcClure(),
     "cauchy": Cauchy(),
 }
+
+
+def report_order() -> tuple[str, ...]:
+    """The estimators in the order reports list them: ``lls``, then ``irls-<name>`` by
+    each norm's ``report_order`` (the paper's Table I, least robust first)."""
+    norms = sorted(NORMS.values(), key=lambda n: (n.report_order, n.name))
+    return ("lls", *(f"irls-{n.name}" for n in norms))
 
 
 def method_label(method: str) -> str:

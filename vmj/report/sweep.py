@@ -16,6 +16,7 @@ from vmj._types import Array
 from vmj.data import io
 from vmj.data.outliers import KINDS, kind_label
 from vmj.errors import VmjError
+from vmj.estimation.norms import method_label, report_order
 
 __all__ = [
     "ORDER",
@@ -27,7 +28,7 @@ __all__ = [
     "table_markdown",
 ]
 
-ORDER = ("lls", "irls-ls", "irls-l1", "irls-huber", "irls-cauchy", "irls-bw", "irls-gm")
+ORDER = report_order()
 
 
 @dataclass
@@ -211,7 +212,7 @@ def plot_sweep(
                     marker="o",
                     ms=3,
                     color=colors.get(e),
-                    label=f"{e.upper()} K={k}",
+                    label=f"{method_label(e)} K={k}",
                 )
         ax.set_title(kind_label(kind))
         ax.set_xlabel("outliers in the memory (%)")
@@ -327,7 +328,8 @@ def claims(rows: list[SweepRow], k_main: int) -> list[str]:
                 if xa.size and xa.size == xb2.size:
                     better = int((b < a).sum())
                     lines.append(
-                        f"- {label}, {e.upper()}: K={hi_k} has lower mean error than K={lo_k} at "
+                        f"- {label}, {method_label(e)}: K={hi_k} has lower mean error than "
+                        f"K={lo_k} at "
                         f"{better} of {xa.size} outlier levels (clean: {b[0]:.0f} vs {a[0]:.0f})."
                     )
     return lines
