@@ -127,7 +127,7 @@ def estimate_command(
     J_ref = qry.jacobians() if qry.has_reference else None
     t0 = time.perf_counter()
     total = len(opts.methods) * max(len(ks), 1) * q_c.shape[0]
-    if any(m != "lls" for m in opts.methods) and opts.init != "ransac":
+    if any(m != "lls" for m in opts.methods):  # every start runs on both backends
         kernel_note(opts.backend, q_c.shape[0] * max(ks or _D.ks), quiet=quiet)  # ~ the widest K
     with progress_bar("estimate", total, enabled=not quiet and total >= 20_000) as advance:
         res = run(opts, mem_q, mem_s, q_c, s_c, J_ref, progress=advance)
