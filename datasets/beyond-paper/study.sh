@@ -7,7 +7,7 @@
 #   OUT             generated data (never committed)           default out/beyond-paper
 #   DOCS            where figures/ and beyond-paper.md go       default docs
 #   QUERIES         queries of the weighting study              default 300
-#   RANSAC_QUERIES  of them, for the ransac start (numpy only)  default 60
+#   RANSAC_QUERIES  of them, for the ransac start (slow)        default 60
 #   KQUERIES        queries of the K study                      default 1000
 set -euo pipefail
 OUT=${OUT:-out/beyond-paper}

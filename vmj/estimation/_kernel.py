@@ -1,12 +1,13 @@
 """The compiled IRLS loop (numba, ``cache=True``): one query's blocks per parallel task.
 
 The same algorithm as the numpy loop (:mod:`vmj.estimation._loop`), statement for
-statement: the same start (computed in numpy by :mod:`vmj.estimation.starts` and passed
-in), the same sort-based medians of the residual scale, the same eigenvalue
-pseudo-inverse of each block's weighted normal equations (here by an in-register Jacobi
-eigen-solver instead of LAPACK), so the two agree to rounding.  A block is ``d``
-consecutive columns of ``dS`` (``d = M`` for pair weighting).  Imported only when the
-compiled backend runs; the first call in a fresh environment compiles (about 10 s).
+statement: the starts of :mod:`vmj.estimation.starts` that have a compiled twin
+(``StartRule.kernel_code``: centred, literal, ones, warm) computed here, the others
+(ransac) computed in numpy and passed in; the same sort-based medians of the scale, the
+same eigenvalue pseudo-inverse of each block's weighted normal equations (here by an
+in-register Jacobi eigen-solver instead of LAPACK), so the two agree to rounding. A block
+is ``d`` consecutive columns of ``dS`` (``d = M`` for pair weighting). Imported only when
+the compiled backend runs; the first call in a fresh environment compiles (about 10 s).
 
 A norm reaches the kernel as its ``KERNEL_CODE`` and ``kernel_params()``: :func:`weight`
 knows the codes of :data:`KERNEL_CODES`, and :func:`run` refuses any other before the

@@ -37,7 +37,7 @@ def median_sorted(buf: Array, n: int) -> float:  # pragma: no cover - compiled
 def mad(
     v: Array, vidx: NDArray[np.int64], n: int, buf: Array
 ) -> tuple[float, float, bool]:  # pragma: no cover - compiled
-    """(sigma, median, zero) of v over vidx[:n], as vmj.estimation._irls_numpy.mad_scale."""
+    """(sigma, median, zero) of v over vidx[:n], as vmj.estimation.scale.mad_scale."""
     xmax = 0.0
     for j in range(n):
         buf[j] = v[vidx[j]]

@@ -1,14 +1,15 @@
 """The high-breakdown start of IRLS (``init="ransac"``): random minimal subsets, LQS scoring.
 
-For each query, ``T`` = :func:`n_trials` random subsets of ``N`` distinct valid
-neighbours are drawn; with the query itself (``dq = ds = 0``, the origin of every
-difference) that is the minimal set of ``N + 1`` points of the local model, and the
-subset's Jacobian is its exact solve (the minimum-norm solution if the subset is
-singular).  Every trial is scored on every valid neighbour by a low-coverage order
-statistic: the ``h``-th smallest residual norm, ``h = max(N + 1, ceil(COVERAGE * n))``
-of ``n`` valid neighbours (coverage 25 %: up to 75 % outliers can be outvoted).  For
-marker/feature weighting the residual norm is the block's (a marker's (u, v), or one
-feature), so each block picks its own best trial among the query's shared subsets.
+For each query, ``T`` = :func:`n_trials` random subsets of ``N`` distinct valid neighbours
+are drawn; with the query itself (``dq = ds = 0``, the origin of every difference) that is
+the minimal set of ``N + 1`` points of the local model, and the subset's Jacobian is its
+exact solve (the minimum-norm solution if the subset is singular). Every trial is scored on
+``SCORE_NEIGHBOURS`` (64) valid neighbours evenly spaced in the valid order (all of them
+when fewer) by a low-coverage order statistic: the ``h``-th smallest residual norm, ``h =
+max(N + 1, ceil(COVERAGE * n))`` of those ``n`` (coverage 25 %: up to 75 % outliers can be
+outvoted). For marker/feature weighting the residual norm is the block's (a marker's (u,
+v), or one feature), so each block picks its own best trial among the query's shared
+subsets.
 
 The best trial's residual norms ``e_k`` give the start: the scale
 ``sigma_r = 1.4826 * e_(h)`` and the binary weights ``w_k = [e_k <= 2.5 sigma_r]`` (the
@@ -160,7 +161,7 @@ def _solve(sQ: Array, sS: Array, rcond: float) -> Array:
     """Exact solves ``dQ_S J^T = dS_S`` of the ``(n, N, N)`` subsets: ``J^T`` ``(n, N, M)``.
 
     By the inverse of each ``N x N`` subset (LU); if any subset is exactly singular,
-    the minimum-norm solution of every subset instead (:func:`~vmj.estimation._irls_numpy.wls`).
+    the minimum-norm solution of every subset instead (:func:`~vmj.estimation.layouts.wls`).
     """
     try:
         Jt: Array = np.linalg.inv(sQ) @ sS  # (n, N, M)

@@ -2,7 +2,7 @@
 
 One numpy implementation, used by the starts (:mod:`vmj.estimation.starts`), the
 residual-scale rule of the loop (:mod:`vmj.estimation._loop`), the ransac start and LLS;
-the compiled kernel's ``mad`` (:mod:`vmj.estimation._kernel`) reproduces it statement
+the compiled kernel's ``mad`` (:mod:`vmj.estimation._kernel_solve`) reproduces it statement
 for statement.  The medians are sort-based so that the kernel can reproduce them exactly.
 """
 

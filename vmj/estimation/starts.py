@@ -1,8 +1,9 @@
 """The starts of IRLS in one registry: initial weights and scale for every block.
 
-A start is a function ``(problem, config) -> Start``; it runs in numpy and feeds the
-same loop on either backend.  The paper's (eq. 7 scale on ``x_k = ||ds_k||``, eq. 8
-binary weights, computed on each block's ``ds``):
+A start is a function ``(problem, config) -> Start`` in numpy; it feeds the same loop on
+either backend (the compiled backend runs the compiled twin of a start that has one, the
+same numbers, and otherwise takes the numpy start's weights). The paper's (eq. 7 scale on
+``x_k = ||ds_k||``, eq. 8 binary weights, computed on each block's ``ds``):
 
 - ``centred`` (default): ``|x_k - med x| <= 2.5 sigma``;
 - ``literal``: ``x_k <= 2.5 sigma``, the paper's text read literally;
