@@ -27,7 +27,11 @@ ROOT = Path(__file__).resolve().parents[1]
 OPTIONAL = sorted(EXTRAS)
 
 #: modules that import an optional module at their top, by design (imported only when used)
-NEEDS_EXTRA = {"vmj.estimation._kernel"}
+NEEDS_EXTRA = {
+    "vmj.estimation._kernel",
+    "vmj.estimation._kernel_solve",
+    "vmj.estimation._kernel_search",
+}
 
 
 @pytest.fixture(scope="module")
