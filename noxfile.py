@@ -52,11 +52,12 @@ def demo(session: nox.Session) -> None:
 
 @nox.session(python=PY)
 def bench(session: nox.Session) -> None:
-    """Benchmarks: collection, estimation (vs loop and statsmodels), servo latency."""
+    """Benchmarks: collection, estimation (vs loop, statsmodels, plain numpy LLS), servo latency."""
     session.install("-e", ".[test]")
     quick = ["--quick"] if "quick" in session.posargs else []
     session.run("python", "benchmarks/bench_collect.py", *quick)
     session.run("python", "benchmarks/bench_estimation.py", *quick)
+    session.run("python", "benchmarks/bench_core.py", *quick)
     session.run("python", "benchmarks/bench_estimate_process.py", *quick)
     session.run("python", "benchmarks/bench_image.py", *quick)
     session.run("python", "benchmarks/bench_servo.py", *quick)
