@@ -124,6 +124,35 @@ def _x_scale(
 
 
 @njit(cache=True)
+def _reweight(
+    nb: Neighbourhood,
+    c0: int,
+    Jt: Array,
+    sigma: float,
+    cfg: _Cfg,
+    w: Array,
+    work: tuple[Array, Array, Array, Array, Array, Array, Array, Array, Array, Array, Array],
+) -> tuple[float, bool]:  # pragma: no cover - compiled
+    """The norm's weights ``w`` of the block's residuals under ``Jt`` (N, d); the scale
+    re-estimated from them first under ``scale="residual"``.  Returns ``(sigma, any
+    weight > 0)``."""
+    e, r, buf = work[6], work[7], work[8]
+    vidx, n = nb[2], nb[3]
+    residuals(nb, c0, Jt, e, r)
+    if cfg.scale == 1:
+        sig_e, _, zero_e = mad(e, vidx, n, buf)
+        if not zero_e:
+            sigma = sig_e
+    anyw = False
+    for j in range(n):
+        k = vidx[j]
+        w[k] = weight(cfg.code, cfg.p, e[k] / sigma)
+        if w[k] > 0.0:
+            anyw = True
+    return sigma, anyw
+
+
+@njit(cache=True)
 def _start(
     nb: Neighbourhood,
     c0: int,
@@ -136,7 +165,7 @@ def _start(
     """A start of :data:`vmj.estimation.starts.STARTS` with a kernel code, on one block:
     ``w`` (K,) and ``Jp`` (N, d) filled; returns ``(sigma, flags)``.  Statement for
     statement :mod:`vmj.estimation.starts` (centred 0, literal 1, ones 2, warm 3)."""
-    e, r, buf, x = work[6], work[7], work[8], work[10]
+    buf, x = work[8], work[10]
     vidx, n = nb[2], nb[3]
     N, d = Jp.shape
     sigma, med, zero = _x_scale(nb, c0, d, x, buf)
@@ -145,14 +174,7 @@ def _start(
         for m in range(d):
             for a in range(N):
                 Jp[a, m] = J0b[c0 + m, a]
-        residuals(nb, c0, Jp, e, r)
-        if cfg.scale == 1:
-            sig_e, _, zero_e = mad(e, vidx, n, buf)
-            if not zero_e:
-                sigma = sig_e
-        for j in range(n):
-            k = vidx[j]
-            w[k] = weight(cfg.code, cfg.p, e[k] / sigma)
+        sigma, _ = _reweight(nb, c0, Jp, sigma, cfg, w, work)
     else:
         for j in range(n):
             k = vidx[j]
@@ -187,9 +209,8 @@ def _block(
     """Fig. 4's loop for one block; ``w`` holds the start weights, ``Jp`` (N, d) the
     previous J.  Writes ``J_out`` (M, N) rows ``c0 : c0 + d``; ``w`` ends as the last
     solve's weights.  Returns (iterations, converged, sigma, flags, rank, cond)."""
-    G, R, Jt, V, lam, T, e, r, buf, w_used = work[:10]
-    vidx, n = nb[2], nb[3]
-    ws = (G, R, Jt, V, lam, T)
+    ws = work[:6]  # G, R, Jt, V, lam, T of the solve
+    Jt, w_used = work[2], work[9]
     N, d = Jp.shape
     K = w.shape[0]
     sigma_used = sigma
@@ -211,19 +232,9 @@ def _block(
             return t, True, sigma_used, 0, rank, cond
         if t == cfg.max_iter:
             return t, False, sigma_used, 0, rank, cond
-        residuals(nb, c0, Jt, e, r)
-        if cfg.scale == 1:
-            sig_e, _, zero_e = mad(e, vidx, n, buf)
-            if not zero_e:
-                sigma = sig_e
         for k in range(K):
             w_used[k] = w[k]
-        anyw = False
-        for j in range(n):
-            k = vidx[j]
-            w[k] = weight(cfg.code, cfg.p, e[k] / sigma)
-            if w[k] > 0.0:
-                anyw = True
+        sigma, anyw = _reweight(nb, c0, Jt, sigma, cfg, w, work)
         if not anyw:
             for k in range(K):
                 w[k] = w_used[k]

@@ -50,15 +50,17 @@ def run(p: Problem, st: Start, cfg: IrlsConfig) -> LoopOut:
     act = np.flatnonzero(~skip)
     if act.size == 0:
         return out
-    D = lay.prepare(dQ)
     every = act.size == B  # no copies when every query is iterated
+    D = lay.prepare(dQ)
+    if D is not None and not every:
+        D = D[act]
     w0 = st.w0 if every else st.w0[act]
     if lay.blocked:  # (B, L, K) weights held in (B, K, L) memory, as the loop's own are
         w0 = np.swapaxes(np.ascontiguousarray(np.swapaxes(w0, 1, 2)), 1, 2)
     work = [
         dQ if every else dQ[act],
         dS if every else dS[act],
-        None if D is None else (D if every else D[act]),
+        D,
         valid if every else valid[act],
         st.sigma[act],
         w0,
@@ -66,8 +68,7 @@ def run(p: Problem, st: Start, cfg: IrlsConfig) -> LoopOut:
     Jp = np.zeros((act.size, M, N)) if st.J_prev is None else st.J_prev[act]
     diagnosed = _iterate(act, work, Jp, out, cfg, d)
     if not diagnosed:  # rank and cond of each block's last solve, from the weights it used
-        Dw = None if D is None else (D if every else D[act])
-        rank, cond = lay.diagnostics(Dw, out.weights if every else out.weights[act], cfg.rcond)
+        rank, cond = lay.diagnostics(D, out.weights if every else out.weights[act], cfg.rcond)
         out.rank[act], out.cond[act] = rank, cond
     return out
 

@@ -23,7 +23,7 @@ import numpy as np
 from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import ParameterError, VmjError
 from vmj.estimation.batch_results import CLEAN, Corruption, Results, memory_corruption, summary
-from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.estimation.estimator import LocalJacobianEstimator, check_neighbourhoods
 from vmj.estimation.kselect import CANDIDATES, VALIDATION, KChoice, candidates, check_auto, select_k
 from vmj.estimation.metrics import frobenius_error, rel_error, worst_direction_error
 from vmj.estimation.options import EstimateOptions
@@ -125,21 +125,10 @@ def _given(
 ) -> Neighbourhoods:
     """Precomputed neighbourhoods checked against the batch: ``B`` rows, at least ``width``."""
     nbh = given if isinstance(given, Neighbourhoods) else Neighbourhoods(*given)
-    idx, valid = np.asarray(nbh.idx), np.asarray(nbh.valid)
-    if idx.ndim != 2 or idx.shape[0] != B or valid.shape != idx.shape:
-        raise VmjError(
-            f"neighbours must be (idx, valid) of shape ({B}, K), got {idx.shape} and {valid.shape}."
-        )
-    if valid.dtype != np.bool_ or not np.issubdtype(idx.dtype, np.integer):
-        raise VmjError("neighbours must be integer indices and a boolean mask.")
-    if width is not None and idx.shape[1] < width:
-        raise VmjError(f"neighbours has {idx.shape[1]} columns but k = {width}.")
-    used = idx[valid]
-    if used.size and (used.min() < 0 or used.max() >= P):
-        raise VmjError(f"neighbours must index the memory's {P} pairs.")
+    idx, valid = check_neighbourhoods((nbh.idx, nbh.valid), B, P, width, at_least=True)
     if nbh.dq is not None and nbh.dq.shape != (*idx.shape, N):
         raise VmjError(f"joint differences are {nbh.dq.shape}, expected {(*idx.shape, N)}.")
-    return Neighbourhoods(idx.astype(np.int64, copy=False), valid, nbh.dq)
+    return Neighbourhoods(idx, valid, nbh.dq)
 
 
 def _fits(
@@ -163,7 +152,7 @@ def _fits(
         sl = slice(lo, min(lo + CHUNK, B))
         idx, valid = nbh.idx[sl], nbh.valid[sl]
         safe = np.where(valid, idx, 0)
-        dq_all = nbh.dq[sl] if nbh.dq is not None else q_c[sl, None, :] - mem_q[safe]
+        dq_all = nbh.dq[sl] if nbh.dq is not None else joint_differences(mem_q, q_c[sl], idx, valid)
         ds_all = s_c[sl, None, :] - mem_s[safe]
         stacks: dict[int, tuple[Array, Array, BoolArray, IntArray]] = {}
         for out, (params, k) in zip(parts, pairs, strict=True):

@@ -40,7 +40,7 @@ from vmj.estimation.params import (
 from vmj.estimation.result import Fit
 from vmj.params import check
 
-__all__ = ["METHODS", "LocalJacobianEstimator", "method_norm"]
+__all__ = ["METHODS", "LocalJacobianEstimator", "check_neighbourhoods", "method_norm"]
 
 
 def method_norm(method: str) -> Norm | None:
@@ -65,6 +65,32 @@ def _as_rows(a: Any, what: str, width: int | None = None) -> Array:
     if not np.all(np.isfinite(arr)):
         raise VmjError(f"{what} contains NaN or infinite values.")
     return arr
+
+
+def check_neighbourhoods(
+    neighbours: tuple[Any, Any],
+    n_queries: int,
+    memory_size: int,
+    k: int | None,
+    at_least: bool = False,
+) -> tuple[IntArray, BoolArray]:
+    """Precomputed ``(idx, valid)`` checked: ``(n_queries, K)`` integer rows of a memory of
+    ``memory_size`` pairs and their boolean mask, ``K == k`` (``K >= k`` when ``at_least``;
+    any ``K`` when ``k`` is None).  Returns them with ``idx`` as int64."""
+    idx, valid = np.asarray(neighbours[0]), np.asarray(neighbours[1])
+    if idx.ndim != 2 or idx.shape[0] != n_queries or valid.shape != idx.shape:
+        raise VmjError(
+            f"neighbours must be (idx, valid) of shape ({n_queries}, K), "
+            f"got {idx.shape} and {valid.shape}."
+        )
+    if valid.dtype != np.bool_ or not np.issubdtype(idx.dtype, np.integer):
+        raise VmjError("neighbours must be integer indices and a boolean mask.")
+    if k is not None and (idx.shape[1] < k if at_least else idx.shape[1] != k):
+        raise VmjError(f"neighbours has {idx.shape[1]} columns but k = {k}.")
+    used = idx[valid]
+    if used.size and (used.min() < 0 or used.max() >= memory_size):
+        raise VmjError(f"neighbours must index the memory's {memory_size} pairs.")
+    return idx.astype(np.int64, copy=False), valid
 
 
 _PARAM_NAMES: dict[type, tuple[str, ...]] = {}
@@ -249,13 +275,20 @@ class LocalJacobianEstimator:
         """Step A.2: neighbour indices ``(B, K)`` into the memory and their validity mask."""
         self._check_fitted()
         self._check_params(self.n_joints_, self.index_.size, self.n_features_)
-        return self._neighbours(_as_rows(q_c, "q_c", self.n_joints_))
+        q_c = _as_rows(q_c, "q_c", self.n_joints_)
+        return self._neighbours(q_c, self._knn_config(q_c.shape[0]))
 
-    def _neighbours(self, q_c: Array) -> tuple[IntArray, BoolArray]:
+    def _knn_config(self, n_queries: int) -> IrlsConfig | None:
+        """The config of a k-nearest batch of ``n_queries`` (its width is ``k``); None for
+        lls or a radius ball."""
+        return None if self.k is None else self.config(n_queries * int(self.k))
+
+    def _neighbours(self, q_c: Array, cfg: IrlsConfig | None) -> tuple[IntArray, BoolArray]:
+        """Step A.2; an exhaustive search finds its candidates compiled when ``cfg`` runs
+        compiled (the same neighbours)."""
         P = self.index_.size
         if self.k is not None:
             k = int(self.k)
-            cfg = self.config(int(q_c.shape[0]) * k)
             compiled = cfg is not None and cfg.backend == "numba"
             if self.exclude_self and k < P:
                 idx, dist = self.index_.knn(q_c, k + 1, compiled)
@@ -276,20 +309,7 @@ class LocalJacobianEstimator:
         self, neighbours: tuple[IntArray, BoolArray], n_queries: int
     ) -> tuple[IntArray, BoolArray]:
         """Check precomputed ``(idx, valid)``: ``(B, K)`` memory indices and their mask."""
-        idx, valid = np.asarray(neighbours[0]), np.asarray(neighbours[1])
-        if idx.ndim != 2 or idx.shape[0] != n_queries or valid.shape != idx.shape:
-            raise VmjError(
-                f"neighbours must be (idx, valid) of shape ({n_queries}, K), "
-                f"got {idx.shape} and {valid.shape}."
-            )
-        if valid.dtype != np.bool_ or not np.issubdtype(idx.dtype, np.integer):
-            raise VmjError("neighbours must be integer indices and a boolean mask.")
-        if self.k is not None and idx.shape[1] != self.k:
-            raise VmjError(f"neighbours has {idx.shape[1]} columns but k = {self.k}.")
-        used = idx[valid]
-        if used.size and (used.min() < 0 or used.max() >= self.index_.size):
-            raise VmjError(f"neighbours must index the memory's {self.index_.size} pairs.")
-        return idx.astype(np.int64, copy=False), valid
+        return check_neighbourhoods(neighbours, n_queries, self.index_.size, self.k)
 
     def predict(
         self,
@@ -313,20 +333,18 @@ class LocalJacobianEstimator:
         s_c = _as_rows(s_c, "s_c", self.n_features_)
         if q_c.shape[0] != s_c.shape[0]:
             raise VmjError(f"q_c has {q_c.shape[0]} rows but s_c has {s_c.shape[0]}.")
+        cfg = self._knn_config(q_c.shape[0])
         if neighbours is None:
-            idx, valid = self._neighbours(q_c)
+            idx, valid = self._neighbours(q_c, cfg)
         else:
             idx, valid = self._given_neighbours(neighbours, q_c.shape[0])
-        cfg = self.config(int(idx.shape[0] * idx.shape[1]))
+        if self.k is None:  # a radius ball's width is known after the search
+            cfg = self.config(int(idx.shape[0] * idx.shape[1]))
         if cfg is None:
             safe = np.where(valid, idx, 0)
             dQ, dS = differences(q_c, s_c, self.index_.data[safe], self.memory_s_[safe])
             fit = lls(dQ, dS, valid=valid)
         else:  # the compiled kernel forms the differences itself; numpy forms the stacks
-            if J0 is not None:
-                J0 = np.asarray(J0, dtype=np.float64)
-                if not np.all(np.isfinite(J0)):
-                    raise VmjError("J0 contains NaN or infinite entries.")
             memory = (self.index_.data, self.memory_s_)
             fit = run_by_reference(cfg, memory, (q_c, s_c), idx, valid, J0)
         fit.neighbours = np.where(valid, idx, -1)

@@ -112,13 +112,7 @@ def check_stack(
             raise VmjError(
                 f"valid must be a boolean ({B}, {K}) mask, got {valid.dtype} {valid.shape}."
             )
-    if J0 is not None:
-        J0 = np.asarray(J0, dtype=np.float64)
-        if J0.shape != (B, M, N):
-            raise VmjError(f"J0 must be ({B}, {M}, {N}), got {J0.shape}.")
-        if not np.all(np.isfinite(J0)):
-            raise VmjError("J0 contains NaN or infinite entries.")
-        J0 = np.ascontiguousarray(J0)
+    J0 = _check_J0(J0, B, M, N)
     finite = np.isfinite(dQ).all(axis=2) & np.isfinite(dS).all(axis=2)
     bad: BoolArray = np.asarray((valid & ~finite).any(axis=1), dtype=bool)
     flags = np.zeros(B, dtype=np.int64)
@@ -132,6 +126,18 @@ def check_stack(
         dQ = np.where(keep[..., None], dQ, 0.0)
         dS = np.where(keep[..., None], dS, 0.0)
     return dQ, dS, valid, J0, flags
+
+
+def _check_J0(J0: Array | None, B: int, M: int, N: int) -> Array | None:
+    """A warm start ``J0``: finite, ``(B, M, N)``, as float64 C-contiguous (or None)."""
+    if J0 is None:
+        return None
+    J0 = np.asarray(J0, dtype=np.float64)
+    if J0.shape != (B, M, N):
+        raise VmjError(f"J0 must be ({B}, {M}, {N}), got {J0.shape}.")
+    if not np.all(np.isfinite(J0)):
+        raise VmjError("J0 contains NaN or infinite entries.")
+    return np.ascontiguousarray(J0)
 
 
 def resolve_norm(norm: Norm | str) -> Norm:
@@ -310,15 +316,14 @@ def run(
     skip = (flags0 & (F_NON_FINITE | F_TOO_FEW)) != 0
     d = cfg.block_width(M)
     L = M // d
-    fits = []
     if cfg.backend == "numba":
         from vmj.estimation import _kernel
 
         p = Problem(dQ, dS, valid, skip, J0)  # one pass: the kernel holds no stack temporaries
         rule = rule_of(p, cfg)
         st = None if rule.kernel_code >= 0 else rule.fn(p, cfg)
-        fits.append(_fit(_kernel.run(p, st, cfg, rule.kernel_code), p, flags0, cfg))
-        return concat_fits(fits)
+        return _fit(_kernel.run(p, st, cfg, rule.kernel_code), p, flags0, cfg)
+    fits = []
     step = cfg.queries_per_pass(L)
     for lo in range(0, max(B, 1), step):
         sl = slice(lo, min(lo + step, B))
@@ -356,10 +361,8 @@ def run_by_reference(
     from vmj.estimation import _kernel
 
     check_weighting(cfg.layout.name, M)
-    if J0 is not None and J0.shape != (B, M, N):
-        raise VmjError(f"J0 must be ({B}, {M}, {N}), got {J0.shape}.")
     flags0 = np.where(valid.sum(axis=1) < N, F_TOO_FEW, 0).astype(np.int64)
-    p = p._replace(skip=flags0 != 0)
+    p = p._replace(skip=flags0 != 0, J0=_check_J0(J0, B, M, N))
     mem = _kernel.Memory(q, s, q_c, s_c, safe.astype(np.int64))
     out = _kernel.run(p, None, cfg, rule_of(p, cfg).kernel_code, mem)
     bad = (out.flags[:, 0] & F_NON_FINITE) != 0  # a difference overflowed
