@@ -73,13 +73,14 @@ def test_extras_split_the_optional_packages(pyproject: dict[str, Any]) -> None:
     core = requirement_names(pyproject["project"]["dependencies"])
     assert core == {"numpy", "scipy", "pyarrow", "typer", "rich"}
     extras = pyproject["project"]["optional-dependencies"]
-    assert set(extras) == {"sim", "plot", "fast", "distributed", "all", "test", "dev"}
+    assert set(extras) == {"sim", "plot", "fast", "distributed", "ros", "all", "test", "dev"}
     assert requirement_names(extras["sim"]) == {"pybullet", "opencv-python-headless"}
     assert requirement_names(extras["plot"]) == {"matplotlib"}
     assert requirement_names(extras["fast"]) == {"numba"}
     assert requirement_names(extras["distributed"]) == {"dask"}
     assert extras["distributed"][0].startswith("dask[distributed]")
-    assert extras["all"] == ["vmj[sim,plot,fast,distributed]"]
+    assert requirement_names(extras["ros"]) == {"rosbags"}
+    assert extras["all"] == ["vmj[sim,plot,fast,distributed,ros]"]
     # CI installs '.[test]' only: it must bring every extra and the test tools
     assert extras["test"][0] == "vmj[all]"
     assert {"pytest", "statsmodels", "scikit-learn", "hypothesis"} <= requirement_names(

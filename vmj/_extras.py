@@ -1,7 +1,7 @@
 """The optional extras of vmj: which extra brings which module, and the one-line message.
 
 The core install (``pip install vmj``) reads, imports, corrupts, estimates and reports
-tables.  The simulator, the figures, the compiled kernels and the distributed sweep
+tables.  The simulator, the figures, the compiled kernels, the distributed sweep and ROS bags
 need optional packages, grouped in the extras of ``pyproject.toml``.  Code imports an
 optional module only inside the function that uses it; when that import fails,
 :func:`missing_extra` turns the :class:`ModuleNotFoundError` into one line naming the
@@ -23,6 +23,7 @@ EXTRAS: dict[str, str] = {
     "numba": "fast",
     "dask": "distributed",
     "distributed": "distributed",
+    "rosbags": "ros",
 }
 
 #: top-level module name -> the package that provides it, where the two differ

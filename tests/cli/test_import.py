@@ -137,7 +137,7 @@ def test_corrupt_estimate_and_report_take_the_import(
 
 def test_provenance_records_the_log_and_the_mapping(tmp_path: Path, vmj: RunVmj) -> None:
     log = tmp_path / "log.csv"
-    log.write_text("a,b,c,d\n1,2,3,4\n5,6,7,8\n9,10,11,NaN\n")
+    log.write_text("a,b,c,d\n1,2,3,4\n5,6,7,8\n9,NaN,11,12\n")
     out = tmp_path / "t.parquet"
     r = vmj("import", log, "-o", out, "--joints", "b,a", "--features", "c,d", "--drop-missing")
     assert r.code == 0, r.err

@@ -14,10 +14,14 @@ columns of a standard visual-motor table (``q_*`` in rad, ``s_*`` in px, ``visib
 - The reference Jacobian is M x N columns in row-major order: ``J_i_j`` = ds_i/dq_j with i
   over features and j over joints (``J_0_0, J_0_1, ..., J_0_{N-1}, J_1_0, ...``), px/rad.
 - Missing values: an empty cell, ``NA``, ``NaN``, ``null``, ``None`` (any case) or an
-  infinite value in a selected column.  A row with one is an error naming the column and
-  the row, unless ``drop_missing`` (then it is dropped and counted).  Features of a marker
-  whose visibility is false are not read: they are written as 0 (the contract's lost
-  feature), so a log may leave them empty.
+  infinite value in a selected column.  A missing *feature* of a (u, v) pair (an even
+  number of feature columns) is a lost marker: the marker is written not visible, its
+  features 0, and the row is kept (``visible_*`` columns are written; the step counts
+  ``markers_lost``).  A row with any other missing value (a joint, a visibility, a
+  reference cell, or a feature of an odd number of feature columns) is an error naming
+  the column and the row, unless ``drop_missing`` (then it is dropped and counted).
+  Features of a marker whose visibility is false are not read: they are written as 0
+  (the contract's lost feature), so a log may leave them empty.
 - ``degrees``: the joint columns are in degrees; q is written as q_deg * pi / 180.
 
 Rows are numbered from 0 in the order of the log (the ``sample`` column of the output
@@ -224,6 +228,7 @@ def import_log(
     q, s = blocks["joints"].values, blocks["features"].values.copy()
     N, M = q.shape[1], s.shape[1]
     vis = _visibility(log, blocks, s)
+    vis, n_lost = _nan_as_lost(s, vis)
     J = _reference(log, blocks, M, N)
     bad: BoolArray = np.asarray(~np.isfinite(q).all(axis=1), dtype=np.bool_)
     for v in (s, vis, J):
@@ -244,7 +249,29 @@ def import_log(
         J=None if J is None else J[keep].reshape(-1, M, N),
     )
     step = _step(log, blocks, degrees, drop_missing, P, int(bad.sum()))
+    if n_lost:
+        step["markers_lost"] = n_lost  # NaN features read as lost markers
     return cols, step
+
+
+def _nan_as_lost(s: Array, vis: Array | None) -> tuple[Array | None, int]:
+    """Markers with a missing feature become lost (visible 0, features 0); their count.
+
+    Only for (u, v) pairs (an even number of features); ``s`` is changed in place.
+    """
+    P, M = s.shape
+    if M % 2:
+        return vis, 0
+    lost = ~np.isfinite(s).reshape(P, -1, 2).all(axis=2)
+    if vis is not None:
+        lost &= vis != 0  # a marker already not visible has features 0
+    n = int(np.count_nonzero(lost))
+    if n == 0:
+        return vis, 0
+    vis = np.ones(lost.shape) if vis is None else vis.copy()
+    vis[lost] = 0.0
+    s[np.repeat(lost, 2, axis=1)] = 0.0
+    return vis, n
 
 
 def _check_roles(log: Log, blocks: dict[str, _Block]) -> None:

@@ -1,0 +1,221 @@
+"""ROS bags in: a simulated recording written by rosbags, imported, aligned and estimated from."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.conftest import RunVmj
+from tests.data.recording import DRIVER_NAMES, JOINTS, Recording, simulate, write_bag
+from vmj.data import io
+from vmj.data.align import align
+from vmj.data.timed import import_bag, import_tables
+from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.sim.features import exact_jacobian, geometric_features
+from vmj.sim.scene import Scene
+
+pytest.importorskip("rosbags")
+
+LATENCY = 0.012
+
+
+@pytest.fixture(scope="module")
+def rec(scene: Scene) -> Recording:
+    return simulate(scene, seconds=40.0, seed=3, latency=LATENCY)
+
+
+@pytest.fixture(scope="module")
+def bags(rec: Recording, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("bags")
+    return {
+        "ros2": write_bag(root / "rec_ros2", rec, "ros2"),
+        "ros1": write_bag(root / "rec.bag", rec, "ros1"),
+        "mcap": write_bag(root / "rec_mcap", rec, "mcap"),
+    }
+
+
+def _jacobian_error(scene: Scene, rec: Recording, Q: np.ndarray, S: np.ndarray) -> float:
+    """Mean relative Frobenius error of IRLS-GM (marker weighting) at 100 poses of the run."""
+    t = np.random.default_rng(7).uniform(1.0, 39.0, 100)
+    q = rec.spline(t)
+    s, _ = geometric_features(scene, q)
+    J = exact_jacobian(scene, q)
+    est = LocalJacobianEstimator("irls-gm", k=60, weighting="marker").fit(Q, S)
+    err = np.linalg.norm(est.predict(q, s).J - J, axis=(1, 2)) / np.linalg.norm(J, axis=(1, 2))
+    return float(err.mean())
+
+
+def test_imported_bag_is_as_good_as_the_ideal_pairing(
+    scene: Scene, rec: Recording, bags: dict[str, Path]
+) -> None:
+    cols, step = import_bag(bags["ros2"], "/joint_states", ["wam_j*"], "/markers", latency=LATENCY)
+    assert step["joint_names"] == JOINTS  # by name, natural order, gripper left out
+    assert step["time_source"] == {"joints": "header", "features": "receive"}
+    n = rec.s.shape[0]
+    assert (step["frames_read"], step["rows_dropped"], step["rows"]) == (n, 0, n)
+    lost = np.isnan(rec.s[:, ::2])
+    assert 0.02 < lost.mean() < 0.05
+    assert step["markers_lost"] == int(lost.sum())  # lost markers kept, invisible
+    vis = np.column_stack([cols[c] for c in io.visible_columns(8)])
+    np.testing.assert_array_equal(vis, ~lost[cols["sample"]])
+    S = np.column_stack([cols[c] for c in io.s_columns(16)])
+    Q = np.column_stack([cols[c] for c in io.q_columns(4)])
+    assert np.all(S[np.repeat(~vis, 2, axis=1)] == 0.0)
+    np.testing.assert_allclose(cols["t"], rec.t_capture[cols["sample"]], atol=1e-6)
+    np.testing.assert_allclose(Q, rec.q_true[cols["sample"]], atol=2e-4)
+    ideal = align(rec.t_capture, rec.q_true, rec.t_capture, rec.s)
+    e_ideal = _jacobian_error(scene, rec, ideal.q, ideal.s)
+    e_bag = _jacobian_error(scene, rec, Q, S)
+    # pairing each frame with the last joint message received: what a naive import does
+    order = [DRIVER_NAMES.index(n) for n in JOINTS]
+    last = np.searchsorted(rec.t_joint + 0.002, rec.t_receive, side="right") - 1
+    e_naive = _jacobian_error(scene, rec, rec.q_driver[last][:, order], ideal.s)
+    assert e_bag <= 1.1 * e_ideal, (e_bag, e_ideal)
+    assert e_naive > 1.5 * e_ideal, (e_naive, e_ideal)
+
+
+def test_ros1_and_mcap_bags_import_the_same(bags: dict[str, Path]) -> None:
+    ref, _ = import_bag(bags["ros2"], "/joint_states", JOINTS, "/markers", latency=LATENCY)
+    for kind in ("ros1", "mcap"):
+        cols, _ = import_bag(bags[kind], "/joint_states", JOINTS, "/markers", latency=LATENCY)
+        assert list(cols) == list(ref)
+        for name in ref:
+            np.testing.assert_array_equal(cols[name], ref[name], err_msg=f"{kind} {name}")
+    mcap_file = next(bags["mcap"].glob("*.mcap"))  # the storage file alone reads too
+    cols, _ = import_bag(mcap_file, "/joint_states", JOINTS, "/markers", latency=LATENCY)
+    np.testing.assert_array_equal(cols["q_0"], ref["q_0"])
+
+
+def test_max_gap_drops_frames_without_close_joints(bags: dict[str, Path]) -> None:
+    # with samples 10 ms apart, a max_gap of 6 ms keeps only frames near the middle
+    cols, step = import_bag(
+        bags["ros2"], "/joint_states", JOINTS, "/markers", latency=LATENCY, max_gap=0.006
+    )
+    assert 0 < step["rows_dropped"] < step["frames_read"]
+    assert step["rows"] == cols["q_0"].size == step["frames_read"] - step["rows_dropped"]
+
+
+def test_cli_imports_a_bag_and_two_tables_the_same(
+    rec: Recording, bags: dict[str, Path], tmp_path: Path, vmj: RunVmj
+) -> None:
+    out = tmp_path / "bag.parquet"
+    r = vmj(
+        "import", bags["ros2"], "-o", out, "--joints-topic", "/joint_states",
+        "--joints", "wam_j*", "--features-topic", "/markers", "--latency", LATENCY,
+    )  # fmt: skip
+    assert r.code == 0, r.err
+    assert "0 of 1198 frames without joint samples within 0.1 s dropped" in r.err
+    joints = tmp_path / "joints.csv"
+    names = ",".join(DRIVER_NAMES)
+    lines = [f"time,{names}"] + [
+        ",".join(repr(float(x)) for x in (t, *q))
+        for t, q in zip(rec.t_joint, rec.q_driver, strict=True)
+    ]
+    joints.write_text("\n".join(lines) + "\n")
+    feats = tmp_path / "features.csv"
+    head = ",".join(f"m{i}_{c}" for i in range(8) for c in "uv")
+    rows = [",".join(["time", head])] + [
+        ",".join(repr(float(x)) for x in (t, *s)) for t, s in zip(rec.t_receive, rec.s, strict=True)
+    ]
+    feats.write_text("\n".join(rows) + "\n")
+    out2 = tmp_path / "tables.parquet"
+    r = vmj(
+        "import", "--joints-file", joints, "--features-file", feats, "-o", out2,
+        "--joints", "wam_j*", "--features", "m*", "--latency", LATENCY,
+    )  # fmt: skip
+    assert r.code == 0, r.err
+    a, b = io.read_table(out), io.read_table(out2)
+    np.testing.assert_array_equal(a.visible, b.visible)
+    np.testing.assert_array_equal(a.s, b.s)
+    np.testing.assert_allclose(a.q, b.q, atol=1e-6)  # the bag rounds times to ns
+    np.testing.assert_allclose(a.columns["t"], b.columns["t"], atol=1e-6)
+    assert b.provenance["steps"][-1]["inputs"]["joints_file"]["hash"] == io.file_hash(joints)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--joints-topic", "/nope", "--features-topic", "/markers"],
+         "no topic '/nope' for joints_topic (its topics: /joint_states, /markers)"),
+        (["--joints-topic", "/joint_states", "--features-topic", "/joint_states"],
+         "topic '/joint_states' carries sensor_msgs/msg/JointState, expected"),
+        (["--joints-topic", "/markers", "--features-topic", "/markers"],
+         "topic '/markers' carries std_msgs/msg/Float64MultiArray, expected "
+         "sensor_msgs/msg/JointState"),
+        (["--joints-topic", "/joint_states", "--features-topic", "/markers", "--joints",
+          "wam_j1,elbow"], "no joint 'elbow' (it has wam_j2, wam_j1, gripper_finger"),
+        (["--joints-topic", "/joint_states", "--features-topic", "/markers", "--max-gap", "0"],
+         "--max-gap must be"),
+        (["--features-topic", "/markers"], "--joints-topic is required to import a bag"),
+    ],
+)  # fmt: skip
+def test_bag_errors_are_one_line(
+    bags: dict[str, Path], tmp_path: Path, vmj: RunVmj, args: list[str], message: str
+) -> None:
+    out = tmp_path / "out.parquet"
+    if "--joints" not in args:
+        args = [*args, "--joints", "wam_j*"]
+    r = vmj("import", bags["ros2"], "-o", out, *args)
+    assert r.code == 2
+    assert r.err.startswith("vmj: error: ") and r.err.count("\n") == 1, r.err
+    assert message in r.err
+    assert not out.exists()
+
+
+def test_an_empty_bag_and_a_file_that_is_not_a_bag(tmp_path: Path, vmj: RunVmj) -> None:
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    empty = tmp_path / "empty"
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    with Writer(empty, version=9) as w:
+        w.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=store)
+        w.add_connection("/markers", "std_msgs/msg/Float64MultiArray", typestore=store)
+    out = tmp_path / "out.parquet"
+    opts = ["--joints-topic", "/joint_states", "--joints", "a", "--features-topic", "/markers"]
+    r = vmj("import", empty, "-o", out, *opts)
+    assert r.code == 2 and r.err.count("\n") == 1
+    assert "topic '/joint_states' has no messages" in r.err
+    junk = tmp_path / "junk.bag"
+    junk.write_bytes(b"not a bag at all")
+    r = vmj("import", junk, "-o", out, *opts)
+    assert r.code == 2 and r.err.count("\n") == 1
+    assert f"vmj: error: {junk}: not a readable ROS bag" in r.err
+    assert not out.exists()
+
+
+def test_tables_need_both_files_and_a_time_column(tmp_path: Path, vmj: RunVmj) -> None:
+    j = tmp_path / "j.csv"
+    j.write_text("time,a\n0,1\n1,2\n")
+    f = tmp_path / "f.csv"
+    f.write_text("stamp,u,v\n0.5,1,2\n")
+    out = tmp_path / "o.parquet"
+    r = vmj("import", "--joints-file", j, "-o", out, "--joints", "a", "--features", "u,v")
+    assert r.code == 2 and "--features-file is required with --joints-file" in r.err
+    r = vmj(
+        "import", "--joints-file", j, "--features-file", f, "-o", out,
+        "--joints", "a", "--features", "u,v",
+    )  # fmt: skip
+    assert r.code == 2 and r.err.count("\n") == 1
+    assert "no column 'time' for time" in r.err
+    r = vmj(
+        "import", "--joints-file", j, "--features-file", f, "-o", out,
+        "--joints", "a", "--features", "u,v", "--time-column", "stamp",
+    )  # fmt: skip
+    assert r.code == 2 and "no column 'stamp' for time" in r.err
+    assert not out.exists()
+
+
+def test_tables_import_directly(tmp_path: Path) -> None:
+    j = tmp_path / "j.csv"
+    j.write_text("time,a,b\n0,0,10\n1,1,20\n2,2,30\n")
+    f = tmp_path / "f.csv"
+    f.write_text("time,u,v\n0.5,1,2\n1.25,NaN,4\n3,5,6\n")
+    cols, step = import_tables(j, f, ["a", "b"], ["u", "v"], latency=0.0, max_gap=1.0)
+    np.testing.assert_allclose(cols["q_0"], [0.5, 1.25])
+    np.testing.assert_allclose(cols["q_1"], [15.0, 22.5])
+    np.testing.assert_array_equal(cols["visible_0"], [True, False])
+    np.testing.assert_array_equal(cols["s_0"], [1.0, 0.0])
+    assert (step["rows_dropped"], step["markers_lost"]) == (1, 1)
