@@ -30,6 +30,7 @@ if TYPE_CHECKING:
     )
     from vmj.estimation.params import METHODS
     from vmj.estimation.result import Fit, Status
+    from vmj.servo.controller import ServoController
 
 #: public name -> the module that defines it
 _LAZY: dict[str, str] = {
@@ -53,6 +54,7 @@ _LAZY: dict[str, str] = {
     "write_table": "vmj.data.io",
     "VmjError": "vmj.errors",
     "ParameterError": "vmj.errors",
+    "ServoController": "vmj.servo.controller",
 }
 
 __all__ = [
@@ -68,6 +70,7 @@ __all__ = [
     "LocalJacobianEstimator",
     "Norm",
     "ParameterError",
+    "ServoController",
     "Status",
     "Table",
     "TukeyBiweight",

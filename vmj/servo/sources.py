@@ -195,12 +195,16 @@ class MemorySource:
             Q = np.concatenate([Q, rows, q[None, :]])
             S = np.concatenate([S, probe(rows), s[None, :]])
             n_probe = rows.shape[0]
-        self.est.set_params(k=min(self.k, Q.shape[0]))
-        self.est.fit(Q, S)
-        self._fitted = True
+        self.load(Q, S)
         # load the compiled kernel now, outside the timed loop (the result is discarded)
         self.est.predict(q[None, :], s[None, :])
         return n_probe
+
+    def load(self, Q: Array, S: Array) -> None:
+        """Use the pairs ``(Q, S)`` as the memory (``k`` capped to its size)."""
+        self.est.set_params(k=min(self.k, Q.shape[0]))
+        self.est.fit(Q, S)
+        self._fitted = True
 
     @property
     def memory_size(self) -> int:

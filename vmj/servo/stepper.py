@@ -11,6 +11,8 @@
    goal marker seen (``plain``), or with at least half of the goal's markers (and
    no fewer than ``ceil(N / 2)``) of weight 0.5 or more (``robust``: a marker lost
    for good is left out);
+   (steps 2 and 3 and the command are :class:`vmj.servo.controller.ControlLaw`, the
+   law :class:`~vmj.servo.controller.ServoController` applies in a user's loop);
 4. a reset (``reset_at``), the divergence test, the step budget;
 5. the estimator's view of the pair (memory outliers on top of what was seen), the
    Jacobian, the command, the arm's motion.
@@ -26,18 +28,13 @@ import numpy as np
 
 from vmj._types import Array, BoolArray, FeatureSource
 from vmj.data.outliers import KINDS, corrupt_rows
-from vmj.estimation.norms import NORMS
-from vmj.servo.control import DivergenceMonitor, control_step
+from vmj.servo.controller import ControlLaw
 from vmj.servo.log import RunLog
 from vmj.servo.observe import Measurement
 from vmj.servo.options import OutlierSpec, ServoOptions
-from vmj.servo.robust import marker_weights, prediction_residuals, weighted_rows
 from vmj.servo.sources import JacobianSource
 
 __all__ = ["Stepper"]
-
-#: weight from which a marker counts towards the robust convergence test
-CONVERGED_WEIGHT = 0.5
 
 
 @dataclass
@@ -79,22 +76,13 @@ class Stepper:
 
     def __post_init__(self) -> None:
         o = self.opts
-        self.monitor = DivergenceMonitor(o.diverge_window, o.diverge_ratio, o.diverge_margin_px)
+        self.law = ControlLaw(self.s_goal, self.vis_goal, self.q0.size, o, self.lower, self.upper)
+        self.monitor = self.law.monitor
         self.pending = sorted(o.outliers, key=lambda spec: spec.start)
         self.active: list[OutlierSpec] = []
-        self.rows_goal = np.repeat(self.vis_goal, 2)
-        self.robust = o.control == "robust"
-        self.norm = NORMS[o.control_norm]
-        n_goal = int(self.vis_goal.sum())
-        self.converge_markers = max(-(-n_goal // 2), -(-self.q0.size // 2))
-        self._forget()
+        self.rows_goal = self.law.rows_goal
+        self.robust = self.law.robust
         self._put(self.q0.copy())
-
-    def _forget(self) -> None:
-        """No previous frame to predict from (the start of a leg)."""
-        self.prev: tuple[Array, BoolArray] | None = None
-        self.J_cmd: Array | None = None
-        self.dq_cmd: Array | None = None
 
     def _put(self, q: Array) -> None:
         """The arm is at ``q``: what the camera sees there."""
@@ -119,22 +107,10 @@ class Stepper:
     def _frame(self, step: int) -> _Frame:
         """What the controller sees at ``step`` and how it weighs the markers."""
         s_seen, vis_seen, measured = self.measurement.see(step, self.s, self.vis)
+        t0 = time.perf_counter()
+        w, control_error = self.law.judge(s_seen, vis_seen)
         if self.robust:
-            t0 = time.perf_counter()
-            residual = None
-            if self.prev is not None and self.J_cmd is not None and self.dq_cmd is not None:
-                residual = prediction_residuals(s_seen, self.prev[0], self.J_cmd, self.dq_cmd)
-            seen_prev = None if self.prev is None else self.prev[1]
-            w = marker_weights(residual, vis_seen, seen_prev, self.norm, self.opts.control_scale_px)
-            w = np.where(self.vis_goal, w, 0.0)
-            e = np.repeat(w, 2) * (s_seen - self.s_goal)
-            control_error = float(np.sqrt(e @ e))
             self.control_time += time.perf_counter() - t0
-        else:
-            w = (vis_seen & self.vis_goal).astype(np.float64)
-            rows = self.rows_goal & np.repeat(vis_seen, 2)
-            e = s_seen[rows] - self.s_goal[rows]
-            control_error = float(np.sqrt(e @ e))
         return _Frame(s_seen, vis_seen, measured, w, control_error)
 
     def _error(self, s: Array, vis: BoolArray) -> float:
@@ -143,12 +119,7 @@ class Stepper:
         return float(np.sqrt(e @ e))
 
     def _converged(self, f: _Frame) -> bool:
-        if f.control_error >= self.opts.threshold_px:
-            return False
-        if self.robust:
-            strong = int(np.count_nonzero(f.weights >= CONVERGED_WEIGHT))
-            return strong >= self.converge_markers
-        return bool(np.all(f.vis_seen[self.vis_goal]))
+        return self.law.converged(f.weights, f.control_error, f.vis_seen)
 
     def _step(self, step: int, progress: Callable[[int], None] | None) -> str | None:
         """One camera frame: log it, end the run, or send one command."""
@@ -206,7 +177,7 @@ class Stepper:
         self._put(self.q0.copy())
         self.source.jump(self.q, self.s)
         self.monitor.reset()
-        self._forget()
+        self.law.forget()
 
     def _estimator_view(self, step: int, f: _Frame) -> tuple[Array, bool]:
         """The pair as the estimator stores it (memory outliers on what was seen)."""
@@ -232,22 +203,15 @@ class Stepper:
 
     def _command(self, f: _Frame, s_mem: Array, outlier: bool) -> None:
         """Estimate J, send the command, log it and see where the arm went."""
-        q, o = self.q, self.opts
+        q = self.q
         t0 = time.perf_counter()
         est = self.source.step(q, f.s_seen, s_mem)
         self.est_time += time.perf_counter() - t0
         J = np.asarray(est.J, dtype=np.float64)
         t0 = time.perf_counter()
-        if self.robust:
-            w = f.weights
-            if est.rows_ok is not None:
-                w = np.where(est.rows_ok.reshape(-1, 2).all(axis=1), w, 0.0)
-                self.log.set_weights(w)
-            J_used, e_used = weighted_rows(J, f.s_seen - self.s_goal, w)
-        else:
-            rows = self.rows_goal & np.repeat(f.vis_seen, 2)
-            J_used, e_used = J[rows], f.s_seen[rows] - self.s_goal[rows]
-        res = control_step(q, J_used, e_used, o.gain, o.max_step, self.lower, self.upper)
+        res, changed = self.law.command(q, J, est.rows_ok, f.s_seen, f.vis_seen, f.weights)
+        if changed is not None:
+            self.log.set_weights(changed)
         self.control_time += time.perf_counter() - t0
         if not (np.all(res.q_next >= self.lower) and np.all(res.q_next <= self.upper)):
             raise AssertionError("internal error: a command outside the joint limits")
@@ -261,6 +225,4 @@ class Stepper:
             clamped=res.clamped,
             limited=res.limited,
         )
-        self.prev = (f.s_seen, f.vis_seen)
-        self.J_cmd, self.dq_cmd = J, res.q_next - q
         self._put(res.q_next)
