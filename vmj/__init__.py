@@ -15,7 +15,7 @@ SCHEMA_VERSION = 1
 
 if TYPE_CHECKING:
     from vmj.data.io import Table, read_table, write_table
-    from vmj.errors import ParameterError, VmjError
+    from vmj.errors import NotFittedError, ParameterError, VmjError
     from vmj.estimation.estimator import LocalJacobianEstimator
     from vmj.estimation.irls import differences, irls, lls
     from vmj.estimation.norms import (
@@ -54,6 +54,7 @@ _LAZY: dict[str, str] = {
     "write_table": "vmj.data.io",
     "VmjError": "vmj.errors",
     "ParameterError": "vmj.errors",
+    "NotFittedError": "vmj.errors",
     "ServoController": "vmj.servo.controller",
 }
 
@@ -69,6 +70,7 @@ __all__ = [
     "LeastSquares",
     "LocalJacobianEstimator",
     "Norm",
+    "NotFittedError",
     "ParameterError",
     "ServoController",
     "Status",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["ParameterError", "VmjError"]
+__all__ = ["NotFittedError", "ParameterError", "VmjError"]
 
 
 class VmjError(ValueError):
@@ -32,3 +32,11 @@ class ParameterError(VmjError):
     def message_for(self, name: str) -> str:
         """The message with the parameter called ``name``."""
         return f"{name} must be {self.expected}, got {self.value!r}"
+
+
+class NotFittedError(VmjError, AttributeError):
+    """An estimator used before it has a memory (``fit`` or ``partial_fit`` first).
+
+    A ``ValueError`` and an ``AttributeError``, as scikit-learn's ``NotFittedError``;
+    when scikit-learn is loaded the error raised is also an instance of scikit-learn's.
+    """

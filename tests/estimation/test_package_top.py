@@ -9,9 +9,10 @@ import pytest
 
 import vmj
 from vmj.data import io
-from vmj.errors import ParameterError, VmjError
+from vmj.errors import NotFittedError, ParameterError, VmjError
 from vmj.estimation import irls, norms, params, result
 from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.servo.controller import ServoController
 
 EXPECTED: dict[str, object] = {
     "LocalJacobianEstimator": LocalJacobianEstimator,
@@ -34,6 +35,8 @@ EXPECTED: dict[str, object] = {
     "write_table": io.write_table,
     "VmjError": VmjError,
     "ParameterError": ParameterError,
+    "NotFittedError": NotFittedError,
+    "ServoController": ServoController,
 }
 
 

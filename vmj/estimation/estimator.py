@@ -20,12 +20,14 @@ An estimator name (``"irls-gm"``) has one form from the CLI to the kernel:
 from __future__ import annotations
 
 import inspect
-from typing import Any, Self
+from typing import Any, Self, overload
 
 import numpy as np
 
 from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
+from vmj.estimation._sklearn import as_rows as _as_rows
+from vmj.estimation._sklearn import check_width, not_fitted, predict_features, score, tags
 from vmj.estimation.config import IrlsConfig
 from vmj.estimation.irls import differences, lls, resolve, run, run_by_reference
 from vmj.estimation.neighbours import GrowingIndex
@@ -49,22 +51,6 @@ def method_norm(method: str) -> Norm | None:
     if method == "lls":
         return None
     return NORMS[method.removeprefix("irls-")]
-
-
-def _as_rows(a: Any, what: str, width: int | None = None) -> Array:
-    try:
-        arr = np.asarray(a, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise VmjError(f"{what} must be a numeric array.") from None
-    if arr.ndim == 1 and width is not None and arr.shape[0] == width:
-        arr = arr[None, :]
-    if arr.ndim != 2:
-        raise VmjError(f"{what} must be a 2-D array of rows, got shape {arr.shape}.")
-    if width is not None and arr.shape[1] != width:
-        raise VmjError(f"{what} has {arr.shape[1]} columns but the memory has {width}.")
-    if not np.all(np.isfinite(arr)):
-        raise VmjError(f"{what} contains NaN or infinite values.")
-    return arr
 
 
 def check_neighbourhoods(
@@ -195,15 +181,34 @@ class LocalJacobianEstimator:
             check_k(self.k, n_joints, n_rows)
 
     def _check_fitted(self) -> None:
-        if not hasattr(self, "index_"):
-            raise VmjError("the estimator has no memory yet: call fit (or partial_fit) first.")
+        if "index_" not in vars(self):
+            raise not_fitted("the estimator has no memory yet: call fit (or partial_fit) first.")
+
+    def __sklearn_tags__(self) -> Any:
+        """scikit-learn's tags (scikit-learn >= 1.6): a regressor of ``S`` on ``Q``."""
+        return tags(self)
 
     # ------------------------------------------------------------------ memory
 
     def fit(self, Q: Array, S: Array) -> Self:
-        """Use the pairs ``(Q (P, N), S (P, M))`` as the memory (replacing any previous one)."""
+        """Use the pairs ``(Q (P, N), S (P, M))`` as the memory (replacing any previous one).
+
+        ``S`` may be 1-D ``(P,)`` (one feature; :meth:`predict` without ``s_c`` then
+        returns 1-D rows, as a scikit-learn regressor of a 1-D target).
+        """
+        if S is None:
+            raise VmjError(
+                f"{type(self).__name__} requires y to be passed, but the target y is None "
+                "(S: the memory's features)."
+            )
         Q = _as_rows(Q, "Q")
-        S = _as_rows(S, "S")
+        if Q.shape[1] == 0:  # (an empty memory breaks the k rule, which says so)
+            raise VmjError(
+                f"Q has 0 feature(s) (shape={Q.shape}) while a minimum of 1 is required."
+            )
+        S = S if hasattr(S, "toarray") else np.asarray(S)
+        self._s_1d = S.ndim == 1
+        S = _as_rows(S[:, None] if self._s_1d else S, "S")
         if Q.shape[0] != S.shape[0]:
             raise VmjError(f"Q has {Q.shape[0]} rows but S has {S.shape[0]}.")
         P, N = Q.shape
@@ -216,8 +221,12 @@ class LocalJacobianEstimator:
 
     def partial_fit(self, q: Array, s: Array) -> Self:
         """Append pairs ``(q (b, N), s (b, M))`` (one pair may be given as 1-D rows)."""
-        fitted = hasattr(self, "index_")
+        fitted = "index_" in vars(self)
+        if np.ndim(q) == 2 and np.ndim(s) == 1 and np.shape(q)[0] == np.size(s) != 1:
+            s = np.asarray(s)[:, None]  # a 1-D target of many rows: one feature each
         if fitted:
+            if np.ndim(q) == 2:
+                check_width(self, q)
             q2 = _as_rows(q, "q", self.n_joints_)
             s2 = _as_rows(s, "s", self.n_features_)
         else:
@@ -236,6 +245,7 @@ class LocalJacobianEstimator:
         self._s = np.empty((capacity, n_features))
         self.n_joints_ = n_joints
         self.n_features_ = n_features
+        self.n_features_in_ = n_joints  # scikit-learn's name: X = Q
 
     def _append(self, Q: Array, S: Array) -> None:
         start = self.index_.size
@@ -311,6 +321,7 @@ class LocalJacobianEstimator:
         """Check precomputed ``(idx, valid)``: ``(B, K)`` memory indices and their mask."""
         return check_neighbourhoods(neighbours, n_queries, self.index_.size, self.k)
 
+    @overload
     def predict(
         self,
         q_c: Array,
@@ -318,8 +329,23 @@ class LocalJacobianEstimator:
         J0: Array | None = None,
         *,
         neighbours: tuple[IntArray, BoolArray] | None = None,
-    ) -> Fit:
+    ) -> Fit: ...
+
+    @overload
+    def predict(self, q_c: Array, s_c: None = None) -> Array: ...
+
+    def predict(
+        self,
+        q_c: Array,
+        s_c: Array | None = None,
+        J0: Array | None = None,
+        *,
+        neighbours: tuple[IntArray, BoolArray] | None = None,
+    ) -> Fit | Array:
         """Steps A.2-A.5 for queries ``(q_c (B, N), s_c (B, M))``: one Jacobian each.
+
+        Without ``s_c`` (scikit-learn's ``predict(X)``): the features predicted at
+        ``q_c`` ``(B, M)`` by the local linear model (:meth:`predict_features`).
 
         ``J0`` ``(B, M, N)`` warm-starts IRLS (initial weights from its residuals).
         ``neighbours`` = ``(idx, valid)`` ``(B, K)`` uses these memory indices instead
@@ -327,6 +353,10 @@ class LocalJacobianEstimator:
         ``vmj estimate`` does); the result equals a search's when they are the same.
         ``Fit.neighbours`` holds the memory indices used (-1 where padded).
         """
+        if s_c is None:
+            if J0 is not None or neighbours is not None:
+                raise VmjError("J0 and neighbours need the queries' features s_c.")
+            return self.predict_features(q_c)
         self._check_fitted()
         self._check_params(self.n_joints_, self.index_.size, self.n_features_)
         q_c = _as_rows(q_c, "q_c", self.n_joints_)
@@ -388,3 +418,16 @@ class LocalJacobianEstimator:
         if cfg is None:
             return lls(dQ, dS, valid=valid)
         return run(cfg, dQ, dS, valid, J0)
+
+    # ------------------------------------------------------------------ scikit-learn
+
+    def predict_features(self, q_c: Array) -> Array:
+        """The features at ``q_c`` ``(B, N)`` that the local linear model predicts ``(B, M)``
+        (:func:`vmj.estimation._sklearn.predict_features`)."""
+        return predict_features(self, q_c)
+
+    def score(self, X: Array, y: Array) -> float:
+        """Minus the held-out feature-difference prediction error (px) of ``k="auto"``
+        on the pairs ``(X = Q, y = S)``: greater is better (scikit-learn's convention;
+        :func:`vmj.estimation._sklearn.score`)."""
+        return score(self, X, y)
