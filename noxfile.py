@@ -99,8 +99,9 @@ def core(session: nox.Session) -> None:
 
 @nox.session(python=PY)
 def your_robot(session: nox.Session) -> None:
-    """docs/your-robot.md: import a logged arm (CSV, NPZ), estimate, corrupt, report (core only)."""
-    session.install("-e", ".")
+    """docs/your-robot.md: import a logged arm (CSV, NPZ, a ROS bag), estimate, corrupt, report
+    (the core and the 'ros' extra)."""
+    session.install("-e", ".[ros]")
     session.run("bash", "datasets/your-robot/walkthrough.sh", external=True)
 
 

@@ -59,5 +59,26 @@ step "Estimate:" \
     vmj estimate "$OUT/arm6-memory.parquet" --queries "$OUT/arm6-queries.parquet" \
     --estimator lls,irls-gm --k 60 -o "$OUT/arm6-results.parquet"
 
-python3 "$HERE/write-doc.py" "$STEPS" "$OUT/report.md" "$OUT/arm6-results.parquet" "$DOC"
+# A recording with two streams (a ROS 2 bag, and the same as two tables with times)
+MAIN_STEPS=$STEPS
+STEPS="$OUT/steps-bag.md"
+: >"$STEPS"
+python3 "$HERE/record-bag.py" "$OUT"  # the recording, the two tables, the queries
+BAG=(--joints-topic /joint_states --joints 'wam_j*' --features-topic /markers)
+step "Import the bag: the joints interpolated to each frame's time less the 12 ms latency:" \
+    vmj import "$OUT/recording" -o "$OUT/bag.parquet" "${BAG[@]}" --latency 0.012
+step "The same streams from the two tables, each with its time column:" \
+    vmj import --joints-file "$OUT/joints.csv" --features-file "$OUT/features.csv" \
+    -o "$OUT/tables.parquet" --joints 'wam_j*' --features 'm*' --latency 0.012
+step "The bag once more, the latency ignored (each frame paired with the joints at its receipt):" \
+    vmj import "$OUT/recording" -o "$OUT/bag-no-latency.parquet" "${BAG[@]}"
+for m in bag tables bag-no-latency; do
+    step "Estimate at 40 poses of the run with their true Jacobian, from \`$m.parquet\`:" \
+        vmj estimate "$OUT/$m.parquet" --queries "$OUT/rec-queries.parquet" \
+        --estimator lls,irls-gm --weighting marker --k 60 -o "$OUT/results-$m.parquet"
+done
+
+python3 "$HERE/write-doc.py" "$MAIN_STEPS" "$OUT/report.md" "$OUT/arm6-results.parquet" "$DOC" \
+    "$STEPS" "$OUT/results-bag.parquet" "$OUT/results-tables.parquet" \
+    "$OUT/results-bag-no-latency.parquet"
 echo "wrote $DOC" >&2

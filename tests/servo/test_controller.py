@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -130,3 +135,16 @@ def test_no_goal_marker_seen_is_lost(scene: Scene) -> None:
     np.testing.assert_array_equal(dq, np.zeros(4))
     s, _ = geometric_features(scene, q0[None, :])
     assert np.any(ctl.step(q0, s[0]) != 0) and ctl.status == "running"
+
+
+def test_the_control_loop_example_of_the_docs_runs_and_prints_what_the_page_shows() -> None:
+    page = (Path(__file__).resolve().parents[2] / "docs" / "your-robot.md").read_text()
+    section = page.split("## 6. In your own control loop", 1)[1]
+    found = re.search(r"```python\n(.*?)```\n\nprints\n\n```\n(.*?)```", section, re.DOTALL)
+    assert found is not None
+    code, shown = found.groups()
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exec(compile(code, "docs/your-robot.md", "exec"), {"__name__": "__doc_example__"})
+    assert out.getvalue() == shown
+    assert shown.startswith("converged: ")
