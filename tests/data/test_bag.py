@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -219,3 +220,54 @@ def test_tables_import_directly(tmp_path: Path) -> None:
     np.testing.assert_array_equal(cols["visible_0"], [True, False])
     np.testing.assert_array_equal(cols["s_0"], [1.0, 0.0])
     assert (step["rows_dropped"], step["markers_lost"]) == (1, 1)
+
+
+def test_pose_array_features_and_a_visibility_topic(tmp_path: Path) -> None:
+    """PoseArray features with header stamps, a UInt8MultiArray visibility a frame."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    T = store.types
+    Header, Time = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
+    Pose, Point, Quat = (
+        T["geometry_msgs/msg/Pose"],
+        T["geometry_msgs/msg/Point"],
+        T["geometry_msgs/msg/Quaternion"],
+    )
+    JointState, PoseArray = T["sensor_msgs/msg/JointState"], T["geometry_msgs/msg/PoseArray"]
+    U8, Layout = T["std_msgs/msg/UInt8MultiArray"], T["std_msgs/msg/MultiArrayLayout"]
+
+    def header(t: float) -> Any:
+        ns = round(t * 1e9)
+        return Header(stamp=Time(sec=ns // 10**9, nanosec=ns % 10**9), frame_id="")
+
+    path = tmp_path / "poses"
+    with Writer(path, version=9) as w:
+        cj = w.add_connection("/js", JointState.__msgtype__, typestore=store)
+        cp = w.add_connection("/poses", PoseArray.__msgtype__, typestore=store)
+        cv = w.add_connection("/seen", U8.__msgtype__, typestore=store)
+        for i in range(5):  # joints at 10, 11, ..., 14 s: q = (t, -t)
+            t = 10.0 + i
+            msg = JointState(
+                header=header(t), name=["b", "a"], position=np.array([-t, t]),
+                velocity=np.zeros(0), effort=np.zeros(0),
+            )  # fmt: skip
+            w.write(cj, round(t * 1e9) + 5, store.serialize_cdr(msg, JointState.__msgtype__))
+        for i, t in enumerate((10.5, 12.25)):  # two frames of two markers; stamped
+            poses = [
+                Pose(position=Point(x=x, y=x + 1, z=0.0), orientation=Quat(x=0, y=0, z=0, w=1))
+                for x in (100.0 * i, 100.0 * i + 10)
+            ]
+            msg = PoseArray(header=header(t), poses=poses)
+            w.write(cp, round(t * 1e9) + 99, store.serialize_cdr(msg, PoseArray.__msgtype__))
+            seen = U8(layout=Layout(dim=[], data_offset=0), data=np.array([1, i == 0], np.uint8))
+            w.write(cv, round(t * 1e9) + 99, store.serialize_cdr(seen, U8.__msgtype__))
+    cols, step = import_bag(path, "/js", ["a", "b"], "/poses", "/seen", max_gap=1.0)
+    assert step["time_source"] == {"joints": "header", "features": "header"}
+    np.testing.assert_allclose(cols["t"], [10.5, 12.25])
+    np.testing.assert_allclose(cols["q_0"], [10.5, 12.25])
+    np.testing.assert_allclose(cols["q_1"], [-10.5, -12.25])
+    np.testing.assert_array_equal(cols["s_0"], [0.0, 100.0])
+    np.testing.assert_array_equal(cols["s_3"], [11.0, 0.0])  # marker 1 unseen in frame 1
+    np.testing.assert_array_equal(cols["visible_1"], [True, False])

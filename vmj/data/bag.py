@@ -59,12 +59,12 @@ _VISIBLE_TYPES = tuple(
     for k in ("Float64", "Float32", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Bool")
 )
 #: suffixes of a bag file (a folder with ``metadata.yaml`` is a ROS 2 bag too)
-BAG_SUFFIXES = (".bag", ".mcap", ".db3")
+BAG_SUFFIXES = (".bag", ".mcap")
 _NS = 1e-9
 
 
 def is_bag(path: str | os.PathLike[str]) -> bool:
-    """Whether ``path`` names a bag: a ``.bag``/``.mcap``/``.db3`` file or a bag folder."""
+    """Whether ``path`` names a bag: a ``.bag``/``.mcap`` file or a ROS 2 bag folder."""
     p = Path(path)
     return p.suffix.lower() in BAG_SUFFIXES or (p.is_dir() and (p / "metadata.yaml").exists())
 
