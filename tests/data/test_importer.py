@@ -243,3 +243,29 @@ def test_parameter_rules(tmp_path: Path) -> None:
         import_log(log, [], ["s"])
     with pytest.raises(ParameterError, match="format must be given to read a log from stdin"):
         import_log("-", ["q"], ["s"])
+
+
+def test_missing_features_are_lost_markers_not_dropped_rows(tmp_path: Path) -> None:
+    rows = [
+        ["1", "10", "11", "12", "13"],
+        ["2", "", "21", "22", "23"],
+        ["3", "30", "31", "NaN", "x"],
+    ]
+    log = write_csv(tmp_path / "log.csv", ["q", "u0", "v0", "u1", "v1"], rows[:2])
+    cols, step = import_log(log, ["q"], ["u0", "v0", "u1", "v1"])
+    np.testing.assert_array_equal(cols["visible_0"], [True, False])
+    np.testing.assert_array_equal(cols["visible_1"], [True, True])
+    np.testing.assert_array_equal(cols["s_0"], [10.0, 0.0])
+    np.testing.assert_array_equal(cols["s_1"], [11.0, 0.0])  # both features of the marker
+    assert (step["rows"], step["rows_dropped"], step["markers_lost"]) == (2, 0, 1)
+    # with a visibility column, a marker already not visible is not counted again
+    vis = write_csv(tmp_path / "vis.csv", ["q", "u0", "v0", "ok0"], [["1", "", "", "0"]])
+    cols, step = import_log(vis, ["q"], ["u0", "v0"], visible=["ok0"])
+    assert "markers_lost" not in step and not cols["visible_0"][0]
+    # a text cell is still an error, and so is a missing feature of an odd feature count
+    bad = write_csv(tmp_path / "bad.csv", ["q", "u0", "v0", "u1", "v1"], rows)
+    with pytest.raises(VmjError, match="'x' is not a number"):
+        import_log(bad, ["q"], ["u0", "v0", "u1", "v1"])
+    odd = write_csv(tmp_path / "odd.csv", ["q", "s"], [["1", ""]])
+    with pytest.raises(ParameterError, match="drop_missing"):
+        import_log(odd, ["q"], ["s"])
