@@ -27,6 +27,15 @@ else:
 
 _COLS = "<col,...>"
 
+DropMissing = Annotated[
+    bool,
+    typer.Option(
+        "--drop-missing",
+        help="Drop rows with a missing joint, visibility or reference value (empty, NA, "
+        "NaN, inf); a missing feature is a lost marker.",
+    ),
+]
+
 # the options of a recording with timed streams (a bag, or a joints and a features table)
 JointsTopic = Annotated[str | None, typer.Option(help="A bag's sensor_msgs/JointState topic.")]
 FeaturesTopic = Annotated[
@@ -161,12 +170,7 @@ def import_command(
     degrees: Annotated[
         bool, typer.Option("--degrees", help="The joint columns are in degrees (written in rad).")
     ] = False,
-    drop_missing: Annotated[
-        bool,
-        typer.Option(
-            "--drop-missing", help="Drop rows with a missing value (empty, NA, NaN, inf)."
-        ),
-    ] = False,
+    drop_missing: DropMissing = False,
     joints_topic: JointsTopic = None,
     features_topic: FeaturesTopic = None,
     visible_topic: VisibleTopic = None,
@@ -180,9 +184,13 @@ def import_command(
 ) -> None:
     """Import a logged arm: pick the joint, feature (and reference, visibility) columns.
 
-    The output is a standard visual-motor table: vmj corrupt, estimate and report read
-    it like a memory or query file from vmj collect.  The provenance records the log's
-    hash and which column became which.
+    A recording with two timed streams, a ROS bag (--joints-topic, --features-topic) or
+    two tables (--joints-file, --features-file), is aligned: the joints interpolated to
+    each frame's time less --latency, frames without joint samples within --max-gap on
+    both sides dropped.  A missing feature is a lost marker (not visible, 0), its row
+    kept.  The output is a standard visual-motor table: vmj corrupt, estimate and report
+    read it like a memory or query file from vmj collect.  The provenance records the
+    inputs' hashes and which column became which.
     """
     from vmj.data import io
 
