@@ -159,6 +159,11 @@ class ServoController:
     estimator (copied, never fitted itself; default ``LocalJacobianEstimator()``);
     ``memory`` optional pairs ``(Q, S)`` to start from.  The other parameters are those
     of ``vmj servo`` (:class:`~vmj.servo.options.ServoOptions`, same defaults and rules).
+
+    The robust weights judge each marker by what it did against what the *commanded*
+    step predicted (as in ``vmj servo``), so send the returned increment unchanged.
+    :meth:`reset` starts a new leg (the arm moved without servoing); ``J``,
+    ``control_error`` and ``weights`` are the last frame's.
     """
 
     def __init__(
