@@ -148,3 +148,16 @@ def test_the_control_loop_example_of_the_docs_runs_and_prints_what_the_page_show
         exec(compile(code, "docs/your-robot.md", "exec"), {"__name__": "__doc_example__"})
     assert out.getvalue() == shown
     assert shown.startswith("converged: ")
+
+
+def test_converged_holds_until_a_reset_starts_a_new_leg(scene: Scene) -> None:
+    q0, q_goal = draw_start_goal(scene, np.random.default_rng(3))
+    goal = _goal(scene, q_goal)
+    ctl = ServoController(goal=goal, memory=_memory(scene, 200, 2))
+    np.testing.assert_array_equal(ctl.step(q_goal, goal), np.zeros(4))  # at the goal
+    assert ctl.status == "converged"
+    s0 = _goal(scene, q0)
+    np.testing.assert_array_equal(ctl.step(q0, s0), np.zeros(4))  # held once converged
+    ctl.reset()
+    assert ctl.status == "running"
+    assert np.any(ctl.step(q0, s0) != 0) and ctl.status == "running"
