@@ -166,10 +166,10 @@ def test_json_summary_is_the_only_stdout(tmp_path: Path, vmj: RunVmj) -> None:
 
 
 def test_a_log_from_stdin(tmp_path: Path, vmj: RunVmj, monkeypatch: pytest.MonkeyPatch) -> None:
-    data = b"q,s\n1.5,2\n2.5,3\n"
+    data = b"q,s,t\n1.5,2,0\n2.5,3,0\n"
     monkeypatch.setattr(sys, "stdin", stdio.TextIOWrapper(stdio.BytesIO(data)))
     out = tmp_path / "t.parquet"
-    r = vmj("import", "-", "--format", "csv", "-o", out, "--joints", "q", "--features", "s")
+    r = vmj("import", "-", "--format", "csv", "-o", out, "--joints", "q", "--features", "s,t")
     assert r.code == 0, r.err
     t = io.read_table(out)
     np.testing.assert_array_equal(t.q[:, 0], [1.5, 2.5])

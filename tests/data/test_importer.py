@@ -150,13 +150,14 @@ def test_lost_markers_may_be_empty_and_become_zero(tmp_path: Path) -> None:
 
 def test_drop_missing_counts_and_keeps_row_numbers(tmp_path: Path) -> None:
     rows = [["1", "2"], ["", "3"], ["4", "NaN"], ["5", "inf"], ["6", " 7 "], ["NA", "8"]]
-    log = write_csv(tmp_path / "m.csv", ["q", "s"], rows)
+    rows = [[*r, "0"] for r in rows]
+    log = write_csv(tmp_path / "m.csv", ["q", "s", "t"], rows)
     with pytest.raises(ParameterError) as info:
-        import_log(log, ["q"], ["s"])
+        import_log(log, ["q"], ["s", "t"])
     assert info.value.param == "drop_missing"
     assert "column 'q', row 1 (line 3) has a missing or non-finite value ''" in str(info.value)
     assert "(4 of 6 rows have one)" in str(info.value)
-    cols, step = import_log(log, ["q"], ["s"], drop_missing=True)
+    cols, step = import_log(log, ["q"], ["s", "t"], drop_missing=True)
     np.testing.assert_array_equal(cols["sample"], [0, 4])
     np.testing.assert_array_equal(cols["q_0"], [1.0, 6.0])
     np.testing.assert_array_equal(cols["s_0"], [2.0, 7.0])
@@ -178,7 +179,13 @@ def test_drop_missing_counts_and_keeps_row_numbers(tmp_path: Path) -> None:
         ("q,s\n1,2\n", {"reference": ["s"]}, "'s' is selected as features and reference"),
         ("q,s,t,u\n1,2,3,4\n", {"features": ["s", "t"], "reference": ["u"]},
          "1 reference columns for 2 features x 1 joints: expected 2"),
-        ("q,s,t\n1,2,3\n", {"visible": ["t"]}, "1 visible columns for 1 features"),
+        ("q,s,t\n1,2,1\n", {"visible": ["t"]}, "1 visible columns for 1 features"),
+        ("q,s,t,v\n1,2,3,0.5\n", {"features": ["s", "t"], "visible": ["v"]},
+         "visible column 'v', row 0 (line 2) holds 0.5: visibility is 1 or 0"),
+        ("q,s,t,u\n1,2,3,4\n", {"features": ["s", "t", "u"]},
+         "3 feature columns (s, t, u): features are (u, v) pairs"),
+        ("q,s,t\n1e300,2,3\n", {"features": ["s", "t"], "degrees": True},
+         "the joints (in rad, from --degrees): row 0 holds 1.74533e+298"),
         ("q,s\nNaN,2\n", {"drop_missing": True}, "no rows left: every row has a missing value"),
     ],
 )  # fmt: skip

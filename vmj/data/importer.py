@@ -165,8 +165,6 @@ def _parse_cells(log: Log, name: str, cells: np.ndarray, boolean: bool) -> Array
                     f"{log.path}: column {name!r}, row {i}{_line(log, int(i))}: "
                     f"{str(cells[i])!r} is not a number"
                 ) from None
-    if boolean:
-        out[np.isfinite(out)] = out[np.isfinite(out)] != 0
     return out
 
 
@@ -234,8 +232,16 @@ def import_log(
     keep = np.flatnonzero(~bad)
     if keep.size == 0:
         raise VmjError(f"{log.path}: no rows left: every row has a missing value")
+    if M % 2:
+        raise VmjError(
+            f"{log.path}: {M} feature columns ({', '.join(blocks['features'].labels)}): features "
+            "are (u, v) pairs, one per marker, so their number must be even"
+        )
     if degrees:
         q = q * (math.pi / 180.0)
+    io.check_joints(
+        q[keep], f"{log.path}: the joints" + (" (in rad, from --degrees)" if degrees else "")
+    )
     cols = io.visual_motor_columns(
         q[keep],
         s[keep],
@@ -272,6 +278,13 @@ def _visibility(log: Log, blocks: dict[str, _Block], s: Array) -> Array | None:
     if "visible" not in blocks:
         return None
     vis = blocks["visible"].values
+    odd = np.isfinite(vis) & (vis != 0) & (vis != 1)
+    if odd.any():
+        row, col = (int(i) for i in np.argwhere(odd)[0])
+        raise VmjError(
+            f"{log.path}: visible column {blocks['visible'].labels[col]!r}, row {row}"
+            f"{_line(log, row)} holds {vis[row, col]:g}: visibility is 1 or 0 (true or false)"
+        )
     M, L = s.shape[1], vis.shape[1]
     if M != 2 * L:
         raise VmjError(

@@ -42,6 +42,7 @@ from vmj.data._run import RunContext, current_run, run_context
 from vmj.errors import VmjError
 
 __all__ = [
+    "JOINT_BOUND",
     "METADATA_KEY",
     "RESULT_COLUMNS",
     "STDIO",
@@ -51,6 +52,7 @@ __all__ = [
     "atomic_path",
     "atomic_paths",
     "check_finite",
+    "check_joints",
     "check_provenance",
     "check_writable",
     "clean_columns",
@@ -234,7 +236,7 @@ def read_table(path: str | os.PathLike[str], *, kind: str = "visual-motor") -> T
             columns[name] = arr.astype(np.float64)
     if t.n_rows == 0:
         raise VmjError(f"{p}: has no rows")
-    check_finite(t.q, f"{p}: joint columns q_*")
+    check_joints(t.q, f"{p}: joint columns q_*")
     return t
 
 
@@ -285,6 +287,23 @@ def check_finite(a: Array, what: str) -> None:
         row = int(np.argwhere(bad)[0][0])
         raise VmjError(
             f"{what} contain NaN or inf ({int(bad.any(axis=-1).sum())} rows, first at row {row})"
+        )
+
+
+#: the largest joint value (rad, or m for a prismatic joint) a file may hold: beyond it a
+#: value is no joint reading, and squaring its differences overflows float64
+JOINT_BOUND = 1e6
+
+
+def check_joints(q: Array, what: str) -> None:
+    """Joint values finite (:func:`check_finite`) and at most :data:`JOINT_BOUND` in size."""
+    check_finite(q, what)
+    big = np.abs(q) > JOINT_BOUND
+    if big.any():
+        row, col = (int(i) for i in np.argwhere(big)[0])
+        raise VmjError(
+            f"{what}: row {row} holds {q[row, col]:.6g}; joint values (rad, or m) must be at "
+            f"most {JOINT_BOUND:g} in magnitude ({int(big.any(axis=-1).sum())} rows exceed it)"
         )
 
 
