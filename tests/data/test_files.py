@@ -345,3 +345,36 @@ def test_an_unknown_figure_format_is_an_error(name: str, shown: str) -> None:
     with pytest.raises(VmjError) as info:
         io.figure_format(name)
     assert str(info.value) == f"{name}: unknown figure format ({shown}): use .png, .svg or .pdf"
+
+
+def _dead_pid() -> int:
+    """The pid of a process that has ended (and been reaped)."""
+    proc = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)  # fmt: skip
+    return int(proc.stdout)
+
+
+def test_a_write_removes_the_temporaries_of_dead_writers_only(tmp_path: Path) -> None:
+    dead, alive = _dead_pid(), os.getppid()
+    stale = tmp_path / f".out.parquet.vmj-{dead}-abcd1234.tmp"
+    running = tmp_path / f".out.parquet.vmj-{alive}-abcd1234.tmp"
+    other = tmp_path / f".other.parquet.vmj-{dead}-abcd1234.tmp"
+    foreign = tmp_path / ".out.parquet.abcd1234.tmp"  # not vmj's name: never touched
+    for p in (stale, running, other, foreign):
+        p.write_bytes(b"partial")
+    with io.atomic_path(tmp_path / "out.parquet") as tmp:
+        assert tmp.name.startswith(f".out.parquet.vmj-{os.getpid()}-")
+        assert not stale.exists()
+        tmp.write_bytes(b"ok")
+    assert (tmp_path / "out.parquet").read_bytes() == b"ok"
+    assert running.exists() and other.exists() and foreign.exists()
+
+
+def test_a_loop_of_links_is_refused_and_left_as_it_is(tmp_path: Path) -> None:
+    (tmp_path / "a.parquet").symlink_to("b.parquet")
+    (tmp_path / "b.parquet").symlink_to("a.parquet")
+    for check in (io.check_writable, lambda p: _write(p, b"no")):
+        with pytest.raises(VmjError, match="cannot follow the symbolic link: Too many levels"):
+            check(tmp_path / "a.parquet")
+    assert os.readlink(tmp_path / "a.parquet") == "b.parquet"
+    assert _tmp_files(tmp_path) == []

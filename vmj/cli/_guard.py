@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import functools
 import inspect
+import itertools
 import os
 import signal
 import sys
@@ -68,11 +69,19 @@ def _path_items(value: Any) -> list[str]:
     return [os.fspath(value)]
 
 
-def _raw_spelling(path: str) -> str:
-    """The path as typed on the command line (a ``Path`` drops a trailing ``/``)."""
+def _raw_spelling(path: str, decls: Sequence[str] = ()) -> str:
+    """The path as typed on the command line (a ``Path`` drops a trailing ``/`` and makes
+    an empty one ``.``; ``decls``, the option's names, find an empty one)."""
     from vmj.data._files import command_line
 
-    for token in command_line()[1:]:
+    tokens = command_line()[1:]
+    if path == ".":
+        for before, token in itertools.pairwise(tokens):
+            if token == "" and before in decls:
+                return ""
+        if any(t.endswith("=") and t[:-1] in decls for t in tokens):
+            return ""
+    for token in tokens:
         for text in (token, token.partition("=")[2] if token.startswith("--") else ""):
             same = os.path.normpath(text) == os.path.normpath(path)
             if text.endswith("/") and len(text) > 1 and same:
@@ -125,7 +134,7 @@ def check_paths(
 
     def listed(params: Sequence[str]) -> list[tuple[str, str]]:
         return [
-            (_param_label(func, p, names), _raw_spelling(path))
+            (_param_label(func, p, names), _raw_spelling(path, _decls(func, p)))
             for p in params
             for path in _path_items(bound.get(p))
         ]
@@ -137,6 +146,18 @@ def check_paths(
         if "-" in _path_items(bound.get(p)) and _json_requested(func, bound):
             return _param_label(func, p, names, short=True)
     return None
+
+
+def _decls(func: Any, param: str) -> tuple[str, ...]:
+    """The option names of ``param`` (none for an argument)."""
+    from typer.models import OptionInfo
+
+    info = _typer_params(func).get(param)
+    default = info.default if info is not None else None
+    if isinstance(default, OptionInfo):
+        decls = tuple(d for d in default.param_decls or () if d.startswith("-"))
+        return decls or ("--" + param.replace("_", "-"),)
+    return ()
 
 
 def _json_requested(func: Any, bound: Mapping[str, Any]) -> bool:

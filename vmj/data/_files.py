@@ -19,6 +19,7 @@ import contextlib
 import errno
 import hashlib
 import os
+import re
 import shutil
 import stat
 import sys
@@ -40,10 +41,12 @@ __all__ = [
     "command_line",
     "figure_format",
     "file_hash",
+    "link_target",
     "note",
     "read_parquet",
     "read_schema",
     "read_stdin",
+    "remove_stale_temporaries",
     "reset_stdin",
     "set_command_line",
     "take_notes",
@@ -54,7 +57,7 @@ __all__ = [
 STDIO = "-"
 
 #: the temporary file's name keeps at most this much of the target's name
-_TMP_NAME_KEEP = 64
+_TMP_NAME_KEEP = 48
 
 
 def read_stdin() -> bytes:
@@ -122,14 +125,67 @@ def _copy_out(tmp: Path, dest: Path) -> None:
                 shutil.copyfileobj(src, out_file, 1 << 20)
 
 
+#: the temporary file of a write: ``.NAME.vmj-PID-RANDOM.tmp`` beside the target
+_TMP_PATTERN = re.compile(r"\.(?P<name>.*)\.vmj-(?P<pid>[0-9]+)-[^.]+\.tmp")
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # another user's process (EPERM): alive
+        return True
+    return True
+
+
+def remove_stale_temporaries(directory: Path, name: str) -> list[Path]:
+    """Remove the temporary files of earlier writes to ``directory/name`` whose writer is
+    gone (killed by SIGKILL or a power cut, which no program can clean up after); the
+    temporary files of a writer still running stay.  Returns the files removed."""
+    prefix = f".{name[:_TMP_NAME_KEEP]}.vmj-"
+    removed = []
+    try:
+        entries = [e for e in os.scandir(directory) if e.name.startswith(prefix)]
+    except OSError:
+        return []
+    for entry in entries:
+        match = _TMP_PATTERN.fullmatch(entry.name)
+        if match is None or match["name"] != name[:_TMP_NAME_KEEP]:
+            continue
+        if not _pid_alive(int(match["pid"])) and entry.is_file(follow_symlinks=False):
+            with contextlib.suppress(OSError):
+                os.unlink(entry.path)
+                removed.append(Path(entry.path))
+    return removed
+
+
 def _temporary(directory: Path | None, name: str) -> Path:
-    prefix = f".{name[:_TMP_NAME_KEEP]}."
+    if directory is not None:
+        remove_stale_temporaries(directory, name)
+    prefix = f".{name[:_TMP_NAME_KEEP]}.vmj-{os.getpid()}-"
     fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=".tmp", dir=directory)
     os.close(fd)
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file normal permissions
     return Path(tmp)
+
+
+def link_target(dest: Path) -> Path:
+    """Where a write to ``dest`` lands: the file a symbolic link points to (which may not
+    exist yet), else ``dest``; a loop of links is a :class:`VmjError`."""
+    if not os.path.islink(dest):
+        return dest
+    try:
+        return Path(os.path.realpath(dest, strict=True))
+    except FileNotFoundError:  # a link to a file still to be made
+        return Path(os.path.realpath(dest))
+    except OSError as exc:
+        reason = os.strerror(exc.errno) if exc.errno else str(exc)
+        raise VmjError(f"{dest}: cannot follow the symbolic link: {reason}") from None
 
 
 def _start(path: str | os.PathLike[str]) -> tuple[Path, Path, bool]:
@@ -140,7 +196,7 @@ def _start(path: str | os.PathLike[str]) -> tuple[Path, Path, bool]:
             return _temporary(None, "vmj-out"), dest, True
         except OSError as exc:
             raise write_error(dest, exc) from None
-    target = Path(os.path.realpath(dest)) if os.path.islink(dest) else dest
+    target = link_target(dest)
     parent = target.parent if str(target.parent) else Path(".")
     if not os.path.exists(parent):
         raise VmjError(f"{dest}: directory {parent} does not exist")
@@ -239,7 +295,7 @@ def check_writable(path: str | os.PathLike[str], *, binary: bool = True) -> None
         if not os.access(dest, os.W_OK):
             raise VmjError(f"{dest}: is not writable")
         return
-    target = Path(os.path.realpath(dest)) if os.path.islink(dest) else dest
+    target = link_target(dest)
     parent = target.parent if str(target.parent) else Path(".")
     if os.path.isdir(target):
         raise VmjError(f"{dest}: is a directory")
@@ -336,7 +392,8 @@ def check_distinct(
     *,
     directories: Sequence[str] = (),
 ) -> None:
-    """Refuse an output that is an input or another output; a trailing ``/``; two stdins.
+    """Refuse an output that is an input or another output; a trailing ``/``; two stdins;
+    an empty path; ``-`` for a directory.
 
     ``inputs`` and ``outputs`` are ``(name, path as typed)`` (``name`` is the option,
     ``--queries``, or the argument, ``MEMORY``, for the message).  Paths are compared
@@ -346,6 +403,12 @@ def check_distinct(
     never collide, except two outputs to stdout.  A path of a name in ``directories``
     may end in ``/``, and so may an input that is an existing directory.
     """
+    for name, path in [*inputs, *outputs]:
+        if path == "":
+            raise VmjError(f"{name}: the path is empty: expected a file name")
+    for name, path in outputs:
+        if path == STDIO and name in directories:
+            raise VmjError(f"{name} -: a directory cannot be stdout: give a directory name")
     stdin = [name for name, path in inputs if path == STDIO]
     if len(stdin) > 1:
         raise VmjError(f"only one input can be read from stdin ('-'), got {' and '.join(stdin)}")

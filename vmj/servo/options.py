@@ -294,7 +294,12 @@ def parse_condition(text: str, param: str = "conditions") -> Condition:
     for part in text.split(","):
         part = part.strip()
         if part.lower().startswith(LIVE_PREFIX):
-            live.append(part[len(LIVE_PREFIX) :])
+            spec = part[len(LIVE_PREFIX) :].strip()
+            if spec.lower() in ("", "none"):  # not a silent clean run
+                raise InputError(
+                    param, part, f"expected live:KIND:FRACTION@STEP after 'live:', got {part!r}"
+                )
+            live.append(spec)
         else:
             memory.append(part)
     return Condition(
@@ -305,12 +310,21 @@ def parse_condition(text: str, param: str = "conditions") -> Condition:
 
 def parse_conditions(text: str) -> tuple[Condition, ...]:
     """``"none;occlusion:0.3@0;live:mistracking:0.3@0"``: conditions separated by ``;``."""
-    parts = [p.strip() for p in str(text).split(";") if p.strip()]
-    if not parts:
+    parts = [p.strip() for p in str(text).split(";")]
+    if not any(parts):
         raise ParameterError(
             "conditions", text, "at least one condition (e.g. 'none;occlusion:0.3@0')"
         )
-    return tuple(parse_condition(p) for p in parts)
+    if not all(parts):
+        raise ParameterError(
+            "conditions", text, "conditions separated by single ';' (an empty item is no condition)"
+        )
+    conditions = tuple(parse_condition(p) for p in parts)
+    names = [str(c) for c in conditions]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ParameterError("conditions", text, f"each condition once ({repeated[0]!r} repeats)")
+    return conditions
 
 
 def condition_name(condition: Condition) -> str:
