@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -33,6 +34,7 @@ __all__ = [
     "Constraint",
     "InstanceOf",
     "Interval",
+    "Matches",
     "OneOf",
     "Table",
     "check",
@@ -129,7 +131,22 @@ class InstanceOf:
         return "True or False" if self.kind is bool else f"a {self.kind.__name__}"
 
 
-Constraint = Interval | OneOf | InstanceOf | None
+@dataclass(frozen=True)
+class Matches:
+    """A string the regular expression ``pattern`` matches in full; ``what`` says it in
+    words (``"an address like tcp://host:8786"``)."""
+
+    pattern: str
+    what: str
+
+    def is_satisfied_by(self, value: Any) -> bool:
+        return isinstance(value, str) and re.fullmatch(self.pattern, value) is not None
+
+    def __str__(self) -> str:
+        return self.what
+
+
+Constraint = Interval | OneOf | InstanceOf | Matches | None
 #: parameter name -> the constraints it may satisfy (any one of them)
 Table = Mapping[str, Sequence[Constraint]]
 

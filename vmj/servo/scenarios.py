@@ -40,9 +40,9 @@ from typing import Any
 import numpy as np
 
 from vmj._types import Array
-from vmj.errors import VmjError
+from vmj.errors import ParameterError, VmjError
 from vmj.servo.options import ServoOptions, parse_outliers
-from vmj.sim.babble import CollectOptions, collect
+from vmj.sim.babble import CollectOptions, check_in_memory, collect
 from vmj.sim.scene import Scene, build_scene
 
 __all__ = [
@@ -109,6 +109,13 @@ class Scenario:
         opts = CollectOptions(
             n=n, seed=int(self.memory.get("seed", 0)), mode=str(self.memory.get("mode", "uniform"))
         )
+        try:
+            opts.validate()
+            check_in_memory(n, box)
+        except ParameterError as exc:
+            raise VmjError(
+                f"scenario {self.path}: {exc.message_for(f'memory.{exc.param}')}"
+            ) from None
         data = collect(box, opts)
         record = {
             "babbled": n,

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from vmj._types import Array, BoolArray, FeatureSource, IntArray
-from vmj.errors import VmjError
+from vmj.errors import ParameterError, VmjError
 from vmj.params import SEED, Interval, OneOf, Table, check, validate
 from vmj.sim.features import exact_jacobian, geometric_features, orthogonal_motion_jacobian
 from vmj.sim.scene import CAMERA_HZ, SOURCE_CONSTRAINTS, Scene
@@ -32,6 +32,7 @@ __all__ = [
     "REFERENCES",
     "REFERENCE_CHUNK_ROWS",
     "CollectOptions",
+    "check_in_memory",
     "check_region",
     "collect",
     "collect_chunks",
@@ -392,5 +393,36 @@ def collect(
     :func:`collect_chunks`, joined (for any ``n``, :func:`collect_chunks` bounds the
     memory).
     """
+    check_in_memory(opts.n, scene, with_reference=opts.reference is not None)
     pieces = list(collect_chunks(scene, opts, progress))
     return {key: np.concatenate([p[key] for p in pieces]) for key in pieces[0]}
+
+
+def _available_memory() -> int | None:
+    """The bytes this machine can still give (Linux ``MemAvailable``), None if unknown."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def check_in_memory(n: int, scene: Scene, *, with_reference: bool = False) -> None:
+    """Refuse ``n`` pairs that :func:`collect`'s arrays (``q, s, visible``, the sample
+    index, ``J`` with a reference; held twice while the pieces are joined) cannot fit
+    in the memory still available, before anything is allocated (a
+    :class:`~vmj.errors.ParameterError` naming ``n``)."""
+    N, M = scene.n_joints, scene.n_features
+    row = 8 * (N + M + 1) + M // 2 + (8 * M * N if with_reference else 0)
+    free = _available_memory()
+    if free is not None and 2 * n * row > free:
+        raise ParameterError(
+            "n",
+            n,
+            f"at most about {free // (2 * row)} here: {n} pairs held in memory take "
+            f"{2 * n * row / 1e9:.1f} GB ({2 * row} bytes a pair) and {free / 1e9:.1f} GB "
+            "is available",
+        )

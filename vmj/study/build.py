@@ -34,7 +34,7 @@ from vmj.params import validate
 from vmj.servo.options import ServoOptions, parse_outliers
 from vmj.servo.poses import check_pose
 from vmj.servo.scenarios import Scenario
-from vmj.sim.babble import CollectOptions, check_region
+from vmj.sim.babble import CollectOptions, check_in_memory, check_region
 from vmj.sim.scene import SCENE_CONSTRAINTS, Scene, build_scene
 
 __all__ = [
@@ -126,6 +126,7 @@ def collect_spec(kw: Mapping[str, Any]) -> CollectSpec:
     opts.validate()
     scene = _scene(kw)
     check_region(scene)
+    check_in_memory(opts.n, scene, with_reference=opts.reference is not None)  # a worker holds it
     return CollectSpec(opts, scene)
 
 

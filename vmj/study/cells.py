@@ -24,7 +24,7 @@ from vmj.study.build import (
     where,
 )
 from vmj.study.dataset import digest, partition_path
-from vmj.study.plan import BATCHED, Plan, section_grid
+from vmj.study.plan import BATCHED, Plan, check_grid_size, section_grid
 
 __all__ = ["Cell", "Recipe", "grid"]
 
@@ -119,5 +119,7 @@ def _servo_grid(plan: Plan) -> list[Cell]:
 
 
 def grid(plan: Plan) -> list[Cell]:
-    """Every cell of ``plan``, each setting checked (one-line errors naming the key)."""
+    """Every cell of ``plan``, each setting checked (one-line errors naming the key); a
+    plan of too many cells is refused before any is made (:func:`check_grid_size`)."""
+    check_grid_size(plan)
     return _servo_grid(plan) if plan.kind == "servo" else _estimate_grid(plan)

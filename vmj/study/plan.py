@@ -41,11 +41,14 @@ __all__ = [
     "BATCHED",
     "COMMANDS",
     "KINDS",
+    "MAX_CELLS",
     "Key",
     "Plan",
     "Schema",
+    "check_grid_size",
     "parse_plan",
     "section_grid",
+    "section_size",
 ]
 
 #: section -> the command whose options it takes
@@ -56,6 +59,11 @@ COMMANDS: dict[str, str] = {
     "estimate": "estimate",
     "servo": "servo",
 }
+#: the most cells a plan may have: each is held in memory (about 2 kB) and checked (about
+#: 0.2 ms) before any work, and written as a folder of its own; a larger study is
+#: several plans
+MAX_CELLS = 100_000
+
 #: the value kinds of a key
 KINDS = ("int", "float", "bool", "str")
 #: keys whose axis runs inside one cell (one ``vmj estimate`` call takes a list of them)
@@ -234,3 +242,31 @@ def section_grid(plan: Plan, section: str) -> list[dict[str, Any]]:
     for point in itertools.product(*axes.values()):
         out.append(fixed | dict(zip(axes, point, strict=True)))
     return out
+
+
+def section_size(plan: Plan, section: str) -> int:
+    """The settings of ``section`` (:func:`section_grid`'s length, without making them):
+    the product of its axes' lengths; 0 when the plan has no such section."""
+    if section not in plan.sections:
+        return 0
+    size = 1
+    for name, value in plan.sections[section].items():
+        if isinstance(value, tuple) and name not in BATCHED.get(section, ()):
+            size *= len(value)
+    return size
+
+
+def check_grid_size(plan: Plan) -> int:
+    """The plan's number of cells, counted from its axes before any cell is made; more
+    than :data:`MAX_CELLS` is a one-line :class:`VmjError`."""
+    if plan.kind == "servo":
+        size = section_size(plan, "servo") * max(1, section_size(plan, "memory"))
+    else:
+        size = section_size(plan, "memory") * section_size(plan, "queries")
+        size *= section_size(plan, "estimate") * max(1, section_size(plan, "corrupt"))
+    if size > MAX_CELLS:
+        raise VmjError(
+            f"{plan.source}: the plan has {size} cells (the product of its axes' lengths); "
+            f"a plan holds at most {MAX_CELLS}: split it into several plans"
+        )
+    return size

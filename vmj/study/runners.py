@@ -152,6 +152,8 @@ def dask_runner(
             client = dist.Client(scheduler, timeout="10s")
         except OSError as exc:  # a time-out, a refused connection
             raise VmjError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+        except ValueError as exc:  # an address distributed cannot parse (a port too large)
+            raise VmjError(f"not a Dask scheduler address: {scheduler} ({exc})") from None
         with client:
             yield DaskRunner(lambda: client, _window(client))
         return

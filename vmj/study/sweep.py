@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from vmj.errors import VmjError
-from vmj.params import Interval, Table, validate
+from vmj.params import Interval, Matches, Table, validate
 from vmj.study.cells import Cell, grid
 from vmj.study.dataset import SweepDir, partition_schema
 from vmj.study.execute import run_cells, worker_modules
@@ -25,11 +25,21 @@ from vmj.study.keys import plan_schema
 from vmj.study.plan import Plan, Schema, parse_plan
 from vmj.study.runners import InProcess, Runner, dask_runner
 
-__all__ = ["SWEEP_CONSTRAINTS", "Loaded", "SweepSummary", "dry_run", "estimate_seconds", "load",
-           "sweep"]  # fmt: skip
+__all__ = ["SCHEDULER_ADDRESS", "SWEEP_CONSTRAINTS", "Loaded", "SweepSummary", "dry_run",
+           "estimate_seconds", "load", "sweep"]  # fmt: skip
+
+#: a Dask scheduler's address: ``[PROTOCOL://]HOST:PORT`` (a host name, IPv4 or [IPv6])
+SCHEDULER_ADDRESS = Matches(
+    r"((tcp|tls|ws|wss|ucx)://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):[0-9]{1,5}"
+    r"|inproc://[^\s]+",
+    "an address like tcp://HOST:PORT (tcp, tls, ws, wss or ucx; or HOST:PORT)",
+)
 
 #: the rules of the execution parameters
-SWEEP_CONSTRAINTS: Table = {"workers": [Interval(int, 1, None)]}
+SWEEP_CONSTRAINTS: Table = {
+    "workers": [Interval(int, 1, None)],
+    "scheduler": [SCHEDULER_ADDRESS, None],
+}
 
 #: seconds of one core per unit of work (measured on the reference machine; a guide)
 _COST = {
@@ -125,7 +135,7 @@ def sweep(
     ``start(n)`` is called with the number of cells to compute before the work, then
     ``progress(1)`` after each cell written.
     """
-    validate({"workers": workers}, SWEEP_CONSTRAINTS)
+    validate({"workers": workers, "scheduler": scheduler}, SWEEP_CONSTRAINTS)
     if scheduler is not None and workers != 1:
         raise VmjError("give workers or scheduler, not both")
     distributed = scheduler is not None or workers > 1
