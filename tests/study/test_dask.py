@@ -94,12 +94,46 @@ def test_a_cluster_matches_one_process(
     assert dataset(one).num_rows == 8 * 2 * 2 * 30
 
 
-def test_a_local_cluster_matches_one_process(tmp_path: Path, vmj: RunVmj, small_plan: Path) -> None:
+@pytest.fixture
+def busy_dashboard_port() -> Iterator[None]:
+    """Port 8787 (Dask's dashboard) busy, as when another cluster runs on the machine: held
+    here for the test if it is free (and left alone if something holds it already)."""
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", 8787))
+            s.listen()
+        except OSError:
+            pass  # busy already
+        yield
+
+
+def test_a_local_cluster_matches_one_process(
+    tmp_path: Path, vmj: RunVmj, small_plan: Path, busy_dashboard_port: None
+) -> None:
     one, local = tmp_path / "one", tmp_path / "local"
     assert vmj("sweep", small_plan, "-o", one, "-q").code == 0
     r = vmj("sweep", small_plan, "-o", local, "--workers", 2, "-q")
-    assert r.code == 0, r.err
+    assert (r.code, r.err) == (0, "")  # no warning of a busy port
     assert dataset(local).equals(dataset(one))
+
+
+def test_a_local_cluster_starts_no_dashboard(busy_dashboard_port: None) -> None:
+    """The scheduler's HTTP server listens on a free port of the loopback, without the
+    dashboard's pages (a warning would be an error here: filterwarnings = error)."""
+    from urllib.error import HTTPError
+    from urllib.request import urlopen
+
+    from vmj.study.runners import dask_runner
+
+    with dask_runner(1, None, ()) as runner:
+        port = runner.client.scheduler_info()["services"]["dashboard"]
+        assert port != 8787
+        with urlopen(f"http://127.0.0.1:{port}/health", timeout=10) as health:
+            assert health.read() == b"ok"  # the server is there, and is the scheduler's
+        with pytest.raises(HTTPError) as missing:
+            urlopen(f"http://127.0.0.1:{port}/status", timeout=10)
+        missing.value.close()
+        assert missing.value.code == 404
 
 
 #: one memory, 2 types x 20 fractions: 40 cells
@@ -129,6 +163,29 @@ def test_a_killed_sweep_resumes_to_the_same_dataset(tmp_path: Path, vmj: RunVmj)
     assert not list((killed / "results").rglob(".*.tmp"))
     assert vmj("sweep", plan, "-o", whole, "-q").code == 0
     assert dataset(killed).equals(dataset(whole))
+
+
+def test_a_terminated_sweep_says_how_many_cells_it_keeps(tmp_path: Path) -> None:
+    plan = tmp_path / "plan.toml"
+    plan.write_text(KILL_PLAN)
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "vmj", "sweep", plan, "-o", out, "-q"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 60
+    while len(list((out / "results").rglob("part-*.parquet"))) < 2:
+        assert proc.poll() is None and time.monotonic() < deadline, "the sweep ended too soon"
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    done = len(list((out / "results").rglob("part-*.parquet")))
+    assert proc.returncode == 128 + signal.SIGTERM
+    assert err == (
+        f"vmj: terminated by SIGTERM; {done} of 40 cells finished and kept in {out}; "
+        "rerun the same command to resume\n"
+    )
+    assert not list(out.rglob("*.tmp"))
 
 
 def _imported(names: tuple[str, ...]) -> list[bool]:

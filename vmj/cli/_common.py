@@ -136,6 +136,13 @@ def kernel_note(backend: str, work: int, *, online: bool = False, quiet: bool = 
     info("compiling the IRLS kernel (numba) for its first use here: about 10 s, cached afterwards")
 
 
+def _kept() -> str:
+    """What an interrupted command leaves (:attr:`vmj.data.io.RunContext.kept`)."""
+    from vmj.data._run import current_run
+
+    return current_run().kept or "no output written"
+
+
 def option_name(param: str, options: Mapping[str, str]) -> str:
     """The option of the library parameter ``param``: the command's map, else ``--param``."""
     return options.get(param, "--" + param.replace("_", "-"))
@@ -209,10 +216,10 @@ def command(
             except MemoryError:
                 fail(f"vmj {name} ran out of memory; no output written")
             except KeyboardInterrupt:
-                print("vmj: interrupted; no output written", file=sys.stderr)
+                print(f"vmj: interrupted; {_kept()}", file=sys.stderr)
                 raise typer.Exit(130) from None
             except Signalled as exc:
-                print(f"vmj: terminated by {exc.name}; no output written", file=sys.stderr)
+                print(f"vmj: terminated by {exc.name}; {_kept()}", file=sys.stderr)
                 raise typer.Exit(128 + exc.signum) from None
             finally:
                 print_notes(done)

@@ -43,6 +43,9 @@ class RunContext:
     argv: list[str] | None = None
     stdin: bytes | None = None
     notes: list[str] = field(default_factory=list)
+    #: what an interrupted command leaves on purpose (a sweep's finished cells), for the
+    #: CLI's last line; None: nothing (no output written)
+    kept: str | None = None
 
     def command_line(self) -> list[str]:
         """The full command line, as typed (program name reduced to ``vmj``)."""

@@ -126,7 +126,12 @@ def _local_cluster(workers: int, preload: Sequence[str]) -> tuple[Any, Any]:
             n_workers=workers,
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,
+            # no dashboard: dashboard_address=None alone still serves the scheduler's
+            # HTTP routes on port 8787 (a busy port: a UserWarning on stderr); on port 0
+            # of the loopback the system picks a free port, and dashboard=False leaves
+            # only the plain routes (health, metrics) on it
+            dashboard_address="127.0.0.1:0",
+            scheduler_kwargs={"dashboard": False},
             silence_logs=logging.CRITICAL + 1,  # task errors come back as exceptions
         )
     try:

@@ -150,17 +150,12 @@ def sweep(
         if distributed and todo
         else nullcontext(InProcess())
     )
-    with runner as run_on:
-        folder.prepare(loaded.text, plan, force)
-        running = {id(c) for c in todo}
-        for c in loaded.cells:
-            if id(c) not in running:
-                folder.prune(c.path, c.key)
-        if start is not None:
-            start(len(todo))
-        # on a cluster of its own, the shared work runs here while the cluster starts
-        local = InProcess() if scheduler is None else None
-        timing_d = run_cells(todo, folder, run_on, progress, local=local).to_dict()
+    try:
+        timing_d = _compute(loaded, todo, folder, runner, plan, force, scheduler, progress, start)
+    except BaseException as exc:
+        if not isinstance(exc, Exception):  # Ctrl-C, a signal: the finished cells stay
+            _note_kept(loaded, folder, out)
+        raise
     seconds = time.perf_counter() - t0
     schema = partition_schema(loaded.cells[0].parts) if loaded.cells else {}
     folder.write_provenance(
@@ -174,3 +169,42 @@ def sweep(
     )
     return SweepSummary(len(loaded.cells), len(todo), len(loaded.cells) - len(todo), seconds,
                         dict(timing_d["stages_s"]))  # fmt: skip
+
+
+def _compute(
+    loaded: Loaded,
+    todo: list[Cell],
+    folder: SweepDir,
+    runner: AbstractContextManager[Runner],
+    plan: dict[str, Any],
+    force: bool,
+    scheduler: str | None,
+    progress: Callable[[int], None] | None,
+    start: Callable[[int], None] | None,
+) -> dict[str, Any]:
+    with runner as run_on:
+        folder.prepare(loaded.text, plan, force)
+        running = {id(c) for c in todo}
+        for c in loaded.cells:
+            if id(c) not in running:
+                folder.prune(c.path, c.key)
+        if start is not None:
+            start(len(todo))
+        # on a cluster of its own, the shared work runs here while the cluster starts
+        local = InProcess() if scheduler is None else None
+        timing_d = run_cells(todo, folder, run_on, progress, local=local).to_dict()
+    return timing_d
+
+
+def _note_kept(loaded: Loaded, folder: SweepDir, out: Path) -> None:
+    """Tell the CLI how many finished cells an interrupted sweep leaves, and that a rerun
+    resumes from them."""
+    from vmj.data._run import current_run
+
+    done = sum(folder.done(c.path, c.key) for c in loaded.cells)
+    current_run().kept = (
+        f"{done} of {len(loaded.cells)} cells finished and kept in {out}; "
+        "rerun the same command to resume"
+        if done
+        else "no cell finished yet; rerun the same command to start again"
+    )
