@@ -18,6 +18,7 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
+from tests.conftest import RunVmj
 from vmj.cli import _common
 from vmj.cli._common import command, emit_json, progress_bar
 from vmj.cli._options import JsonOption
@@ -411,3 +412,24 @@ def test_kernel_note_without_numba(
     monkeypatch.setattr(importlib.util, "find_spec", lambda name: None)
     _common.kernel_note("auto", 10**7)
     assert capsys.readouterr().err == ""
+
+
+def test_summaries_keep_their_width_when_stderr_is_not_a_terminal(
+    tmp_path: Path, vmj: RunVmj, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from vmj.cli import _common
+
+    monkeypatch.delenv("COLUMNS", raising=False)
+    monkeypatch.setattr(_common.stderr, "_console", None)  # made anew, for a captured stderr
+    mem, qry = tmp_path / "m.parquet", tmp_path / "q.parquet"
+    assert vmj("collect", "--n", 300, "--seed", 1, "-o", mem, "-q").code == 0
+    assert vmj("collect", "--n", 20, "--seed", 2, "--reference", "-o", qry, "-q").code == 0
+    bad = tmp_path / "bad.parquet"  # large errors: a table wider than 80 columns
+    assert vmj("corrupt", mem, "--type", "occlusion", "--fraction", 0.3, "-o", bad, "-q").code == 0
+    r = vmj("estimate", bad, "--queries", qry, "--estimator", "lls,irls-gm", "--k", "25,100",
+            "-o", tmp_path / "r.parquet")  # fmt: skip
+    assert r.code == 0, r.err
+    header = next(line for line in r.err.splitlines() if "estimator" in line and " K " in line)
+    assert header.split() == ["estimator", "K", "mean", "error", "median", "rel", "worst",
+                              "conv.", "iter", "not", "ok"]  # fmt: skip
+    assert "…" not in r.err

@@ -160,6 +160,18 @@ def test_json_summary_matches_the_log(tmp_path: Path, vmj: RunVmj) -> None:
     assert summary["measurement_outliers"] == int(cols["measurement_outlier"].sum())
     assert (summary["estimator"], summary["control"], summary["seed"]) == ("analytic", "robust", 2)
     assert summary["scenario"] is None and summary["wall_time_s"] > 0
+    assert summary["corrupted_memory_rows"] == result["corrupted_memory_rows"]
+    assert list(summary) == _documented_json_keys()
+
+
+def _documented_json_keys() -> list[str]:
+    """The keys docs/servo.md lists for ``--json`` (the paragraph before "Exit status")."""
+    import re
+
+    doc = (Path(__file__).parents[2] / "docs" / "servo.md").read_text()
+    section = doc.split("## JSON summary", 1)[1]
+    listed = section.split("prints one JSON object", 1)[1].split("Exit status", 1)[0]
+    return re.findall(r"`([a-z_]+)`", listed)
 
 
 def test_require_converged_sets_the_exit_status(tmp_path: Path, vmj: RunVmj) -> None:

@@ -72,7 +72,7 @@ def test_a_sweep_needs_estimate_results_of_one_corruption(tmp_path: Path) -> Non
     path = tmp_path / "r.parquet"
     with pytest.raises(VmjError, match="no estimate step in its provenance"):
         _corruption({"steps": [{"step": "collect"}]}, path)
-    corrupt = {"step": "corrupt", "type": "occlusion", "fraction": 0.2}
+    corrupt = {"step": "corrupt", "type": "occlusion", "fraction": 0.2, "seed": 0}
     memory = {"provenance": {"steps": [{"step": "collect"}, corrupt, corrupt]}}
     twice = {"steps": [{"step": "estimate", "inputs": {"memory": memory}}]}
     with pytest.raises(VmjError, match="corrupted 2 times; a sweep needs one corruption"):
@@ -196,3 +196,91 @@ def test_report_of_a_dataset(tmp_path: Path, vmj: RunVmj) -> None:
     assert doc["claims"] == md.read_text().split("(K=100):\n\n")[1].strip().splitlines()
     gm = [row for row in doc["rows"] if row["estimator"] == "irls-gm" and row["fraction"] == 0.4]
     assert gm[0]["mean"] == pytest.approx(np.mean([100 * GM_RATIO[s] for s in (1, 2, 3)]))
+
+
+# ------------------------------------------------- honest claims, labels, styles, bytes
+
+
+def test_claims_of_results_without_a_clean_memory_say_so() -> None:
+    means = (("lls", 25, 5454), ("lls", 100, 2114), ("irls-gm", 25, 250), ("irls-gm", 100, 185))
+    rows = [_row("occlusion", 0.3, e, k, m) for e, k, m in means]
+    lines = claims(rows, 100)
+    assert lines[0] == (
+        "- Type-1 (occlusion), GM K=100: no clean memory in these results; 185 - 185 over "
+        "1 outlier level (30 %), 185 at 30 %."
+    )
+    assert "(at 30 %: 185 vs 250)" in lines[1] and "(at 30 %: 2114 vs 5454)" in lines[2]
+    assert not any("clean," in line or "(clean:" in line for line in lines)
+    # GM and BW at 0 % only: no comparison "at the outlier levels" (there are none)
+    clean = [_row("occlusion", 0.0, e, 100, 50) for e in ("irls-gm", "irls-bw")]
+    assert claims(clean, 100) == ["- Type-1 (occlusion), GM K=100: 50 clean, 50 at 0 %."]
+
+
+def test_variant_tags_name_every_option_that_is_not_the_papers() -> None:
+    from vmj.report.sweep import estimator_label, variant_tag
+
+    assert variant_tag({}) == "" == variant_tag({"weighting": "pair", "init": "centred"})
+    assert variant_tag({"weighting": "marker", "init": "ransac"}) == (
+        "[weighting=marker,init=ransac]"
+    )
+    assert variant_tag({"model": "linear"}) == ""  # a missing model key is linear too
+    assert variant_tag({"model": "quadratic", "weighting": "marker"}, "lls") == (
+        "[model=quadratic]"  # least squares has no weights: only its model makes a variant
+    )
+    assert estimator_label("irls-gm[weighting=marker]") == "IRLS-GM [weighting=marker]"
+    assert estimator_label("lls") == "LLS"
+
+
+def test_a_report_labels_the_variants_of_its_columns(tmp_path: Path, vmj: RunVmj) -> None:
+    mem, qry = tmp_path / "m.parquet", tmp_path / "q.parquet"
+    assert vmj("collect", "--n", 300, "--seed", 1, "-o", mem, "-q").code == 0
+    assert vmj("collect", "--n", 10, "--seed", 2, "--reference", "-o", qry, "-q").code == 0
+    paths = []
+    for weighting in ("pair", "marker"):
+        path = tmp_path / f"r-{weighting}.parquet"
+        args = ("--estimator", "lls,irls-gm", "--k", "50", "--weighting", weighting)
+        assert vmj("estimate", mem, "--queries", qry, *args, "-o", path, "-q").code == 0
+        paths.append(path)
+    md, svg = tmp_path / "r.md", tmp_path / "r.svg"
+    r = vmj("report", *paths, "--markdown", md, "--figure", svg, "-q")
+    assert r.code == 0, r.err
+    header = md.read_text().splitlines()[4]
+    assert header == "| outliers | lls K=50 | irls-gm K=50 | irls-gm[weighting=marker] K=50 |"
+    assert "IRLS-GM [weighting=marker] K=50" in svg.read_text()  # the legend
+
+
+def test_every_k_has_its_own_line_style() -> None:
+    from vmj.report.sweep import k_style
+
+    assert [k_style([100, 200], k) for k in (200, 100)] == [("-", "o"), (":", "o")]  # paper's
+    ks = list(range(10, 330, 10))  # 32 values of K
+    assert len({k_style(ks, k) for k in ks}) == len(ks)
+
+
+@pytest.mark.parametrize("fmt", ["svg", "pdf", "png"])
+def test_figures_are_the_same_bytes_on_rerun(tmp_path: Path, fmt: str) -> None:
+    from vmj.report.servo_plot import RunCurve, plot_runs
+    from vmj.report.sweep import plot_sweep
+
+    rows = [_row("occlusion", f, e, 100, 100 + 1000 * f) for e in ("lls", "irls-gm")
+            for f in (0.0, 0.2)]  # fmt: skip
+    t = np.arange(5.0)
+    curve = RunCurve("lls", t, 10.0 / (t + 1.0), 0.01 / (t + 1.0), status="converged")
+    made = []
+    for i in (1, 2):
+        plot_sweep(rows, tmp_path / f"s{i}.{fmt}", "title")
+        plot_runs([curve], tmp_path / f"c{i}.{fmt}", "title")
+        made.append(
+            ((tmp_path / f"s{i}.{fmt}").read_bytes(), (tmp_path / f"c{i}.{fmt}").read_bytes())
+        )
+    assert made[0] == made[1]
+    sweep_bytes = made[0][0]
+    assert b"<dc:date>" not in sweep_bytes and b"/CreationDate" not in sweep_bytes
+
+
+def test_a_datasets_fixed_plan_options_label_its_variants(tmp_path: Path) -> None:
+    write_dataset(tmp_path, seeds=(1,))
+    plan = {"estimate": {"estimator": ["lls", "irls-gm"], "weighting": "marker"}}
+    (tmp_path / "sweep.json").write_text(json.dumps({"plan": plan}))
+    names = {r.estimator for r in load_dataset(tmp_path)}
+    assert names == {"lls", "irls-gm[weighting=marker]"}

@@ -70,6 +70,10 @@ F = TypeVar("F", bound=Callable[..., Any])
 T = TypeVar("T")
 
 
+#: the console width when stderr is not a terminal (tables take their natural width)
+_UNCUT_WIDTH = 1000
+
+
 class _LazyConsole:
     """The rich console on stderr, made on first use (rich takes a while to import)."""
 
@@ -80,7 +84,13 @@ class _LazyConsole:
         if self._console is None:
             from rich import console
 
-            self._console = console.Console(stderr=True, highlight=False, soft_wrap=True)
+            out = console.Console(stderr=True, highlight=False, soft_wrap=True)
+            if not out.is_terminal and "COLUMNS" not in os.environ:
+                # a file or a pipe has no width: never cut a table to 80 columns there
+                out = console.Console(
+                    stderr=True, highlight=False, soft_wrap=True, width=_UNCUT_WIDTH
+                )
+            self._console = out
         return self._console
 
     def __getattr__(self, name: str) -> Any:

@@ -367,6 +367,7 @@ def _json_summary(
         "leg_steps": s["leg_steps"],
         "log_rows": len(result.log["step"]),
         "measurement_outliers": s["measurement_outliers"],
+        "corrupted_memory_rows": s["corrupted_memory_rows"],
         "wall_time_s": wall,
         "estimator_ms_per_step": result.timing["estimator_ms_per_step"],
         "output": str(output),

@@ -38,12 +38,14 @@ CLEAN = Corruption()
 def _field(step: Mapping[str, Any], name: str, kind: type, default: Any = None) -> Any:
     value = step.get(name, default)
     ok = isinstance(value, kind) and not isinstance(value, bool)
-    if kind is float:
-        ok = isinstance(value, int | float) and not isinstance(value, bool)
+    if kind is float:  # a fraction of the rows
+        ok = isinstance(value, int | float) and not isinstance(value, bool) and 0 <= value <= 1
     if not ok:
+        what = (
+            "a number in [0, 1]" if kind is float else "an integer" if kind is int else "a string"
+        )
         raise VmjError(
-            f"the memory's provenance has a corrupt step whose {name!r} is {value!r}, "
-            f"not {'a number' if kind is float else 'an integer' if kind is int else 'a string'}"
+            f"the memory's provenance has a corrupt step whose {name!r} is {value!r}, not {what}"
         )
     return value
 

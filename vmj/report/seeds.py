@@ -27,6 +27,7 @@ from vmj.report.sweep import (
     _series,
     kinds_of,
     sweep_rows,
+    variant_tag,
 )
 
 __all__ = ["claims_over_seeds", "load_dataset", "over_seeds", "replicates"]
@@ -88,10 +89,25 @@ def load_dataset(path: Path, label: str = "") -> list[SweepRow]:
         what = f"column {missing[0]} is missing" if missing else "no rows"
         raise VmjError(f"{path}: {what}: not a sweep dataset of scored vmj estimate results")
     data = {c: table.column(c).to_numpy(zero_copy_only=False) for c in names}
-    return _split(data, path, label)
+    return _split(data, path, label, _fixed_estimate(root))
 
 
-def _split(data: dict[str, np.ndarray], path: Path, label: str) -> list[SweepRow]:
+def _fixed_estimate(root: Path) -> dict[str, Any]:
+    """The plan's ``[estimate]`` values given as scalars (``sweep.json``): not columns, but
+    a variant of the estimators all the same (``weighting = "marker"``)."""
+    try:
+        plan = json.loads((root.parent / "sweep.json").read_text()).get("plan", {})
+        section = plan.get("estimate", {})
+    except (OSError, ValueError, AttributeError):
+        return {}
+    if not isinstance(section, dict):
+        return {}
+    return {k: v for k, v in section.items() if isinstance(v, str | int | float | bool)}
+
+
+def _split(
+    data: dict[str, np.ndarray], path: Path, label: str, fixed: dict[str, Any] | None = None
+) -> list[SweepRow]:
     plan = [c for c in data if "_" in c and c.split("_")[0] in _SECTIONS]
     seeds = [c for c in plan if c.endswith("_seed") and len(set(data[c])) > 1]
     varying = [c for c in plan if c not in seeds and c not in _GROUPED and len(set(data[c])) > 1]
@@ -108,9 +124,12 @@ def _split(data: dict[str, np.ndarray], path: Path, label: str) -> list[SweepRow
         np.char.add("|", np.asarray(data["corruption_fraction"]).astype(str)),
     )
     used = [*SWEEP_COLUMNS, *(c for c in OPTIONAL_COLUMNS if c in data)]
-    if variant:  # other estimate axes (weighting, init, ...) name variants of an estimator
+    # other estimate axes (weighting, init, ...), and the paper's options set otherwise in
+    # the plan, name variants of an estimator
+    names = [_variant(data, variant, fixed or {}, i) for i in range(len(rep))]
+    if names != list(data["estimator"]):
         data = dict(data)
-        data["estimator"] = np.array([_variant(data, variant, i) for i in range(len(rep))])
+        data["estimator"] = np.array(names)
     rows: list[SweepRow] = []
     for r in dict.fromkeys(rep.tolist()):
         for c in dict.fromkeys(cell[rep == r].tolist()):
@@ -121,9 +140,18 @@ def _split(data: dict[str, np.ndarray], path: Path, label: str) -> list[SweepRow
     return rows
 
 
-def _variant(data: dict[str, Any], columns: list[str], i: int) -> str:
-    tags = ",".join(f"{c.removeprefix('estimate_')}={data[c][i]}" for c in columns)
-    return f"{data['estimator'][i]}[{tags}]"
+def _variant(data: dict[str, Any], columns: list[str], fixed: dict[str, Any], i: int) -> str:
+    """The estimator of row ``i`` tagged with the axes ``columns`` and with any option of
+    :data:`~vmj.report.sweep.VARIANT_OPTIONS` not the paper's (plan columns, ``fixed``)."""
+    method = str(data["estimator"][i])
+    tags = [f"{c.removeprefix('estimate_')}={data[c][i]}" for c in columns]
+    given = {
+        **fixed,
+        **{c.removeprefix("estimate_"): data[c][i] for c in data if c.startswith("estimate_")},
+    }
+    extra = variant_tag({k: v for k, v in given.items() if f"estimate_{k}" not in columns}, method)
+    tags += extra[1:-1].split(",") if extra else []
+    return f"{method}[{','.join(tags)}]" if tags else method
 
 
 #: the plan's sections (``vmj sweep``): their keys are the plan columns

@@ -19,6 +19,7 @@ import numpy as np
 from vmj._types import Array, IntArray
 from vmj.data import io
 from vmj.errors import VmjError
+from vmj.report._figures import save_figure
 from vmj.sim.scene import CAMERA_HZ
 
 __all__ = ["RunCurve", "curve_from_table", "plot_runs", "render_runs"]
@@ -137,4 +138,4 @@ def render_runs(
     if title:
         fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    fig.savefig(os.fspath(path), dpi=dpi, format=fmt)
+    save_figure(fig, path, fmt, dpi)

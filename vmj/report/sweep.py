@@ -6,6 +6,7 @@ memory was corrupted with; nothing about the sweep is passed on the side.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -16,16 +17,22 @@ from vmj._types import Array
 from vmj.data import io
 from vmj.data.outliers import KINDS, kind_label
 from vmj.errors import VmjError
+from vmj.estimation.batch_results import memory_corruption
 from vmj.estimation.norms import method_label, report_order
+from vmj.estimation.options import EstimateOptions
+from vmj.report._figures import save_figure
 
 __all__ = [
     "ORDER",
+    "VARIANT_OPTIONS",
     "SweepRow",
     "claims",
+    "estimator_label",
     "kinds_of",
     "load_sweep",
     "plot_sweep",
     "table_markdown",
+    "variant_tag",
 ]
 
 ORDER = report_order()
@@ -60,20 +67,70 @@ OPTIONAL_COLUMNS = ("rel_error", "worst_direction_error")
 
 
 def _corruption(prov: dict[str, Any], path: Path) -> tuple[str, float]:
+    """The outlier type and fraction of the memory a results file was estimated from, as
+    its provenance records them (checked by
+    :func:`vmj.estimation.batch_results.memory_corruption`: a missing, NaN or string
+    fraction, a type that is not a string, are one-line errors)."""
     steps = prov.get("steps", [])
     if not steps or steps[-1].get("step") != "estimate":
         raise VmjError(
             f"{path}: not a vmj estimate results file (no estimate step in its provenance)"
         )
-    mem_steps = steps[-1].get("inputs", {}).get("memory", {}).get("provenance", {}).get("steps", [])
-    corr = [s for s in mem_steps if s.get("step") == "corrupt"]
-    if not corr:
-        return "none", 0.0
+    memory = steps[-1].get("inputs", {}).get("memory", {}).get("provenance", {})
+    corr = [s for s in memory.get("steps", []) if s.get("step") == "corrupt"]
     if len(corr) > 1:
         raise VmjError(
             f"{path}: its memory was corrupted {len(corr)} times; a sweep needs one corruption"
         )
-    return str(corr[0]["type"]), float(corr[0]["fraction"])
+    try:
+        found = memory_corruption(memory)
+    except VmjError as exc:
+        raise VmjError(f"{path}: {exc}") from None
+    if found.type != "none" and found.type not in KINDS:
+        raise VmjError(
+            f"{path}: the memory's provenance has a corrupt step of unknown type "
+            f"{found.type!r} (known: {', '.join(KINDS)})"
+        )
+    return found.type, found.fraction
+
+
+#: the estimate options that make a variant of an estimator, with the value of the paper's
+#: estimators (a results file without the key has that value: ``model`` is linear in files
+#: from before local models); a report labels every other value (``irls-gm[weighting=marker]``)
+VARIANT_OPTIONS: dict[str, Any] = {
+    "weighting": EstimateOptions.weighting,
+    "init": EstimateOptions.init,
+    "scale": EstimateOptions.scale,
+    "model": "linear",
+}
+
+
+#: the variant options that least squares has (it has no weights, start or scale)
+LLS_OPTIONS = ("model",)
+
+
+def variant_tag(options: Mapping[str, Any], method: str = "irls") -> str:
+    """``"[weighting=marker]"``: the options of ``method``'s variant that are not the
+    paper's (``""``: the paper's estimator)."""
+    names = LLS_OPTIONS if method == "lls" else tuple(VARIANT_OPTIONS)
+    tags = [
+        f"{name}={options[name]}"
+        for name in names
+        if options.get(name, VARIANT_OPTIONS[name]) != VARIANT_OPTIONS[name]
+    ]
+    return f"[{','.join(tags)}]" if tags else ""
+
+
+def base_estimator(name: str) -> str:
+    """The estimator of a (possibly tagged) column name: ``irls-gm[weighting=marker]``
+    -> ``irls-gm``."""
+    return name.partition("[")[0]
+
+
+def estimator_label(name: str) -> str:
+    """The legend label of an estimator column: ``IRLS-GM``, ``IRLS-GM [weighting=marker]``."""
+    base, _, tags = name.partition("[")
+    return method_label(base) + (f" [{tags}" if tags else "")
 
 
 def _mean(x: np.ndarray) -> float:
@@ -130,10 +187,14 @@ def load_sweep(paths: list[Path], label: str = "") -> list[SweepRow]:
     for path in paths:
         t = io.read_results(path)
         kind, fraction = _corruption(t.provenance, path)
+        options = t.provenance["steps"][-1].get("options", {})
         names = pq.read_schema(path).names
         cols = list(SWEEP_COLUMNS) + [c for c in OPTIONAL_COLUMNS if c in names]
-        data = pq.read_table(path, columns=cols).to_pydict()
-        rows.extend(sweep_rows({c: np.asarray(v) for c, v in data.items()}, kind, fraction, label))
+        data = {c: np.asarray(v) for c, v in pq.read_table(path, columns=cols).to_pydict().items()}
+        tags = {e: variant_tag(options, e) for e in set(data["estimator"].tolist())}
+        if any(tags.values()):
+            data["estimator"] = np.array([f"{e}{tags[e]}" for e in data["estimator"]], dtype=object)
+        rows.extend(sweep_rows(data, kind, fraction, label))
     if not rows:
         raise VmjError("no results to report")
     return rows
@@ -164,6 +225,18 @@ def kinds_of(rows: list[SweepRow]) -> list[str]:
     return kinds or ["none"]
 
 
+#: line styles of the K of a figure, the largest first (two K: solid and dotted, as in
+#: the paper), then markers once the styles are used up: every K its own look
+K_STYLES = ("-", ":", "--", "-.")
+K_MARKERS = ("o", "s", "^", "v", "D", "P", "X", "*")
+
+
+def k_style(ks: list[int], k: int) -> tuple[str, str]:
+    """``(line style, marker)`` of ``k`` among ``ks``: distinct for every K (up to 32)."""
+    i = sorted(ks, reverse=True).index(k)
+    return K_STYLES[i % len(K_STYLES)], K_MARKERS[(i // len(K_STYLES)) % len(K_MARKERS)]
+
+
 def plot_sweep(
     rows: list[SweepRow],
     path: Path,
@@ -173,7 +246,8 @@ def plot_sweep(
     fmt: str | None = None,
 ) -> None:
     """Mean error vs outlier %: one panel per outlier type, one line per estimator and K
-    (solid: the largest K, dotted: smaller K), as in the paper's Figures 5 and 6.
+    (solid: the largest K, then dotted, dashed, ...: :func:`k_style`), as in the paper's
+    Figures 5 and 6.
 
     Rows averaged over seeds (``n_seeds > 1``) draw their 95 % confidence band.  The format
     follows the suffix of ``path`` (:func:`vmj.data.io.figure_format`), written atomically;
@@ -201,7 +275,7 @@ def plot_sweep(
                     continue
                 x = np.array([r.fraction for r in sel])
                 y = np.array([r.mean for r in sel])
-                style = "-" if k == max(all_k) else ":"
+                style, marker = k_style(all_k, k)
                 ci = np.array([r.ci for r in sel])
                 if any(r.n_seeds > 1 for r in sel):
                     ax.fill_between(100 * x, y - ci, y + ci, color=colors.get(e), alpha=0.15)
@@ -209,10 +283,10 @@ def plot_sweep(
                     100 * x,
                     y,
                     style,
-                    marker="o",
+                    marker=marker,
                     ms=3,
                     color=colors.get(e),
-                    label=f"{method_label(e)} K={k}",
+                    label=f"{estimator_label(e)} K={k}",
                 )
         ax.set_title(kind_label(kind))
         ax.set_xlabel("outliers in the memory (%)")
@@ -224,11 +298,11 @@ def plot_sweep(
     fig.tight_layout()
     try:
         if direct:
-            fig.savefig(path, dpi=110, format=fmt)
+            save_figure(fig, path, fmt, 110)
         else:
             path.parent.mkdir(parents=True, exist_ok=True)
             with io.atomic_path(path) as tmp:
-                fig.savefig(tmp, dpi=110, format=fmt)
+                save_figure(fig, tmp, fmt, 110)
     finally:
         plt.close(fig)
 
@@ -262,7 +336,12 @@ def table_markdown(rows: list[SweepRow]) -> str:
     out: list[str] = []
     combos = sorted(
         {(r.estimator, r.k) for r in rows},
-        key=lambda c: (ORDER.index(c[0]) if c[0] in ORDER else 99, c[1]),
+        key=lambda c: (
+            ORDER.index(base_estimator(c[0])) if base_estimator(c[0]) in ORDER else 99,
+            c[0] != base_estimator(c[0]),
+            c[0],
+            c[1],
+        ),
     )
     seeds = max(r.n_seeds for r in rows)
     what = f"mean ± 95 % CI over {seeds} seeds" if seeds > 1 else "mean (median)"
@@ -291,7 +370,7 @@ def claims(rows: list[SweepRow], k_main: int) -> list[str]:
     for kind in kinds_of(rows):
         label = kind_label(kind)
         x, lls = _series(rows, kind, "lls", k_main)
-        if x.size >= 3:
+        if x.size >= 3 and np.ptp(lls) > 0:
             A = np.vstack([x, np.ones_like(x)]).T
             coef, *_ = np.linalg.lstsq(A, lls, rcond=None)
             pred = A @ coef
@@ -302,15 +381,9 @@ def claims(rows: list[SweepRow], k_main: int) -> list[str]:
             )
         xg, gm = _series(rows, kind, "irls-gm", k_main)
         if xg.size:
-            upto40 = gm[xg <= 0.4 + 1e-9]
-            lines.append(
-                f"- {label}, GM K={k_main}: {gm[0]:.0f} clean, "
-                f"at most {upto40.max():.0f} up to 40 % "
-                f"({upto40.max() / gm[0]:.2f}x the clean error), "
-                f"{gm[-1]:.0f} at {100 * xg[-1]:.0f} %."
-            )
+            lines.append(f"- {label}, GM K={k_main}: {_gm_claim(xg, gm)}")
         xb, bw = _series(rows, kind, "irls-bw", k_main)
-        if xb.size and xg.size and xb.size == xg.size:
+        if xb.size and xg.size and xb.size == xg.size and (xg > 0).any():
             dirty = xg > 0
             ratio = bw[dirty] / gm[dirty]
             lines.append(
@@ -327,9 +400,29 @@ def claims(rows: list[SweepRow], k_main: int) -> list[str]:
                 xb2, b = _series(rows, kind, e, hi_k)
                 if xa.size and xa.size == xb2.size:
                     better = int((b < a).sum())
+                    at = "clean" if xa[0] == 0 else f"at {100 * xa[0]:.0f} %"
                     lines.append(
                         f"- {label}, {method_label(e)}: K={hi_k} has lower mean error than "
                         f"K={lo_k} at "
-                        f"{better} of {xa.size} outlier levels (clean: {b[0]:.0f} vs {a[0]:.0f})."
+                        f"{better} of {xa.size} outlier levels ({at}: {b[0]:.0f} vs {a[0]:.0f})."
                     )
     return lines
+
+
+def _gm_claim(x: Array, gm: Array) -> str:
+    """GM's error with the outliers: against its clean error when the results hold a
+    clean memory, else only the range the results hold."""
+    last = f"{gm[-1]:.0f} at {100 * x[-1]:.0f} %"
+    upto40 = gm[x <= 0.4 + 1e-9]
+    if x[0] != 0:
+        span = f"{100 * x[0]:.0f} - {100 * x[-1]:.0f} %" if x.size > 1 else f"{100 * x[0]:.0f} %"
+        return (
+            f"no clean memory in these results; {gm.min():.0f} - {gm.max():.0f} "
+            f"over {x.size} outlier level{'s' if x.size > 1 else ''} ({span}), {last}."
+        )
+    if upto40.size < 2:
+        return f"{gm[0]:.0f} clean, {last}."
+    return (
+        f"{gm[0]:.0f} clean, at most {upto40.max():.0f} up to 40 % "
+        f"({upto40.max() / gm[0]:.2f}x the clean error), {last}."
+    )
