@@ -36,6 +36,8 @@ def command_of(test_name: str, argv_by_id: dict[str, tuple[str, ...]]) -> tuple[
         return READERS[case_id.split(":")[0]][0][0], "warning"
     if func == "test_file_size_limit":
         return case_id, "error"
+    if func == "test_an_import_error_never_aborts":
+        return "import", "error"
     return "collect", "signal"
 
 

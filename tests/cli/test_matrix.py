@@ -165,6 +165,8 @@ SPOILERS: dict[str, Callable[[Path, Path], object]] = {
     "nan-s": lambda src, dst: _rewrite(src, dst, _nan_at("s_3", float("nan"))),
     "inf-q": lambda src, dst: _rewrite(src, dst, _nan_at("q_2", float("inf"))),
     "zero-rows": lambda src, dst: _rewrite(src, dst, lambda t: t.slice(0, 0)),
+    "huge-q": lambda src, dst: _rewrite(src, dst, _nan_at("q_2", 1e300)),
+    "q-beyond-1e6": lambda src, dst: _rewrite(src, dst, _nan_at("q_1", -2e6)),
 }
 
 #: provenance fields with the wrong shape (an array, a string, null) or missing
@@ -238,6 +240,10 @@ NOT_APPLICABLE = {
     ("report", "inf-q"),
     ("report", "no-s_1"),
     ("report", "nan-s"),
+    ("servo-plot", "huge-q"),
+    ("servo-plot", "q-beyond-1e6"),
+    ("report", "huge-q"),
+    ("report", "q-beyond-1e6"),
 }
 
 
@@ -687,6 +693,313 @@ def _sweep_cases() -> list[Case]:
     return out
 
 
+# -- the cases found since (issue 20) and the kinds of case they stand for ---------------
+
+
+def _memory_corrupt_step(**fields: object) -> Callable[[pa.Table], pa.Table]:
+    """Results whose memory's provenance records a ``corrupt`` step with ``fields``
+    (``...`` as a value: that field left out)."""
+
+    def edit(t: pa.Table) -> pa.Table:
+        meta = dict(t.schema.metadata or {})
+        prov = json.loads(meta[b"vmj"])
+        memory = prov["steps"][-1]["inputs"]["memory"]["provenance"]
+        step = {"step": "corrupt", "type": "occlusion", "fraction": 0.3, "seed": 0}
+        step.update(fields)
+        memory["steps"].append({k: v for k, v in step.items() if v is not Ellipsis})
+        meta[b"vmj"] = json.dumps(prov).encode()  # NaN and Infinity as Python's json writes
+        return t.replace_schema_metadata(meta)
+
+    return edit
+
+
+#: a corrupt step of the memory in a results file's provenance, spoilt one way each
+CORRUPTION_FIELDS: dict[str, dict[str, object]] = {
+    "fraction-nan": {"fraction": float("nan")},
+    "fraction-inf": {"fraction": float("inf")},
+    "fraction-string": {"fraction": "0.3"},
+    "fraction-null": {"fraction": None},
+    "fraction-missing": {"fraction": ...},
+    "fraction-negative": {"fraction": -0.1},
+    "fraction-above-1": {"fraction": 1.5},
+    "fraction-true": {"fraction": True},
+    "type-missing": {"type": ...},
+    "type-number": {"type": 3},
+    "type-null": {"type": None},
+    "type-unknown": {"type": "gremlins"},
+    "seed-string": {"seed": "x"},
+}
+
+
+def _corruption_provenance_cases() -> list[Case]:
+    """``vmj report`` needs the memory's corruption: every malformed field is one line."""
+    out = []
+    for name, fields in CORRUPTION_FIELDS.items():
+
+        def prepare(d: Path, fields: dict[str, object] = fields) -> None:
+            _rewrite(d / "results.parquet", d / "bad.parquet", _memory_corrupt_step(**fields))
+
+        for what, extra in (("markdown", ("--markdown", "o.md")), ("json", ("--json",))):
+            out.append(Case(f"report:corruption-{name}:{what}", ("report", "bad.parquet", *extra),
+                            prepare=prepare))  # fmt: skip
+    return out
+
+
+def _loop_links(d: Path) -> None:
+    """``loop.*``: a symbolic link to a link back to it (each output suffix)."""
+    for suffix in ("parquet", "png", "md"):
+        a, b = d / f"loop.{suffix}", d / f"loop2.{suffix}"
+        if not a.is_symlink():
+            a.symlink_to(b.name)
+            b.symlink_to(a.name)
+    if not (d / "dangling.parquet").is_symlink():
+        (d / "dangling.parquet").symlink_to("nodir/x.parquet")
+
+
+def _more_path_cases() -> list[Case]:
+    """Outputs through a loop of links, to a link into a missing folder, empty paths."""
+    writers = {
+        "collect": ("collect", "--n", "10", "-o", "{o}"),
+        "corrupt": (*CORRUPT[:-1], "{o}"),
+        "estimate": (*ESTIMATE_MEM[:-1], "{o}"),
+        "servo": ("servo", "--steps", "5", "-o", "{o}"),
+        "servo-plot": ("servo-plot", "log.parquet", "-o", "{o}"),
+        "report-figure": ("report", "results.parquet", "--figure", "{o}"),
+        "report-markdown": ("report", "results.parquet", "--markdown", "{o}"),
+        "import": (*IMPORT[:-1], "{o}"),
+        "servo-stats": ("servo-stats", "--trials", "1", "-o", "{o}"),
+    }
+    suffix = {"servo-plot": "png", "report-figure": "png", "report-markdown": "md"}
+    out = []
+    for writer, argv in writers.items():
+        targets = {"loop-of-links": f"loop.{suffix.get(writer, 'parquet')}", "empty-path": ""}
+        if writer not in suffix:
+            targets["link-into-missing-dir"] = "dangling.parquet"
+        for target, path in targets.items():
+            case_argv = tuple(path if a == "{o}" else a for a in argv)
+            case_argv = tuple("good.csv" if a == "{log}" else a for a in case_argv)
+            out.append(Case(f"{writer}:{target}", case_argv, prepare=_prepare_paths))
+    for target, path in {
+        "trailing-slash": "out.parquet/",
+        "no-such-dir": "nodir/out.parquet",
+        "is-a-directory": "adir",
+        "name-too-long": "x" * 260 + ".parquet",
+    }.items():
+        for writer in ("import", "servo-stats"):
+            argv = tuple(path if a == "{o}" else a for a in writers[writer])
+            argv = tuple("good.csv" if a == "{log}" else a for a in argv)
+            out.append(Case(f"{writer}:{target}", argv, prepare=_prepare_paths))
+    out += [
+        Case("sweep:output-empty", ("sweep", "good.toml", "-o", ""), prepare=_write_plans),
+        Case("sweep:output-stdout", ("sweep", "good.toml", "-o", "-"), prepare=_write_plans),
+        Case(
+            "sweep:output-equals-empty", ("sweep", "good.toml", "--output="), prepare=_write_plans
+        ),
+        Case(
+            "sweep:output-loop-of-links",
+            ("sweep", "good.toml", "-o", "loop.parquet"),
+            prepare=_prepare_paths,
+        ),
+    ]
+    return out
+
+
+def _prepare_paths(d: Path) -> None:
+    _loop_links(d)
+    _make_adir(d)
+    _write_logs(d)
+    _write_plans(d)
+
+
+STATS = ("servo-stats", "--trials", "1", "--conditions")
+
+
+def _more_value_cases() -> list[Case]:
+    v: list[tuple[str, tuple[str, ...]]] = [
+        (f"servo-stats-conditions-{name}", (*STATS, text, "-o", "o.parquet"))
+        for name, text in {
+            "empty-item": "none;;occlusion:0.3@0",
+            "trailing-separator": "none;",
+            "leading-separator": ";none",
+            "only-separators": ";;",
+            "live-empty": "live:",
+            "live-none": "live:none",
+            "live-unknown-kind": "live:gremlins:0.3@0",
+            "live-fraction-above-1": "live:occlusion:1.5@0",
+            "repeated": "none;none",
+            "repeated-outliers": "occlusion:0.3@0;occlusion:0.3@0",
+            "trailing-comma": "occlusion:0.3@0,",
+            "memory-fraction-nan": "occlusion:nan@0",
+        }.items()
+    ]
+    v += [
+        (f"sweep-scheduler-{name}", ("sweep", "good.toml", "-o", "outdir", "--scheduler", text))
+        for name, text in {
+            "not-an-address": "not-an-address",
+            "no-port": "tcp://127.0.0.1",
+            "port-text": "tcp://127.0.0.1:abc",
+            "empty": "",
+            "unknown-protocol": "gopher://127.0.0.1:8786",
+            "spaces": "tcp://127.0.0.1: 8786",
+        }.items()
+    ]
+    v += [
+        ("collect-noise-inf", ("collect", "--n", "10", "--noise-px", "inf", "-o", "o.parquet")),
+        ("collect-seed-text", ("collect", "--n", "10", "--seed", "x", "-o", "o.parquet")),
+        ("collect-n-fraction", ("collect", "--n", "1.5", "-o", "o.parquet")),
+        ("corrupt-shift-negative", (*CORRUPT[:-2], "--shift-px", "-3", "-o", "o.parquet")),
+        ("corrupt-shift-nan", (*CORRUPT[:-2], "--shift-px", "nan", "-o", "o.parquet")),
+        ("corrupt-seed-negative", (*CORRUPT[:-2], "--seed", "-2", "-o", "o.parquet")),
+        ("estimate-tol-nan", (*ESTIMATE_MEM[:6], "--tol", "nan", "-o", "o.parquet")),
+        ("estimate-max-iter-negative", (*ESTIMATE_MEM[:6], "--max-iter", "-4", "-o", "o.parquet")),
+        ("estimate-radius-inf", (*ESTIMATE_MEM[:4], "--radius", "inf", "-o", "o.parquet")),
+        ("estimate-unknown-init", (*ESTIMATE_MEM[:6], "--init", "guess", "-o", "o.parquet")),
+        ("estimate-k-zero", (*ESTIMATE_MEM[:4], "--k", "0", "-o", "o.parquet")),
+        (
+            "servo-threshold-negative",
+            ("servo", "--steps", "5", "--threshold-px", "-1", "-o", "o.parquet"),
+        ),
+        ("servo-legs-zero", ("servo", "--steps", "5", "--legs", "0", "-o", "o.parquet")),
+        ("servo-max-step-nan", ("servo", "--steps", "5", "--max-step", "nan", "-o", "o.parquet")),
+        ("servo-noise-negative", ("servo", "--steps", "5", "--noise-px", "-1", "-o", "o.parquet")),
+        ("servo-seed-negative", ("servo", "--steps", "5", "--seed", "-1", "-o", "o.parquet")),
+        ("servo-k-zero", ("servo", "--steps", "5", "--k", "0", "-o", "o.parquet")),
+        (
+            "servo-unknown-control",
+            ("servo", "--steps", "5", "--control", "psychic", "-o", "o.parquet"),
+        ),
+        (
+            "servo-measurement-outliers-empty-live",
+            ("servo", "--steps", "5", "--measurement-outliers", "occlusion:0.3", "-o", "o.parquet"),
+        ),
+        ("servo-stats-trials-negative", ("servo-stats", "--trials", "-2", "-o", "o.parquet")),
+        (
+            "servo-stats-unknown-estimator",
+            ("servo-stats", "--trials", "1", "--estimator", "magic", "-o", "o.parquet"),
+        ),
+        (
+            "servo-stats-repeated-estimator",
+            ("servo-stats", "--trials", "1", "--estimator", "lls,lls", "-o", "o.parquet"),
+        ),
+        (
+            "servo-plot-labels-empty-item",
+            ("servo-plot", "log.parquet", "--labels", ",", "-o", "o.png"),
+        ),
+        (
+            "report-k-main-zero",
+            ("report", "results.parquet", "--k-main", "0", "--markdown", "o.md"),
+        ),
+        (
+            "report-k-main-text",
+            ("report", "results.parquet", "--k-main", "x", "--markdown", "o.md"),
+        ),
+    ]
+    return [Case(i, a, prepare=_write_plans) for i, a in v]
+
+
+def _vis_log(value: str) -> str:
+    """The good log with a visibility column ``vis`` (1 everywhere, ``value`` in row 3)."""
+    lines = GOOD_LOG.splitlines()
+    out = [lines[0] + ",vis"] + [line + ",1" for line in lines[1:]]
+    out[4] = lines[4] + f",{value}"
+    return "\n".join(out) + "\n"
+
+
+def _big_joint_log(value: str) -> str:
+    return GOOD_LOG.replace("\n5,0.05,", f"\n5,{value},", 1)
+
+
+def _write_more_logs(d: Path) -> None:
+    _write_logs(d)
+    for value in ("0.5", "2", "3", "-1"):
+        (d / f"vis-{value}.csv").write_text(_vis_log(value))
+    for name, value in (("1e300", "1e300"), ("2e6", "2e6"), ("minus-1e7", "-1e7"), ("1e8", "1e8")):
+        (d / f"joint-{name}.csv").write_text(_big_joint_log(value))
+    table = pa.table({"j1": ["a"] * 40, "j2": [0.1] * 40, "u0": [1.0] * 40, "v0": [2.0] * 40})
+    pq.write_table(table, d / "text-joint.parquet")
+    np.savez(d / "odd.npz", q=np.zeros((40, 2)), s=np.ones((40, 3)))
+
+
+def _more_import_cases() -> list[Case]:
+    def case(name: str, *argv: str) -> Case:
+        return Case(f"import:{name}", ("import", *argv, "-o", "out.parquet"),
+                    prepare=_write_more_logs)  # fmt: skip
+
+    j, f = ("--joints", "j1,j2"), ("--features", "u0,v0,u1,v1")
+    out = [
+        case("odd-feature-count", "good.csv", *j, "--features", "u0,v0,u1"),
+        case("odd-feature-glob", "good.csv", *j, "--features", "u*,v0"),
+        case("odd-feature-with-time", "good.csv", *j, "--features", "u0,v0,u1,v1,t"),
+        case("odd-feature-npz", "odd.npz", "--joints", "q", "--features", "s"),
+        case("text-joint-parquet", "text-joint.parquet", *j, "--features", "u0,v0"),
+    ]
+    for value in ("0.5", "2", "3", "-1"):
+        out.append(case(f"visible-{value}", f"vis-{value}.csv", *j, "--features", "u0,v0",
+                        "--visible", "vis"))  # fmt: skip
+    for name in ("1e300", "2e6", "minus-1e7"):
+        out.append(case(f"joint-{name}", f"joint-{name}.csv", *j, *f))
+    out.append(case("degrees-overflow", "joint-1e300.csv", *j, *f, "--degrees"))
+    out.append(case("degrees-beyond-bound", "joint-1e8.csv", *j, *f, "--degrees"))
+    return out
+
+
+def _write_plans(d: Path) -> None:
+    for name, text in PLANS.items():
+        (d / f"{name}.toml").write_text(text)
+    (d / "good.toml").write_text(GOOD_PLAN)
+
+
+#: plans and scenarios of sizes that cannot be served: name -> text
+SIZES: dict[str, str] = {
+    "plan-10e8-cells": GOOD_PLAN.replace(
+        "fraction = [0.0, 0.1]", f"fraction = {[i / 10**4 for i in range(10**4)]}"
+    ).replace("seed = 3", f"seed = {list(range(10**4))}"),
+    "plan-memory-1e12": GOOD_PLAN.replace("n = 200", "n = 1000000000000"),
+    "plan-queries-1e12": GOOD_PLAN.replace("n = 10", "n = 1000000000000"),
+    "plan-memory-2p63": GOOD_PLAN.replace("n = 200", f"n = {2**63 - 1}"),
+    "plan-servo-10e6-cells": (
+        f"[servo]\nseed = {list(range(1000))}\nsteps = {list(range(1, 1001))}\n"
+    ),
+}
+
+SCENARIOS: dict[str, str] = {
+    "memory-1e12": "[memory]\nn = 1000000000000\nseed = 1\n",
+    "memory-2p63": f"[memory]\nn = {2**63 - 1}\n",
+    "memory-negative": "[memory]\nn = -4\n",
+    "memory-seed-negative": "[memory]\nn = 50\nseed = -1\n",
+    "memory-mode-unknown": '[memory]\nn = 50\nmode = "gremlins"\n',
+}
+
+
+def _size_cases() -> list[Case]:
+    def write(d: Path) -> None:
+        for name, text in {**SIZES, **SCENARIOS}.items():
+            (d / f"{name}.toml").write_text(text)
+
+    out = [
+        Case(
+            f"sweep:{name}{':dry-run' if dry else ''}",
+            ("sweep", f"{name}.toml", "-o", "outdir", *dry),
+            prepare=write,
+        )
+        for name in SIZES
+        for dry in ((), ("--dry-run",))
+    ]
+    out += [
+        Case(
+            f"servo:scenario-{name}",
+            ("servo", "--scenario", f"./{name}.toml", "--steps", "5", "-o", "o.parquet"),
+            prepare=write,
+        )
+        for name in SCENARIOS
+    ]
+    out.append(
+        Case("servo-stats:memory-n-1e12",
+             ("servo-stats", "--trials", "1", "--memory-n", str(10**12), "-o", "o.parquet"))
+    )  # fmt: skip
+    return out
+
+
 CASES = (
     _input_cases()
     + _same_path_cases()
@@ -694,11 +1007,16 @@ CASES = (
     + _value_cases()
     + _import_cases()
     + _sweep_cases()
+    + _corruption_provenance_cases()
+    + _more_path_cases()
+    + _more_value_cases()
+    + _more_import_cases()
+    + _size_cases()
 )
 
 
 def test_the_matrix_is_large() -> None:
-    assert len(CASES) >= 150
+    assert len(CASES) + len(INFORMATIONAL) >= 400
     assert len({c.id for c in CASES}) == len(CASES)
 
 
@@ -883,3 +1201,14 @@ def test_signal_while_working(sig: signal.Signals, tmp_path: Path) -> None:
     assert proc.returncode == 128 + int(sig), err
     assert "Traceback" not in err
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("run", range(8))
+def test_an_import_error_never_aborts(run: int, tmp_path: Path) -> None:
+    """A text joint column of a Parquet log: one line and exit 2 in every run (pyarrow's
+    data freed at interpreter exit aborted about one run in eight)."""
+    _write_more_logs(tmp_path)
+    argv = ["import", "text-joint.parquet", "--joints", "j1,j2", "--features", "u0,v0"]
+    proc = _run([*argv, "-o", "out.parquet"], tmp_path)
+    assert_one_line_error(proc.returncode, proc.stderr)
+    assert not (tmp_path / "out.parquet").exists()
