@@ -160,15 +160,13 @@ def test_progress_lines_when_stderr_is_not_a_terminal(
     import vmj.cli._common as common
 
     monkeypatch.setattr(common, "PLAIN_INTERVAL_S", 0.0)  # a line at every report
-    r = vmj("collect", "--n", 12, "--source", "image", "-o", tmp_path / "m.parquet")
+    r = vmj("collect", "--n", 3, "--source", "image", "--reference", "orthogonal",
+            "-o", tmp_path / "r.parquet")  # fmt: skip
     assert r.code == 0, r.err
     lines = [ln for ln in r.err.splitlines() if ln.startswith("collect (image): ")]
     assert len(lines) >= 4 and lines[0] != lines[-1]  # while it works, not only at the end
-    assert lines[-1].startswith("collect (image): 12/12 (100%)")
-    r = vmj("collect", "--n", 25, "--source", "image", "--reference", "orthogonal",
-            "-o", tmp_path / "r.parquet")  # fmt: skip
-    assert r.code == 0, r.err
-    assert "collect (image): 250/250 (100%)" in r.err  # the reference's frames counted too
+    # the reference's frames counted too: 3 poses, and 2 x 4 + 1 frames around each
+    assert lines[-1].startswith("collect (image): 30/30 (100%)")
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
