@@ -238,3 +238,19 @@ def test_the_installed_version_is_the_package_version() -> None:
     from importlib.metadata import version
 
     assert version("vmj") == vmj.__version__
+
+
+def test_the_readme_links_every_document_and_the_docs_stay_inside() -> None:
+    import re
+
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / "README.md").read_text()
+    linked = set(re.findall(r"\]\((docs/[^)#]+\.md)\)", readme))
+    assert linked == {p.relative_to(root).as_posix() for p in (root / "docs").glob("*.md")}
+    for page in [root / "README.md", *(root / "docs").glob("*.md")]:
+        text = page.read_text()
+        for target in re.findall(r"\]\(([^)#\s]+)", text):
+            if "://" not in target:  # a file of the repository, where it says
+                assert (page.parent / target).resolve().is_relative_to(root), (page, target)
+                assert (page.parent / target).exists(), (page.name, target)
+        assert not re.search(r"(?<![\w.])(/work/|shared/facts|shared/paper)", text), page.name
