@@ -186,6 +186,7 @@ def test_data_and_estimation_import_without_the_extras() -> None:
     assert r.stdout == f"ok {len(modules)}\n"
 
 
+@pytest.mark.slow
 def test_the_cli_imports_estimates_and_names_the_missing_extra(tmp_path: Path) -> None:
     """A log imported, corrupted and estimated on numpy; image collection refused in one line.
 

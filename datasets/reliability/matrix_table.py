@@ -68,6 +68,8 @@ def main(page: Path) -> int:
                 "pytest",
                 "-q",
                 "tests/cli/test_matrix.py",
+                "-m",
+                "",  # the slow cases (processes of their own) too
                 f"--junitxml={report}",
             ],
             cwd=ROOT,

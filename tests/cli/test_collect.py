@@ -140,6 +140,7 @@ def _cli(*args: object, **kw: Any) -> subprocess.CompletedProcess[bytes]:
     )
 
 
+@pytest.mark.slow
 def test_dash_writes_the_memory_to_stdout(tmp_path: Path) -> None:
     r = _cli("collect", "--n", 400, "--seed", 3, "--noise-px", 0.5, "-o", "-")
     assert r.returncode == 0 and r.stdout[:4] == b"PAR1" and b"wrote -: 400 pairs" in r.stderr
@@ -169,6 +170,7 @@ def test_progress_lines_when_stderr_is_not_a_terminal(
     assert lines[-1].startswith("collect (image): 30/30 (100%)")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_ends_image_collection_and_its_workers(tmp_path: Path, sig: int) -> None:

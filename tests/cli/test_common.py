@@ -323,6 +323,7 @@ def _sh(script: str, cwd: Path, strict: bool = True) -> subprocess.CompletedProc
     )
 
 
+@pytest.mark.slow
 def test_a_pipeline_through_stdin_and_stdout_equals_the_file_chain(tmp_path: Path) -> None:
     vmj = f"{sys.executable} -m vmj"
     collect = "collect --n 300 --seed 1 --noise-px 1.0 -q"
@@ -352,6 +353,7 @@ def test_a_pipeline_through_stdin_and_stdout_equals_the_file_chain(tmp_path: Pat
     ]  # fmt: skip
 
 
+@pytest.mark.slow
 def test_a_reader_that_left_ends_the_writer_quietly(tmp_path: Path) -> None:
     r = _sh(
         f"{sys.executable} -m vmj collect --n 3000 --seed 1 -o - -q | true"

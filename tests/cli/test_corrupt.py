@@ -137,6 +137,7 @@ def test_an_output_never_replaces_the_input(tmp_path: Path, vmj: RunVmj, memory:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["link.parquet", "m.parquet", "sub"]
 
 
+@pytest.mark.slow
 def test_a_pipe_gives_the_same_data(tmp_path: Path, vmj: RunVmj, memory: Path) -> None:
     r = vmj("corrupt", memory, "-o", "-", "--type", "occlusion", "--fraction", 0.1, "--json")
     assert r.code == 2 and r.out == ""

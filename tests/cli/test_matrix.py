@@ -1138,6 +1138,7 @@ def _limit_file_size() -> None:
     resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, 20_000))
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(sys.platform != "linux", reason="RLIMIT_FSIZE as on Linux")
 @pytest.mark.parametrize(
     "argv",
@@ -1179,6 +1180,7 @@ def test_file_size_limit(argv: list[str], good: Path, tmp_path: Path) -> None:
     assert _folder_state(tmp_path) == before
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
 def test_signal_while_working(sig: signal.Signals, tmp_path: Path) -> None:
     """A signal mid-write: exit 128 + signal, no output and no temporary file."""
@@ -1203,6 +1205,7 @@ def test_signal_while_working(sig: signal.Signals, tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("run", range(8))
 def test_an_import_error_never_aborts(run: int, tmp_path: Path) -> None:
     """A text joint column of a Parquet log: one line and exit 2 in every run (pyarrow's

@@ -14,6 +14,7 @@ from vmj.report.seeds import claims_over_seeds, load_dataset, over_seeds, replic
 from vmj.report.sweep import SweepRow, _corruption, claims, load_sweep, table_markdown
 
 
+@pytest.mark.slow
 def test_sweep_report(tmp_path: Path, vmj: RunVmj) -> None:
     mem, qry = tmp_path / "m.parquet", tmp_path / "q.parquet"
     assert vmj("collect", "--n", 800, "--seed", 1, "--noise-px", 1, "-o", mem, "-q").code == 0

@@ -32,6 +32,7 @@ def memory(scene: Scene) -> tuple[Array, Array]:
     return data["q"], data["s"]
 
 
+@pytest.mark.slow
 def test_stats_are_paired_and_independent_of_jobs(
     scene: Scene, memory: tuple[Array, Array]
 ) -> None:
@@ -185,6 +186,7 @@ def test_controls_are_a_grid_axis_with_paired_trials(
         replace(opts, controls=("plain", "fancy")).validate(4)
 
 
+@pytest.mark.slow
 def test_an_interrupt_terminates_the_workers(scene: Scene) -> None:
     """Ctrl-C (here raised by the progress callback) ends the pool at once: no worker
     is left to finish its tasks."""

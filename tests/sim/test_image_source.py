@@ -246,6 +246,7 @@ def _wait_gone(pids: set[int], seconds: float) -> float:
 linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 
 
+@pytest.mark.slow
 @linux_only
 def test_workers_end_when_their_parent_is_killed() -> None:
     proc, workers = _start_pool(1)
@@ -255,6 +256,7 @@ def test_workers_end_when_their_parent_is_killed() -> None:
     assert "pybullet" not in err
 
 
+@pytest.mark.slow
 @linux_only
 def test_ctrl_c_stops_a_busy_pool_at_once() -> None:
     proc, workers = _start_pool(5000)  # minutes of rendering
@@ -289,6 +291,7 @@ def test_the_watchdog_ends_an_orphan_where_prctl_is_missing() -> None:
     assert _wait_gone({child}, 10.0) < 3.0
 
 
+@pytest.mark.slow
 def test_worker_stdout_is_silenced_and_the_banner_dropped() -> None:
     code = (
         "import numpy as np\n"

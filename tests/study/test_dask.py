@@ -16,6 +16,9 @@ import pytest
 from tests.conftest import RunVmj
 from tests.study.conftest import SMALL_PLAN, dataset
 
+#: clusters and processes of their own: run by `pytest -m slow` (and .ci/run)
+pytestmark = pytest.mark.slow
+
 _BIN = Path(sys.executable).parent
 
 
