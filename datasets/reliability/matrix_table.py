@@ -25,6 +25,8 @@ def command_of(test_name: str, argv_by_id: dict[str, tuple[str, ...]]) -> tuple[
     """(the vmj command a matrix case runs, what it promises), from its test id."""
     from tests.cli.test_matrix import READERS
 
+    if test_name in UNPARAMETRIZED:
+        return UNPARAMETRIZED[test_name]
     m = re.match(r"(\w+)\[(.*)\]$", test_name)
     if m is None:
         return "(whole matrix)", "error"
@@ -40,6 +42,11 @@ def command_of(test_name: str, argv_by_id: dict[str, tuple[str, ...]]) -> tuple[
         return "import", "error"
     return "collect", "signal"
 
+
+#: cases of one test each: test name -> (command, promise)
+UNPARAMETRIZED = {
+    "test_a_killed_write_leaves_a_temporary_the_next_write_removes": ("collect", "signal"),
+}
 
 KNOWN = {
     "collect",
@@ -81,7 +88,7 @@ def main(page: Path) -> int:
     kept: Counter[tuple[str, str]] = Counter()
     for tc in tree.iter("testcase"):
         name = tc.get("name", "")
-        if not name.startswith("test_") or "[" not in name:
+        if not name.startswith("test_") or ("[" not in name and name not in UNPARAMETRIZED):
             continue
         key = command_of(name, argv_by_id)
         cases[key] += 1

@@ -954,6 +954,11 @@ SIZES: dict[str, str] = {
     "plan-10e8-cells": GOOD_PLAN.replace(
         "fraction = [0.0, 0.1]", f"fraction = {[i / 10**4 for i in range(10**4)]}"
     ).replace("seed = 3", f"seed = {list(range(10**4))}"),
+    "plan-10e12-cells": GOOD_PLAN.replace(
+        "fraction = [0.0, 0.1]", f"fraction = {[i / 10**4 for i in range(10**4)]}"
+    )
+    .replace("seed = 3", f"seed = {list(range(10**4))}")
+    .replace("seed = 1", f"seed = {list(range(10**4))}"),
     "plan-memory-1e12": GOOD_PLAN.replace("n = 200", "n = 1000000000000"),
     "plan-queries-1e12": GOOD_PLAN.replace("n = 10", "n = 1000000000000"),
     "plan-memory-2p63": GOOD_PLAN.replace("n = 200", f"n = {2**63 - 1}"),
@@ -1215,3 +1220,24 @@ def test_an_import_error_never_aborts(run: int, tmp_path: Path) -> None:
     proc = _run([*argv, "-o", "out.parquet"], tmp_path)
     assert_one_line_error(proc.returncode, proc.stderr)
     assert not (tmp_path / "out.parquet").exists()
+
+
+@pytest.mark.slow
+def test_a_killed_write_leaves_a_temporary_the_next_write_removes(tmp_path: Path) -> None:
+    """SIGKILL cannot be caught: its temporary file stays, named for its writer, and the
+    next write to the same target removes it (the writer is gone)."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "vmj", "collect", "--n", "3000000", "-o", "big.parquet", "-q"],
+        cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    deadline = time.monotonic() + 60
+    while not (left := [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")]):
+        assert proc.poll() is None and time.monotonic() < deadline, "no temporary output"
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    assert left == [p.name for p in tmp_path.iterdir()]
+    assert left[0].startswith(f".big.parquet.vmj-{proc.pid}-")
+    done = _run(["collect", "--n", "10", "-o", "big.parquet", "-q"], tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.parquet"]
