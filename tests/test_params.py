@@ -74,3 +74,19 @@ def test_validate_table_order_and_unknown_names() -> None:
     with pytest.raises(VmjError, match="unknown parameter 'c'"):
         validate({"a": 1, "c": 2}, table)
     validate({"a": 1, "c": 2}, table, strict=False)
+
+
+def test_matches_and_the_scheduler_address() -> None:
+    from vmj.params import Matches
+    from vmj.study.sweep import SCHEDULER_ADDRESS
+
+    assert Matches("a+", "some a").is_satisfied_by("aaa")
+    assert not Matches("a+", "some a").is_satisfied_by("aab")
+    assert not Matches("a+", "some a").is_satisfied_by(3)
+    good = ["tcp://127.0.0.1:8786", "127.0.0.1:8786", "tls://host.example:1", "[::1]:8786",
+            "inproc://192.168.1.2/1234/1"]  # fmt: skip
+    bad = ["not-an-address", "tcp://host", "tcp://host:port", "", "tcp://:8786", "gopher://h:1"]
+    assert all(SCHEDULER_ADDRESS.is_satisfied_by(a) for a in good)
+    assert not any(SCHEDULER_ADDRESS.is_satisfied_by(a) for a in bad)
+    with pytest.raises(ParameterError, match="must be an address like tcp://HOST:PORT"):
+        check("scheduler", "not-an-address", [SCHEDULER_ADDRESS, None])

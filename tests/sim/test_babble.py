@@ -343,3 +343,21 @@ def test_no_marker_visible_ends_the_stream_with_one_error(scene: Scene) -> None:
         list(gen)
     with pytest.raises(ParameterError, match="chunk must be an integer >= 1"):
         next(collect_chunks(scene, CollectOptions(n=5, seed=0), chunk=0))
+
+
+def test_a_memory_that_cannot_be_held_is_refused_before_any_work(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from vmj.errors import ParameterError
+    from vmj.sim import babble
+    from vmj.sim.scene import default_scene
+
+    scene = default_scene()
+    row = 8 * (scene.n_joints + scene.n_features + 1) + scene.n_features // 2  # 352 bytes
+    monkeypatch.setattr(babble, "_available_memory", lambda: 2 * row * 1000)
+    babble.check_in_memory(1000, scene)  # exactly what fits
+    with pytest.raises(ParameterError, match="at most about 1000 here") as info:
+        babble.collect(scene, babble.CollectOptions(n=1001, seed=0))
+    assert info.value.param == "n"
+    with pytest.raises(ParameterError):  # a reference Jacobian a row counts too
+        babble.check_in_memory(1000, scene, with_reference=True)

@@ -126,3 +126,30 @@ def test_section_combinations_and_servo_values(schema: Schema, text: str, messag
     with pytest.raises(VmjError) as err:
         grid(parse_plan(text, schema))
     assert str(err.value).startswith(message), str(err.value)
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        SMALL_PLAN,
+        SMALL_PLAN.replace("seed = 5", "seed = [5, 6, 7]"),
+        SMALL_PLAN.replace("k = [20, 40]", "k = [20, 40, 60]\ntol = [1e-6, 1e-8]"),
+        "[servo]\nseed = [0, 1, 2]\nsteps = [10, 20]\n[memory]\nn = 100\nseed = [1, 2]\n",
+        SMALL_PLAN.split("[corrupt]")[0] + "[estimate]\nestimator = 'lls'\nk = 20\n",
+    ],
+)
+def test_the_grid_size_is_counted_before_the_cells_are_made(schema: Schema, text: str) -> None:
+    from vmj.study.plan import check_grid_size
+
+    plan = parse_plan(text, schema)
+    assert check_grid_size(plan) == len(grid(plan))
+
+
+def test_a_plan_of_too_many_cells_is_refused_before_any_cell(schema: Schema) -> None:
+    from vmj.study.plan import MAX_CELLS
+
+    fractions = [i / 1000 for i in range(1000)]
+    text = SMALL_PLAN.replace("fraction = [0.0, 0.3]", f"fraction = {fractions}")
+    text = text.replace("seed = 3", f"seed = {list(range(100))}")  # 2 x 2 x 1000 x 100 cells
+    with pytest.raises(VmjError, match=f"the plan has 400000 cells .* at most {MAX_CELLS}"):
+        grid(parse_plan(text, schema))
