@@ -122,18 +122,20 @@ def main(argv: list[str] | None = None) -> int:
     """
     from vmj.data._run import run_context
 
+    process = argv is None  # the process's own command: it ends when this returns
     argv = list(sys.argv[1:] if argv is None else argv)
     with run_context(["vmj", *argv]):  # the provenance's command line, for this call only
         try:
             return _run(argv)
         finally:
-            # free what reference cycles hold (an error's traceback keeps the frames of a
-            # pyarrow table) now, while pyarrow's threads run: freed at interpreter exit
-            # instead, pyarrow aborts the process in about one run of eight
-            # ("terminate called without an active exception", exit -6)
-            import gc
+            if process:
+                # free what reference cycles hold (an error's traceback keeps the frames of
+                # a pyarrow table) now, while pyarrow's threads run: freed at interpreter
+                # exit instead, pyarrow aborts the process in about one run of eight
+                # ("terminate called without an active exception", exit -6)
+                import gc
 
-            gc.collect()
+                gc.collect()
 
 
 def _run(argv: list[str]) -> int:
