@@ -187,7 +187,10 @@ def load_sweep(paths: list[Path], label: str = "") -> list[SweepRow]:
     for path in paths:
         t = io.read_results(path)
         kind, fraction = _corruption(t.provenance, path)
-        options = t.provenance["steps"][-1].get("options", {})
+        step = t.provenance["steps"][-1]
+        options = dict(step.get("options", {}))
+        if "model" in step:  # the local model, where the step records it beside the options
+            options.setdefault("model", step["model"])
         names = pq.read_schema(path).names
         cols = list(SWEEP_COLUMNS) + [c for c in OPTIONAL_COLUMNS if c in names]
         data = {c: np.asarray(v) for c, v in pq.read_table(path, columns=cols).to_pydict().items()}
