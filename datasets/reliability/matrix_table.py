@@ -25,6 +25,8 @@ def command_of(test_name: str, argv_by_id: dict[str, tuple[str, ...]]) -> tuple[
     """(the vmj command a matrix case runs, what it promises), from its test id."""
     from tests.cli.test_matrix import READERS
 
+    if test_name in UNPARAMETRIZED:
+        return UNPARAMETRIZED[test_name]
     m = re.match(r"(\w+)\[(.*)\]$", test_name)
     if m is None:
         return "(whole matrix)", "error"
@@ -36,8 +38,15 @@ def command_of(test_name: str, argv_by_id: dict[str, tuple[str, ...]]) -> tuple[
         return READERS[case_id.split(":")[0]][0][0], "warning"
     if func == "test_file_size_limit":
         return case_id, "error"
+    if func == "test_an_import_error_never_aborts":
+        return "import", "error"
     return "collect", "signal"
 
+
+#: cases of one test each: test name -> (command, promise)
+UNPARAMETRIZED = {
+    "test_a_killed_write_leaves_a_temporary_the_next_write_removes": ("collect", "signal"),
+}
 
 KNOWN = {
     "collect",
@@ -66,6 +75,8 @@ def main(page: Path) -> int:
                 "pytest",
                 "-q",
                 "tests/cli/test_matrix.py",
+                "-m",
+                "",  # the slow cases (processes of their own) too
                 f"--junitxml={report}",
             ],
             cwd=ROOT,
@@ -77,7 +88,7 @@ def main(page: Path) -> int:
     kept: Counter[tuple[str, str]] = Counter()
     for tc in tree.iter("testcase"):
         name = tc.get("name", "")
-        if not name.startswith("test_") or "[" not in name:
+        if not name.startswith("test_") or ("[" not in name and name not in UNPARAMETRIZED):
             continue
         key = command_of(name, argv_by_id)
         cases[key] += 1

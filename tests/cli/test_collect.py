@@ -140,6 +140,7 @@ def _cli(*args: object, **kw: Any) -> subprocess.CompletedProcess[bytes]:
     )
 
 
+@pytest.mark.slow
 def test_dash_writes_the_memory_to_stdout(tmp_path: Path) -> None:
     r = _cli("collect", "--n", 400, "--seed", 3, "--noise-px", 0.5, "-o", "-")
     assert r.returncode == 0 and r.stdout[:4] == b"PAR1" and b"wrote -: 400 pairs" in r.stderr
@@ -160,17 +161,16 @@ def test_progress_lines_when_stderr_is_not_a_terminal(
     import vmj.cli._common as common
 
     monkeypatch.setattr(common, "PLAIN_INTERVAL_S", 0.0)  # a line at every report
-    r = vmj("collect", "--n", 12, "--source", "image", "-o", tmp_path / "m.parquet")
+    r = vmj("collect", "--n", 3, "--source", "image", "--reference", "orthogonal",
+            "-o", tmp_path / "r.parquet")  # fmt: skip
     assert r.code == 0, r.err
     lines = [ln for ln in r.err.splitlines() if ln.startswith("collect (image): ")]
     assert len(lines) >= 4 and lines[0] != lines[-1]  # while it works, not only at the end
-    assert lines[-1].startswith("collect (image): 12/12 (100%)")
-    r = vmj("collect", "--n", 25, "--source", "image", "--reference", "orthogonal",
-            "-o", tmp_path / "r.parquet")  # fmt: skip
-    assert r.code == 0, r.err
-    assert "collect (image): 250/250 (100%)" in r.err  # the reference's frames counted too
+    # the reference's frames counted too: 3 poses, and 2 x 4 + 1 frames around each
+    assert lines[-1].startswith("collect (image): 30/30 (100%)")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_ends_image_collection_and_its_workers(tmp_path: Path, sig: int) -> None:

@@ -70,6 +70,10 @@ F = TypeVar("F", bound=Callable[..., Any])
 T = TypeVar("T")
 
 
+#: the console width when stderr is not a terminal (tables take their natural width)
+_UNCUT_WIDTH = 1000
+
+
 class _LazyConsole:
     """The rich console on stderr, made on first use (rich takes a while to import)."""
 
@@ -80,7 +84,13 @@ class _LazyConsole:
         if self._console is None:
             from rich import console
 
-            self._console = console.Console(stderr=True, highlight=False, soft_wrap=True)
+            out = console.Console(stderr=True, highlight=False, soft_wrap=True)
+            if not out.is_terminal and "COLUMNS" not in os.environ:
+                # a file or a pipe has no width: never cut a table to 80 columns there
+                out = console.Console(
+                    stderr=True, highlight=False, soft_wrap=True, width=_UNCUT_WIDTH
+                )
+            self._console = out
         return self._console
 
     def __getattr__(self, name: str) -> Any:
@@ -134,6 +144,13 @@ def kernel_note(backend: str, work: int, *, online: bool = False, quiet: bool = 
     if find_spec("numba") is None or kernels_compiled():
         return
     info("compiling the IRLS kernel (numba) for its first use here: about 10 s, cached afterwards")
+
+
+def _kept() -> str:
+    """What an interrupted command leaves (:attr:`vmj.data.io.RunContext.kept`)."""
+    from vmj.data._run import current_run
+
+    return current_run().kept or "no output written"
 
 
 def option_name(param: str, options: Mapping[str, str]) -> str:
@@ -209,10 +226,10 @@ def command(
             except MemoryError:
                 fail(f"vmj {name} ran out of memory; no output written")
             except KeyboardInterrupt:
-                print("vmj: interrupted; no output written", file=sys.stderr)
+                print(f"vmj: interrupted; {_kept()}", file=sys.stderr)
                 raise typer.Exit(130) from None
             except Signalled as exc:
-                print(f"vmj: terminated by {exc.name}; no output written", file=sys.stderr)
+                print(f"vmj: terminated by {exc.name}; {_kept()}", file=sys.stderr)
                 raise typer.Exit(128 + exc.signum) from None
             finally:
                 print_notes(done)

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from vmj.errors import VmjError
-from vmj.params import Interval, Table, validate
+from vmj.params import Interval, Matches, Table, validate
 from vmj.study.cells import Cell, grid
 from vmj.study.dataset import SweepDir, partition_schema
 from vmj.study.execute import run_cells, worker_modules
@@ -25,11 +25,21 @@ from vmj.study.keys import plan_schema
 from vmj.study.plan import Plan, Schema, parse_plan
 from vmj.study.runners import InProcess, Runner, dask_runner
 
-__all__ = ["SWEEP_CONSTRAINTS", "Loaded", "SweepSummary", "dry_run", "estimate_seconds", "load",
-           "sweep"]  # fmt: skip
+__all__ = ["SCHEDULER_ADDRESS", "SWEEP_CONSTRAINTS", "Loaded", "SweepSummary", "dry_run",
+           "estimate_seconds", "load", "sweep"]  # fmt: skip
+
+#: a Dask scheduler's address: ``[PROTOCOL://]HOST:PORT`` (a host name, IPv4 or [IPv6])
+SCHEDULER_ADDRESS = Matches(
+    r"((tcp|tls|ws|wss|ucx)://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):[0-9]{1,5}"
+    r"|inproc://[^\s]+",
+    "an address like tcp://HOST:PORT (tcp, tls, ws, wss or ucx; or HOST:PORT)",
+)
 
 #: the rules of the execution parameters
-SWEEP_CONSTRAINTS: Table = {"workers": [Interval(int, 1, None)]}
+SWEEP_CONSTRAINTS: Table = {
+    "workers": [Interval(int, 1, None)],
+    "scheduler": [SCHEDULER_ADDRESS, None],
+}
 
 #: seconds of one core per unit of work (measured on the reference machine; a guide)
 _COST = {
@@ -125,7 +135,7 @@ def sweep(
     ``start(n)`` is called with the number of cells to compute before the work, then
     ``progress(1)`` after each cell written.
     """
-    validate({"workers": workers}, SWEEP_CONSTRAINTS)
+    validate({"workers": workers, "scheduler": scheduler}, SWEEP_CONSTRAINTS)
     if scheduler is not None and workers != 1:
         raise VmjError("give workers or scheduler, not both")
     distributed = scheduler is not None or workers > 1
@@ -140,17 +150,12 @@ def sweep(
         if distributed and todo
         else nullcontext(InProcess())
     )
-    with runner as run_on:
-        folder.prepare(loaded.text, plan, force)
-        running = {id(c) for c in todo}
-        for c in loaded.cells:
-            if id(c) not in running:
-                folder.prune(c.path, c.key)
-        if start is not None:
-            start(len(todo))
-        # on a cluster of its own, the shared work runs here while the cluster starts
-        local = InProcess() if scheduler is None else None
-        timing_d = run_cells(todo, folder, run_on, progress, local=local).to_dict()
+    try:
+        timing_d = _compute(loaded, todo, folder, runner, plan, force, scheduler, progress, start)
+    except BaseException as exc:
+        if not isinstance(exc, Exception):  # Ctrl-C, a signal: the finished cells stay
+            _note_kept(loaded, folder, out)
+        raise
     seconds = time.perf_counter() - t0
     schema = partition_schema(loaded.cells[0].parts) if loaded.cells else {}
     folder.write_provenance(
@@ -164,3 +169,42 @@ def sweep(
     )
     return SweepSummary(len(loaded.cells), len(todo), len(loaded.cells) - len(todo), seconds,
                         dict(timing_d["stages_s"]))  # fmt: skip
+
+
+def _compute(
+    loaded: Loaded,
+    todo: list[Cell],
+    folder: SweepDir,
+    runner: AbstractContextManager[Runner],
+    plan: dict[str, Any],
+    force: bool,
+    scheduler: str | None,
+    progress: Callable[[int], None] | None,
+    start: Callable[[int], None] | None,
+) -> dict[str, Any]:
+    with runner as run_on:
+        folder.prepare(loaded.text, plan, force)
+        running = {id(c) for c in todo}
+        for c in loaded.cells:
+            if id(c) not in running:
+                folder.prune(c.path, c.key)
+        if start is not None:
+            start(len(todo))
+        # on a cluster of its own, the shared work runs here while the cluster starts
+        local = InProcess() if scheduler is None else None
+        timing_d = run_cells(todo, folder, run_on, progress, local=local).to_dict()
+    return timing_d
+
+
+def _note_kept(loaded: Loaded, folder: SweepDir, out: Path) -> None:
+    """Tell the CLI how many finished cells an interrupted sweep leaves, and that a rerun
+    resumes from them."""
+    from vmj.data._run import current_run
+
+    done = sum(folder.done(c.path, c.key) for c in loaded.cells)
+    current_run().kept = (
+        f"{done} of {len(loaded.cells)} cells finished and kept in {out}; "
+        "rerun the same command to resume"
+        if done
+        else "no cell finished yet; rerun the same command to start again"
+    )
