@@ -233,6 +233,7 @@ DEFAULTS: dict[str, Any] = {
     "exclude_self": False,
     "weighting": "pair",
     "seed": 0,
+    "model": "linear",
 }
 
 
@@ -251,7 +252,7 @@ def test_get_params_come_from_the_signature() -> None:
     assert repr(est) == (
         "LocalJacobianEstimator(method='lls', k=None, radius=0.3, tol=1e-06, max_iter=100, "
         "init='centred', scale='fixed', backend='auto', exclude_self=True, "
-        "weighting='pair', seed=0)"
+        "weighting='pair', seed=0, model='linear')"
     )
 
     class Wider(LocalJacobianEstimator):

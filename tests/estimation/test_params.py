@@ -30,6 +30,7 @@ GOOD: dict[str, Any] = {
     "exclude_self": False,
     "weighting": "pair",
     "seed": 0,
+    "model": "quadratic",
 }
 
 #: (parameter, a value its rule rejects, the rule as the message states it)
@@ -52,6 +53,8 @@ BAD: list[tuple[str, Any, str]] = [
     ("weighting", "row", "one of pair, marker, feature"),
     ("seed", -1, "an integer >= 0"),
     ("seed", 1.5, "an integer >= 0"),
+    ("model", "spline", "one of linear, affine, quadratic, cubic"),
+    ("model", "auto", "one of linear, affine, quadratic, cubic"),
 ]
 
 

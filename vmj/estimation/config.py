@@ -1,7 +1,7 @@
 """The plain values the IRLS core runs on, resolved once before any work.
 
 :class:`IrlsConfig` is frozen: the norm object, the start's name, the scale rule, the
-block layout, the stopping rule, the backend (already resolved to ``"numpy"`` or
+block layout, the local model, the stopping rule, the backend (already resolved to ``"numpy"`` or
 ``"numba"``) and the seed.  :func:`vmj.estimation.irls.resolve` builds it from the
 estimator's parameters, checking each against its one rule; the loops below it check
 nothing.  :class:`Problem` (one pass of queries), :class:`Start` (what a start gives the
@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 from vmj._types import Array, BoolArray, IntArray
 from vmj.estimation.layouts import Layout
+from vmj.estimation.models import LINEAR, Model
 from vmj.estimation.norms import Norm
 from vmj.estimation.result import COND_LIMIT, RCOND, LoopOut
 
@@ -40,6 +41,11 @@ class IrlsConfig:
     rcond: float = RCOND
     cond_limit: float = COND_LIMIT
     chunk: int = CHUNK
+    #: the local model (:data:`~vmj.estimation.models.MODELS`); ``linear`` is the paper's
+    model: Model = LINEAR
+    #: inside a richer model's core, the number of joints ``N`` of its design (0: the
+    #: design is ``dQ`` itself)
+    joints: int = 0
 
     def block_width(self, n_features: int) -> int:
         """``d``: rows of J per block for ``n_features`` features."""

@@ -120,6 +120,9 @@ class LocalJacobianEstimator:
         neighbour and marker; needs an even number of features) or ``"feature"``; for
         the ``irls-*`` methods only (``lls`` accepts and ignores it).
     seed : seeds the random subsets of ``init="ransac"`` (ignored by the other inits).
+    model : the local model (:data:`~vmj.estimation.models.MODELS`): ``"linear"`` (the
+        paper's ``ds = J dq``), ``"affine"``, ``"quadratic"`` or ``"cubic"``; J is the
+        first-order coefficient at the query.
     exclude_self : ask for one neighbour more and drop the nearest when it is at
         distance 0 (the query itself is in the memory), else the farthest; in radius
         mode, drop the neighbours at distance 0.  The paper assumes ``d_c`` not in D.
@@ -140,6 +143,7 @@ class LocalJacobianEstimator:
         exclude_self: bool = False,
         weighting: str = "pair",
         seed: int = 0,
+        model: str = "linear",
     ) -> None:
         self.method = method
         self.k = k
@@ -152,6 +156,7 @@ class LocalJacobianEstimator:
         self.exclude_self = exclude_self
         self.weighting = weighting
         self.seed = seed
+        self.model = model
 
     # ------------------------------------------------------------------ parameters
 
@@ -343,7 +348,7 @@ class LocalJacobianEstimator:
         if cfg is None:
             safe = np.where(valid, idx, 0)
             dQ, dS = differences(q_c, s_c, self.index_.data[safe], self.memory_s_[safe])
-            fit = lls(dQ, dS, valid=valid)
+            fit = lls(dQ, dS, valid=valid, model=self.model)
         else:  # the compiled kernel forms the differences itself; numpy forms the stacks
             memory = (self.index_.data, self.memory_s_)
             fit = run_by_reference(cfg, memory, (q_c, s_c), idx, valid, J0)
@@ -378,6 +383,7 @@ class LocalJacobianEstimator:
             max_iter=self.max_iter,
             backend=self.backend,
             seed=self.seed,
+            model=self.model,
             work=work,
             online=online,
             checked=True,
@@ -386,5 +392,5 @@ class LocalJacobianEstimator:
     def _solve(self, dQ: Array, dS: Array, valid: BoolArray, J0: Array | None) -> Fit:
         cfg = self.config(int(dQ.shape[0] * dQ.shape[1]))
         if cfg is None:
-            return lls(dQ, dS, valid=valid)
+            return lls(dQ, dS, valid=valid, model=self.model)
         return run(cfg, dQ, dS, valid, J0)

@@ -22,6 +22,8 @@ one :class:`~vmj.estimation.result.Fit` (:func:`~vmj.estimation.result.finish`, 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import replace
 from typing import Literal
 
 import numpy as np
@@ -31,6 +33,7 @@ from vmj.errors import VmjError
 from vmj.estimation import _loop
 from vmj.estimation.config import CHUNK, IrlsConfig, LoopOut, Problem
 from vmj.estimation.layouts import LAYOUTS, merge, wls
+from vmj.estimation.models import LINEAR, MODELS, Model, scaled_design
 from vmj.estimation.norms import NORMS, Norm
 from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, check_weighting, resolve_backend
 from vmj.estimation.result import (
@@ -63,6 +66,7 @@ __all__ = [
     "lls",
     "mad_scale",
     "resolve",
+    "resolve_model",
     "resolve_norm",
     "run",
     "run_by_reference",
@@ -151,9 +155,19 @@ def resolve_norm(norm: Norm | str) -> Norm:
     return norm
 
 
+def resolve_model(model: Model | str) -> Model:
+    """A model by name (:data:`~vmj.estimation.models.MODELS`) or a :class:`Model` itself."""
+    if isinstance(model, Model):
+        return model
+    if not isinstance(model, str) or model not in MODELS:
+        raise VmjError(f"unknown model {model!r}; choose one of {', '.join(MODELS)}.")
+    return MODELS[model]
+
+
 def resolve(
     norm: Norm | str,
     *,
+    model: Model | str = "linear",
     init: str = "centred",
     scale: str = "fixed",
     weighting: str = "pair",
@@ -185,7 +199,8 @@ def resolve(
                 "backend": backend,
                 "weighting": weighting,
                 "seed": seed,
-            },
+            }
+            | ({"model": model} if isinstance(model, str) else {}),
             ESTIMATOR_CONSTRAINTS,
         )
     if norm.KERNEL_CODE < 0:
@@ -206,6 +221,7 @@ def resolve(
         rcond=float(rcond),
         cond_limit=float(cond_limit),
         chunk=int(chunk),
+        model=resolve_model(model),
     )
 
 
@@ -218,12 +234,20 @@ def lls(
     valid: BoolArray | None = None,
     rcond: float = RCOND,
     cond_limit: float = COND_LIMIT,
+    model: Model | str = LINEAR,
 ) -> Fit:
     """Local least squares, eq. (5): ``J = argmin sum_k ||ds_k - J dq_k||**2`` per query.
 
     Batched; minimum-norm solution when rank deficient.  ``sigma`` is the eq. (7)
     scale (for information), ``iterations`` is 1, ``weights`` are 1 on valid rows.
+    A richer ``model`` (:data:`~vmj.estimation.models.MODELS`) fits its design instead
+    of ``dq``; ``J`` is its first-order part.
     """
+    model = resolve_model(model)
+    if not model.linear:
+        return with_model(
+            model, dQ, dS, valid, None, lambda X, S, v, _J, _N: lls(X, S, v, rcond, cond_limit)
+        )
     dQ, dS, valid, _, flags = check_stack(dQ, dS, valid, None)
     B, _, N = dQ.shape
     M = dS.shape[2]
@@ -267,6 +291,7 @@ def irls(
     chunk: int = CHUNK,
     weighting: Weighting = "pair",
     seed: int = 0,
+    model: Model | str = "linear",
 ) -> Fit:
     """Robust M-estimation of one Jacobian per query by IRLS (eq. 6, Fig. 4).
 
@@ -276,7 +301,8 @@ def irls(
     the other queries of the batch.  ``weighting`` = ``"marker"``/``"feature"`` fits each
     marker's (or feature's) rows of J with its own weights (``Fit.rows_ok`` says which
     rows could be estimated); ``init="ransac"`` starts from random minimal subsets drawn
-    from ``seed`` (:mod:`vmj.estimation._ransac`).
+    from ``seed`` (:mod:`vmj.estimation._ransac`); ``model`` is the local model
+    (:data:`~vmj.estimation.models.MODELS`; J its first-order part).
     """
     dQ = np.asarray(dQ)
     work = int(dQ.shape[0] * dQ.shape[1]) if dQ.ndim == 3 else 0
@@ -289,12 +315,42 @@ def irls(
         max_iter=max_iter,
         backend=backend,
         seed=seed,
+        model=model,
         work=work,
         rcond=rcond,
         cond_limit=cond_limit,
         chunk=chunk,
     )
     return run(cfg, dQ, dS, valid, J0)
+
+
+#: a core on a design: ``(X, dS, valid, J0, n_joints) -> Fit``
+Core = Callable[[Array, Array, BoolArray, Array | None, int], Fit]
+
+
+def with_model(
+    model: Model, dQ: Array, dS: Array, valid: BoolArray | None, J0: Array | None, core: Core
+) -> Fit:
+    """``core`` run on the scaled design of ``model`` (:func:`~vmj.estimation.models.scaled_design`)
+    instead of ``dQ``; the fit's J is the design's first-order coefficients, scaled back.
+
+    A warm ``J0`` ``(B, M, N)`` starts the design's fit with zero higher-order terms.  A
+    query with a non-finite valid row keeps its ``non_finite`` status; one with fewer
+    valid neighbours than the model's unknowns gets ``too_few_neighbours``.
+    """
+    dQ, dS, valid, J0, flags0 = check_stack(dQ, dS, valid, J0)
+    B, _, N = dQ.shape
+    X, c = scaled_design(model, dQ, valid)
+    bad = (flags0 & F_NON_FINITE) != 0
+    if bad.any():  # the core sees them again
+        X[bad] = np.nan
+    J0x = None
+    if J0 is not None:
+        J0x = np.zeros((B, dS.shape[2], X.shape[2]))
+        J0x[:, :, :N] = J0 * c[:, None, :N]
+    fit = core(X, dS, valid, J0x, N)
+    J = np.ascontiguousarray(fit.J[:, :, :N] / c[:, None, :N])
+    return replace(fit, J=J)
 
 
 def run(
@@ -307,8 +363,18 @@ def run(
     """IRLS of every query under the resolved ``cfg`` (no option is checked again).
 
     The queries go in passes (:meth:`IrlsConfig.queries_per_pass`); each is started
-    (:func:`~vmj.estimation.starts.start_of`) and iterated by ``cfg.backend``.
+    (:func:`~vmj.estimation.starts.start_of`) and iterated by ``cfg.backend``.  A richer
+    ``cfg.model`` runs the same core on its design (:func:`with_model`).
     """
+    if not cfg.model.linear and cfg.joints == 0:
+        return with_model(
+            cfg.model,
+            dQ,
+            dS,
+            valid,
+            J0,
+            lambda X, S, v, J, N: run(replace(cfg, joints=N), X, S, v, J),
+        )
     dQ, dS, valid, J0, flags0 = check_stack(dQ, dS, valid, J0)
     B, _K, _N = dQ.shape
     M = dS.shape[2]
@@ -321,7 +387,7 @@ def run(
 
         p = Problem(dQ, dS, valid, skip, J0)  # one pass: the kernel holds no stack temporaries
         rule = rule_of(p, cfg)
-        st = None if rule.kernel_code >= 0 else rule.fn(p, cfg)
+        st = None if rule.kernel_code >= 0 and cfg.joints == 0 else start_of(p, cfg)
         return _fit(_kernel.run(p, st, cfg, rule.kernel_code), p, flags0, cfg)
     fits = []
     step = cfg.queries_per_pass(L)
@@ -355,7 +421,7 @@ def run_by_reference(
     B = valid.shape[0]
     N, M = q.shape[1], s.shape[1]
     p = Problem(np.zeros((B, 0, N)), np.zeros((B, 0, M)), valid, np.zeros(B, bool), J0)
-    if cfg.backend != "numba" or rule_of(p, cfg).kernel_code < 0:
+    if cfg.backend != "numba" or rule_of(p, cfg).kernel_code < 0 or not cfg.model.linear:
         dQ, dS = differences(q_c, s_c, q[safe], s[safe])
         return run(cfg, dQ, dS, valid, J0)
     from vmj.estimation import _kernel

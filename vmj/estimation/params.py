@@ -17,6 +17,7 @@ from typing import Any, Literal
 
 from vmj.errors import ParameterError, VmjError
 from vmj.estimation.layouts import LAYOUTS
+from vmj.estimation.models import MODELS
 from vmj.estimation.norms import NORMS
 from vmj.estimation.scale import SCALES
 from vmj.estimation.starts import STARTS
@@ -27,6 +28,7 @@ __all__ = [
     "ESTIMATOR_CONSTRAINTS",
     "INITS",
     "METHODS",
+    "MODEL_NAMES",
     "NUMBA_MIN_WORK",
     "SCALES",
     "WEIGHTINGS",
@@ -48,6 +50,8 @@ INITS: tuple[str, ...] = tuple(STARTS)
 #: IRLS weights, the keys of :data:`vmj.estimation.layouts.LAYOUTS`: one per neighbour
 #: (the paper), per (neighbour, marker) or per (neighbour, feature)
 WEIGHTINGS: tuple[str, ...] = tuple(LAYOUTS)
+#: local models, the keys of :data:`vmj.estimation.models.MODELS` (``linear``: the paper)
+MODEL_NAMES: tuple[str, ...] = tuple(MODELS)
 #: IRLS kernels; ``auto`` is resolved by :func:`resolve_backend`
 BACKENDS: tuple[str, ...] = ("auto", "numpy", "numba")
 
@@ -67,6 +71,7 @@ ESTIMATOR_CONSTRAINTS: Table = {
     "exclude_self": [InstanceOf(bool)],
     "weighting": [OneOf(*WEIGHTINGS)],
     "seed": SEED,
+    "model": [OneOf(*MODEL_NAMES)],
 }
 
 

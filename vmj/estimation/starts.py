@@ -30,8 +30,15 @@ import numpy as np
 from vmj._types import Array, BoolArray, IntArray
 from vmj.estimation import _ransac
 from vmj.estimation.config import IrlsConfig, Problem, Start
-from vmj.estimation.result import F_INIT_DEGENERATE, F_ZERO_SCALE, INIT_CUTOFF
-from vmj.estimation.scale import mad_scale
+from vmj.estimation.layouts import wls
+from vmj.estimation.result import (
+    F_INIT_DEGENERATE,
+    F_ZERO_SCALE,
+    INIT_CUTOFF,
+    MAD_CONSTANT,
+    SCALE_REL_TINY,
+)
+from vmj.estimation.scale import mad_scale, masked_median
 
 __all__ = ["STARTS", "WARM", "StartRule", "rule_of", "start_of"]
 
@@ -112,7 +119,10 @@ def _residual_norms(p: Problem, L: int, d: int) -> Array:
 def ransac(p: Problem, cfg: IrlsConfig) -> Start:
     """The high-breakdown start of :mod:`vmj.estimation._ransac`, block by block."""
     B, K, _N, L, d = _shape(p, cfg)
-    w0, sigma, flags = _ransac.start(p.dQ, p.dS, p.valid, p.skip, d, cfg.seed, cfg.rcond)
+    dQ = p.dQ  # a richer model's subsets are minimal for its affine part
+    if cfg.joints:
+        dQ = np.ascontiguousarray(dQ[:, :, : cfg.model.ransac_width(cfg.joints)])
+    w0, sigma, flags = _ransac.start(dQ, p.dS, p.valid, p.skip, d, cfg.seed, cfg.rcond)
     return Start(w0.reshape(B, L, K), sigma.reshape(B, L), flags.reshape(B, L), None)
 
 
@@ -142,5 +152,59 @@ def rule_of(p: Problem, cfg: IrlsConfig) -> StartRule:
 
 
 def start_of(p: Problem, cfg: IrlsConfig) -> Start:
-    """The numpy start of ``p`` under ``cfg`` (:func:`rule_of`)."""
-    return rule_of(p, cfg).fn(p, cfg)
+    """The numpy start of ``p`` under ``cfg`` (:func:`rule_of`); inside a richer model's
+    core, with the model's start scale (:func:`model_scale`)."""
+    st = rule_of(p, cfg).fn(p, cfg)
+    return model_scale(p, cfg, st) if cfg.joints else st
+
+
+def _block_stacks(p: Problem, L: int, d: int) -> tuple[Array, Array]:
+    """``(B*L, K, p)`` designs and ``(B*L, K, d)`` feature differences of every block."""
+    B, K, _ = p.dQ.shape
+    if L == 1:
+        return p.dQ, p.dS
+    bS = np.swapaxes(p.dS.reshape(B, K, L, d), 1, 2).reshape(B * L, K, d)
+    return np.repeat(p.dQ, L, axis=0), bS
+
+
+def _residual_scale(
+    p: Problem, cfg: IrlsConfig, w: Array, v: BoolArray, L: int, d: int
+) -> tuple[Array, Array]:
+    """``(e, s)``: the residual norms ``(B*L, K)`` of the start fit (``J0``, or the weighted
+    fit of the design on ``w``) and their scale by the model's rule."""
+    bQ, bS = _block_stacks(p, L, d)
+    B, _, P = p.dQ.shape
+    J = p.J0.reshape(B * L, d, P) if p.J0 is not None else wls(bQ, bS, w, cfg.rcond)[0]
+    E = bS - bQ @ np.swapaxes(J, 1, 2)
+    e: Array = np.sqrt(np.einsum("bkm,bkm->bk", E, E))
+    if cfg.model.scale == "mad":
+        return e, mad_scale(e, v)[0]
+    return e, MAD_CONSTANT * masked_median(e, v)
+
+
+def model_scale(p: Problem, cfg: IrlsConfig, st: Start) -> Start:
+    """A richer model's start: at least ``p`` (its unknowns) neighbours kept, else all
+    (``INIT_DEGENERATE``); with the model's ``scale="residual"`` rule, ``sigma`` is
+    ``1.4826 med_k e_k`` of the residual norms of one weighted fit of the design on the
+    start's weights (of ``J0`` itself for the warm start, whose weights follow), or
+    ``"mad"``: eq. (7) on those ``e_k``.  A zero such scale (an exact fit) keeps the
+    start's scale (``ZERO_SCALE``).  Skipped queries keep their start."""
+    B, K, P, L, d = _shape(p, cfg)
+    v = np.repeat(p.valid, L, axis=0)
+    run = ~np.repeat(p.skip, L)
+    w = st.w0.reshape(B * L, K).copy()
+    sigma = st.sigma.reshape(B * L).copy()
+    flags = st.flags.reshape(B * L).copy()
+    degenerate = run & ((v & (w > 0)).sum(axis=1) < P)
+    w[degenerate] = v[degenerate]
+    flags[degenerate] |= F_INIT_DEGENERATE
+    if cfg.model.scale != "paper":
+        e, s = _residual_scale(p, cfg, w, v, L, d)
+        bS = _block_stacks(p, L, d)[1]
+        xmax = np.where(v, np.sqrt(np.einsum("bkm,bkm->bk", bS, bS)), 0.0).max(axis=1, initial=0.0)
+        ok = run & (s > SCALE_REL_TINY * xmax)
+        sigma = np.where(ok, s, sigma)
+        flags[run & ~ok] |= F_ZERO_SCALE
+        if p.J0 is not None:
+            w = np.where(v & run[:, None], cfg.norm.weights(e / sigma[:, None]), w)
+    return Start(w.reshape(B, L, K), sigma.reshape(B, L), flags.reshape(B, L), st.J_prev)

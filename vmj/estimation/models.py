@@ -1,0 +1,121 @@
+"""Local models of a neighbourhood's differences, in one registry: the design of the fit.
+
+The paper fits ``ds_k = J dq_k`` through the origin (eq. 5/6, ``linear``).  A richer model
+fits ``ds_k = B^T x(dq_k)`` with a design row ``x(dq)`` of ``p`` unknowns per feature:
+
+- ``linear``: ``x = dq`` (``p = N``; the paper, the default);
+- ``affine``: ``x = [dq, 1]`` (``p = N + 1``): the intercept absorbs the query's own
+  measurement noise, which every difference ``ds_k = s_c - s_k`` shares;
+- ``quadratic``: ``[dq, 1, dq_i dq_j (i <= j)]`` (``p = N + 1 + N (N + 1) / 2``);
+- ``cubic``: ``quadratic`` and ``dq_i dq_j dq_l (i <= j <= l)``.
+
+The first ``N`` columns are always ``dq``, so ``J``, the first-order coefficients at the
+query (``dq = 0``), is the first ``N`` columns of ``B^T``; the first ``N + 1`` are the
+affine part (what the ransac start draws its minimal subsets for).  For conditioning
+(``dq ~ 0.05`` rad makes ``dq^3 ~ 1e-4``), :func:`scaled_design` divides every column
+by its root mean square over the valid neighbours; the coefficients are scaled back.
+
+Each model names its start-scale rule (``scale``): ``"paper"`` keeps eq. (7) on
+``||ds_k||`` (the paper's rule, for ``linear``); ``"residual"`` re-estimates the scale
+from the residual norms ``e_k`` of one weighted fit of the model on the start's weights,
+``sigma = 1.4826 med_k e_k`` (see ``docs/estimation.md`` for the measurements that chose
+it).  A new model is one :class:`Model` value in :data:`MODELS`.
+
+Pure: arrays in, arrays out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+from itertools import combinations_with_replacement
+
+import numpy as np
+
+from vmj._types import Array, BoolArray
+
+__all__ = ["AUTO", "LINEAR", "MODELS", "MODEL_CHOICES", "Model", "scaled_design"]
+
+#: the start-scale rules of a model (see the module docstring)
+SCALE_RULES: tuple[str, ...] = ("paper", "residual", "mad")
+
+
+@dataclass(frozen=True)
+class Model:
+    """A local model: its name, whether it has an intercept, its order in ``dq``, and its
+    start-scale rule (:data:`SCALE_RULES`)."""
+
+    name: str
+    intercept: bool
+    order: int
+    scale: str = "residual"
+
+    @property
+    def linear(self) -> bool:
+        """Whether the design is ``dQ`` itself (the paper's eq. 5/6)."""
+        return not self.intercept and self.order == 1
+
+    def n_unknowns(self, n_joints: int) -> int:
+        """``p``: the design's columns for ``n_joints`` joints."""
+        return n_joints + int(self.intercept) + len(_monomials(n_joints, self.order))
+
+    def ransac_width(self, n_joints: int) -> int:
+        """The design columns the ransac start fits its minimal subsets on: the affine part."""
+        return n_joints + int(self.intercept)
+
+    def design(self, dQ: Array) -> Array:
+        """``X`` ``(B, K, p)``: ``[dq, 1, higher-order monomials]`` of ``dQ`` ``(B, K, N)``."""
+        dQ = np.asarray(dQ, dtype=np.float64)
+        if self.linear:
+            return dQ
+        B, K, N = dQ.shape
+        cols = [dQ]
+        if self.intercept:
+            cols.append(np.ones((B, K, 1)))
+        for mono in _monomials(N, self.order):
+            c = dQ[:, :, mono[0]].copy()
+            for a in mono[1:]:
+                c *= dQ[:, :, a]
+            cols.append(c[:, :, None])
+        return np.ascontiguousarray(np.concatenate(cols, axis=2))
+
+
+@cache
+def _monomials(n_joints: int, order: int) -> tuple[tuple[int, ...], ...]:
+    """The joint indices of every monomial of degree 2 .. ``order`` (``i <= j <= ...``)."""
+    out: list[tuple[int, ...]] = []
+    for deg in range(2, order + 1):
+        out.extend(combinations_with_replacement(range(n_joints), deg))
+    return tuple(out)
+
+
+#: the paper's model
+LINEAR = Model("linear", intercept=False, order=1, scale="paper")
+#: the local models by name (``--model``); ``linear`` is the default
+MODELS: dict[str, Model] = {
+    "linear": LINEAR,
+    "affine": Model("affine", intercept=True, order=1, scale="residual"),
+    "quadratic": Model("quadratic", intercept=True, order=2, scale="residual"),
+    "cubic": Model("cubic", intercept=True, order=3, scale="residual"),
+}
+#: chosen with K from the memory by the held-out criterion (:mod:`vmj.estimation.kselect`)
+AUTO = "auto"
+#: the values of ``--model``
+MODEL_CHOICES: tuple[str, ...] = (*MODELS, AUTO)
+
+
+def scaled_design(model: Model, dQ: Array, valid: BoolArray) -> tuple[Array, Array]:
+    """The design of ``dQ`` with unit root-mean-square columns over ``valid`` neighbours.
+
+    Returns ``(X, c)``: ``X`` ``(B, K, p)`` (0 on invalid rows) and the column scales
+    ``c`` ``(B, p)`` (1 for a column that is 0 on every valid neighbour), so that the
+    coefficients of the unscaled design are those of ``X`` divided by ``c``.
+    """
+    X = model.design(dQ)
+    X = np.where(valid[..., None], X, 0.0)
+    n = np.maximum(valid.sum(axis=1), 1)[:, None]
+    with np.errstate(over="ignore", invalid="ignore"):
+        c = np.sqrt(np.einsum("bkp,bkp->bp", X, X) / n)
+    c = np.where(np.isfinite(c) & (c > 0), c, 1.0)
+    X = X / c[:, None, :]
+    return np.ascontiguousarray(X), c
