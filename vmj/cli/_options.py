@@ -8,7 +8,7 @@ servo-stats``, and ``--backend`` the same choice wherever it appears.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import typer
 
@@ -26,6 +26,7 @@ __all__ = [
     "MaxStep",
     "MemoryPath",
     "MethodList",
+    "ModelOption",
     "NoisePx",
     "OptionalKList",
     "Quiet",
@@ -53,6 +54,21 @@ BackendOption = Annotated[
     Backend,
     typer.Option(
         "--backend", help="IRLS kernel; auto: numba for big batches and in the servo, else numpy."
+    ),
+]
+if TYPE_CHECKING:
+    _Model = str
+else:
+    from vmj.estimation.models import MODEL_CHOICES
+
+    _Model = Literal[MODEL_CHOICES]
+#: ``--model``: the local model of the memory estimator (vmj.estimation.models)
+ModelOption = Annotated[
+    _Model,
+    typer.Option(
+        "--model",
+        help="Local model: linear (the paper, ds = J dq), affine (+ intercept), quadratic, "
+        "cubic (+ terms of that order in dq); auto: chosen on the memory with K.",
     ),
 ]
 NoisePx = Annotated[float, typer.Option("--noise-px", help="Gaussian pixel noise (std, px).")]

@@ -25,6 +25,7 @@ from vmj.cli._options import (
     JsonOption,
     MaxIter,
     MethodList,
+    ModelOption,
     OptionalKList,
     Quiet,
     Tol,
@@ -90,6 +91,7 @@ def estimate_command(
     seed: Annotated[
         int, typer.Option(help="Seed of the random subsets of --init ransac.")
     ] = _D.seed,
+    model: ModelOption = _D.model,
     save_jacobians: Annotated[
         bool, typer.Option("--save-jacobians", help="Also write every J_hat as J_i_j columns.")
     ] = False,
@@ -99,7 +101,8 @@ def estimate_command(
     """Estimate the Jacobian at every query with every estimator and K; score against J_ref.
 
     Without --k and --radius, K is 100,200.  --k auto chooses K per estimator on the memory
-    by cross-validation (the k column then holds the K chosen).
+    by cross-validation (the k column then holds the K chosen); with --model auto the
+    local model is chosen with it (a model column holds it).
     """
     from vmj.data import io
     from vmj.estimation.batch import memory_corruption, run, summary
@@ -117,6 +120,7 @@ def estimate_command(
         backend=backend,
         weighting=weighting,
         seed=seed,
+        model=model,
     )
     io.check_writable(output)
     mem = io.read_table(memory, kind="visual-motor memory")
@@ -217,6 +221,8 @@ def _print_summary(rows: list[dict[str, Any]], scored: bool) -> None:
     )
     t = Table(title="Jacobian estimation" + what, box=box.SIMPLE_HEAD, pad_edge=False)
     t.add_column("estimator", no_wrap=True)
+    if rows and "model" in rows[0]:
+        t.add_column("model", no_wrap=True)
     t.add_column("K" if rows and rows[0]["k"] != -1 else "radius", justify="right", no_wrap=True)
     if scored:
         t.add_column("mean error", justify="right", no_wrap=True)
@@ -227,7 +233,8 @@ def _print_summary(rows: list[dict[str, Any]], scored: bool) -> None:
     t.add_column("iter", justify="right", no_wrap=True)
     t.add_column("not ok", justify="right", no_wrap=True)
     for r in rows:
-        cells = [str(r["estimator"]), str(r["k"]) if r["k"] != -1 else "B_r"]
+        cells = [str(r["estimator"])] + ([str(r["model"])] if "model" in r else [])
+        cells += [str(r["k"]) if r["k"] != -1 else "B_r"]
         if scored:
             cells += [f"{r['mean_error']:.2f}", f"{r['median_error']:.2f}"]
             cells += [f"{r['mean_rel_error']:.2%}", f"{r['mean_worst_direction_error']:.2%}"]

@@ -15,7 +15,7 @@ chunks also drive the progress bar.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -25,6 +25,7 @@ from vmj.errors import ParameterError, VmjError
 from vmj.estimation.batch_results import CLEAN, Corruption, Results, memory_corruption, summary
 from vmj.estimation.estimator import LocalJacobianEstimator, check_neighbourhoods
 from vmj.estimation.kselect import CANDIDATES, VALIDATION, KChoice, candidates, check_auto, select_k
+from vmj.estimation.models import AUTO
 from vmj.estimation.metrics import frobenius_error, rel_error, worst_direction_error
 from vmj.estimation.options import EstimateOptions
 from vmj.estimation.params import (
@@ -59,6 +60,8 @@ def check_options(opts: EstimateOptions, n_joints: int, n_rows: int) -> None:
     """Every (method, k) pair against the estimator's table, and :func:`check_k`."""
     if not opts.methods:
         raise VmjError("give at least one estimator (method)")
+    if opts.model == AUTO:  # chosen on the memory: every model's rules are the same
+        opts = replace(opts, model="linear")
     if opts.k_auto:
         if opts.ks or opts.radius is not None:
             raise ParameterError("k", "auto", "alone: k=auto takes no other k and no radius")
@@ -179,10 +182,12 @@ def _backend(opts: EstimateOptions, work: int) -> str:
 
 
 def choose_ks(opts: EstimateOptions, mem_q: Array, mem_s: Array) -> dict[str, KChoice]:
-    """``k="auto"``: the K of each estimator, chosen on the memory (:func:`select_k`, seed 0)."""
+    """``k="auto"``: the K of each estimator, chosen on the memory (:func:`select_k`, seed 0);
+    with ``model="auto"`` the model too (with ``k="auto"``, or for the one K given)."""
     backend = _backend(opts, min(mem_q.shape[0], VALIDATION) * max(CANDIDATES))
+    ks = None if opts.k_auto else tuple(opts.ks)
     return {
-        m: select_k(opts.estimator_params(m, None) | {"backend": backend}, mem_q, mem_s)
+        m: select_k(opts.estimator_params(m, None) | {"backend": backend}, mem_q, mem_s, ks=ks)
         for m in opts.methods
     }
 
@@ -203,10 +208,11 @@ def search(
         widest: int | None = None
     elif opts.k_auto:
         n_rows, n_joints = mem_q.shape
-        widest = max(c.k for c in ks.values()) if ks else max(candidates(n_joints, n_rows))
+        grid = "linear" if opts.model == "linear" else "affine"  # richer models reach further
+        widest = max(c.k for c in ks.values()) if ks else max(candidates(n_joints, n_rows, grid))
     else:
         widest = max(opts.ks)
-    params = opts.estimator_params(opts.methods[0], widest)
+    params = opts.estimator_params(opts.methods[0], widest) | {"model": "linear"}
     return LocalJacobianEstimator(**params).fit(mem_q, mem_s).neighbours(q_c)
 
 
@@ -232,11 +238,15 @@ def run(
     q_c, s_c = _check_data(mem_q, mem_s, q_c, s_c, J_ref)
     check_options(opts, mem_q.shape[1], mem_q.shape[0])
     B = q_c.shape[0]
-    chosen = choose_ks(opts, mem_q, mem_s) if opts.k_auto else None
+    chosen = choose_ks(opts, mem_q, mem_s) if opts.k_auto or opts.model == AUTO else None
     settings = {m: [chosen[m].k] if chosen else opts.settings() for m in opts.methods}
+    model = {
+        m: opts.model if chosen is None else chosen[m].model or opts.model for m in opts.methods
+    }
     ks = [k for s in settings.values() for k in s if k is not None]
     widest = max(ks) if ks else None
-    est = LocalJacobianEstimator(**opts.estimator_params(opts.methods[0], widest))
+    first = opts.methods[0]
+    est = LocalJacobianEstimator(**opts.estimator_params(first, widest) | {"model": model[first]})
     est.fit(mem_q, mem_s)
     if any(m != "lls" for m in opts.methods):  # lls accepts and ignores the weighting
         check_weighting(opts.weighting, mem_s.shape[1])
@@ -245,7 +255,7 @@ def run(
     else:
         nbh = _given(neighbours, B, widest, mem_q.shape[1], mem_q.shape[0])
     backend = _backend(opts, B * nbh.idx.shape[1])
-    pairs = [(opts.estimator_params(m, k) | {"backend": backend}, k)
+    pairs = [(opts.estimator_params(m, k) | {"backend": backend, "model": model[m]}, k)
              for m in opts.methods for k in settings[m]]  # fmt: skip
     fits = _fits(est, pairs, q_c, s_c, nbh, progress)
     width = max(f.weights.shape[1] for f in fits)
@@ -257,6 +267,7 @@ def run(
         fit=fit,
         error=None,
         k_choice=None if chosen is None else {m: c.to_dict() for m, c in chosen.items()},
+        model=None if opts.model == "linear" else [p["model"] for p, _ in pairs for _ in range(B)],
     )
     if J_ref is not None:
         J_rep = np.tile(J_ref, (len(fits), 1, 1))

@@ -91,6 +91,8 @@ class Results:
     rel_error: Array | None = None
     worst_error: Array | None = None
     k_choice: dict[str, dict[str, Any]] | None = None
+    #: the local model of every entry (None: all ``linear``, no ``model`` column)
+    model: list[str] | None = None
 
     def columns(
         self, save_jacobians: bool, corruption: Corruption = CLEAN
@@ -103,6 +105,8 @@ class Results:
             "estimator": np.asarray(self.method, dtype=object),
             "k": self.k,
         }
+        if self.model is not None:
+            cols["model"] = np.asarray(self.model, dtype=object)
         if self.error is not None:
             cols["error"] = self.error
             if self.rel_error is not None and self.worst_error is not None:
@@ -146,20 +150,23 @@ def _stats(x: Array, name: str) -> dict[str, float]:
 def summary(res: Results) -> list[dict[str, Any]]:
     """Per (estimator, K): error statistics (if scored), convergence and statuses.
 
-    Keys: ``estimator, k, queries``; scored: ``mean_error, median_error, p95_error,
+    Keys: ``estimator, k, queries`` (and ``model`` when not all linear); scored: ``mean_error, median_error, p95_error,
     mean_rel_error, median_rel_error, mean_worst_direction_error,
     median_worst_direction_error`` (over finite values); then ``converged`` (fraction),
     ``median_iterations``, ``not_ok`` and ``status_counts`` (name -> count, every status).
     """
     rows = []
     methods = np.asarray(res.method)
-    seen: list[tuple[str, int]] = []
-    for m, k in zip(res.method, res.k.tolist(), strict=True):
-        if (m, k) not in seen:
-            seen.append((m, k))
-    for m, k in seen:
-        sel = (methods == m) & (res.k == k)
+    models = np.asarray(res.model if res.model is not None else [""] * len(res.method))
+    seen: list[tuple[str, int, str]] = []
+    for m, k, mo in zip(res.method, res.k.tolist(), models.tolist(), strict=True):
+        if (m, k, mo) not in seen:
+            seen.append((m, k, mo))
+    for m, k, mo in seen:
+        sel = (methods == m) & (res.k == k) & (models == mo)
         row: dict[str, Any] = {"estimator": m, "k": k, "queries": int(sel.sum())}
+        if res.model is not None:
+            row["model"] = mo
         if res.error is not None:
             e = res.error[sel]
             row |= _stats(e, "error")

@@ -34,9 +34,12 @@ import numpy as np
 from vmj._types import Array, IntArray
 from vmj.errors import VmjError
 from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.estimation.models import AUTO, MODELS
 
 __all__ = [
+    "AUTO_MODELS",
     "CANDIDATES",
+    "RICH_CANDIDATES",
     "HELD_OUT",
     "VALIDATION",
     "KChoice",
@@ -45,8 +48,12 @@ __all__ = [
     "select_k",
 ]
 
-#: the K tried
+#: the K tried (the linear model)
 CANDIDATES: tuple[int, ...] = (25, 50, 100, 200, 400)
+#: the K tried for a model richer than linear: its curvature terms let K grow
+RICH_CANDIDATES: tuple[int, ...] = (*CANDIDATES, 800)
+#: the models ``model="auto"`` chooses among (cubic is left out: see docs/estimation.md)
+AUTO_MODELS: tuple[str, ...] = ("linear", "affine", "quadratic")
 #: validation pairs drawn from the memory
 VALIDATION = 200
 #: nearest pairs held out around each validation pair (their pairwise differences are scored)
@@ -55,19 +62,29 @@ HELD_OUT = 8
 
 @dataclass(frozen=True)
 class KChoice:
-    """The chosen ``k`` and the cross-validation loss of every candidate (px)."""
+    """The chosen ``k`` and the cross-validation loss of every candidate (px); with
+    ``model="auto"`` also the chosen ``model`` and the losses of every (model, K), keyed
+    ``"model:K"``."""
 
     k: int
     losses: dict[int, float] = field(default_factory=dict)
+    model: str | None = None
+    model_losses: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"k": self.k, "losses": {str(k): v for k, v in self.losses.items()}}
+        out: dict[str, Any] = {"k": self.k, "losses": {str(k): v for k, v in self.losses.items()}}
+        if self.model is not None:
+            out |= {"model": self.model, "model_losses": dict(self.model_losses)}
+        return out
 
 
-def candidates(n_joints: int, n_rows: int) -> tuple[int, ...]:
-    """The candidates a memory of ``n_rows`` pairs serves: ``n_joints <= K``, room held out."""
+def candidates(n_joints: int, n_rows: int, model: str = "linear") -> tuple[int, ...]:
+    """The candidates a memory of ``n_rows`` pairs serves for ``model``: at least its
+    unknowns (``n_joints`` for linear), room held out; richer models also try 800."""
     room = n_rows - HELD_OUT - 1
-    return tuple(k for k in CANDIDATES if n_joints <= k <= room)
+    grid = CANDIDATES if model == "linear" else RICH_CANDIDATES
+    p = MODELS[model].n_unknowns(n_joints)
+    return tuple(k for k in grid if p <= k <= room)
 
 
 def check_auto(n_joints: int, n_rows: int) -> None:
@@ -89,33 +106,56 @@ def _exclude_self(idx: IntArray, v: IntArray) -> IntArray:
     return out
 
 
-def select_k(params: dict[str, Any], mem_q: Array, mem_s: Array, *, seed: int = 0) -> KChoice:
+def select_k(
+    params: dict[str, Any],
+    mem_q: Array,
+    mem_s: Array,
+    *,
+    seed: int = 0,
+    ks: tuple[int, ...] | None = None,
+) -> KChoice:
     """The K of :data:`CANDIDATES` with the lowest held-out loss for the estimator ``params``.
 
     ``params`` are :class:`LocalJacobianEstimator` parameters (``k`` and ``radius`` are
-    replaced).  Raises :class:`VmjError` when the memory is too small for any candidate.
+    replaced).  With ``params["model"] == "auto"`` the model is chosen with K, among
+    :data:`AUTO_MODELS` (each with its :func:`candidates`); ``ks`` fixes the K tried
+    instead (the model alone is chosen).  Raises :class:`VmjError` when the memory is
+    too small for any candidate.
     """
     P, N = mem_q.shape
     check_auto(N, P)
-    ks = candidates(N, P)
+    auto = params.get("model", "linear") == AUTO
+    models = AUTO_MODELS if auto else (str(params.get("model", "linear")),)
+    grid = {m: ks if ks is not None else candidates(N, P, m) for m in models}
+    grid = {m: g for m, g in grid.items() if g}
     rng = np.random.default_rng(seed)
     v = np.sort(rng.choice(P, size=min(VALIDATION, P), replace=False))
-    width = max(ks) + HELD_OUT + 1
-    est = LocalJacobianEstimator(**(params | {"k": width, "radius": None})).fit(mem_q, mem_s)
+    width = max(max(g) for g in grid.values()) + HELD_OUT + 1
+    base = params | {"k": width, "radius": None, "model": models[0]}
+    est = LocalJacobianEstimator(**base).fit(mem_q, mem_s)
     idx, _ = est.neighbours(mem_q[v])
     idx = _exclude_self(idx, v)
     held, rest = idx[:, :HELD_OUT], idx[:, HELD_OUT:]
     a, b = np.triu_indices(HELD_OUT, 1)
     dq = mem_q[held[:, a]] - mem_q[held[:, b]]  # (V, pairs, N)
     ds = mem_s[held[:, a]] - mem_s[held[:, b]]  # (V, pairs, M)
-    losses: dict[int, float] = {}
-    for k in ks:
-        est.set_params(k=k)
-        sub = np.ascontiguousarray(rest[:, :k])
-        fit = est.predict(mem_q[v], mem_s[v], neighbours=(sub, np.ones(sub.shape, dtype=bool)))
-        r = np.linalg.norm(ds - np.einsum("vmn,vpn->vpm", fit.J, dq), axis=2)
-        per_point = np.median(r, axis=1)
-        finite = per_point[np.isfinite(per_point)]
-        losses[k] = float(finite.mean()) if finite.size else float("inf")
-    best = min(ks, key=lambda k: (losses[k], k))
-    return KChoice(k=best, losses=losses)
+    losses: dict[tuple[str, int], float] = {}
+    for model, g in grid.items():
+        for k in g:
+            est.set_params(k=k, model=model)
+            sub = np.ascontiguousarray(rest[:, :k])
+            fit = est.predict(mem_q[v], mem_s[v], neighbours=(sub, np.ones(sub.shape, dtype=bool)))
+            r = np.linalg.norm(ds - np.einsum("vmn,vpn->vpm", fit.J, dq), axis=2)
+            per_point = np.median(r, axis=1)
+            finite = per_point[np.isfinite(per_point)]
+            losses[model, k] = float(finite.mean()) if finite.size else float("inf")
+    order = {m: i for i, m in enumerate(models)}
+    best_m, best_k = min(losses, key=lambda mk: (losses[mk], mk[1], order[mk[0]]))
+    if not auto:
+        return KChoice(k=best_k, losses={k: v for (_, k), v in losses.items()})
+    return KChoice(
+        k=best_k,
+        losses={k: v for (m, k), v in losses.items() if m == best_m},
+        model=best_m,
+        model_losses={f"{m}:{k}": v for (m, k), v in losses.items()},
+    )

@@ -12,7 +12,17 @@ from typing import Any, get_type_hints
 __all__ = ["EstimateOptions"]
 
 #: the options that are the same estimator parameter for every (method, k) pair
-_ESTIMATOR_FIELDS = ("radius", "tol", "max_iter", "init", "scale", "backend", "weighting", "seed")
+_ESTIMATOR_FIELDS = (
+    "radius",
+    "tol",
+    "max_iter",
+    "init",
+    "scale",
+    "backend",
+    "weighting",
+    "seed",
+    "model",
+)
 
 
 @dataclass(frozen=True)
@@ -38,6 +48,9 @@ class EstimateOptions:
     weighting: str = "pair"
     #: seeds the random subsets of ``init="ransac"`` (ignored by the other inits)
     seed: int = 0
+    #: the local model (:data:`vmj.estimation.models.MODELS`), or ``auto``: chosen per
+    #: estimator on the memory with K (:mod:`vmj.estimation.kselect`)
+    model: str = "linear"
 
     def to_dict(self) -> dict[str, Any]:
         """Every field, tuples as lists (the provenance of ``vmj estimate``)."""
