@@ -25,8 +25,8 @@ from vmj.errors import ParameterError, VmjError
 from vmj.estimation.batch_results import CLEAN, Corruption, Results, memory_corruption, summary
 from vmj.estimation.estimator import LocalJacobianEstimator, check_neighbourhoods
 from vmj.estimation.kselect import CANDIDATES, VALIDATION, KChoice, candidates, check_auto, select_k
-from vmj.estimation.models import AUTO
 from vmj.estimation.metrics import frobenius_error, rel_error, worst_direction_error
+from vmj.estimation.models import AUTO
 from vmj.estimation.options import EstimateOptions
 from vmj.estimation.params import (
     check_estimator_params,

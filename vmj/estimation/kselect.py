@@ -39,8 +39,8 @@ from vmj.estimation.models import AUTO, MODELS
 __all__ = [
     "AUTO_MODELS",
     "CANDIDATES",
-    "RICH_CANDIDATES",
     "HELD_OUT",
+    "RICH_CANDIDATES",
     "VALIDATION",
     "KChoice",
     "candidates",
