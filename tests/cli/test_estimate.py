@@ -104,16 +104,16 @@ def test_defaults_and_options_reach_the_run(tmp_path: Path, vmj: RunVmj) -> None
     assert _options(out) == {
         "methods": ["lls", "irls-gm", "irls-bw"], "ks": [100, 200], "radius": None,
         "tol": 1e-6, "max_iter": 100, "init": "centred", "scale": "fixed", "backend": "auto",
-        "k_auto": False, "weighting": "pair", "seed": 0,
+        "k_auto": False, "weighting": "pair", "seed": 0, "model": "linear",
     }  # fmt: skip
     r = vmj("estimate", mem, "--queries", qry, "--estimator", " irls-bw , lls", "--k", "30, 60",
             "--tol", 1e-3, "--max-iter", 2, "--init", "ones", "--scale", "residual",
-            "--backend", "numpy", "-o", out, "-q")  # fmt: skip
+            "--backend", "numpy", "--model", "affine", "-o", out, "-q")  # fmt: skip
     assert r.code == 0, r.err
     assert _options(out) == {
         "methods": ["irls-bw", "lls"], "ks": [30, 60], "radius": None,
         "tol": 1e-3, "max_iter": 2, "init": "ones", "scale": "residual", "backend": "numpy",
-        "k_auto": False, "weighting": "pair", "seed": 0,
+        "k_auto": False, "weighting": "pair", "seed": 0, "model": "affine",
     }  # fmt: skip
     t = pq.read_table(out).to_pydict()
     assert len(t["query"]) == 2 * 2 * 30

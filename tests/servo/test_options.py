@@ -104,6 +104,7 @@ BAD: dict[str, tuple[Any, str]] = {
     "control_scale_px": (0.0, "a finite number > 0"),
     "reset_at": (-5, "an integer in [0, 1000000]"),
     "weighting": ("row", "one of pair, marker, feature"),
+    "model": ("auto", "one of linear, affine, quadratic, cubic"),
 }
 
 
@@ -200,6 +201,7 @@ def test_to_dict_is_the_provenance_record() -> None:
         "control_scale_px": 1.0,
         "reset_at": 0,
         "weighting": "pair",
+        "model": "linear",
     }
     d = ServoOptions(outliers=parse_outliers("occlusion:0.3@60,mistracking:0.25@0")).to_dict()
     assert d["outliers"] == ["occlusion:0.3@60", "mistracking:0.25@0"]

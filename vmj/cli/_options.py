@@ -30,6 +30,7 @@ __all__ = [
     "NoisePx",
     "OptionalKList",
     "Quiet",
+    "ServoModelOption",
     "ShiftPx",
     "SourceOption",
     "Steps",
@@ -58,10 +59,12 @@ BackendOption = Annotated[
 ]
 if TYPE_CHECKING:
     _Model = str
+    _FixedModel = str
 else:
-    from vmj.estimation.models import MODEL_CHOICES
+    from vmj.estimation.models import MODEL_CHOICES, MODELS
 
     _Model = Literal[MODEL_CHOICES]
+    _FixedModel = Literal[tuple(MODELS)]
 #: ``--model``: the local model of the memory estimator (vmj.estimation.models)
 ModelOption = Annotated[
     _Model,
@@ -69,6 +72,14 @@ ModelOption = Annotated[
         "--model",
         help="Local model: linear (the paper, ds = J dq), affine (+ intercept), quadratic, "
         "cubic (+ terms of that order in dq); auto: chosen on the memory with K.",
+    ),
+]
+#: ``--model`` of the closed loop (one model for the whole run)
+ServoModelOption = Annotated[
+    _FixedModel,
+    typer.Option(
+        "--model",
+        help="Local model of the memory estimator: linear (the paper), affine, quadratic, cubic.",
     ),
 ]
 NoisePx = Annotated[float, typer.Option("--noise-px", help="Gaussian pixel noise (std, px).")]

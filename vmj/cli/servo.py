@@ -32,6 +32,7 @@ from vmj.cli._options import (
     MemoryPath,
     NoisePx,
     Quiet,
+    ServoModelOption,
     ShiftPx,
     SourceOption,
     Steps,
@@ -202,6 +203,7 @@ def servo_command(
     max_iter: MaxIter = _D.max_iter,
     backend: BackendOption = _D.backend,
     weighting: WeightingOption = _D.weighting,
+    model: ServoModelOption = _D.model,
     nominal: Region = None,
     half_width: HalfWidth = None,
     plot: Plot = None,
@@ -233,7 +235,7 @@ def servo_command(
         max_iter=max_iter, backend=backend,
         measurement_outliers=parse_outliers(measurement_outliers, "measurement_outliers"),
         control=control, control_norm=control_norm, control_scale_px=control_scale_px,
-        reset_at=reset_at, weighting=weighting,
+        reset_at=reset_at, weighting=weighting, model=model,
     )  # fmt: skip
     if plot is not None:
         io.figure_format(plot)

@@ -28,6 +28,7 @@ from vmj.cli._options import (
     MaxStep,
     MemoryPath,
     Quiet,
+    ServoModelOption,
     Steps,
     ThresholdPx,
 )
@@ -81,6 +82,7 @@ def servo_stats_command(
     weighting: Annotated[
         str, typer.Option("--weighting", help="Weighting of the memory estimator's IRLS.")
     ] = _LOOP.weighting,
+    model: ServoModelOption = _LOOP.model,
     memory: MemoryPath = None,
     memory_n: Annotated[
         int,
@@ -128,6 +130,7 @@ def servo_stats_command(
             threshold_px=threshold_px,
             legs=legs,
             weighting=weighting,
+            model=model,
         ),
     )
     scene = build_scene()

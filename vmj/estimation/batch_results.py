@@ -152,8 +152,9 @@ def summary(res: Results) -> list[dict[str, Any]]:
 
     Keys: ``estimator, k, queries`` (and ``model`` when not all linear); scored:
     ``mean_error, median_error, p95_error, mean_rel_error, median_rel_error,
-    mean_worst_direction_error, median_worst_direction_error`` (over finite values); then ``converged`` (fraction),
-    ``median_iterations``, ``not_ok`` and ``status_counts`` (name -> count, every status).
+    mean_worst_direction_error, median_worst_direction_error`` (over finite values); then
+    ``converged`` (fraction), ``median_iterations``, ``not_ok`` and ``status_counts``
+    (name -> count, every status).
     """
     rows = []
     methods = np.asarray(res.method)

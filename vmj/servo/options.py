@@ -177,6 +177,7 @@ SERVO_CONSTRAINTS: Table = {
     "control_scale_px": _POSITIVE,
     "reset_at": [Interval(int, 0, MAX_STEPS)],
     "weighting": ESTIMATOR_CONSTRAINTS["weighting"],
+    "model": ESTIMATOR_CONSTRAINTS["model"],
 }
 
 
@@ -213,6 +214,8 @@ class ServoOptions:
     control_scale_px: float = 1.0
     reset_at: int = 0
     weighting: str = "pair"
+    #: the memory estimator's local model (:data:`vmj.estimation.models.MODELS`)
+    model: str = "linear"
 
     def validate(self, n_joints: int | None = None) -> None:
         """Check every field (:data:`SERVO_CONSTRAINTS`) and each outlier condition.

@@ -143,6 +143,7 @@ def memory_estimator(opts: ServoOptions) -> LocalJacobianEstimator:
         max_iter=opts.max_iter,
         backend=opts.backend,
         weighting=opts.weighting,
+        model=opts.model,
     )
 
 
