@@ -34,8 +34,11 @@ import numpy as np
 
 from vmj._types import Array, BoolArray
 
-__all__ = ["AUTO", "LINEAR", "MODELS", "MODEL_CHOICES", "Model", "scaled_design"]
+__all__ = ["AUTO", "EXACT_FIT_REL", "LINEAR", "MODELS", "MODEL_CHOICES", "Model", "scaled_design"]
 
+#: a start fit whose residual scale is at most this fraction of the largest ``||ds_k||`` is
+#: exact (the residuals are rounding: a design of 35 columns loses about 1e-11 of it)
+EXACT_FIT_REL = 1e-9
 #: the start-scale rules of a model (see the module docstring)
 SCALE_RULES: tuple[str, ...] = ("paper", "residual", "mad")
 
@@ -49,6 +52,8 @@ class Model:
     intercept: bool
     order: int
     scale: str = "residual"
+    #: the residual scale rule's factor on ``1.4826 med_k e_k``
+    scale_factor: float = 1.0
 
     @property
     def linear(self) -> bool:
@@ -94,7 +99,7 @@ LINEAR = Model("linear", intercept=False, order=1, scale="paper")
 #: the local models by name (``--model``); ``linear`` is the default
 MODELS: dict[str, Model] = {
     "linear": LINEAR,
-    "affine": Model("affine", intercept=True, order=1, scale="residual"),
+    "affine": Model("affine", intercept=True, order=1, scale="paper"),
     "quadratic": Model("quadratic", intercept=True, order=2, scale="residual"),
     "cubic": Model("cubic", intercept=True, order=3, scale="residual"),
 }

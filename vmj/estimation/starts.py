@@ -31,12 +31,12 @@ from vmj._types import Array, BoolArray, IntArray
 from vmj.estimation import _ransac
 from vmj.estimation.config import IrlsConfig, Problem, Start
 from vmj.estimation.layouts import wls
+from vmj.estimation.models import EXACT_FIT_REL
 from vmj.estimation.result import (
     F_INIT_DEGENERATE,
     F_ZERO_SCALE,
     INIT_CUTOFF,
     MAD_CONSTANT,
-    SCALE_REL_TINY,
 )
 from vmj.estimation.scale import mad_scale, masked_median
 
@@ -179,7 +179,7 @@ def _residual_scale(
     e: Array = np.sqrt(np.einsum("bkm,bkm->bk", E, E))
     if cfg.model.scale == "mad":
         return e, mad_scale(e, v)[0]
-    return e, MAD_CONSTANT * masked_median(e, v)
+    return e, cfg.model.scale_factor * MAD_CONSTANT * masked_median(e, v)
 
 
 def model_scale(p: Problem, cfg: IrlsConfig, st: Start) -> Start:
@@ -187,8 +187,9 @@ def model_scale(p: Problem, cfg: IrlsConfig, st: Start) -> Start:
     (``INIT_DEGENERATE``); with the model's ``scale="residual"`` rule, ``sigma`` is
     ``1.4826 med_k e_k`` of the residual norms of one weighted fit of the design on the
     start's weights (of ``J0`` itself for the warm start, whose weights follow), or
-    ``"mad"``: eq. (7) on those ``e_k``.  A zero such scale (an exact fit) keeps the
-    start's scale (``ZERO_SCALE``).  Skipped queries keep their start."""
+    ``"mad"``: eq. (7) on those ``e_k``.  A zero such scale (an exact fit: at most
+    ``EXACT_FIT_REL`` of the largest ``||ds_k||``, rounding) keeps the start's scale
+    (``ZERO_SCALE``).  Skipped queries keep their start."""
     B, K, P, L, d = _shape(p, cfg)
     v = np.repeat(p.valid, L, axis=0)
     run = ~np.repeat(p.skip, L)
@@ -202,7 +203,7 @@ def model_scale(p: Problem, cfg: IrlsConfig, st: Start) -> Start:
         e, s = _residual_scale(p, cfg, w, v, L, d)
         bS = _block_stacks(p, L, d)[1]
         xmax = np.where(v, np.sqrt(np.einsum("bkm,bkm->bk", bS, bS)), 0.0).max(axis=1, initial=0.0)
-        ok = run & (s > SCALE_REL_TINY * xmax)
+        ok = run & (s > EXACT_FIT_REL * xmax)
         sigma = np.where(ok, s, sigma)
         flags[run & ~ok] |= F_ZERO_SCALE
         if p.J0 is not None:
