@@ -171,7 +171,7 @@ def part_scale(seeds: list[int], n_q: int) -> None:
                     cfg = resolve("gm", model=model, backend="numba")
                     fit = run(cfg, dQ[:, :K], dS[:, :K])
                     key = (f"{m} K={K} {rule}" + (f" x{fac:g}" if fac != 1 else ""), kind)
-                    rows.setdefault(key + (f"{frac:.0%}",), []).append(err(fit.J, qry["J"]))
+                    rows.setdefault((*key, f"{frac:.0%}"), []).append(err(fit.J, qry["J"]))
                     it = rows.setdefault((key[0], "iterations", ""), [])
                     it.append(float(np.mean(fit.iterations)))
     heads = [f"{f:.0%} {k}" if k != "clean" else "clean" for k, f in conds]
@@ -212,7 +212,7 @@ def part_cost(seed: int, repeat: int) -> None:
     print(f"\ncost: predict of 1000 queries (search included), compiled, best of {repeat}")
     base = best["linear", 100]
     for key in settings:
-        same = best["linear", key[1]] if ("linear", key[1]) in best else base
+        same = best.get(("linear", key[1]), base)
         print(f"  {key[0]:<10s} K={key[1]:<4d} {best[key]:7.3f} s  x{best[key] / base:5.2f} of "
               f"linear K=100  x{best[key] / same:5.2f} of linear same K  "
               f"median iterations {its[key]:.0f}")  # fmt: skip

@@ -46,7 +46,7 @@ from vmj.estimation.result import (
     finish,
 )
 from vmj.estimation.scale import mad_scale
-from vmj.estimation.starts import rule_of, start_of
+from vmj.estimation.starts import consensus_refit, rule_of, start_of
 from vmj.params import validate
 
 Init = Literal["centred", "literal", "ones", "ransac"]
@@ -388,13 +388,13 @@ def run(
         p = Problem(dQ, dS, valid, skip, J0)  # one pass: the kernel holds no stack temporaries
         rule = rule_of(p, cfg)
         st = None if rule.kernel_code >= 0 and cfg.joints == 0 else start_of(p, cfg)
-        return _fit(_kernel.run(p, st, cfg, rule.kernel_code), p, flags0, cfg)
+        return _fit(_refit(p, cfg, _kernel.run(p, st, cfg, rule.kernel_code)), p, flags0, cfg)
     fits = []
     step = cfg.queries_per_pass(L)
     for lo in range(0, max(B, 1), step):
         sl = slice(lo, min(lo + step, B))
         p = Problem(dQ[sl], dS[sl], valid[sl], skip[sl], None if J0 is None else J0[sl])
-        out = _loop.run(p, start_of(p, cfg), cfg)
+        out = _refit(p, cfg, _loop.run(p, start_of(p, cfg), cfg))
         fits.append(_fit(out, p, flags0[sl], cfg))
     return concat_fits(fits)
 
@@ -437,6 +437,13 @@ def run_by_reference(
         out.flags[bad] = 0
         p = p._replace(skip=p.skip | bad)
     return _fit(out, p, flags0, cfg)
+
+
+def _refit(p: Problem, cfg: IrlsConfig, out: LoopOut) -> LoopOut:
+    """The ransac start's consensus refit (:func:`~vmj.estimation.starts.consensus_refit`)."""
+    if cfg.start != "ransac" or p.J0 is not None:
+        return out
+    return consensus_refit(p, cfg, out)
 
 
 def _fit(out: LoopOut, p: Problem, flags0: IntArray, cfg: IrlsConfig) -> Fit:

@@ -29,7 +29,7 @@ import numpy as np
 
 from vmj._types import Array, BoolArray, IntArray
 from vmj.estimation import _ransac
-from vmj.estimation.config import IrlsConfig, Problem, Start
+from vmj.estimation.config import IrlsConfig, LoopOut, Problem, Start
 from vmj.estimation.layouts import wls
 from vmj.estimation.models import EXACT_FIT_REL
 from vmj.estimation.result import (
@@ -40,7 +40,7 @@ from vmj.estimation.result import (
 )
 from vmj.estimation.scale import mad_scale, masked_median
 
-__all__ = ["STARTS", "WARM", "StartRule", "rule_of", "start_of"]
+__all__ = ["STARTS", "WARM", "StartRule", "consensus_refit", "rule_of", "start_of"]
 
 StartFn = Callable[[Problem, IrlsConfig], Start]
 
@@ -165,6 +165,39 @@ def _block_stacks(p: Problem, L: int, d: int) -> tuple[Array, Array]:
         return p.dQ, p.dS
     bS = np.swapaxes(p.dS.reshape(B, K, L, d), 1, 2).reshape(B * L, K, d)
     return np.repeat(p.dQ, L, axis=0), bS
+
+
+def consensus_refit(p: Problem, cfg: IrlsConfig, out: LoopOut) -> LoopOut:
+    """The ransac start's last step, after IRLS: each block refitted by least squares on
+    its consensus set, the valid neighbours within the eq. (8) cut of the IRLS fit's
+    residuals, ``e_k <= 2.5 sigma`` (as a RANSAC's final refit: the tight ransac scale
+    weights the inliers unevenly, the refit weighs them alike).  Blocks with fewer than
+    ``N`` such neighbours, or skipped, keep their IRLS fit."""
+    B, K, N, L, d = _shape(p, cfg)
+    v = np.repeat(p.valid, L, axis=0)
+    bQ, bS = _block_stacks(p, L, d)
+    J = out.J.reshape(B * L, d, N)
+    E = bS - bQ @ np.swapaxes(J, 1, 2)
+    e = np.sqrt(np.einsum("bkm,bkm->bk", E, E))
+    w = (v & (e <= INIT_CUTOFF * out.sigma.reshape(B * L, 1))).astype(np.float64)
+    ok = ~np.repeat(p.skip, L) & (w.sum(axis=1) >= N) & np.isfinite(J).all(axis=(1, 2))
+    if not ok.any():
+        return out
+    J1, rank, cond = wls(bQ[ok], bS[ok], w[ok], cfg.rcond)
+    J = J.copy()
+    J[ok] = J1
+    weights = out.weights.reshape(B * L, K).copy()
+    weights[ok] = w[ok]
+    ranks, conds = out.rank.reshape(-1).copy(), out.cond.reshape(-1).copy()
+    ranks[ok], conds[ok] = rank, cond
+    its = out.iterations.reshape(-1) + ok
+    return out._replace(
+        J=J.reshape(B, L * d, N),
+        weights=weights.reshape(B, L, K),
+        rank=ranks.reshape(B, L),
+        cond=conds.reshape(B, L),
+        iterations=its.reshape(B, L),
+    )
 
 
 def _residual_scale(
