@@ -230,7 +230,7 @@ def part_ransac(seeds: list[int], n_q: int, repeat: int) -> None:
             for init in ("centred", "ransac"):
                 est = LocalJacobianEstimator(k=k, init=init, backend="numba")
                 est.fit(mem["q"], mem["s"]).predict(qry["q"][:5], qry["s"][:5])
-                times[init] = timed(lambda e=est: e.predict(qry["q"], qry["s"]), repeat)
+                times[init] = timed(lambda e=est, x=qry: e.predict(x["q"], x["s"]), repeat)
                 fits[init] = est.predict(qry["q"], qry["s"]).J
             ratio.append(err(fits["ransac"], qry["J"]) / err(fits["centred"], qry["J"]))
             cost.append(times["ransac"] / times["centred"])
