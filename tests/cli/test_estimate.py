@@ -278,3 +278,34 @@ def test_weighting_init_and_seed_options(tmp_path: Path, vmj: RunVmj) -> None:
     assert r.code == 2 and "Invalid value for '--weighting'" in r.err
     r = vmj("estimate", mem, "--queries", qry, "--seed", -1, "-o", out)
     assert r.code == 2 and "--seed must be" in r.err
+
+
+def test_model_option_fits_the_local_model(tmp_path: Path, vmj: RunVmj) -> None:
+    mem, qry, A = _linear_files(tmp_path, 4, 16)
+    out = tmp_path / "r.parquet"
+    r = vmj("estimate", mem, "--queries", qry, "--estimator", "lls,irls-gm", "--k", 40,
+            "--model", "quadratic", "-o", out, "--json")  # fmt: skip
+    assert r.code == 0, r.err
+    t = pq.read_table(out).to_pydict()
+    assert set(t["model"]) == {"quadratic"} and max(t["error"]) < 1e-6 * np.linalg.norm(A)
+    assert {row["model"] for row in json.loads(r.out)["summary"]} == {"quadratic"}
+    plain = tmp_path / "plain.parquet"
+    assert vmj("estimate", mem, "--queries", qry, "--k", 40, "-o", plain, "-q").code == 0
+    assert "model" not in pq.read_schema(plain).names  # linear: the paper's columns
+    bad = tmp_path / "bad.parquet"
+    r = vmj("estimate", mem, "--queries", qry, "--model", "spline", "-o", bad)
+    assert r.code == 2 and "--model" in r.err and len(r.err.strip().splitlines()) == 1
+    assert not bad.exists()
+
+
+def test_model_auto_records_every_loss(tmp_path: Path, vmj: RunVmj) -> None:
+    mem, qry, _ = _linear_files(tmp_path, 4, 16, P=900)
+    out = tmp_path / "r.parquet"
+    r = vmj("estimate", mem, "--queries", qry, "--estimator", "irls-gm", "--k", "auto",
+            "--model", "auto", "-o", out, "-q")  # fmt: skip
+    assert r.code == 0, r.err
+    provenance = json.loads(pq.read_schema(out).metadata[b"vmj"])
+    choice = provenance["steps"][-1]["k_auto"]["irls-gm"]
+    assert {"linear:100", "affine:800", "quadratic:800"} <= set(choice["model_losses"])
+    t = pq.read_table(out).to_pydict()
+    assert set(t["model"]) == {choice["model"]} and set(t["k"]) == {choice["k"]}

@@ -90,6 +90,11 @@ def test_estimator_options_reach_the_run(
                        "seed": 1, "tol": 0.5, "max_iter": 1, "backend": "numpy"}  # fmt: skip
     estimated = np.asarray(t.columns["iterations"])[:-1]  # the last row has no estimate
     assert estimated.size == 15 and set(estimated.tolist()) == {1}
+    # --model reaches the memory estimator
+    assert vmj(*args, "--model", "affine").code == 0
+    assert seen[1].model == "affine"
+    assert io.read_table(out).provenance["steps"][-1]["options"]["model"] == "affine"
+    seen.pop()
     # the defaults: IRLS iterates to convergence
     assert vmj(*args).code == 0
     assert (seen[1].tol, seen[1].max_iter, seen[1].backend) == (1e-6, 100, "auto")
@@ -118,6 +123,7 @@ def test_estimator_options_reach_the_run(
         (["--nominal", "0,0.6"], "--nominal must be 4 finite values"),
         (["--backend", "gpu"], "Invalid value for '--backend'"),
         (["--source", "radar"], "Invalid value for '--source'"),
+        (["--model", "auto"], "Invalid value for '--model'"),
     ],
 )  # fmt: skip
 def test_errors_are_one_line(tmp_path: Path, vmj: RunVmj, args: list[object], line: str) -> None:

@@ -126,3 +126,13 @@ def test_section_combinations_and_servo_values(schema: Schema, text: str, messag
     with pytest.raises(VmjError) as err:
         grid(parse_plan(text, schema))
     assert str(err.value).startswith(message), str(err.value)
+
+
+def test_the_local_model_is_an_estimate_axis(schema: Schema) -> None:
+    text = SMALL_PLAN.replace("k = [20, 40]", 'k = [20, 40]\nmodel = ["linear", "quadratic"]')
+    plan = parse_plan(text, schema)
+    assert "estimate_model" in plan.varying()
+    cells = [c for c in grid(plan) if c.estimate is not None]
+    assert {c.estimate.options.model for c in cells} == {"linear", "quadratic"}
+    with pytest.raises(VmjError, match="model"):
+        grid(parse_plan(text.replace('"quadratic"]', '"spline"]'), schema))
