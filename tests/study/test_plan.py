@@ -132,7 +132,7 @@ def test_the_local_model_is_an_estimate_axis(schema: Schema) -> None:
     text = SMALL_PLAN.replace("k = [20, 40]", 'k = [20, 40]\nmodel = ["linear", "quadratic"]')
     plan = parse_plan(text, schema)
     assert "estimate_model" in plan.varying()
-    cells = [c for c in grid(plan) if c.estimate is not None]
-    assert {c.estimate.options.model for c in cells} == {"linear", "quadratic"}
+    specs = [c.estimate for c in grid(plan) if c.estimate is not None]
+    assert {e.options.model for e in specs} == {"linear", "quadratic"}
     with pytest.raises(VmjError, match="model"):
         grid(parse_plan(text.replace('"quadratic"]', '"spline"]'), schema))
