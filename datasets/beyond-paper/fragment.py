@@ -192,5 +192,10 @@ def write_fragment(
         "",
         *_k_table(krows),
         "",
+        "### Local models",
+        "",
+        "Affine, quadratic and cubic local fits, and model and K chosen together: "
+        "[beyond-paper-models.md](beyond-paper-models.md) (`datasets/beyond-paper/models.sh`).",
+        "",
     ]
     return "\n".join(lines)
