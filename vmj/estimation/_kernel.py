@@ -83,7 +83,8 @@ def weights(code: int, p: float, z: Array) -> Array:
 
 class _Cfg(NamedTuple):
     """The config as the kernel's scalars: norm code and constant, scale rule index,
-    tol, max_iter, rcond, block width, start code (-1: the start's weights are given)."""
+    tol, max_iter, rcond, block width, start code (-1: the start's weights are given),
+    and whether the block solves by Cholesky first (a richer model's design)."""
 
     code: int
     p: float
@@ -93,6 +94,7 @@ class _Cfg(NamedTuple):
     rcond: float
     d: int
     start: int
+    fast: bool = False
 
 
 class Memory(NamedTuple):
@@ -216,7 +218,7 @@ def _block(
     sigma_used = sigma
     rank, cond = 0, math.nan
     for t in range(1, cfg.max_iter + 1):
-        rank, cond = wls(nb, c0, w, cfg.rcond, ws)
+        rank, cond = wls(nb, c0, w, cfg.rcond, ws, cfg.fast)
         for m in range(d):
             for a in range(N):
                 J_out[c0 + m, a] = Jt[a, m]
@@ -347,6 +349,8 @@ def _kernel(
                     for m in range(d):
                         Jp[a, m] = J0[b, c0 + m, a] if has_J0 else 0.0
             it, conv, sig, f, rank, cond = _block(nb, c0, sig, cfg, w, Jp, work, J_out[b])
+            if cond < 0.0:  # a Cholesky solve: rank and cond of the last solve's weights
+                rank, cond = wls(nb, c0, w, cfg.rcond, work[:6], False)
             it_out[b, blk] = it
             conv_out[b, blk] = conv
             sigma_out[b, blk] = sig
@@ -403,6 +407,7 @@ def run(
         float(cfg.rcond),
         int(d),
         -1 if given else int(start_code),
+        bool(cfg.joints > 0),
     )
     e2, e1, ei = np.zeros((1, 1)), np.zeros((1, 1, 1)), np.zeros((1, 1), dtype=np.int64)
     refs = (e2, e2, e2, e2, ei) if mem is None else tuple(np.ascontiguousarray(a) for a in mem)

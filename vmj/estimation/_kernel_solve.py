@@ -17,7 +17,16 @@ from numpy.typing import NDArray
 from vmj._types import Array
 from vmj.estimation.result import MAD_CONSTANT, MEANAD_CONSTANT, SCALE_REL_TINY
 
-__all__ = ["Neighbourhood", "Workspace", "jacobi_eigh", "mad", "median_sorted", "residuals", "wls"]
+__all__ = [
+    "Neighbourhood",
+    "Workspace",
+    "chol_solve",
+    "jacobi_eigh",
+    "mad",
+    "median_sorted",
+    "residuals",
+    "wls",
+]
 
 #: one query's neighbourhood in the kernel: ``dq`` (K, N), ``ds`` (K, M), the indices of
 #: the valid neighbours and their count
@@ -112,13 +121,55 @@ def jacobi_eigh(A: Array, V: Array, lam: Array) -> None:  # pragma: no cover - c
         lam[i] = A[i, i]
 
 
+#: a Cholesky pivot at most this fraction of the largest diagonal of G breaks down
+CHOL_PIVOT_REL = 1e-10
+
+
+@njit(cache=True)
+def chol_solve(G: Array, R: Array, Lo: Array, Jt: Array, T: Array) -> bool:  # pragma: no cover
+    """``Jt = G^-1 R`` by the Cholesky factor ``Lo`` of ``G`` (``G`` kept); False (nothing
+    solved) where a pivot is at most ``CHOL_PIVOT_REL`` of the largest diagonal of ``G``."""
+    N = G.shape[0]
+    M = R.shape[1]
+    gmax = 0.0
+    for i in range(N):
+        gmax = max(gmax, G[i, i])
+    for j in range(N):
+        acc = G[j, j]
+        for k in range(j):
+            acc -= Lo[j, k] * Lo[j, k]
+        if not acc > CHOL_PIVOT_REL * gmax:
+            return False
+        Lo[j, j] = math.sqrt(acc)
+        for i in range(j + 1, N):
+            acc = G[i, j]
+            for k in range(j):
+                acc -= Lo[i, k] * Lo[j, k]
+            Lo[i, j] = acc / Lo[j, j]
+    for i in range(N):  # T = Lo^-1 R
+        for m in range(M):
+            acc = R[i, m]
+            for k in range(i):
+                acc -= Lo[i, k] * T[k, m]
+            T[i, m] = acc / Lo[i, i]
+    for i in range(N - 1, -1, -1):  # Jt = Lo^-T T
+        for m in range(M):
+            acc = T[i, m]
+            for k in range(i + 1, N):
+                acc -= Lo[k, i] * Jt[k, m]
+            Jt[i, m] = acc / Lo[i, i]
+    return True
+
+
 @njit(cache=True)
 def wls(
-    nb: Neighbourhood, c0: int, w: Array, rcond: float, ws: Workspace
+    nb: Neighbourhood, c0: int, w: Array, rcond: float, ws: Workspace, fast: bool = False
 ) -> tuple[int, float]:  # pragma: no cover - compiled
     """``Jt = J^T`` (N, d) of the block at columns ``c0 : c0 + d`` of the neighbourhood
     ``nb`` <- min-norm weighted LS; returns (rank, cond).  ``ws`` = (G, R, Jt, V, lam,
-    T): ``Jt`` is the answer, the rest work."""
+    T): ``Jt`` is the answer, the rest work.  ``fast`` (a richer model's design) solves
+    by Cholesky where it holds (the same solution to rounding) and returns ``(N, -1.0)``:
+    the caller takes rank and cond once, from the last solve's weights."""
     dQ, dS, vidx, n = nb
     G, R, Jt, V, lam, T = ws
     N = G.shape[0]
@@ -139,6 +190,8 @@ def wls(
     for a in range(N):
         for c in range(a):
             G[a, c] = G[c, a]
+    if fast and chol_solve(G, R, V, Jt, T):
+        return N, -1.0
     jacobi_eigh(G, V, lam)
     lmax = lam[0]
     lmin = lam[0]
