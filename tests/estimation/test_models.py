@@ -196,3 +196,25 @@ def test_model_auto_chooses_the_model_with_k_and_keeps_every_loss() -> None:
     # a linear estimator's k=auto is the paper's grid (up to 400), as before
     lin = select_k(params | {"model": "linear"}, Q, S)
     assert lin.model is None and max(lin.losses) == 400
+
+
+def test_report_labels_name_the_model() -> None:
+    from vmj.estimation.norms import method_label
+    from vmj.report.sweep import sweep_rows
+
+    assert method_label("irls-gm") == "IRLS-GM" and method_label("lls") == "LLS"
+    assert method_label("irls-gm[model=quadratic]") == "IRLS-GM [model=quadratic]"
+    cols: dict[str, Any] = {
+        "estimator": np.array(["irls-gm", "irls-gm", "lls"], dtype=object),
+        "k": np.array([400, 400, 100]),
+        "model": np.array(["quadratic", "quadratic", "linear"], dtype=object),
+        "error": np.array([1.0, 3.0, 5.0]),
+        "iterations": np.array([3, 3, 1]),
+        "converged": np.array([True, True, True]),
+        "status": np.array(["ok", "ok", "ok"], dtype=object),
+    }
+    rows = sweep_rows(cols, "occlusion", 0.0)
+    assert [(r.estimator, r.mean) for r in rows] == [
+        ("irls-gm[model=quadratic]", 2.0),
+        ("lls", 5.0),
+    ]

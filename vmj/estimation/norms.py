@@ -264,7 +264,10 @@ def report_order() -> tuple[str, ...]:
 
 
 def method_label(method: str) -> str:
-    """The report label of an estimator: ``LLS`` or ``IRLS-<norm label>``."""
-    if method == "lls":
-        return "LLS"
-    return f"IRLS-{NORMS[method.removeprefix('irls-')].label}"
+    """The report label of an estimator: ``LLS`` or ``IRLS-<norm label>``; a variant's
+    tags (``irls-gm[model=quadratic]``: a local model, a sweep's estimate axes) follow."""
+    base, bracket, rest = method.partition("[")
+    tail = f" [{rest}" if bracket else ""
+    if base == "lls":
+        return "LLS" + tail
+    return f"IRLS-{NORMS[base.removeprefix('irls-')].label}" + tail

@@ -56,7 +56,7 @@ class SweepRow:
 
 #: the results columns a sweep reads (rel_error, worst_direction_error when present)
 SWEEP_COLUMNS = ("estimator", "k", "error", "iterations", "converged", "status")
-OPTIONAL_COLUMNS = ("rel_error", "worst_direction_error")
+OPTIONAL_COLUMNS = ("rel_error", "worst_direction_error", "model")
 
 
 def _corruption(prov: dict[str, Any], path: Path) -> tuple[str, float]:
@@ -84,8 +84,14 @@ def _mean(x: np.ndarray) -> float:
 def sweep_rows(
     data: dict[str, np.ndarray], kind: str, fraction: float, label: str = "", replicate: str = ""
 ) -> list[SweepRow]:
-    """One :class:`SweepRow` per (estimator, K) of a results table's columns."""
+    """One :class:`SweepRow` per (estimator, K) of a results table's columns; a local
+    model other than ``linear`` (the ``model`` column) names a variant, ``irls-gm[model=...]``."""
     est = np.asarray(data["estimator"])
+    if "model" in data:
+        model = np.asarray(data["model"]).astype(str)
+        named = (model == "linear") | (np.char.find(est.astype(str), "model=") >= 0)
+        est = np.where(named, est, np.char.add(est.astype(str),
+                       np.char.add("[model=", np.char.add(model, "]"))))  # fmt: skip
     ks = np.asarray(data["k"])
     err = np.asarray(data["error"], dtype=np.float64)
     nan = np.full(err.shape, np.nan)
