@@ -17,7 +17,8 @@ which the floor held, against a baseline measured in the same run:
   worst-direction error on the clean memory; noise-free (no noise in memory or queries),
   quadratic against linear IRLS-GM and LLS at K = 100.
 - ``scale``: the start-scale rules of the richer models (eq. 7 on ``||ds||``, ``1.4826
-  med e`` of the start fit's residuals, eq. 7 on them) at K = 200 / 400 / 800.
+  med e`` of the start fit's residuals, twice that, eq. 7 on them): affine at K = 200,
+  quadratic at K = 400, 150 of the queries.
 - ``cost``: ``LocalJacobianEstimator.predict`` of 1000 queries (search included), compiled
   kernel, best of 3, as ratios to linear at K = 100 measured in the same rounds.
 - ``ransac``: the ransac start against the centred start on the clean memory (K = 100 and
@@ -155,17 +156,18 @@ def _stacks(mem: Data, qry: Data, S: np.ndarray, k: int) -> tuple[np.ndarray, np
 
 
 def part_scale(seeds: list[int], n_q: int) -> None:
-    print(f"\nscale rules (IRLS-GM, pair weighting): mean error over {len(seeds)} seeds (px/rad)")
+    print(f"\nscale rules (IRLS-GM, pair weighting): mean error over {len(seeds)} seeds (px/rad),"
+          f" {min(n_q, 150)} queries")  # fmt: skip
     rules = [("paper", 1.0), ("residual", 1.0), ("residual", 2.0), ("mad", 1.0)]
     conds = [("clean", 0.0), *CONDITIONS[:2]]
     rows: dict[tuple[str, str], list[float]] = {}
     for seed in seeds:
-        mem, qry = data(seed, n_q)
-        idx, _ = LocalJacobianEstimator(k=800).fit(mem["q"], mem["s"]).neighbours(qry["q"])
+        mem, qry = data(seed, min(n_q, 150))
+        idx, _ = LocalJacobianEstimator(k=400).fit(mem["q"], mem["s"]).neighbours(qry["q"])
         for kind, frac in conds:
             S = mem["s"] if kind == "clean" else corrupted(mem, kind, frac, seed)
             dQ, dS = differences(qry["q"], qry["s"], mem["q"][idx], S[idx])
-            for m, K in (("affine", 200), ("quadratic", 400), ("quadratic", 800)):
+            for m, K in (("affine", 200), ("quadratic", 400)):
                 for rule, fac in rules:
                     model = dataclasses.replace(MODELS[m], scale=rule, scale_factor=fac)
                     cfg = resolve("gm", model=model, backend="numba")
