@@ -174,9 +174,9 @@ def test_the_estimator_takes_the_model_and_refuses_an_unknown_one() -> None:
     with pytest.raises(ParameterError, match=r"^model must be one of linear, affine"):
         LocalJacobianEstimator(model="spline").fit(Q, f.s(Q))
     with pytest.raises(VmjError, match="unknown model 'spline'"):
-        from vmj.estimation.irls import resolve_model
+        from vmj.estimation.models import model_of
 
-        resolve_model("spline")
+        model_of("spline")
 
 
 def test_model_auto_chooses_the_model_with_k_and_keeps_every_loss() -> None:

@@ -101,8 +101,7 @@ def estimate_command(
     """Estimate the Jacobian at every query with every estimator and K; score against J_ref.
 
     Without --k and --radius, K is 100,200.  --k auto chooses K per estimator on the memory
-    by cross-validation (the k column then holds the K chosen); with --model auto the
-    local model is chosen with it (a model column holds it).
+    by cross-validation (the k column then holds the K chosen), --model auto the model too.
     """
     from vmj.data import io
     from vmj.estimation.batch import memory_corruption, run, summary

@@ -22,7 +22,6 @@ one :class:`~vmj.estimation.result.Fit` (:func:`~vmj.estimation.result.finish`, 
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import replace
 from typing import Literal
 
@@ -33,7 +32,7 @@ from vmj.errors import VmjError
 from vmj.estimation import _loop
 from vmj.estimation.config import CHUNK, IrlsConfig, LoopOut, Problem
 from vmj.estimation.layouts import LAYOUTS, merge, wls
-from vmj.estimation.models import LINEAR, MODELS, Model, scaled_design
+from vmj.estimation.models import LINEAR, Model, fit_design, model_of
 from vmj.estimation.norms import NORMS, Norm
 from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, check_weighting, resolve_backend
 from vmj.estimation.result import (
@@ -66,7 +65,6 @@ __all__ = [
     "lls",
     "mad_scale",
     "resolve",
-    "resolve_model",
     "resolve_norm",
     "run",
     "run_by_reference",
@@ -155,15 +153,6 @@ def resolve_norm(norm: Norm | str) -> Norm:
     return norm
 
 
-def resolve_model(model: Model | str) -> Model:
-    """A model by name (:data:`~vmj.estimation.models.MODELS`) or a :class:`Model` itself."""
-    if isinstance(model, Model):
-        return model
-    if not isinstance(model, str) or model not in MODELS:
-        raise VmjError(f"unknown model {model!r}; choose one of {', '.join(MODELS)}.")
-    return MODELS[model]
-
-
 def resolve(
     norm: Norm | str,
     *,
@@ -221,7 +210,7 @@ def resolve(
         rcond=float(rcond),
         cond_limit=float(cond_limit),
         chunk=int(chunk),
-        model=resolve_model(model),
+        model=model_of(model),
     )
 
 
@@ -243,12 +232,11 @@ def lls(
     A richer ``model`` (:data:`~vmj.estimation.models.MODELS`) fits its design instead
     of ``dq``; ``J`` is its first-order part.
     """
-    model = resolve_model(model)
-    if not model.linear:
-        return with_model(
-            model, dQ, dS, valid, None, lambda X, S, v, _J, _N: lls(X, S, v, rcond, cond_limit)
-        )
+    model = model_of(model)
     dQ, dS, valid, _, flags = check_stack(dQ, dS, valid, None)
+    if not model.linear:
+        core = lambda X, S, v, _J, _N: lls(X, S, v, rcond, cond_limit)  # noqa: E731
+        return fit_design(model, (dQ, dS, valid, None, flags), core)
     B, _, N = dQ.shape
     M = dS.shape[2]
     w = valid.astype(np.float64)
@@ -324,35 +312,6 @@ def irls(
     return run(cfg, dQ, dS, valid, J0)
 
 
-#: a core on a design: ``(X, dS, valid, J0, n_joints) -> Fit``
-Core = Callable[[Array, Array, BoolArray, Array | None, int], Fit]
-
-
-def with_model(
-    model: Model, dQ: Array, dS: Array, valid: BoolArray | None, J0: Array | None, core: Core
-) -> Fit:
-    """``core`` run on the scaled design of ``model`` (:func:`~vmj.estimation.models.scaled_design`)
-    instead of ``dQ``; the fit's J is the design's first-order coefficients, scaled back.
-
-    A warm ``J0`` ``(B, M, N)`` starts the design's fit with zero higher-order terms.  A
-    query with a non-finite valid row keeps its ``non_finite`` status; one with fewer
-    valid neighbours than the model's unknowns gets ``too_few_neighbours``.
-    """
-    dQ, dS, valid, J0, flags0 = check_stack(dQ, dS, valid, J0)
-    B, _, N = dQ.shape
-    X, c = scaled_design(model, dQ, valid)
-    bad = (flags0 & F_NON_FINITE) != 0
-    if bad.any():  # the core sees them again
-        X[bad] = np.nan
-    J0x = None
-    if J0 is not None:
-        J0x = np.zeros((B, dS.shape[2], X.shape[2]))
-        J0x[:, :, :N] = J0 * c[:, None, :N]
-    fit = core(X, dS, valid, J0x, N)
-    J = np.ascontiguousarray(fit.J[:, :, :N] / c[:, None, :N])
-    return replace(fit, J=J)
-
-
 def run(
     cfg: IrlsConfig,
     dQ: Array,
@@ -364,18 +323,13 @@ def run(
 
     The queries go in passes (:meth:`IrlsConfig.queries_per_pass`); each is started
     (:func:`~vmj.estimation.starts.start_of`) and iterated by ``cfg.backend``.  A richer
-    ``cfg.model`` runs the same core on its design (:func:`with_model`).
+    ``cfg.model`` runs the same core on its design
+    (:func:`~vmj.estimation.models.fit_design`).
     """
-    if not cfg.model.linear and cfg.joints == 0:
-        return with_model(
-            cfg.model,
-            dQ,
-            dS,
-            valid,
-            J0,
-            lambda X, S, v, J, N: run(replace(cfg, joints=N), X, S, v, J),
-        )
     dQ, dS, valid, J0, flags0 = check_stack(dQ, dS, valid, J0)
+    if not cfg.model.linear and cfg.joints == 0:
+        core = lambda X, S, v, J, N: run(replace(cfg, joints=N), X, S, v, J)  # noqa: E731
+        return fit_design(cfg.model, (dQ, dS, valid, J0, flags0), core)
     B, _K, _N = dQ.shape
     M = dS.shape[2]
     check_weighting(cfg.layout.name, M)

@@ -26,15 +26,28 @@ Pure: arrays in, arrays out.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from functools import cache
 from itertools import combinations_with_replacement
 
 import numpy as np
 
-from vmj._types import Array, BoolArray
+from vmj._types import Array, BoolArray, IntArray
+from vmj.errors import VmjError
+from vmj.estimation.result import F_NON_FINITE, Fit
 
-__all__ = ["AUTO", "EXACT_FIT_REL", "LINEAR", "MODELS", "MODEL_CHOICES", "Model", "scaled_design"]
+__all__ = [
+    "AUTO",
+    "EXACT_FIT_REL",
+    "LINEAR",
+    "MODELS",
+    "MODEL_CHOICES",
+    "Model",
+    "fit_design",
+    "model_of",
+    "scaled_design",
+]
 
 #: a start fit whose residual scale is at most this fraction of the largest ``||ds_k||`` is
 #: exact (the residuals are rounding: a design of 35 columns loses about 1e-11 of it)
@@ -124,3 +137,42 @@ def scaled_design(model: Model, dQ: Array, valid: BoolArray) -> tuple[Array, Arr
     c = np.where(np.isfinite(c) & (c > 0), c, 1.0)
     X = X / c[:, None, :]
     return np.ascontiguousarray(X), c
+
+
+def model_of(model: Model | str) -> Model:
+    """A model by name (:data:`MODELS`) or a :class:`Model` itself."""
+    if isinstance(model, Model):
+        return model
+    if not isinstance(model, str) or model not in MODELS:
+        raise VmjError(f"unknown model {model!r}; choose one of {', '.join(MODELS)}.")
+    return MODELS[model]
+
+
+#: a core on a design: ``(X, dS, valid, J0, n_joints) -> Fit``
+Core = Callable[[Array, Array, BoolArray, Array | None, int], Fit]
+#: a checked stack: ``dQ``, ``dS``, ``valid``, ``J0``, the data's flags
+Checked = tuple[Array, Array, BoolArray, Array | None, IntArray]
+
+
+def fit_design(model: Model, stack: Checked, core: Core) -> Fit:
+    """``core`` run on the :func:`scaled_design` of the checked ``stack`` instead of its
+    ``dQ``; the fit's J is the design's first-order coefficients, scaled back.
+
+    A warm ``J0`` ``(B, M, N)`` starts the design's fit with zero higher-order terms.  A
+    query with a non-finite valid row keeps its ``non_finite`` status (its design rows are
+    NaN); one with fewer valid neighbours than the model's unknowns gets
+    ``too_few_neighbours`` from the core.
+    """
+    dQ, dS, valid, J0, flags0 = stack
+    B, _, N = dQ.shape
+    X, c = scaled_design(model, dQ, valid)
+    bad = (flags0 & F_NON_FINITE) != 0
+    if bad.any():  # the core sees them again
+        X[bad] = np.nan
+    J0x = None
+    if J0 is not None:
+        J0x = np.zeros((B, dS.shape[2], X.shape[2]))
+        J0x[:, :, :N] = J0 * c[:, None, :N]
+    fit = core(X, dS, valid, J0x, N)
+    J = np.ascontiguousarray(fit.J[:, :, :N] / c[:, None, :N])
+    return replace(fit, J=J)
