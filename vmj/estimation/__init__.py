@@ -5,6 +5,8 @@
 - :mod:`~vmj.estimation.starts`: the starts of IRLS, the registry ``STARTS``
 - :mod:`~vmj.estimation.layouts`: the block layouts (``weighting``), the registry ``LAYOUTS``
 - :mod:`~vmj.estimation.scale`: the eq. (7) scale
+- :mod:`~vmj.estimation.models`: the local models (linear = the paper, affine, quadratic,
+  cubic), the registry ``MODELS``
 - :mod:`~vmj.estimation.config`: ``IrlsConfig`` and the named values of the core
 - :mod:`~vmj.estimation.result`: ``Fit``, ``Status`` and the eq. (7)/(8) constants
 - :mod:`~vmj.estimation.irls`: ``differences``, ``lls`` (eq. 5), ``irls`` = ``resolve`` + ``run``
