@@ -153,3 +153,13 @@ def test_a_plan_of_too_many_cells_is_refused_before_any_cell(schema: Schema) -> 
     text = text.replace("seed = 3", f"seed = {list(range(100))}")  # 2 x 2 x 1000 x 100 cells
     with pytest.raises(VmjError, match=f"the plan has 400000 cells .* at most {MAX_CELLS}"):
         grid(parse_plan(text, schema))
+
+
+def test_the_local_model_is_an_estimate_axis(schema: Schema) -> None:
+    text = SMALL_PLAN.replace("k = [20, 40]", 'k = [20, 40]\nmodel = ["linear", "quadratic"]')
+    plan = parse_plan(text, schema)
+    assert "estimate_model" in plan.varying()
+    specs = [c.estimate for c in grid(plan) if c.estimate is not None]
+    assert {e.options.model for e in specs} == {"linear", "quadratic"}
+    with pytest.raises(VmjError, match="model"):
+        grid(parse_plan(text.replace('"quadratic"]', '"spline"]'), schema))

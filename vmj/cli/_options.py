@@ -8,7 +8,7 @@ servo-stats``, and ``--backend`` the same choice wherever it appears.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import typer
 
@@ -26,9 +26,11 @@ __all__ = [
     "MaxStep",
     "MemoryPath",
     "MethodList",
+    "ModelOption",
     "NoisePx",
     "OptionalKList",
     "Quiet",
+    "ServoModelOption",
     "ShiftPx",
     "SourceOption",
     "Steps",
@@ -53,6 +55,31 @@ BackendOption = Annotated[
     Backend,
     typer.Option(
         "--backend", help="IRLS kernel; auto: numba for big batches and in the servo, else numpy."
+    ),
+]
+if TYPE_CHECKING:
+    _Model = str
+    _FixedModel = str
+else:
+    from vmj.estimation.models import MODEL_CHOICES, MODELS
+
+    _Model = Literal[MODEL_CHOICES]
+    _FixedModel = Literal[tuple(MODELS)]
+#: ``--model``: the local model of the memory estimator (vmj.estimation.models)
+ModelOption = Annotated[
+    _Model,
+    typer.Option(
+        "--model",
+        help="Local model: linear (the paper, ds = J dq), affine (+ intercept), quadratic, "
+        "cubic (+ terms of that order in dq); auto: chosen on the memory with K.",
+    ),
+]
+#: ``--model`` of the closed loop (one model for the whole run)
+ServoModelOption = Annotated[
+    _FixedModel,
+    typer.Option(
+        "--model",
+        help="Local model of the memory estimator: linear (the paper), affine, quadratic, cubic.",
     ),
 ]
 NoisePx = Annotated[float, typer.Option("--noise-px", help="Gaussian pixel noise (std, px).")]

@@ -22,6 +22,7 @@ one :class:`~vmj.estimation.result.Fit` (:func:`~vmj.estimation.result.finish`, 
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Literal
 
 import numpy as np
@@ -31,6 +32,7 @@ from vmj.errors import VmjError
 from vmj.estimation import _loop
 from vmj.estimation.config import CHUNK, IrlsConfig, LoopOut, Problem
 from vmj.estimation.layouts import LAYOUTS, merge, wls
+from vmj.estimation.models import LINEAR, Model, fit_design, model_of
 from vmj.estimation.norms import NORMS, Norm
 from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, check_weighting, resolve_backend
 from vmj.estimation.result import (
@@ -43,7 +45,7 @@ from vmj.estimation.result import (
     finish,
 )
 from vmj.estimation.scale import mad_scale
-from vmj.estimation.starts import rule_of, start_of
+from vmj.estimation.starts import consensus_refit, rule_of, start_of
 from vmj.params import validate
 
 Init = Literal["centred", "literal", "ones", "ransac"]
@@ -154,6 +156,7 @@ def resolve_norm(norm: Norm | str) -> Norm:
 def resolve(
     norm: Norm | str,
     *,
+    model: Model | str = "linear",
     init: str = "centred",
     scale: str = "fixed",
     weighting: str = "pair",
@@ -185,7 +188,8 @@ def resolve(
                 "backend": backend,
                 "weighting": weighting,
                 "seed": seed,
-            },
+            }
+            | ({"model": model} if isinstance(model, str) else {}),
             ESTIMATOR_CONSTRAINTS,
         )
     if norm.KERNEL_CODE < 0:
@@ -206,6 +210,7 @@ def resolve(
         rcond=float(rcond),
         cond_limit=float(cond_limit),
         chunk=int(chunk),
+        model=model_of(model),
     )
 
 
@@ -218,13 +223,20 @@ def lls(
     valid: BoolArray | None = None,
     rcond: float = RCOND,
     cond_limit: float = COND_LIMIT,
+    model: Model | str = LINEAR,
 ) -> Fit:
     """Local least squares, eq. (5): ``J = argmin sum_k ||ds_k - J dq_k||**2`` per query.
 
     Batched; minimum-norm solution when rank deficient.  ``sigma`` is the eq. (7)
     scale (for information), ``iterations`` is 1, ``weights`` are 1 on valid rows.
+    A richer ``model`` (:data:`~vmj.estimation.models.MODELS`) fits its design instead
+    of ``dq``; ``J`` is its first-order part.
     """
+    model = model_of(model)
     dQ, dS, valid, _, flags = check_stack(dQ, dS, valid, None)
+    if not model.linear:
+        core = lambda X, S, v, _J, _N: lls(X, S, v, rcond, cond_limit)  # noqa: E731
+        return fit_design(model, (dQ, dS, valid, None, flags), core)
     B, _, N = dQ.shape
     M = dS.shape[2]
     w = valid.astype(np.float64)
@@ -267,6 +279,7 @@ def irls(
     chunk: int = CHUNK,
     weighting: Weighting = "pair",
     seed: int = 0,
+    model: Model | str = "linear",
 ) -> Fit:
     """Robust M-estimation of one Jacobian per query by IRLS (eq. 6, Fig. 4).
 
@@ -276,7 +289,8 @@ def irls(
     the other queries of the batch.  ``weighting`` = ``"marker"``/``"feature"`` fits each
     marker's (or feature's) rows of J with its own weights (``Fit.rows_ok`` says which
     rows could be estimated); ``init="ransac"`` starts from random minimal subsets drawn
-    from ``seed`` (:mod:`vmj.estimation._ransac`).
+    from ``seed`` (:mod:`vmj.estimation._ransac`); ``model`` is the local model
+    (:data:`~vmj.estimation.models.MODELS`; J its first-order part).
     """
     dQ = np.asarray(dQ)
     work = int(dQ.shape[0] * dQ.shape[1]) if dQ.ndim == 3 else 0
@@ -289,6 +303,7 @@ def irls(
         max_iter=max_iter,
         backend=backend,
         seed=seed,
+        model=model,
         work=work,
         rcond=rcond,
         cond_limit=cond_limit,
@@ -307,9 +322,14 @@ def run(
     """IRLS of every query under the resolved ``cfg`` (no option is checked again).
 
     The queries go in passes (:meth:`IrlsConfig.queries_per_pass`); each is started
-    (:func:`~vmj.estimation.starts.start_of`) and iterated by ``cfg.backend``.
+    (:func:`~vmj.estimation.starts.start_of`) and iterated by ``cfg.backend``.  A richer
+    ``cfg.model`` runs the same core on its design
+    (:func:`~vmj.estimation.models.fit_design`).
     """
     dQ, dS, valid, J0, flags0 = check_stack(dQ, dS, valid, J0)
+    if not cfg.model.linear and cfg.joints == 0:
+        core = lambda X, S, v, J, N: run(replace(cfg, joints=N), X, S, v, J)  # noqa: E731
+        return fit_design(cfg.model, (dQ, dS, valid, J0, flags0), core)
     B, _K, _N = dQ.shape
     M = dS.shape[2]
     check_weighting(cfg.layout.name, M)
@@ -321,14 +341,14 @@ def run(
 
         p = Problem(dQ, dS, valid, skip, J0)  # one pass: the kernel holds no stack temporaries
         rule = rule_of(p, cfg)
-        st = None if rule.kernel_code >= 0 else rule.fn(p, cfg)
-        return _fit(_kernel.run(p, st, cfg, rule.kernel_code), p, flags0, cfg)
+        st = None if rule.kernel_code >= 0 and cfg.joints == 0 else start_of(p, cfg)
+        return _fit(_refit(p, cfg, _kernel.run(p, st, cfg, rule.kernel_code)), p, flags0, cfg)
     fits = []
     step = cfg.queries_per_pass(L)
     for lo in range(0, max(B, 1), step):
         sl = slice(lo, min(lo + step, B))
         p = Problem(dQ[sl], dS[sl], valid[sl], skip[sl], None if J0 is None else J0[sl])
-        out = _loop.run(p, start_of(p, cfg), cfg)
+        out = _refit(p, cfg, _loop.run(p, start_of(p, cfg), cfg))
         fits.append(_fit(out, p, flags0[sl], cfg))
     return concat_fits(fits)
 
@@ -355,7 +375,7 @@ def run_by_reference(
     B = valid.shape[0]
     N, M = q.shape[1], s.shape[1]
     p = Problem(np.zeros((B, 0, N)), np.zeros((B, 0, M)), valid, np.zeros(B, bool), J0)
-    if cfg.backend != "numba" or rule_of(p, cfg).kernel_code < 0:
+    if cfg.backend != "numba" or rule_of(p, cfg).kernel_code < 0 or not cfg.model.linear:
         dQ, dS = differences(q_c, s_c, q[safe], s[safe])
         return run(cfg, dQ, dS, valid, J0)
     from vmj.estimation import _kernel
@@ -371,6 +391,13 @@ def run_by_reference(
         out.flags[bad] = 0
         p = p._replace(skip=p.skip | bad)
     return _fit(out, p, flags0, cfg)
+
+
+def _refit(p: Problem, cfg: IrlsConfig, out: LoopOut) -> LoopOut:
+    """The ransac start's consensus refit (:func:`~vmj.estimation.starts.consensus_refit`)."""
+    if cfg.start != "ransac" or p.J0 is not None:
+        return out
+    return consensus_refit(p, cfg, out)
 
 
 def _fit(out: LoopOut, p: Problem, flags0: IntArray, cfg: IrlsConfig) -> Fit:
