@@ -11,7 +11,12 @@ import numpy as np
 
 from vmj._types import Array
 
-__all__ = ["points_in_camera", "project", "projection_jacobian_wrt_joints"]
+__all__ = [
+    "points_in_camera",
+    "project",
+    "projection_jacobian_moving_points",
+    "projection_jacobian_wrt_joints",
+]
 
 
 def points_in_camera(T_world_cam: Array, points_world: Array) -> Array:
@@ -59,12 +64,41 @@ def projection_jacobian_wrt_joints(
     lever = points_world[None, None, :, :] - origins[:, :, None, :]  # (P, N, L, 3)
     vel_world = np.cross(axes[:, :, None, :], lever)  # (P, N, L, 3)
     dp = -np.einsum("pji,pnlj->plin", R, vel_world)  # (P, L, 3, N)
+    return _pixel_rates(p_cam, dp, fx, fy, axes.shape[1])
+
+
+def projection_jacobian_moving_points(
+    T_world_cam: Array,
+    axes: Array,
+    origins: Array,
+    points_world: Array,
+    fx: float,
+    fy: float,
+) -> Array:
+    """d(u, v)/dq for points carried by the arm seen by a camera fixed in the world.
+
+    ``points_world`` ``(P, L, 3)`` are the points at each pose; rotating joint ``j`` by
+    ``dq`` moves each by ``z_j x (X - o_j) dq`` (``axes``, ``origins`` ``(P, N, 3)`` as in
+    :func:`projection_jacobian_wrt_joints`), in camera coordinates ``R^T`` of that.
+    Returns ``(P, 2L, N)`` ordered u_0, v_0, u_1, ...
+    """
+    R = T_world_cam[:3, :3]
+    p_cam = np.einsum("ji,plj->pli", R, points_world - T_world_cam[:3, 3])  # (P, L, 3)
+    lever = points_world[:, None, :, :] - origins[:, :, None, :]  # (P, N, L, 3)
+    vel_world = np.cross(axes[:, :, None, :], lever)  # (P, N, L, 3)
+    dp = np.einsum("ji,pnlj->plin", R, vel_world)  # (P, L, 3, N)
+    return _pixel_rates(p_cam, dp, fx, fy, axes.shape[1])
+
+
+def _pixel_rates(p_cam: Array, dp: Array, fx: float, fy: float, n: int) -> Array:
+    """Pixel rates ``(P, 2L, N)`` of camera-frame points ``(P, L, 3)`` moving at ``dp``
+    ``(P, L, 3, N)`` (the derivative of the pinhole projection)."""
     x, y, z = p_cam[..., 0], p_cam[..., 1], p_cam[..., 2]
     inv_z = 1.0 / z
     du = fx * (dp[:, :, 0, :] * inv_z[..., None] - dp[:, :, 2, :] * (x * inv_z**2)[..., None])
     dv = fy * (dp[:, :, 1, :] * inv_z[..., None] - dp[:, :, 2, :] * (y * inv_z**2)[..., None])
     P, L = p_cam.shape[:2]
-    J = np.empty((P, 2 * L, axes.shape[1]))
+    J = np.empty((P, 2 * L, n))
     J[:, 0::2, :] = du
     J[:, 1::2, :] = dv
     return J

@@ -15,8 +15,7 @@ import numpy as np
 from vmj._types import Array, BoolArray, FeatureMap, FeatureSource
 from vmj.errors import VmjError
 from vmj.params import check
-from vmj.sim.camera import projection_jacobian_wrt_joints
-from vmj.sim.kinematics import dh_pose_soa
+from vmj.sim.camera import projection_jacobian_moving_points, projection_jacobian_wrt_joints
 from vmj.sim.scene import SOURCE_CONSTRAINTS, Scene
 
 __all__ = [
@@ -34,22 +33,26 @@ def _in_image(u: Array, v: Array, z: Array, width: int, height: int) -> BoolArra
 
 
 def _camera_points(scene: Scene, q: Array, points: Array) -> tuple[Array, Array, Array]:
-    """Camera-frame coordinates ``x, y, z`` ``(P, L)`` of world points ``(L, 3)``.
+    """Camera-frame coordinates ``x, y, z`` ``(P, L)`` of marker points ``(L, 3)``.
 
-    Struct-of-arrays forward kinematics and one GEMM for all poses and points.
+    Struct-of-arrays forward kinematics and one GEMM for all poses and points.  The
+    points are in the world (eye-in-hand camera) or in the tool frame (eye-to-hand).
     """
-    robot = scene.robot
-    T_end = np.eye(4)
-    T_end[2, 3] = robot.tool_d
-    T_end = T_end @ scene.T_tool_cam
-    theta = q + np.asarray(robot.theta_offset)
-    R, t = dh_pose_soa(
-        theta, np.asarray(robot.d), np.asarray(robot.a), np.asarray(robot.alpha), T_end
-    )
     P, L = q.shape[0], points.shape[0]
-    A = np.empty((P, 3, 4))
-    A[:, :, :3] = np.transpose(R, (2, 1, 0))  # rows: camera axes in world
-    A[:, :, 3] = -np.einsum("jip,jp->pi", R, t)
+    if scene.camera == "world":
+        R, t = scene.robot.pose_soa(q)  # the tool, which carries the board
+        C = scene.T_world_cam
+        Rc, tc = C[:3, :3].T, C[:3, 3]
+        # camera <- tool: Rc (R X + t - tc) for every pose
+        Rct = np.einsum("ij,jkp->pik", Rc, R)  # (P, 3, 3)
+        A = np.empty((P, 3, 4))
+        A[:, :, :3] = Rct
+        A[:, :, 3] = (Rc @ (t - tc[:, None])).T
+    else:
+        R, t = scene.robot.pose_soa(q, scene.T_tool_cam)
+        A = np.empty((P, 3, 4))
+        A[:, :, :3] = np.transpose(R, (2, 1, 0))  # rows: camera axes in world
+        A[:, :, 3] = -np.einsum("jip,jp->pi", R, t)
     Xh = np.vstack([points.T, np.ones(L)])
     pc = (A.reshape(P * 3, 4) @ Xh).reshape(P, 3, L)
     return pc[:, 0], pc[:, 1], pc[:, 2]
@@ -147,19 +150,25 @@ def geometric_features(
 def exact_jacobian(scene: Scene, q: Array) -> Array:
     """Analytic ``J = ds/dq`` ``(P, 2L, N)`` of the noise-free geometric source.
 
+    The chain's geometric Jacobian (each joint's world axis and a point on it) composed
+    with the projection: an eye-in-hand camera moves with the joints past world points;
+    an eye-to-hand camera stands still while the board's points move with the tool.
     Rows of markers that are not visible are 0 (their features are held at 0).
     """
     assert scene.markers is not None
     q = np.atleast_2d(np.asarray(q, dtype=np.float64))
-    frames = scene.robot.frames(q)
-    n = scene.n_joints
-    axes = frames[:, :n, :3, 2]
-    origins = frames[:, :n, :3, 3]
-    T = frames[:, -1] @ scene.T_tool_cam
+    axes, origins, T_tool = scene.robot.joint_axes(q)
     intr = scene.intrinsics
-    J = projection_jacobian_wrt_joints(
-        T, axes, origins, scene.markers.centres_array, intr.fx, intr.fy
-    )
+    if scene.camera == "world":
+        points = scene.marker_points(q, scene.markers.centres_array)
+        J = projection_jacobian_moving_points(
+            scene.T_world_cam, axes, origins, points, intr.fx, intr.fy
+        )
+    else:
+        T = T_tool @ scene.T_tool_cam
+        J = projection_jacobian_wrt_joints(
+            T, axes, origins, scene.markers.centres_array, intr.fx, intr.fy
+        )
     vis = visibility(scene, q)
     return np.where(np.repeat(vis, 2, axis=1)[..., None], J, 0.0)
 

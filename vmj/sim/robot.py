@@ -12,16 +12,56 @@ mounting plate lies :data:`WAM4_BASE_HEIGHT` below it.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from vmj._types import Array, BoolArray
 from vmj.errors import VmjError
-from vmj.sim.kinematics import chain, dh_transforms, matrix_to_rpy
+from vmj.sim.kinematics import chain, dh_pose_soa, dh_transforms, matrix_to_rpy
 
-__all__ = ["WAM4", "WAM4_BASE_HEIGHT", "WAM4_TOOL_D", "RobotModel", "check_joint_rows", "urdf"]
+__all__ = [
+    "WAM4",
+    "WAM4_BASE_HEIGHT",
+    "WAM4_TOOL_D",
+    "Arm",
+    "RobotModel",
+    "check_joint_rows",
+    "urdf",
+]
+
+
+class Arm(Protocol):
+    """The kinematic interface of every simulated arm (DH :class:`RobotModel`, URDF
+    :class:`vmj.sim.urdf.UrdfArm`): joint limits and vectorised forward kinematics."""
+
+    @property
+    def name(self) -> str: ...
+    @property
+    def n_joints(self) -> int: ...
+    @property
+    def lower(self) -> tuple[float, ...]: ...
+    @property
+    def upper(self) -> tuple[float, ...]: ...
+    @property
+    def lower_array(self) -> Array: ...
+    @property
+    def upper_array(self) -> Array: ...
+    def within_limits(self, q: Array, tol: float = 0.0) -> BoolArray: ...
+    def clip(self, q: Array) -> Array: ...
+    def to_dict(self) -> dict[str, Any]: ...
+    def tool_pose(self, q: Array) -> Array:
+        """World pose of the tool frame ``(P, 4, 4)``."""
+        ...
+
+    def pose_soa(self, q: Array, T_end: Array | None = None) -> tuple[Array, Array]:
+        """``tool @ T_end`` as ``R (3, 3, P)``, ``t (3, P)`` (struct of arrays, fast)."""
+        ...
+
+    def joint_axes(self, q: Array) -> tuple[Array, Array, Array]:
+        """World joint axes ``(P, N, 3)``, a point on each ``(P, N, 3)``, tool pose."""
+        ...
 
 WAM4_TOOL_D = 0.35
 WAM4_BASE_HEIGHT = 0.346
@@ -93,6 +133,21 @@ class RobotModel:
         """World pose of the tool (flange) frame: ``(P, 4, 4)``."""
         return self.frames(q)[:, -1]
 
+    def pose_soa(self, q: Array, T_end: Array | None = None) -> tuple[Array, Array]:
+        """``tool @ T_end`` for rows ``q``: ``R (3, 3, P)``, ``t (3, P)`` (:func:`dh_pose_soa`)."""
+        end = np.eye(4)
+        end[2, 3] = self.tool_d
+        if T_end is not None:
+            end = end @ T_end
+        theta = q + np.asarray(self.theta_offset)
+        return dh_pose_soa(theta, np.asarray(self.d), np.asarray(self.a), np.asarray(self.alpha), end)
+
+    def joint_axes(self, q: Array) -> tuple[Array, Array, Array]:
+        """World axes ``z_{j-1}`` ``(P, N, 3)``, origins ``o_{j-1}`` and the tool pose."""
+        frames = self.frames(q)
+        n = self.n_joints
+        return frames[:, :n, :3, 2], frames[:, :n, :3, 3], frames[:, -1]
+
 
 WAM4 = RobotModel(
     name="barrett-wam-4dof",
@@ -108,7 +163,7 @@ WAM4 = RobotModel(
 )
 
 
-def check_joint_rows(robot: RobotModel, q: ArrayLike) -> Array:
+def check_joint_rows(robot: Arm, q: ArrayLike) -> Array:
     """``q`` (one pose ``(N,)`` or rows ``(P, N)``) as float64 rows ``(P, N)``, checked.
 
     Every row must hold ``robot.n_joints`` finite angles inside the joint limits

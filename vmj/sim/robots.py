@@ -1,25 +1,72 @@
 """The robot presets: every simulated arm vmj knows, in one registry.
 
-A :class:`RobotPreset` is plain data: the arm's DH model (:class:`RobotModel`, from
-which the renderer generates its URDF), the nominal pose and the babbling box around
-it, where the camera sits on the tool flange, and the layout of the marker board that
-faces the camera at the nominal pose.  :func:`vmj.sim.scene.build_scene` turns a
+A :class:`RobotPreset` is plain data: the arm's kinematic model (the DH
+:class:`RobotModel` of the WAM, from which the renderer generates its URDF, or the
+chain of a URDF that ships with ``pybullet_data``, read on first use), the nominal
+pose and the babbling box around it, where the eye-in-hand camera sits on the tool
+flange, the layout of the marker board that faces the camera at the nominal pose,
+and where the eye-to-hand camera stands.  :func:`vmj.sim.scene.build_scene` turns a
 preset into a :class:`vmj.sim.scene.Scene`.
 
-Adding a robot is one entry here: its :class:`RobotModel` (if it is not in
-:mod:`vmj.sim.robot`) and a :class:`RobotPreset` in :data:`PRESETS`.
+Adding a robot is one entry here: its model (a :class:`RobotModel` of
+:mod:`vmj.sim.robot`, or a :class:`UrdfSource`) and a :class:`RobotPreset` in
+:data:`PRESETS`.  :func:`robot_preset` also takes the path of a ``.urdf`` file
+(:func:`urdf_preset`: default pose, box and camera).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+import os
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
+from vmj.errors import VmjError
 from vmj.params import OneOf, check
-from vmj.sim.robot import WAM4, RobotModel
+from vmj.sim.robot import WAM4, Arm, RobotModel
+from vmj.sim.urdf import UrdfArm, read_urdf
 
-__all__ = ["DEFAULT_ROBOT", "PRESETS", "WAM4_PRESET", "RobotPreset", "robot_names", "robot_preset"]
+__all__ = [
+    "DEFAULT_ROBOT",
+    "PRESETS",
+    "WAM4_PRESET",
+    "RobotPreset",
+    "UrdfSource",
+    "robot_names",
+    "robot_preset",
+    "urdf_preset",
+]
+
+
+@dataclass(frozen=True)
+class UrdfSource:
+    """A chain of a URDF file: ``path`` (relative: inside ``pybullet_data``), its base and
+    tip links, the active joints (``None``: every revolute joint of the chain)."""
+
+    path: str
+    base_link: str | None = None
+    tip_link: str | None = None
+    active_joints: tuple[str, ...] | None = None
+    name: str | None = None
+    #: angles (rad) of the chain's joints that are not active, by name (default 0)
+    held: tuple[tuple[str, float], ...] = ()
+
+    def load(self) -> UrdfArm:
+        return _load_urdf(self)
+
+
+@functools.cache
+def _load_urdf(src: UrdfSource) -> UrdfArm:
+    path = Path(src.path)
+    if not path.is_absolute():
+        import pybullet_data
+
+        path = Path(pybullet_data.getDataPath()) / path
+    return read_urdf(
+        path, src.base_link, src.tip_link, src.active_joints, name=src.name, held=dict(src.held)
+    )
 
 
 @dataclass(frozen=True)
@@ -35,7 +82,7 @@ class RobotPreset:
     """
 
     name: str
-    model: RobotModel
+    model: RobotModel | UrdfSource
     nominal: tuple[float, ...]
     half_width: tuple[float, ...]
     mount_xyz: tuple[float, float, float]
@@ -43,12 +90,31 @@ class RobotPreset:
     layout: tuple[tuple[float, float], ...]
     marker_size: float
     board_distance: float
+    #: eye-to-hand: the board on the tool, ``world_board_z`` (m) out along tool z, its
+    #: markers at ``layout`` (board x = tool x, y = -tool y); the camera on the board's
+    #: normal ``world_distance`` (m) away at the nominal pose, looking back at it
+    world_distance: float = 0.8
+    world_board_z: float = 0.02
+    description: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
-        n = self.model.n_joints
+        if not isinstance(self.model, UrdfSource):  # a URDF is checked when it is read
+            self._check(self.model.n_joints)
+
+    def _check(self, n: int) -> None:
         for what in ("nominal", "half_width"):
             if len(getattr(self, what)) != n:
                 raise ValueError(f"robot preset {self.name!r}: {what} needs {n} values")
+
+    @property
+    def arm(self) -> Arm:
+        """The arm's kinematic model (a URDF is read on first use and kept)."""
+        src = self.model
+        if isinstance(src, UrdfSource):
+            arm = src.load()
+            self._check(arm.n_joints)
+            return arm
+        return src
 
 
 #: The 4-DOF Barrett WAM of the paper.  Nominal pose: shoulder pitched forward, elbow
@@ -82,8 +148,51 @@ WAM4_PRESET = RobotPreset(
     board_distance=0.6,
 )
 
+#: The arms below come from the URDFs that ship with ``pybullet_data`` (read on first
+#: use).  Their nominal poses hold the tool pointing forward and 20-25 degrees down, the
+#: wrist away from its singularities, every joint at least 0.35 rad inside its limits;
+#: joints 1, 3, 5 sit 0.1 rad off zero so that no two axes line up.  The eye-in-hand
+#: camera and board are the WAM's (the same mount on the flange, the same eight-marker
+#: layout 0.6 m ahead); the eye-to-hand camera stands 0.8 m in front of the flange.
+#: The fraction of the box where every marker is seen is measured by
+#: ``datasets/robots/robots.sh`` and reported in ``docs/robots.md``.
+_WAM_CAMERA = {
+    "mount_xyz": WAM4_PRESET.mount_xyz,
+    "mount_rpy": WAM4_PRESET.mount_rpy,
+    "layout": WAM4_PRESET.layout,
+    "marker_size": WAM4_PRESET.marker_size,
+    "board_distance": WAM4_PRESET.board_distance,
+}
+
+#: Franka Emika Panda (7 DOF), base ``panda_link0`` to the hand's flange ``panda_hand``.
+PANDA_PRESET = RobotPreset(
+    name="panda",
+    model=UrdfSource("franka_panda/panda.urdf", "panda_link0", "panda_hand", name="panda"),
+    nominal=(0.1, -0.75, -0.1, -2.6, 0.1, 3.0, 0.8),
+    half_width=(0.05,) * 7,
+    **_WAM_CAMERA,  # type: ignore[arg-type]
+)
+#: KUKA LBR iiwa 7 R800 (7 DOF), ``lbr_iiwa_link_0`` to the flange ``lbr_iiwa_link_7``.
+IIWA_PRESET = RobotPreset(
+    name="iiwa",
+    model=UrdfSource("kuka_iiwa/model.urdf", "lbr_iiwa_link_0", "lbr_iiwa_link_7", name="iiwa"),
+    nominal=(0.1, 0.7, -0.1, -1.7, 0.1, -0.5, 0.1),
+    half_width=(0.05,) * 7,
+    **_WAM_CAMERA,  # type: ignore[arg-type]
+)
+#: UFACTORY xArm 6 (6 DOF), ``link_base`` to the flange ``link6``.
+XARM6_PRESET = RobotPreset(
+    name="xarm6",
+    model=UrdfSource("xarm/xarm6_robot.urdf", "link_base", "link6", name="xarm6"),
+    nominal=(0.1, 0.06, -1.56, 0.1, 0.36, 0.1),
+    half_width=(0.05,) * 6,
+    **_WAM_CAMERA,  # type: ignore[arg-type]
+)
+
 #: name -> preset: the robots :func:`vmj.sim.scene.build_scene` knows
-PRESETS: dict[str, RobotPreset] = {p.name: p for p in (WAM4_PRESET,)}
+PRESETS: dict[str, RobotPreset] = {
+    p.name: p for p in (WAM4_PRESET, PANDA_PRESET, IIWA_PRESET, XARM6_PRESET)
+}
 #: the robot of a scene when none is named
 DEFAULT_ROBOT = WAM4_PRESET.name
 
@@ -103,3 +212,35 @@ def robot_preset(robot: str | RobotPreset) -> RobotPreset:
         return robot
     check("robot", robot, [OneOf(*PRESETS)])
     return PRESETS[robot]
+
+
+def urdf_preset(
+    path: str | os.PathLike[str],
+    base_link: str | None = None,
+    tip_link: str | None = None,
+    active_joints: tuple[str, ...] | None = None,
+) -> RobotPreset:
+    """A preset for the chain of the URDF at ``path``, with the defaults of any arm.
+
+    Nominal pose: the middle of each joint's limits (held joints too); babbling box
+    +- 0.05 rad; the eye-in-hand camera on the tip link looking along its z axis; the
+    WAM's board layout 0.5 m in front of it.
+    """
+    p = os.fspath(Path(path).resolve())
+    first = read_urdf(p, base_link, tip_link, active_joints)
+    mid = {j.name: 0.5 * (j.lower + j.upper) for j in first.movable}
+    held = tuple((n, v) for n, v in mid.items() if n not in first.joint_names)
+    src = UrdfSource(p, first.base_link, first.tip_link, first.joint_names, held=held)
+    arm = src.load()
+    nominal = tuple(float(mid[n]) for n in arm.joint_names)
+    return replace(
+        WAM4_PRESET,
+        name=first.name,
+        model=src,
+        nominal=nominal,
+        half_width=(0.05,) * arm.n_joints,
+        mount_xyz=(0.0, 0.0, 0.0),
+        mount_rpy=(0.0, 0.0, 0.0),
+        board_distance=0.5,
+        description=f"the chain {first.base_link} -> {first.tip_link} of {p}",
+    )

@@ -1,10 +1,13 @@
-"""The simulated scene: an arm of :mod:`vmj.sim.robots`, its eye-in-hand camera, a marker board.
+"""The simulated scene: an arm of :mod:`vmj.sim.robots`, its camera, a marker board.
 
-A :class:`Scene` is plain data (no PyBullet): the robot's DH model, the camera's
-intrinsics and mount on the tool flange, the marker layout in the world, and the
-babbling region (a joint box around a nominal pose).  :func:`build_scene` makes one
-from a robot preset (the WAM, ``wam4``, by default); everything is overridable and
-everything goes into the provenance of the files vmj writes.
+A :class:`Scene` is plain data (no PyBullet): the robot's kinematic model, the
+camera's intrinsics and pose, the marker layout, and the babbling region (a joint
+box around a nominal pose).  Two cameras (:data:`CAMERAS`): ``hand`` (eye-in-hand,
+the paper's: the camera rides on the tool flange, the board stands in the world) and
+``world`` (eye-to-hand: the camera stands in the world, the board rides on the tool).
+:func:`build_scene` makes one from a robot preset (the WAM, ``wam4``, by default);
+everything is overridable and everything goes into the provenance of the files vmj
+writes.
 """
 
 from __future__ import annotations
@@ -16,13 +19,14 @@ import numpy as np
 
 from vmj._types import Array
 from vmj.errors import ParameterError, VmjError
-from vmj.params import Interval, OneOf, Table, validate
-from vmj.sim.kinematics import transform
-from vmj.sim.robot import RobotModel
+from vmj.params import Interval, OneOf, Table, check, validate
+from vmj.sim.kinematics import matrix_to_rpy, transform
+from vmj.sim.robot import Arm
 from vmj.sim.robots import DEFAULT_ROBOT, PRESETS, RobotPreset, robot_preset
 
 __all__ = [
     "ARUCO_DICTIONARY",
+    "CAMERAS",
     "CAMERA_HZ",
     "SCENE_CONSTRAINTS",
     "SOURCES",
@@ -33,12 +37,15 @@ __all__ = [
     "board_markers",
     "build_scene",
     "default_scene",
+    "tool_board",
 ]
 
 #: the camera's frame rate (Hz): one control step or babbling step per frame
 CAMERA_HZ = 60.0
 #: feature sources: exact projection, or rendering + ArUco tracking
 SOURCES = ("geometric", "image")
+#: where the camera is: on the tool (eye-in-hand) or standing in the world (eye-to-hand)
+CAMERAS = ("hand", "world")
 #: the ArUco dictionary of the board's markers (ids 0 .. L-1)
 ARUCO_DICTIONARY = "DICT_4X4_50"
 
@@ -61,6 +68,8 @@ SCENE_CONSTRAINTS: Table = {
     "cx": [Interval(float, None, None), None],
     "cy": [Interval(float, None, None), None],
 }
+#: the rule of the scene's ``camera``
+CAMERA_RULE = [OneOf(*CAMERAS)]
 
 
 @dataclass(frozen=True)
@@ -97,7 +106,8 @@ DEFAULT_BOARD_DISTANCE = _WAM.board_distance
 
 @dataclass(frozen=True)
 class Markers:
-    """Square markers on a plane: world centres ``(L, 3)`` and the board's axes."""
+    """Square markers on a plane: centres ``(L, 3)`` and the board's axes, in the world
+    (eye-in-hand camera) or in the tool frame (eye-to-hand: the board rides on the tool)."""
 
     centres: tuple[tuple[float, float, float], ...]
     size: float
@@ -123,9 +133,9 @@ class Markers:
         signs = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
         return c + h * (signs[None, :, 0, None] * bx + signs[None, :, 1, None] * by)
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self, frame: str = "world") -> dict[str, Any]:
         return {
-            "centres_world_m": [list(c) for c in self.centres],
+            f"centres_{frame}_m": [list(c) for c in self.centres],
             "size_m": self.size,
             "board_x": list(self.board_x),
             "board_y": list(self.board_y),
@@ -137,9 +147,14 @@ class Markers:
 @dataclass(frozen=True)
 class Scene:
     """A robot (no default: :func:`build_scene` makes one from a preset), its camera,
-    the markers and the babbling region."""
+    the markers and the babbling region.
 
-    robot: RobotModel
+    ``camera`` is ``"hand"`` (``mount_xyz``/``mount_rpy`` place the camera in the tool
+    frame, the markers are in the world) or ``"world"`` (they place the camera in the
+    world, the markers are in the tool frame).
+    """
+
+    robot: Arm
     nominal: tuple[float, ...]
     intrinsics: Intrinsics = field(default_factory=Intrinsics)
     mount_xyz: tuple[float, float, float] = DEFAULT_MOUNT_XYZ
@@ -147,9 +162,20 @@ class Scene:
     markers: Markers | None = None
     region_lower: tuple[float, ...] = ()
     region_upper: tuple[float, ...] = ()
+    camera: str = "hand"
 
     @property
     def T_tool_cam(self) -> Array:
+        """The camera in the tool frame (eye-in-hand only)."""
+        if self.camera != "hand":
+            raise VmjError("an eye-to-hand camera is not mounted on the tool")
+        return transform(self.mount_xyz, self.mount_rpy)
+
+    @property
+    def T_world_cam(self) -> Array:
+        """The camera in the world (eye-to-hand only)."""
+        if self.camera != "world":
+            raise VmjError("an eye-in-hand camera moves with the tool")
         return transform(self.mount_xyz, self.mount_rpy)
 
     @property
@@ -167,7 +193,18 @@ class Scene:
 
     def camera_poses(self, q: Array) -> Array:
         """World pose of the camera for each row of ``q``: ``(P, 4, 4)``."""
+        if self.camera == "world":
+            P = np.atleast_2d(q).shape[0]
+            return np.repeat(self.T_world_cam[None], P, axis=0)
         return self.robot.tool_pose(q) @ self.T_tool_cam
+
+    def marker_points(self, q: Array, points: Array) -> Array:
+        """World coordinates ``(P, L, 3)`` of marker points ``(L, 3)`` (in the markers' frame)."""
+        P = np.atleast_2d(q).shape[0]
+        if self.camera == "hand":
+            return np.repeat(points[None], P, axis=0)
+        R, t = self.robot.pose_soa(np.atleast_2d(np.asarray(q, dtype=np.float64)))
+        return np.einsum("ijp,lj->pli", R, points) + t.T[:, None, :]
 
     def with_region(self, lower: Array, upper: Array) -> Scene:
         return replace(
@@ -176,23 +213,27 @@ class Scene:
 
     def to_dict(self) -> dict[str, Any]:
         assert self.markers is not None
-        return {
+        hand = self.camera == "hand"
+        out = {
             "robot": self.robot.to_dict(),
             "intrinsics": self.intrinsics.to_dict(),
             "camera_mount": {
-                "frame": "tool",
+                "frame": "tool" if hand else "world",
                 "xyz_m": list(self.mount_xyz),
                 "rpy_rad": list(self.mount_rpy),
                 "optical_axis": "+z of the camera frame (OpenCV: x right, y down)",
             },
-            "markers": self.markers.to_dict(),
+            "markers": self.markers.to_dict("world" if hand else "tool"),
             "nominal_q": list(self.nominal),
             "region": {"lower": list(self.region_lower), "upper": list(self.region_upper)},
         }
+        if not hand:  # the eye-in-hand scene's record stays as it was before cameras
+            out["camera"] = self.camera
+        return out
 
 
 def board_markers(
-    robot: RobotModel,
+    robot: Arm,
     nominal: tuple[float, ...],
     mount_xyz: tuple[float, float, float],
     mount_rpy: tuple[float, float, float],
@@ -213,6 +254,45 @@ def board_markers(
         board_y=tuple(map(float, by)),  # type: ignore[arg-type]
         ids=tuple(range(len(layout))),
     )
+
+
+def tool_board(
+    robot: Arm,
+    nominal: tuple[float, ...],
+    distance: float,
+    board_z: float,
+    layout: tuple[tuple[float, float], ...],
+    size: float,
+) -> tuple[Markers, Array]:
+    """Eye-to-hand: markers on a board carried by the tool (in the tool frame) and the
+    world pose of the camera that faces it ``distance`` away at the nominal pose.
+
+    The board lies in the tool's xy plane ``board_z`` out along tool z; the camera looks
+    back along the board's normal, its image x axis horizontal (so the image is upright).
+    """
+    T = robot.tool_pose(np.asarray(nominal, dtype=np.float64))[0]
+    R, t = T[:3, :3], T[:3, 3]
+    normal = R[:, 2]
+    centre = t + board_z * normal
+    z = -normal
+    up = np.array([0.0, 0.0, 1.0]) if abs(normal[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    cam = np.eye(4)
+    cam[:3, :3] = np.column_stack([x, y, z])
+    cam[:3, 3] = centre + distance * normal
+    bx, by = R.T @ x, R.T @ y  # the board's axes in the tool frame
+    c_tool = np.array([0.0, 0.0, board_z])
+    centres = tuple(tuple(map(float, c_tool + u * bx + v * by)) for u, v in layout)
+    markers = Markers(
+        centres=centres,  # type: ignore[arg-type]
+        size=size,
+        board_x=tuple(map(float, bx)),  # type: ignore[arg-type]
+        board_y=tuple(map(float, by)),  # type: ignore[arg-type]
+        ids=tuple(range(len(layout))),
+    )
+    return markers, cam
 
 
 def default_scene(**overrides: Any) -> Scene:
@@ -243,6 +323,7 @@ def build_scene(
     half_width: Array | None = None,
     *,
     robot: str | RobotPreset = DEFAULT_ROBOT,
+    camera: str = "hand",
     width: int = 640,
     height: int = 480,
     fx: float = 800.0,
@@ -256,11 +337,13 @@ def build_scene(
     The box is ``nominal +- half_width`` (each defaulting to the preset's), clipped to
     the joint limits; a box wholly outside them is an error.  The board faces the
     camera at the preset's nominal pose, so another ``nominal`` moves the arm, not the
-    board.
+    board.  With ``camera="world"`` the board rides on the tool and the camera stands
+    where it faces the board at the preset's nominal pose (:func:`tool_board`).
     """
     preset = robot_preset(robot)
-    camera = {"width": width, "height": height, "fx": fx, "fy": fy, "cx": cx, "cy": cy}
-    validate(camera, SCENE_CONSTRAINTS)
+    check("camera", camera, CAMERA_RULE)
+    intrinsics = {"width": width, "height": height, "fx": fx, "fy": fy, "cx": cx, "cy": cy}
+    validate(intrinsics, SCENE_CONSTRAINTS)
     intr = Intrinsics(
         width=width,
         height=height,
@@ -269,16 +352,29 @@ def build_scene(
         cx=width / 2 if cx is None else cx,
         cy=height / 2 if cy is None else cy,
     )
-    model = preset.model
-    markers = board_markers(
-        model,
-        preset.nominal,
-        preset.mount_xyz,
-        preset.mount_rpy,
-        distance=preset.board_distance,
-        layout=preset.layout,
-        size=preset.marker_size,
-    )
+    model = preset.arm
+    mount_xyz, mount_rpy = preset.mount_xyz, preset.mount_rpy
+    if camera == "hand":
+        markers = board_markers(
+            model,
+            preset.nominal,
+            preset.mount_xyz,
+            preset.mount_rpy,
+            distance=preset.board_distance,
+            layout=preset.layout,
+            size=preset.marker_size,
+        )
+    else:
+        markers, cam = tool_board(
+            model,
+            preset.nominal,
+            preset.world_distance,
+            preset.world_board_z,
+            preset.layout,
+            preset.marker_size,
+        )
+        mount_xyz = tuple(map(float, cam[:3, 3]))  # type: ignore[assignment]
+        mount_rpy = matrix_to_rpy(cam[:3, :3])
     n = model.n_joints
     nom = _joint_vector("nominal", preset.nominal if nominal is None else nominal, n)
     given = preset.half_width if half_width is None else half_width
@@ -290,7 +386,8 @@ def build_scene(
         robot=model,
         nominal=tuple(map(float, nom)),
         intrinsics=intr,
-        mount_xyz=preset.mount_xyz,
-        mount_rpy=preset.mount_rpy,
+        mount_xyz=mount_xyz,
+        mount_rpy=mount_rpy,
         markers=markers,
+        camera=camera,
     ).with_region(np.maximum(lo, model.lower_array), np.minimum(hi, model.upper_array))
