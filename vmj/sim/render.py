@@ -36,7 +36,7 @@ from vmj._types import Array
 from vmj.errors import VmjError
 from vmj.params import Interval, check
 from vmj.sim._quiet import stdout_to_stderr
-from vmj.sim.robot import check_joint_rows, urdf
+from vmj.sim.robot import RobotModel, check_joint_rows, urdf
 from vmj.sim.scene import ARUCO_DICTIONARY, Intrinsics, Scene
 
 with stdout_to_stderr():  # pybullet prints its build time on C-level stdout at import
@@ -103,6 +103,8 @@ def projection_matrix(
 def write_urdf(scene: Scene, path: str | os.PathLike[str]) -> Path:
     """Write the URDF of ``scene.robot`` with the camera link of ``scene.T_tool_cam``."""
     out = Path(path)
+    if not isinstance(scene.robot, RobotModel):
+        raise VmjError(f"rendering needs a DH arm; {scene.robot.name!r} is not one")
     out.write_text(urdf(scene.robot, scene.T_tool_cam))
     return out
 

@@ -41,6 +41,8 @@ class Arm(Protocol):
     @property
     def n_joints(self) -> int: ...
     @property
+    def joint_names(self) -> tuple[str, ...]: ...
+    @property
     def lower(self) -> tuple[float, ...]: ...
     @property
     def upper(self) -> tuple[float, ...]: ...
@@ -62,6 +64,7 @@ class Arm(Protocol):
     def joint_axes(self, q: Array) -> tuple[Array, Array, Array]:
         """World joint axes ``(P, N, 3)``, a point on each ``(P, N, 3)``, tool pose."""
         ...
+
 
 WAM4_TOOL_D = 0.35
 WAM4_BASE_HEIGHT = 0.346
@@ -85,6 +88,11 @@ class RobotModel:
     @property
     def n_joints(self) -> int:
         return len(self.a)
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """``j1 .. jN``, the joints of the URDF :func:`urdf` generates."""
+        return tuple(f"j{i + 1}" for i in range(self.n_joints))
 
     @property
     def lower_array(self) -> Array:
@@ -140,7 +148,9 @@ class RobotModel:
         if T_end is not None:
             end = end @ T_end
         theta = q + np.asarray(self.theta_offset)
-        return dh_pose_soa(theta, np.asarray(self.d), np.asarray(self.a), np.asarray(self.alpha), end)
+        return dh_pose_soa(
+            theta, np.asarray(self.d), np.asarray(self.a), np.asarray(self.alpha), end
+        )
 
     def joint_axes(self, q: Array) -> tuple[Array, Array, Array]:
         """World axes ``z_{j-1}`` ``(P, N, 3)``, origins ``o_{j-1}`` and the tool pose."""

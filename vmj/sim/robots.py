@@ -23,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 
-from vmj.errors import VmjError
 from vmj.params import OneOf, check
 from vmj.sim.robot import WAM4, Arm, RobotModel
 from vmj.sim.urdf import UrdfArm, read_urdf
@@ -154,7 +153,10 @@ WAM4_PRESET = RobotPreset(
 #: joints 1, 3, 5 sit 0.1 rad off zero so that no two axes line up.  The eye-in-hand
 #: camera and board are the WAM's (the same mount on the flange, the same eight-marker
 #: layout 0.6 m ahead); the eye-to-hand camera stands 0.8 m in front of the flange.
-#: The fraction of the box where every marker is seen is measured by
+#: Box: each joint's half-width moves the 16 features by 25 px rms at the nominal pose
+#: (25 px over the rms of the exact Jacobian's column there, eye-in-hand), at most
+#: 0.25 rad (the flange roll turns the image by only some 80 px per radian).  The
+#: fraction of the box where every marker is seen is measured by
 #: ``datasets/robots/robots.sh`` and reported in ``docs/robots.md``.
 _WAM_CAMERA = {
     "mount_xyz": WAM4_PRESET.mount_xyz,
@@ -169,7 +171,7 @@ PANDA_PRESET = RobotPreset(
     name="panda",
     model=UrdfSource("franka_panda/panda.urdf", "panda_link0", "panda_hand", name="panda"),
     nominal=(0.1, -0.75, -0.1, -2.6, 0.1, 3.0, 0.8),
-    half_width=(0.05,) * 7,
+    half_width=(0.028, 0.031, 0.037, 0.024, 0.25, 0.036, 0.25),
     **_WAM_CAMERA,  # type: ignore[arg-type]
 )
 #: KUKA LBR iiwa 7 R800 (7 DOF), ``lbr_iiwa_link_0`` to the flange ``lbr_iiwa_link_7``.
@@ -177,7 +179,7 @@ IIWA_PRESET = RobotPreset(
     name="iiwa",
     model=UrdfSource("kuka_iiwa/model.urdf", "lbr_iiwa_link_0", "lbr_iiwa_link_7", name="iiwa"),
     nominal=(0.1, 0.7, -0.1, -1.7, 0.1, -0.5, 0.1),
-    half_width=(0.05,) * 7,
+    half_width=(0.022, 0.022, 0.025, 0.025, 0.074, 0.037, 0.25),
     **_WAM_CAMERA,  # type: ignore[arg-type]
 )
 #: UFACTORY xArm 6 (6 DOF), ``link_base`` to the flange ``link6``.
@@ -185,7 +187,7 @@ XARM6_PRESET = RobotPreset(
     name="xarm6",
     model=UrdfSource("xarm/xarm6_robot.urdf", "link_base", "link6", name="xarm6"),
     nominal=(0.1, 0.06, -1.56, 0.1, 0.36, 0.1),
-    half_width=(0.05,) * 6,
+    half_width=(0.024, 0.027, 0.026, 0.126, 0.036, 0.25),
     **_WAM_CAMERA,  # type: ignore[arg-type]
 )
 

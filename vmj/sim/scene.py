@@ -204,7 +204,8 @@ class Scene:
         if self.camera == "hand":
             return np.repeat(points[None], P, axis=0)
         R, t = self.robot.pose_soa(np.atleast_2d(np.asarray(q, dtype=np.float64)))
-        return np.einsum("ijp,lj->pli", R, points) + t.T[:, None, :]
+        out: Array = np.einsum("ijp,lj->pli", R, points) + t.T[:, None, :]
+        return out
 
     def with_region(self, lower: Array, upper: Array) -> Scene:
         return replace(

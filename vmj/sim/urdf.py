@@ -167,7 +167,7 @@ class UrdfArm:
         return _to_matrices(R, t)
 
     def joint_axes(self, q: Array) -> tuple[Array, Array, Array]:
-        """World axes ``(P, N, 3)``, a point on each ``(P, N, 3)`` and the tool pose ``(P, 4, 4)``."""
+        """World axes ``(P, N, 3)``, a point on each ``(P, N, 3)``, the tool pose ``(P, 4, 4)``."""
         R, t, axes, origins = self._forward(self._rows(q), None, keep_axes=True)
         return axes, origins, _to_matrices(R, t)
 
@@ -350,7 +350,7 @@ def read_urdf(
         if i not in active
     )
     return UrdfArm(
-        name=name or root.get("name", p.stem),
+        name=name or root.get("name") or p.stem,
         source=p.name if name else os.fspath(p),
         base_link=base,
         tip_link=tip,
