@@ -63,7 +63,9 @@ def test_an_unknown_robot_is_one_sentence_naming_the_known_ones(planar3: RobotPr
         build_scene(robot="ur5")
     assert err.value.param == "robot"
     assert str(err.value) == "robot must be one of wam4, panda, iiwa, xarm6, planar3, got 'ur5'"
-    assert err.value.message_for("--robot").startswith("--robot must be one of wam4, panda, iiwa, xarm6, planar3")
+    assert err.value.message_for("--robot").startswith(
+        "--robot must be one of wam4, panda, iiwa, xarm6, planar3"
+    )
 
 
 def test_a_preset_checks_its_vectors_against_the_model() -> None:

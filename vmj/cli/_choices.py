@@ -21,6 +21,7 @@ from vmj.params import OneOf, Table
 
 __all__ = [
     "BACKEND_NAMES",
+    "CAMERA_NAMES",
     "ESTIMATOR_NAMES",
     "INIT_NAMES",
     "KIND_NAMES",
@@ -30,6 +31,7 @@ __all__ = [
     "SCALE_NAMES",
     "SOURCE_NAMES",
     "Backend",
+    "Camera",
     "Init",
     "Kind",
     "Mode",
@@ -48,6 +50,7 @@ _NAMES: dict[str, tuple[str, str, str]] = {
     "SOURCE_NAMES": (*_COLLECT, "source"),
     "REFERENCE_NAMES": (*_COLLECT, "reference"),
     "KIND_NAMES": ("vmj.data.outliers", "CORRUPT_CONSTRAINTS", "kind"),
+    "CAMERA_NAMES": ("vmj.sim.scene", "SCENE_CONSTRAINTS", "camera"),
     "METHOD_NAMES": (*_ESTIMATOR, "method"),
     "INIT_NAMES": (*_ESTIMATOR, "init"),
     "SCALE_NAMES": (*_ESTIMATOR, "scale"),
@@ -65,6 +68,7 @@ _TYPES = {
     "Init": "INIT_NAMES",
     "Scale": "SCALE_NAMES",
     "Backend": "BACKEND_NAMES",
+    "Camera": "CAMERA_NAMES",
 }
 
 
@@ -86,6 +90,7 @@ if TYPE_CHECKING:
     SCALE_NAMES: tuple[str, ...]
     BACKEND_NAMES: tuple[str, ...]
     ESTIMATOR_NAMES: tuple[str, ...]
+    CAMERA_NAMES: tuple[str, ...]
     Mode = str
     Source = str
     Reference = str
@@ -93,6 +98,7 @@ if TYPE_CHECKING:
     Init = str
     Scale = str
     Backend = str
+    Camera = str
 
 
 def __getattr__(name: str) -> Any:

@@ -16,7 +16,10 @@ from vmj.cli._choices import METHOD_NAMES, Backend
 from vmj.cli._common import complete_names
 
 __all__ = [
+    "ActiveJoints",
     "BackendOption",
+    "BaseLink",
+    "CameraOption",
     "EstimatorList",
     "Gain",
     "JsonOption",
@@ -29,10 +32,12 @@ __all__ = [
     "NoisePx",
     "OptionalKList",
     "Quiet",
+    "RobotOption",
     "ShiftPx",
     "SourceOption",
     "Steps",
     "ThresholdPx",
+    "TipLink",
     "Tol",
 ]
 
@@ -76,6 +81,34 @@ Legs = Annotated[
     ),
 ]
 
+#: ``--robot``: a preset's name or a URDF file, and the chain of a URDF file
+RobotOption = Annotated[
+    str,
+    typer.Option(
+        "--robot",
+        help="Robot: a preset (wam4, panda, iiwa, xarm6) or the path of a .urdf file.",
+    ),
+]
+BaseLink = Annotated[
+    str | None,
+    typer.Option("--base-link", help="URDF robot: the chain's base link (default: the root)."),
+]
+TipLink = Annotated[
+    str | None,
+    typer.Option(
+        "--tip-link", help="URDF robot: the chain's tip (default: the end of the longest chain)."
+    ),
+]
+ActiveJoints = Annotated[
+    str | None,
+    typer.Option(
+        "--active-joints",
+        metavar="<name,...>",
+        help="URDF robot: the joints that move (comma list; default: every revolute joint "
+        "of the chain); the others are held in the middle of their limits.",
+    ),
+]
+
 
 def _estimator_option(names: tuple[str, ...]) -> Any:
     """``--estimator``: a comma list of ``names`` (listed in ``--help``, completed)."""
@@ -95,6 +128,8 @@ if TYPE_CHECKING:
     EstimatorList = str
     #: ``--source``: geometric or image features
     SourceOption = str
+    #: ``--camera``: eye-in-hand or eye-to-hand
+    CameraOption = str
 
 
 def __getattr__(name: str) -> Any:
@@ -113,6 +148,15 @@ def __getattr__(name: str) -> Any:
             typer.Option(
                 "--source",
                 help="Features: geometric (exact projection) or image (render + track).",
+            ),
+        ]
+    elif name == "CameraOption":
+        value = Annotated[
+            _choices.Camera,
+            typer.Option(
+                "--camera",
+                help="Camera: hand (eye-in-hand, on the tool) or world (eye-to-hand: a fixed "
+                "camera watching a board on the tool).",
             ),
         ]
     else:

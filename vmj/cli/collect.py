@@ -1,4 +1,4 @@
-"""``vmj collect``: babble the simulated eye-in-hand WAM into a Parquet memory."""
+"""``vmj collect``: babble a simulated arm (default: the eye-in-hand WAM) into a memory."""
 
 from __future__ import annotations
 
@@ -12,8 +12,20 @@ import typer
 
 from vmj.cli._choices import Mode, Reference
 from vmj.cli._common import command, emit_json, info, parse_floats, progress_bar
-from vmj.cli._options import JsonOption, NoisePx, Quiet, SourceOption
+from vmj.cli._options import (
+    ActiveJoints,
+    BaseLink,
+    CameraOption,
+    JsonOption,
+    NoisePx,
+    Quiet,
+    RobotOption,
+    SourceOption,
+    TipLink,
+)
+from vmj.cli._robot import scene_robot
 from vmj.sim.babble import CollectOptions, collect_chunks, collect_work
+from vmj.sim.robots import DEFAULT_ROBOT
 from vmj.sim.scene import Intrinsics, Scene, build_scene
 
 __all__ = ["app", "collect_command"]
@@ -25,12 +37,25 @@ _D = CollectOptions(n=2000, seed=0)
 _CAMERA = Intrinsics()
 
 
-@command(app, "collect", outputs=("output",))
+@command(app, "collect", inputs=("at",), outputs=("output",))
 def collect_command(
     output: Annotated[
         Path, typer.Option("-o", "--output", help="Parquet file to write (- for stdout).")
     ],
     n: Annotated[int, typer.Option("--n", help="Number of visual-motor pairs.")] = _D.n,
+    robot: RobotOption = DEFAULT_ROBOT,
+    base_link: BaseLink = None,
+    tip_link: TipLink = None,
+    active_joints: ActiveJoints = None,
+    camera: CameraOption = "hand",
+    at: Annotated[
+        Path | None,
+        typer.Option(
+            "--at",
+            help="Record exactly these poses, in order (CSV or Parquet with q_* columns, "
+            "- for stdin) instead of babbling; --n follows the file.",
+        ),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed of every random draw.")] = _D.seed,
     mode: Annotated[
         Mode, typer.Option(help="Babbling: i.i.d. uniform samples or random-walk episodes.")
@@ -75,9 +100,29 @@ def collect_command(
     json_out: JsonOption = False,
     quiet: Quiet = False,
 ) -> None:
-    """Babble the simulated eye-in-hand 4-DOF WAM into a Parquet visual-motor memory."""
+    """Babble a simulated arm into a Parquet visual-motor memory (default: the paper's
+    eye-in-hand 4-DOF WAM)."""
     from vmj.data import io
 
+    scene = build_scene(
+        parse_floats(nominal, "--nominal"),
+        parse_floats(half_width, "--half-width"),
+        robot=scene_robot(robot, base_link, tip_link, active_joints),
+        camera=camera,
+        width=width,
+        height=height,
+        fx=fx,
+        fy=fy,
+        cx=cx,
+        cy=cy,
+    )
+    poses, inputs = None, {}
+    if at is not None:
+        from vmj.data.poses import read_poses
+
+        poses, digest = read_poses(at, scene.n_joints)
+        n = poses.shape[0]
+        inputs = {"at": {"path": os.fspath(at), "hash": digest}}
     opts = CollectOptions(
         n=n,
         seed=seed,
@@ -92,27 +137,27 @@ def collect_command(
     )
     opts.validate()
     io.check_writable(output)
-    scene = build_scene(
-        parse_floats(nominal, "--nominal"),
-        parse_floats(half_width, "--half-width"),
-        width=width,
-        height=height,
-        fx=fx,
-        fy=fy,
-        cx=cx,
-        cy=cy,
-    )
     t0 = time.perf_counter()
     work = collect_work(opts, scene.n_joints)
     show = not quiet and (source == "image" or work >= 200_000)
     with progress_bar(f"collect ({source})", work, enabled=show) as advance:
-        summary = _stream(output, opts, scene, advance)
+        summary = _stream(output, opts, scene, advance, poses, inputs)
     summary["seconds"] = time.perf_counter() - t0
     _report(output, opts, summary, quiet, json_out)
 
 
-def _stream(output: Path, opts: CollectOptions, scene: Scene, advance: Any) -> dict[str, Any]:
-    """Babble into ``output`` piece by piece (memory holds one row group); the counts."""
+def _stream(
+    output: Path,
+    opts: CollectOptions,
+    scene: Scene,
+    advance: Any,
+    at: Any = None,
+    inputs: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Babble into ``output`` piece by piece (memory holds one row group); the counts.
+
+    ``at``: the given poses (:func:`vmj.sim.babble.collect_chunks`), ``inputs`` their file.
+    """
     from vmj.data import io
     from vmj.data.stream import stream_table
 
@@ -122,14 +167,14 @@ def _stream(output: Path, opts: CollectOptions, scene: Scene, advance: Any) -> d
         "options": opts.to_dict(),
         "feature_source": opts.source,
         "scene": scene.to_dict(),
-        "inputs": {},
+        "inputs": inputs or {},
     }
     N, M = scene.n_joints, 2 * (scene.markers.n if scene.markers is not None else 0)
     floats = N + M + (opts.mode == "walk") + (M * N if opts.reference else 0)
     all_visible = lost = 0
     with (
         stream_table(output, io.provenance(step), rows=opts.n, float_columns=floats) as out,
-        contextlib.closing(collect_chunks(scene, opts, progress=advance)) as pieces,
+        contextlib.closing(collect_chunks(scene, opts, progress=advance, at=at)) as pieces,
     ):
         for piece in pieces:
             vis = piece["visible"]

@@ -21,7 +21,10 @@ from vmj.cli._common import (
     split_list,
 )
 from vmj.cli._options import (
+    ActiveJoints,
     BackendOption,
+    BaseLink,
+    CameraOption,
     EstimatorList,
     Gain,
     JsonOption,
@@ -32,15 +35,19 @@ from vmj.cli._options import (
     MemoryPath,
     NoisePx,
     Quiet,
+    RobotOption,
     ShiftPx,
     SourceOption,
     Steps,
     ThresholdPx,
+    TipLink,
     Tol,
 )
+from vmj.cli._robot import scene_robot
 from vmj.estimation.norms import NORMS
 from vmj.estimation.params import WEIGHTINGS
 from vmj.servo.options import CONTROLS, ServoOptions
+from vmj.sim.robots import DEFAULT_ROBOT
 from vmj.sim.scene import CAMERA_HZ, Scene, build_scene
 
 if TYPE_CHECKING:
@@ -204,6 +211,11 @@ def servo_command(
     weighting: WeightingOption = _D.weighting,
     nominal: Region = None,
     half_width: HalfWidth = None,
+    robot: RobotOption = DEFAULT_ROBOT,
+    base_link: BaseLink = None,
+    tip_link: TipLink = None,
+    active_joints: ActiveJoints = None,
+    camera: CameraOption = "hand",
     plot: Plot = None,
     json_out: JsonOption = False,
     require_converged: RequireConverged = False,
@@ -241,7 +253,10 @@ def servo_command(
     # with a scenario, its file gives what the command line does not
     given = {n: getattr(explicit, n) for n in _given(ctx, _FIELDS)}
     opts = sc.servo_options(given) if sc else explicit
-    scene = _scene(sc, nominal, half_width)
+    arm = {"robot": scene_robot(robot, base_link, tip_link, active_joints), "camera": camera}
+    if sc is not None:
+        sc = sc.with_scene(**{n: arm[n] for n in _given(ctx, {"robot", "camera"})})
+    scene = _scene(sc, nominal, half_width, arm)
     opts.validate(scene.n_joints)
     io.check_writable(output)
     if plot is not None:
@@ -252,10 +267,12 @@ def servo_command(
         raise typer.Exit(1)
 
 
-def _scene(sc: Scenario | None, nominal: str | None, half_width: str | None) -> Scene:
+def _scene(
+    sc: Scenario | None, nominal: str | None, half_width: str | None, arm: dict[str, Any]
+) -> Scene:
     """The scene of the run: the scenario's region, or the default one (given ones win)."""
     box = parse_floats(nominal, "--nominal"), parse_floats(half_width, "--half-width")
-    return sc.scene(*box) if sc else build_scene(*box)
+    return sc.scene(*box) if sc else build_scene(*box, **arm)
 
 
 #: the ServoOptions fields that are options of this command under their own name

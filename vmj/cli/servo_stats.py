@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import shlex
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -21,6 +22,9 @@ from vmj.cli._common import (
     split_list,
 )
 from vmj.cli._options import (
+    ActiveJoints,
+    BaseLink,
+    CameraOption,
     EstimatorList,
     Gain,
     KList,
@@ -28,16 +32,21 @@ from vmj.cli._options import (
     MaxStep,
     MemoryPath,
     Quiet,
+    RobotOption,
     Steps,
     ThresholdPx,
+    TipLink,
 )
+from vmj.cli._robot import scene_robot
 from vmj.params import Interval, check
 from vmj.servo.options import DEFAULT_CONDITIONS, ServoOptions, StatsOptions, parse_conditions
 from vmj.sim.babble import CollectOptions, collect
+from vmj.sim.robots import DEFAULT_ROBOT
 from vmj.sim.scene import Scene, build_scene
 
 if TYPE_CHECKING:
     from vmj._types import Array
+    from vmj.servo.scenarios import Scenario
 
 __all__ = ["app", "servo_stats_command"]
 
@@ -56,6 +65,7 @@ _MEMORY_N = [Interval(int, 0, None)]
 
 @command(app, "servo-stats", options=_OPTIONS, inputs=("memory",), outputs=("output", "table"))
 def servo_stats_command(
+    ctx: typer.Context,
     output: Annotated[Path, typer.Option("-o", "--output", help="Per-trial results (Parquet).")],
     table: Annotated[
         Path | None,
@@ -105,11 +115,25 @@ def servo_stats_command(
         int, typer.Option(help="Seed of the trials (and of the babbled memory).")
     ] = _STATS.seed,
     jobs: Annotated[int, typer.Option(help="Worker processes (results do not depend on it).")] = 2,
+    robot: RobotOption = DEFAULT_ROBOT,
+    base_link: BaseLink = None,
+    tip_link: TipLink = None,
+    active_joints: ActiveJoints = None,
+    camera: CameraOption = "hand",
+    scenario: Annotated[
+        str | None,
+        typer.Option(
+            "--scenario",
+            help="A named scenario or .toml file: its task family, scene, region, memory "
+            "recipe and servo options (options given here override it).",
+        ),
+    ] = None,
     quiet: Quiet = False,
 ) -> None:
     """Success rate and median steps over random start/goal pairs, per estimator and condition.
 
-    Without --memory, --memory-n pairs are babbled (seed --seed).
+    Without --memory, --memory-n pairs are babbled (seed --seed); a --scenario babbles its
+    own memory unless --memory or --memory-n is given.
     """
     from vmj.data import io
 
@@ -130,13 +154,33 @@ def servo_stats_command(
             weighting=weighting,
         ),
     )
-    scene = build_scene()
+    arm: dict[str, Any] = {
+        "robot": scene_robot(robot, base_link, tip_link, active_joints),
+        "camera": camera,
+    }
+    typed = _typed(ctx)
+    sc = None
+    if scenario is not None:
+        from vmj.servo.scenarios import find_scenario
+
+        sc = find_scenario(scenario).with_scene(**{n: arm[n] for n in typed & set(arm)})
+        base = {n: getattr(opts.base, n) for n in typed & set(ServoOptions.__dataclass_fields__)}
+        opts = replace(opts, base=sc.servo_options(base))
+    scene = sc.scene() if sc is not None else build_scene(robot=arm["robot"], camera=arm["camera"])
     opts.validate(scene.n_joints)
     check("memory_n", memory_n, _MEMORY_N)
     io.check_writable(output)
     if table is not None:
         io.check_writable(table)
-    _run(opts, scene, output, table, memory, memory_n, memory_half_width, quiet)
+    recipe = sc if sc is not None and not typed & {"memory_n", "memory_half_width"} else None
+    _run(opts, scene, output, table, (memory, memory_n, memory_half_width), quiet, recipe, arm)
+
+
+def _typed(ctx: typer.Context) -> set[str]:
+    """The parameters typed on the command line (the rest keep a scenario's values)."""
+    return {
+        n for n in ctx.params if getattr(ctx.get_parameter_source(n), "name", "") == "COMMANDLINE"
+    }
 
 
 def _run(
@@ -144,22 +188,34 @@ def _run(
     scene: Scene,
     output: Path,
     table: Path | None,
-    memory: Path | None,
-    memory_n: int,
-    memory_half_width: str | None,
+    given_memory: tuple[Path | None, int, str | None],
     quiet: bool,
+    sc: Scenario | None,
+    arm: dict[str, Any],
 ) -> None:
-    """Run every trial, write the results (and the Markdown table), print the table."""
+    """Run every trial, write the results (and the Markdown table), print the table.
+
+    ``given_memory``: the memory file, or the pairs to babble and their box's half-widths;
+    ``sc``: the scenario whose memory recipe and task family the run follows; ``arm``: the
+    robot and camera of the scene.
+    """
     from vmj.data import io
     from vmj.servo.stats import markdown_table, run_stats, summarise, trial_columns
 
-    mem, inputs, parents = _memory(memory, memory_n, memory_half_width, opts.seed, scene)
+    memory, memory_n, memory_half_width = given_memory
+    parents: list[dict[str, Any]] = []
+    if sc is not None and memory is None:
+        pairs, record = sc.memory_pairs()
+        mem, inputs = pairs, ({"memory": record} if record else {})
+    else:
+        mem, inputs, parents = _memory(memory, memory_n, memory_half_width, opts.seed, scene, arm)
+    task = "default" if sc is None else sc.task
     total = len(opts.estimators) * len(opts.conditions) * len(opts.controls) * opts.trials
     t0 = time.perf_counter()
     if any(e.startswith("irls-") for e in opts.estimators):
         kernel_note(opts.base.backend, 0, online=True, quiet=quiet)
     with progress_bar("servo-stats", total, enabled=not quiet) as advance:
-        results = run_stats(scene, mem, opts, progress=advance)
+        results = run_stats(scene, mem, opts, progress=advance, task=task)
     dt = time.perf_counter() - t0
     rows = summarise(results)
     step = {
@@ -170,6 +226,8 @@ def _run(
         "inputs": inputs,
         "summary": rows,
     }
+    if sc is not None:
+        step["scenario"], step["task"] = sc.name, task
     columns = trial_columns(results, scene.n_joints)
     text = markdown_table(rows, legs=opts.base.n_legs)
     if table is None:
@@ -186,7 +244,12 @@ def _run(
 
 
 def _memory(
-    path: Path | None, memory_n: int, half_width: str | None, seed: int, scene: Scene
+    path: Path | None,
+    memory_n: int,
+    half_width: str | None,
+    seed: int,
+    scene: Scene,
+    arm: dict[str, Any],
 ) -> tuple[tuple[Array, Array] | None, dict[str, Any], list[dict[str, Any]]]:
     """The starting memory, what the provenance says of it, and its parents."""
     if path is not None:
@@ -195,7 +258,8 @@ def _memory(
         return None, {}, []
     babble = scene
     if half_width is not None:
-        babble = build_scene(None, parse_floats(half_width, "--memory-half-width"))
+        hw = parse_floats(half_width, "--memory-half-width")
+        babble = build_scene(None, hw, robot=arm["robot"], camera=arm["camera"])
     data = collect(babble, CollectOptions(n=memory_n, seed=seed))
     region = babble.to_dict()["region"]
     inputs = {"memory": {"babbled": memory_n, "seed": seed, "region": region}}

@@ -63,6 +63,7 @@ from vmj.servo.options import ServoOptions, parse_outliers
 from vmj.servo.poses import start_and_goal
 from vmj.servo.sources import JacobianSource, check_memory, make_jacobian_source
 from vmj.servo.stepper import Stepper
+from vmj.servo.tasks import MovingGoalStepper
 from vmj.sim.scene import Scene
 
 # ServoOptions, parse_outliers (vmj.servo.options) and make_jacobian_source
@@ -156,6 +157,7 @@ def servo(
     estimator: LocalJacobianEstimator | None = None,
     s_goal: Array | None = None,
     progress: Callable[[int], None] | None = None,
+    goal_path: Array | None = None,
 ) -> ServoResult:
     """Run one closed loop; see the module docstring.
 
@@ -167,7 +169,8 @@ def servo(
     memory estimator ``opts`` describes (its ``estimator``, ``k``, ``tol``, ``max_iter``,
     ``backend``, ``weighting``: any :class:`LocalJacobianEstimator`, ``init`` and ``scale``
     too), ``s_goal`` the taught goal features (the goal pose is then only used for the
-    position error).
+    position error).  ``goal_path`` ``(T, M)``: the goal's features frame by frame
+    (a moving target, :mod:`vmj.servo.tasks`; its last row is the goal the run must reach).
     """
     N, M = scene.n_joints, scene.n_features
     opts.validate(N)
@@ -185,7 +188,9 @@ def servo(
         stack.enter_context(single_threaded_kernels())
         observe = observer(feature_source(scene, opts, features, stack), opts.noise_px, rng_noise)
         s_star, vis_goal = teach_goal(observe, q_goal, s_goal, N, M)
-        loop = Stepper(
+        moving = {} if goal_path is None else {"goal_path": np.asarray(goal_path, dtype=np.float64)}
+        loop = (Stepper if goal_path is None else MovingGoalStepper)(
+            **moving,  # type: ignore[arg-type]
             opts=opts,
             source=source,
             observe=observe,

@@ -3,11 +3,16 @@
 A scenario file ``NAME.toml`` has up to four tables, every key optional::
 
     description = "one line shown by --list-scenarios"
+    task = "reach-far"  # a family of vmj.servo.tasks (servo-stats; default: "default")
 
     [servo]            # ServoOptions fields by their library names
     estimator = "irls-gm"
     gain = 0.05
     outliers = "occlusion:0.3@60"          # the KIND:F@T grammar (or a list of them)
+
+    [scene]            # the arm and the camera (default: wam4, hand)
+    robot = "panda"    # a preset's name (vmj.sim.robots) or the path of a .urdf file
+    camera = "world"
 
     [region]           # where start and goal are drawn (the scene's babbling box)
     nominal = [0.0, 0.6, 0.0, 1.3]
@@ -42,7 +47,9 @@ import numpy as np
 from vmj._types import Array
 from vmj.errors import VmjError
 from vmj.servo.options import ServoOptions, parse_outliers
+from vmj.servo.tasks import TASKS
 from vmj.sim.babble import CollectOptions, collect
+from vmj.sim.robots import DEFAULT_ROBOT, resolve_robot
 from vmj.sim.scene import Scene, build_scene
 
 __all__ = [
@@ -55,7 +62,8 @@ __all__ = [
 ]
 
 SCENARIO_SUFFIX = ".toml"
-_TABLES = {"description", "servo", "region", "memory", "poses"}
+_TABLES = {"description", "task", "scene", "servo", "region", "memory", "poses"}
+_SCENE_KEYS = {"robot", "camera"}
 _SERVO_FIELDS = {f.name for f in fields(ServoOptions)}
 _REGION_KEYS = {"nominal", "half_width"}
 _MEMORY_KEYS = {"n", "seed", "mode", "nominal", "half_width"}
@@ -83,6 +91,18 @@ class Scenario:
     region: dict[str, Array] = field(default_factory=dict)
     memory: dict[str, Any] = field(default_factory=dict)
     poses: dict[str, Array] = field(default_factory=dict)
+    arm: dict[str, Any] = field(default_factory=dict)
+    task: str = "default"
+
+    def with_scene(self, **arm: Any) -> Scenario:
+        """The scenario with its ``[scene]`` values (``robot``, ``camera``) overridden."""
+        return replace(self, arm={**self.arm, **arm})
+
+    def _build(self, nominal: Any, half_width: Any) -> Scene:
+        robot = self.arm.get("robot", DEFAULT_ROBOT)
+        if isinstance(robot, str):
+            robot = resolve_robot(robot)
+        return build_scene(nominal, half_width, robot=robot, camera=self.arm.get("camera", "hand"))
 
     def servo_options(self, overrides: dict[str, Any] | None = None) -> ServoOptions:
         """The run's options: the defaults, then the file, then ``overrides``."""
@@ -91,7 +111,7 @@ class Scenario:
 
     def scene(self, nominal: Array | None = None, half_width: Array | None = None) -> Scene:
         """The scene whose babbling box start and goal are drawn from (given ones win)."""
-        return build_scene(
+        return self._build(
             self.region.get("nominal") if nominal is None else nominal,
             self.region.get("half_width") if half_width is None else half_width,
         )
@@ -102,7 +122,7 @@ class Scenario:
         n = int(self.memory.get("n", 0))
         if n == 0:
             return None, {}
-        box = build_scene(
+        box = self._build(
             self.memory.get("nominal", self.region.get("nominal")),
             self.memory.get("half_width", self.region.get("half_width")),
         )
@@ -168,6 +188,13 @@ def load_scenario(path: str | Path, name: str | None = None) -> Scenario:
     description = data.get("description", "")
     if not isinstance(description, str):
         raise VmjError(f"scenario {path}: description must be a string")
+    task = data.get("task", "default")
+    if task not in TASKS:
+        raise VmjError(f"scenario {path}: task must be one of {', '.join(TASKS)}, got {task!r}")
+    arm = _keys("scene", data.get("scene", {}), _SCENE_KEYS, path)
+    for key, value in arm.items():
+        if not isinstance(value, str):
+            raise VmjError(f"scenario {path}: scene.{key} must be a string")
     region = _keys("region", data.get("region", {}), _REGION_KEYS, path)
     memory = _keys("memory", data.get("memory", {}), _MEMORY_KEYS, path)
     poses = _keys("poses", data.get("poses", {}), _POSE_KEYS, path)
@@ -185,6 +212,8 @@ def load_scenario(path: str | Path, name: str | None = None) -> Scenario:
         region={k: _vector(path, "region", k, v) for k, v in region.items()},
         memory=memory,
         poses={k: _vector(path, "poses", k, v) for k, v in poses.items()},
+        arm=arm,
+        task=task,
     )
 
 

@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vmj._types import Array
+from vmj.params import OneOf, check
 from vmj.servo.loop import servo
 from vmj.servo.options import (
     DEFAULT_CONDITIONS,
@@ -37,7 +38,11 @@ from vmj.servo.options import (
     condition_name,
     parse_conditions,
 )
+from vmj.servo.tasks import TASKS, draw_trial
 from vmj.sim.scene import Scene
+
+#: the entropy word that separates a trial's task draw from its loop streams
+TASK_STREAM = 18
 
 __all__ = [
     "DEFAULT_CONDITIONS",
@@ -69,17 +74,23 @@ Task = tuple[str, int, str, int]
 _W: dict[str, Any] = {}
 
 
-def _init(scene: Scene, memory: tuple[Array, Array] | None, opts: StatsOptions) -> None:
-    _W["scene"], _W["memory"], _W["opts"] = scene, memory, opts
+def _init(
+    scene: Scene, memory: tuple[Array, Array] | None, opts: StatsOptions, task: str = "default"
+) -> None:
+    _W["scene"], _W["memory"], _W["opts"], _W["task"] = scene, memory, opts, task
 
 
 def _init_worker(
-    parent: int, scene: Scene, memory: tuple[Array, Array] | None, opts: StatsOptions
+    parent: int,
+    scene: Scene,
+    memory: tuple[Array, Array] | None,
+    opts: StatsOptions,
+    task: str = "default",
 ) -> None:
     """A worker process: Ctrl-C is the parent's to handle, and it dies with the parent."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     end_with_parent(parent)
-    _init(scene, memory, opts)
+    _init(scene, memory, opts, task)
 
 
 def end_with_parent(parent: int) -> None:
@@ -120,7 +131,12 @@ def _run_task(task: Task) -> dict[str, Any]:
         control=control,
         seed=trial_seed(opts.seed, trial),
     )
-    r = servo(scene, run_opts, memory=memory)
+    task_name = _W.get("task", "default")
+    if task_name in ("reach-far", "moving-target"):  # poses of their own (vmj.servo.tasks)
+        t = draw_trial(scene, task_name, np.random.default_rng([run_opts.seed, TASK_STREAM]))
+        r = servo(scene, run_opts, t.start, t.goal, memory, goal_path=t.goal_path)
+    else:
+        r = servo(scene, run_opts, memory=memory)
     s = r.summary
     legs = s["leg_steps"]
     return {
@@ -149,6 +165,7 @@ def _pooled(
     memory: tuple[Array, Array] | None,
     opts: StatsOptions,
     progress: Callable[[int], None] | None,
+    task: str = "default",
 ) -> list[dict[str, Any]]:
     """The tasks on ``opts.jobs`` worker processes; any exception (Ctrl-C, a signal)
     terminates the workers at once."""
@@ -158,7 +175,7 @@ def _pooled(
     os.environ["NUMBA_NUM_THREADS"] = "1"  # one core per worker process
     results: list[dict[str, Any]] = []
     try:
-        pool = ctx.Pool(opts.jobs, _init_worker, (os.getpid(), scene, memory, opts))
+        pool = ctx.Pool(opts.jobs, _init_worker, (os.getpid(), scene, memory, opts, task))
     finally:
         if env_threads is None:
             os.environ.pop("NUMBA_NUM_THREADS", None)
@@ -184,9 +201,16 @@ def run_stats(
     memory: tuple[Array, Array] | None,
     opts: StatsOptions,
     progress: Callable[[int], None] | None = None,
+    task: str = "default",
 ) -> list[dict[str, Any]]:
-    """Every trial of the grid, sorted by (estimator order, condition, control, trial)."""
+    """Every trial of the grid, sorted by (estimator order, condition, control, trial).
+
+    ``task``: the family of :mod:`vmj.servo.tasks` (``reach-far`` and ``moving-target``
+    draw trial ``i``'s poses from ``[trial seed, TASK_STREAM]``, the same for every
+    estimator; the others let the loop draw them as always).
+    """
     opts.validate(scene.n_joints)
+    check("task", task, [OneOf(*TASKS)])
     tasks: list[Task] = [
         (e, ci, c, i)
         for e in opts.estimators
@@ -196,7 +220,7 @@ def run_stats(
     ]
     results: list[dict[str, Any]] = []
     if opts.jobs == 1:
-        _init(scene, memory, opts)
+        _init(scene, memory, opts, task)
         try:
             for t in tasks:
                 results.append(_run_task(t))
@@ -205,7 +229,7 @@ def run_stats(
         finally:
             _W.clear()
     else:
-        results = _pooled(tasks, scene, memory, opts, progress)
+        results = _pooled(tasks, scene, memory, opts, progress, task)
     order = {e: i for i, e in enumerate(opts.estimators)}
     controls = {c: i for i, c in enumerate(opts.controls)}
     results.sort(

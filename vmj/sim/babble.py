@@ -18,11 +18,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from vmj._types import Array, BoolArray, FeatureSource, IntArray
 from vmj.errors import VmjError
 from vmj.params import SEED, Interval, OneOf, Table, check, validate
 from vmj.sim.features import exact_jacobian, geometric_features, orthogonal_motion_jacobian
+from vmj.sim.robot import check_joint_rows
 from vmj.sim.scene import CAMERA_HZ, SOURCE_CONSTRAINTS, Scene
 
 __all__ = [
@@ -301,10 +303,15 @@ def _reference_source(
 
 
 def _joint_rows(
-    rng: np.random.Generator, scene: Scene, opts: CollectOptions, chunk: int
+    rng: np.random.Generator, scene: Scene, opts: CollectOptions, chunk: int, at: Array | None
 ) -> Iterator[tuple[Array, dict[str, Any]]]:
-    """Consecutive pieces of the babbled joint rows, with ``episode`` and ``t`` (walk)."""
+    """Consecutive pieces of the babbled joint rows, with ``episode`` and ``t`` (walk),
+    or of the given rows ``at``."""
     lo, hi = scene.region
+    if at is not None:
+        for a in range(0, at.shape[0], chunk):
+            yield at[a : a + chunk], {}
+        return
     if opts.mode == "uniform":
         for a in range(0, opts.n, chunk):
             yield sample_uniform(rng, lo, hi, min(chunk, opts.n - a)), {}
@@ -325,8 +332,12 @@ def collect_chunks(
     opts: CollectOptions,
     progress: Callable[[int], None] | None = None,
     chunk: int = CHUNK_ROWS,
+    at: ArrayLike | None = None,
 ) -> Generator[dict[str, Any], None, None]:
     """Babble in consecutive pieces of at most ``chunk`` rows (memory holds one piece).
+
+    ``at`` (rows ``(n, N)`` inside the joint limits, ``n = opts.n``): record exactly
+    these poses, in this order, instead of sampling the region (mode ``uniform``).
 
     Each piece has the arrays of :func:`collect` for its rows (``sample`` counts on
     from the previous piece); joined, the pieces are :func:`collect`'s arrays, bit
@@ -338,6 +349,7 @@ def collect_chunks(
     opts.validate()
     check_region(scene)
     check("chunk", chunk, [Interval(int, 1, None)])
+    poses = None if at is None else _given_poses(scene, opts, at)
     ss = np.random.SeedSequence(opts.seed)
     rng_sample, rng_noise, rng_ref = (np.random.default_rng(s) for s in ss.spawn(3))
     seen = False
@@ -347,7 +359,7 @@ def collect_chunks(
             m = 2 * (scene.markers.n if scene.markers is not None else 0)
             reference = _reference_source(features, rng_ref, opts, (scene.n_joints, m))
         start = 0
-        for q, extra in _joint_rows(rng_sample, scene, opts, chunk):
+        for q, extra in _joint_rows(rng_sample, scene, opts, chunk, poses):
             s, vis = features(q, rng_noise)
             seen = seen or bool(vis.any())
             piece = {
@@ -372,6 +384,8 @@ def collect_chunks(
                 )
             start += q.shape[0]
             yield piece
+    if not seen and poses is not None:
+        raise VmjError("no marker is visible at any of the given poses")
     if not seen:
         raise VmjError(
             "no marker is visible anywhere in the babbling region; "
@@ -379,10 +393,23 @@ def collect_chunks(
         )
 
 
+def _given_poses(scene: Scene, opts: CollectOptions, at: ArrayLike) -> Array:
+    if opts.mode != "uniform":
+        raise VmjError(f"mode {opts.mode!r} babbles poses of its own; given poses need 'uniform'")
+    try:
+        q = check_joint_rows(scene.robot, at)
+    except VmjError as exc:
+        raise VmjError(f"the given poses: {exc}") from None
+    if q.shape[0] != opts.n:
+        raise VmjError(f"{q.shape[0]} poses given for n = {opts.n} pairs")
+    return q
+
+
 def collect(
     scene: Scene,
     opts: CollectOptions,
     progress: Callable[[int], None] | None = None,
+    at: ArrayLike | None = None,
 ) -> dict[str, Any]:
     """Babble; returns arrays ``q, s, visible, sample`` (+ ``episode, t``, ``J``).
 
@@ -392,5 +419,5 @@ def collect(
     :func:`collect_chunks`, joined (for any ``n``, :func:`collect_chunks` bounds the
     memory).
     """
-    pieces = list(collect_chunks(scene, opts, progress))
+    pieces = list(collect_chunks(scene, opts, progress, at=at))
     return {key: np.concatenate([p[key] for p in pieces]) for key in pieces[0]}

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vmj.errors import ParameterError
 from vmj.params import OneOf, check
 from vmj.sim.robot import WAM4, Arm, RobotModel
 from vmj.sim.urdf import UrdfArm, read_urdf
@@ -33,6 +34,7 @@ __all__ = [
     "WAM4_PRESET",
     "RobotPreset",
     "UrdfSource",
+    "resolve_robot",
     "robot_names",
     "robot_preset",
     "urdf_preset",
@@ -246,3 +248,27 @@ def urdf_preset(
         board_distance=0.5,
         description=f"the chain {first.base_link} -> {first.tip_link} of {p}",
     )
+
+
+def resolve_robot(
+    robot: str,
+    base_link: str | None = None,
+    tip_link: str | None = None,
+    active_joints: tuple[str, ...] | None = None,
+) -> str | RobotPreset:
+    """``robot`` as :func:`vmj.sim.scene.build_scene` takes it: a preset's name stays a
+    name (checked there), the path of a ``.urdf`` file becomes its :func:`urdf_preset`.
+
+    ``base_link``, ``tip_link`` and ``active_joints`` choose the chain of a URDF file;
+    with a preset's name they are an error.
+    """
+    if robot.lower().endswith(".urdf"):
+        return urdf_preset(robot, base_link, tip_link, active_joints)
+    given = [n for n, v in (("base_link", base_link), ("tip_link", tip_link),
+                            ("active_joints", active_joints)) if v is not None]  # fmt: skip
+    if given:
+        value = {"base_link": base_link, "tip_link": tip_link, "active_joints": active_joints}
+        raise ParameterError(
+            given[0], value[given[0]], f"left out unless the robot is a .urdf file (not {robot!r})"
+        )
+    return robot

@@ -19,7 +19,7 @@ import numpy as np
 
 from vmj._types import Array
 from vmj.errors import ParameterError, VmjError
-from vmj.params import Interval, OneOf, Table, check, validate
+from vmj.params import Interval, OneOf, Table, validate
 from vmj.sim.kinematics import matrix_to_rpy, transform
 from vmj.sim.robot import Arm
 from vmj.sim.robots import DEFAULT_ROBOT, PRESETS, RobotPreset, robot_preset
@@ -59,7 +59,7 @@ SOURCE_CONSTRAINTS: Table = {
 
 _POSITIVE = Interval(float, 0, None, closed="neither")
 #: rules of :func:`build_scene`'s camera: image size (px), focal lengths and principal
-#: point (px; ``None``: the image centre)
+#: point (px; ``None``: the image centre), and where it is (:data:`CAMERAS`)
 SCENE_CONSTRAINTS: Table = {
     "width": [Interval(int, 1, None)],
     "height": [Interval(int, 1, None)],
@@ -67,9 +67,8 @@ SCENE_CONSTRAINTS: Table = {
     "fy": [_POSITIVE],
     "cx": [Interval(float, None, None), None],
     "cy": [Interval(float, None, None), None],
+    "camera": [OneOf(*CAMERAS)],
 }
-#: the rule of the scene's ``camera``
-CAMERA_RULE = [OneOf(*CAMERAS)]
 
 
 @dataclass(frozen=True)
@@ -342,9 +341,8 @@ def build_scene(
     where it faces the board at the preset's nominal pose (:func:`tool_board`).
     """
     preset = robot_preset(robot)
-    check("camera", camera, CAMERA_RULE)
-    intrinsics = {"width": width, "height": height, "fx": fx, "fy": fy, "cx": cx, "cy": cy}
-    validate(intrinsics, SCENE_CONSTRAINTS)
+    lens = {"width": width, "height": height, "fx": fx, "fy": fy, "cx": cx, "cy": cy}
+    validate(lens | {"camera": camera}, SCENE_CONSTRAINTS)
     intr = Intrinsics(
         width=width,
         height=height,
