@@ -107,15 +107,36 @@ def draw_trial(scene: Scene, task: str, rng: np.random.Generator) -> Trial:
     return Trial(*draw_start_goal(scene, rng))
 
 
+class _Paused:
+    """A divergence monitor that never fires (while the target moves)."""
+
+    def push(self, error: float) -> bool:
+        return False
+
+    def reset(self) -> None:
+        return None
+
+
 @dataclass
 class MovingGoalStepper(Stepper):
-    """A loop whose goal features follow ``goal_path`` (one row a frame, then the last)."""
+    """A loop whose goal features follow ``goal_path`` (one row a frame, then the last).
+
+    While the goal moves the run neither converges nor is judged diverging (an error
+    that grows because the target runs away is not a divergence); the divergence
+    monitor starts afresh when the goal stops.
+    """
 
     goal_path: Array = field(default_factory=lambda: np.empty((0, 0)))
 
     def _step(self, step: int, progress: Any) -> str | None:
-        self.s_goal = self.goal_path[min(step, len(self.goal_path) - 1)]
-        self._moving = step < len(self.goal_path) - 1
+        last = len(self.goal_path) - 1
+        self.s_goal = self.goal_path[min(step, last)]
+        self._moving = step < last
+        if self._moving and not isinstance(self.monitor, _Paused):
+            self._monitor, self.monitor = self.monitor, _Paused()  # type: ignore[assignment]
+        elif not self._moving and isinstance(self.monitor, _Paused):
+            self.monitor = self._monitor
+            self.monitor.reset()
         return super()._step(step, progress)
 
     def _converged(self, f: Any) -> bool:
