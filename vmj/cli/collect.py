@@ -116,15 +116,9 @@ def collect_command(
         cx=cx,
         cy=cy,
     )
-    poses, inputs = None, {}
-    if at is not None:
-        from vmj.data.poses import read_poses
-
-        poses, digest = read_poses(at, scene.n_joints)
-        n = poses.shape[0]
-        inputs = {"at": {"path": os.fspath(at), "hash": digest}}
+    poses, inputs = _poses(at, scene)
     opts = CollectOptions(
-        n=n,
+        n=n if poses is None else poses.shape[0],
         seed=seed,
         mode=mode,
         source=source,
@@ -144,6 +138,16 @@ def collect_command(
         summary = _stream(output, opts, scene, advance, poses, inputs)
     summary["seconds"] = time.perf_counter() - t0
     _report(output, opts, summary, quiet, json_out)
+
+
+def _poses(at: Path | None, scene: Scene) -> tuple[Any, dict[str, Any]]:
+    """The poses of ``--at`` (or None) and the provenance's record of their file."""
+    if at is None:
+        return None, {}
+    from vmj.data.poses import read_poses
+
+    poses, digest = read_poses(at, scene.n_joints)
+    return poses, {"at": {"path": os.fspath(at), "hash": digest}}
 
 
 def _stream(

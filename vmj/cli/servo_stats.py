@@ -63,6 +63,16 @@ _OPTIONS = {
 _MEMORY_N = [Interval(int, 0, None)]
 
 
+_ScenarioOption = Annotated[
+    str | None,
+    typer.Option(
+        "--scenario",
+        help="A named scenario or .toml file: its task family, scene, region, memory "
+        "recipe and servo options (options given here override it).",
+    ),
+]
+
+
 @command(app, "servo-stats", options=_OPTIONS, inputs=("memory",), outputs=("output", "table"))
 def servo_stats_command(
     ctx: typer.Context,
@@ -120,14 +130,7 @@ def servo_stats_command(
     tip_link: TipLink = None,
     active_joints: ActiveJoints = None,
     camera: CameraOption = "hand",
-    scenario: Annotated[
-        str | None,
-        typer.Option(
-            "--scenario",
-            help="A named scenario or .toml file: its task family, scene, region, memory "
-            "recipe and servo options (options given here override it).",
-        ),
-    ] = None,
+    scenario: _ScenarioOption = None,
     quiet: Quiet = False,
 ) -> None:
     """Success rate and median steps over random start/goal pairs, per estimator and condition.
@@ -159,14 +162,7 @@ def servo_stats_command(
         "camera": camera,
     }
     typed = _typed(ctx)
-    sc = None
-    if scenario is not None:
-        from vmj.servo.scenarios import find_scenario
-
-        sc = find_scenario(scenario).with_scene(**{n: arm[n] for n in typed & set(arm)})
-        base = {n: getattr(opts.base, n) for n in typed & set(ServoOptions.__dataclass_fields__)}
-        opts = replace(opts, base=sc.servo_options(base))
-    scene = sc.scene() if sc is not None else build_scene(robot=arm["robot"], camera=arm["camera"])
+    opts, scene, sc = _scenario(opts, scenario, arm, typed)
     opts.validate(scene.n_joints)
     check("memory_n", memory_n, _MEMORY_N)
     io.check_writable(output)
@@ -174,6 +170,20 @@ def servo_stats_command(
         io.check_writable(table)
     recipe = sc if sc is not None and not typed & {"memory_n", "memory_half_width"} else None
     _run(opts, scene, output, table, (memory, memory_n, memory_half_width), quiet, recipe, arm)
+
+
+def _scenario(
+    opts: StatsOptions, name: str | None, arm: dict[str, Any], typed: set[str]
+) -> tuple[StatsOptions, Scene, Scenario | None]:
+    """The options, scene and scenario of the run: ``--scenario`` (if any) under the
+    options typed here (``typed``), or the scene of ``arm`` (robot and camera)."""
+    if name is None:
+        return opts, build_scene(robot=arm["robot"], camera=arm["camera"]), None
+    from vmj.servo.scenarios import find_scenario
+
+    sc = find_scenario(name).with_scene(**{n: arm[n] for n in typed & set(arm)})
+    base = {n: getattr(opts.base, n) for n in typed & set(ServoOptions.__dataclass_fields__)}
+    return replace(opts, base=sc.servo_options(base)), sc.scene(), sc
 
 
 def _typed(ctx: typer.Context) -> set[str]:
