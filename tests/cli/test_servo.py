@@ -205,7 +205,7 @@ def test_a_scenario_file_of_ones_own(tmp_path: Path, vmj: RunVmj) -> None:
     assert "is not valid TOML" in _one_error_line(vmj("servo", "--scenario", bad, "-o", out).err)
     line = _one_error_line(vmj("servo", "--scenario", "nope", "-o", out).err)
     assert line.startswith(
-        "vmj: error: unknown scenario 'nope'; choose default, marker-leaves, paper-fig7"
+        "vmj: error: unknown scenario 'nope'; choose default, marker-leaves, moving-target-iiwa"
     )
 
 

@@ -35,6 +35,7 @@ from vmj.servo.options import ServoOptions, parse_outliers
 from vmj.servo.poses import check_pose
 from vmj.servo.scenarios import Scenario
 from vmj.sim.babble import CollectOptions, check_region
+from vmj.sim.robots import DEFAULT_ROBOT, RobotPreset, resolve_robot
 from vmj.sim.scene import SCENE_CONSTRAINTS, Scene, build_scene
 
 __all__ = [
@@ -54,6 +55,8 @@ _KEY_OF = {"method": "estimator", "methods": "estimator", "ks": "k", "kind": "ty
 #: the scene's parameters (vectors as comma text, the camera by name)
 _VECTORS = ("nominal", "half_width")
 _CAMERA = tuple(SCENE_CONSTRAINTS)
+#: the arm's keys (:func:`vmj.sim.robots.resolve_robot`)
+_ROBOT = ("robot", "base_link", "tip_link", "active_joints")
 
 
 @contextmanager
@@ -102,10 +105,21 @@ def _fields(cls: type) -> set[str]:
     return {f.name for f in fields(cls)}
 
 
+def _arm(kw: Mapping[str, Any]) -> str | RobotPreset:
+    joints = kw.get("active_joints")
+    return resolve_robot(
+        str(kw.get("robot", DEFAULT_ROBOT)),
+        kw.get("base_link"),
+        kw.get("tip_link"),
+        None if joints is None else items(joints, "active_joints"),
+    )
+
+
 def _scene(kw: Mapping[str, Any]) -> Scene:
     return build_scene(
         _vector(kw.get("nominal"), "nominal"),
         _vector(kw.get("half_width"), "half_width"),
+        robot=_arm(kw),
         **{c: kw[c] for c in _CAMERA if c in kw},
     )
 
@@ -121,7 +135,7 @@ class CollectSpec:
 def collect_spec(kw: Mapping[str, Any]) -> CollectSpec:
     """The options and scene ``vmj collect`` builds from these parameters (checked)."""
     names = _fields(CollectOptions)
-    _unused(kw, names | set(_VECTORS) | set(_CAMERA), "collect")
+    _unused(kw, names | set(_VECTORS) | set(_CAMERA) | set(_ROBOT), "collect")
     opts = CollectOptions(**{k: v for k, v in kw.items() if k in names})
     opts.validate()
     scene = _scene(kw)
@@ -198,7 +212,8 @@ def servo_spec(kw: Mapping[str, Any], given: Collection[str] = ()) -> ServoSpec:
     With a ``scenario``, its file gives the values the plan does not (``given``).
     """
     names = _fields(ServoOptions)
-    _unused(kw, names | set(_VECTORS) | set(_CAMERA) | {"start", "goal", "scenario"}, "servo")
+    allowed = set(_VECTORS) | set(_CAMERA) | set(_ROBOT) | {"start", "goal", "scenario"}
+    _unused(kw, names | allowed, "servo")
     values = {k: v for k, v in kw.items() if k in names}
     values["estimator"] = _one(items(kw["estimator"], "estimator"), "estimator")
     values["k"] = _k_item(_one(items(kw["k"], "k"), "k"))
@@ -209,7 +224,10 @@ def servo_spec(kw: Mapping[str, Any], given: Collection[str] = ()) -> ServoSpec:
     if kw.get("scenario") is not None:
         from vmj.servo.scenarios import find_scenario
 
-        sc = find_scenario(str(kw["scenario"]))
+        arm = {"robot": _arm(kw), "camera": kw.get("camera", "hand")}
+        sc = find_scenario(str(kw["scenario"])).with_scene(
+            **{n: arm[n] for n in ("robot", "camera") if n in given}
+        )
         opts = sc.servo_options({k: v for k, v in values.items() if k in given})
         scene = sc.scene(_vector(kw.get("nominal"), "nominal"),
                          _vector(kw.get("half_width"), "half_width"))  # fmt: skip

@@ -75,9 +75,17 @@ def _collect() -> Declared:
     keys: dict[str, tuple[Any, Any]] = {
         f.name: (hints[f.name], given.get(f.name, f.default)) for f in fields(CollectOptions)
     }
-    keys |= {"nominal": _TEXT, "half_width": _TEXT}
+    keys |= {"nominal": _TEXT, "half_width": _TEXT} | _robot()
     camera = _parameters(build_scene, keyword_only=True)
     return keys | {name: camera[name] for name in SCENE_CONSTRAINTS}  # the camera's rules
+
+
+def _robot() -> dict[str, tuple[Any, Any]]:
+    """The arm: a preset's name or a URDF file, and the chain of a URDF file."""
+    from vmj.sim.robots import DEFAULT_ROBOT
+
+    return {"robot": (str, DEFAULT_ROBOT), "base_link": _TEXT, "tip_link": _TEXT,
+            "active_joints": _TEXT}  # fmt: skip
 
 
 def _parameters(
@@ -116,7 +124,8 @@ def _servo() -> Declared:
     from vmj.servo.options import ServoOptions
 
     run = {"scenario": _TEXT, "start": _TEXT, "goal": _TEXT}
-    return run | ServoOptions.plan_keys() | {"nominal": _TEXT, "half_width": _TEXT}
+    arm: dict[str, tuple[Any, Any]] = {**_robot(), "camera": (str, "hand")}
+    return run | ServoOptions.plan_keys() | {"nominal": _TEXT, "half_width": _TEXT} | arm
 
 
 _DECLARED: dict[str, Callable[[], Declared]] = {
