@@ -168,8 +168,10 @@ def servo_stats_command(
     io.check_writable(output)
     if table is not None:
         io.check_writable(table)
-    recipe = sc if sc is not None and not typed & {"memory_n", "memory_half_width"} else None
-    _run(opts, scene, output, table, (memory, memory_n, memory_half_width), quiet, recipe, arm)
+    recipe = sc is not None and memory is None and not typed & {"memory_n", "memory_half_width"}
+    _run(
+        opts, scene, output, table, (memory, memory_n, memory_half_width), quiet, (sc, recipe), arm
+    )
 
 
 def _scenario(
@@ -200,21 +202,22 @@ def _run(
     table: Path | None,
     given_memory: tuple[Path | None, int, str | None],
     quiet: bool,
-    sc: Scenario | None,
+    scenario: tuple[Scenario | None, bool],
     arm: dict[str, Any],
 ) -> None:
     """Run every trial, write the results (and the Markdown table), print the table.
 
     ``given_memory``: the memory file, or the pairs to babble and their box's half-widths;
-    ``sc``: the scenario whose memory recipe and task family the run follows; ``arm``: the
-    robot and camera of the scene.
+    ``scenario``: the scenario whose task family the run follows and whether its memory
+    recipe gives the memory; ``arm``: the robot and camera of the scene.
     """
     from vmj.data import io
     from vmj.servo.stats import markdown_table, run_stats, summarise, trial_columns
 
     memory, memory_n, memory_half_width = given_memory
+    sc, recipe = scenario
     parents: list[dict[str, Any]] = []
-    if sc is not None and memory is None:
+    if sc is not None and recipe:
         pairs, record = sc.memory_pairs()
         mem, inputs = pairs, ({"memory": record} if record else {})
     else:
