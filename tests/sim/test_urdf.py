@@ -228,3 +228,18 @@ def test_a_broken_urdf_is_one_sentence(
         read_urdf(path, tip_link=tip, active_joints=active)
     with pytest.raises(VmjError, match="cannot read URDF"):
         read_urdf(tmp_path / "missing.urdf")
+
+
+@pytest.mark.parametrize(("robot", "camera"), [("panda", "hand"), ("iiwa", "world")])
+def test_the_rendered_arm_is_tracked_where_the_geometry_says(robot: str, camera: str) -> None:
+    """PyBullet loads the URDF's own meshes; the tracked centres agree with the
+    geometric source (eye-to-hand: the board moves with the tool)."""
+    from vmj.sim.image_source import ImageSource
+
+    scene = build_scene(robot=robot, camera=camera)
+    q = _poses(scene, 3, seed=4)
+    s, vis = geometric_features(scene, q)
+    with ImageSource(scene) as source:
+        s_img, vis_img = source.features(q)
+    assert vis.all() and vis_img.all()
+    assert np.abs(s_img - s).max() < 2.0

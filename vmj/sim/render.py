@@ -36,8 +36,10 @@ from vmj._types import Array
 from vmj.errors import VmjError
 from vmj.params import Interval, check
 from vmj.sim._quiet import stdout_to_stderr
+from vmj.sim.render_arm import load_urdf_arm, pose_to_pybullet
 from vmj.sim.robot import RobotModel, check_joint_rows, urdf
 from vmj.sim.scene import ARUCO_DICTIONARY, Intrinsics, Scene
+from vmj.sim.urdf import UrdfArm
 
 with stdout_to_stderr():  # pybullet prints its build time on C-level stdout at import
     import pybullet as pb
@@ -104,8 +106,9 @@ def write_urdf(scene: Scene, path: str | os.PathLike[str]) -> Path:
     """Write the URDF of ``scene.robot`` with the camera link of ``scene.T_tool_cam``."""
     out = Path(path)
     if not isinstance(scene.robot, RobotModel):
-        raise VmjError(f"rendering needs a DH arm; {scene.robot.name!r} is not one")
-    out.write_text(urdf(scene.robot, scene.T_tool_cam))
+        raise VmjError(f"{scene.robot.name!r} is read from a URDF: it has no generated one")
+    mount = scene.T_tool_cam if scene.camera == "hand" else None
+    out.write_text(urdf(scene.robot, mount))
     return out
 
 
@@ -179,11 +182,17 @@ class Simulation:
     # -- setup -------------------------------------------------------------------------
     def _load_robot(self, tmp: Path) -> int:
         cid = self._cid
+        self._link_names: dict[str, int] = {"link0": -1}
+        self._revolute: list[int] = []
+        if isinstance(self.scene.robot, UrdfArm):
+            loaded = load_urdf_arm(cid, self.scene.robot)
+            self._link_names, self._revolute, self._rigid_with_camera = loaded[1:4]
+            self._tip_link = loaded[4]
+            self._camera_link = -2  # none: the tip's pose times the mount
+            return loaded[0]
         path = write_urdf(self.scene, tmp / "robot.urdf")
         body = int(pb.loadURDF(str(path), useFixedBase=True, physicsClientId=cid))
         n = pb.getNumJoints(body, physicsClientId=cid)
-        self._link_names: dict[str, int] = {"link0": -1}
-        self._revolute: list[int] = []
         for j in range(n):
             info = pb.getJointInfo(body, j, physicsClientId=cid)
             self._link_names[info[12].decode()] = j
@@ -194,9 +203,10 @@ class Simulation:
                 f"the URDF has {len(self._revolute)} revolute joints, "
                 f"the robot model {self.scene.n_joints}"
             )
-        if "camera" not in self._link_names:
+        if "camera" not in self._link_names and self.scene.camera == "hand":
             raise VmjError("the URDF has no camera link")
-        self._camera_link = self._link_names["camera"]
+        self._camera_link = self._link_names.get("camera", -2)
+        self._tip_link = self._link_names["tool"]
         last = self._revolute[-1]
         self._rigid_with_camera = [j for j in range(n) if j >= last]
         return body
@@ -294,6 +304,10 @@ class Simulation:
             raise VmjError(f"expected one pose, got {qa.shape[0]} rows of joint angles")
         for j, angle in zip(self._revolute, qa[0], strict=True):
             pb.resetJointState(self._robot, j, float(angle), physicsClientId=cid)
+        if self.scene.camera == "world":  # the board rides on the tool
+            pos, orn = pose_to_pybullet(self._pose(self._tip_link))
+            for body in self._markers:
+                pb.resetBasePositionAndOrientation(body, pos, orn, physicsClientId=cid)
 
     def _pose(self, link: int) -> Array:
         cid = self._client()
@@ -316,8 +330,12 @@ class Simulation:
         return {name: self._pose(link) for name, link in self._link_names.items()}
 
     def camera_pose(self, q: Array) -> Array:
-        """World pose of the camera link at ``q`` (OpenCV convention: z is the optical axis)."""
+        """World pose of the camera at ``q`` (OpenCV convention: z is the optical axis)."""
         self.set_joints(q)
+        if self.scene.camera == "world":
+            return self.scene.T_world_cam
+        if self._camera_link == -2:
+            return self._pose(self._tip_link) @ self.scene.T_tool_cam
         return self._pose(self._camera_link)
 
     # -- rendering ---------------------------------------------------------------------

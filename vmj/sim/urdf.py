@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import os
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -92,6 +92,8 @@ class UrdfArm:
     active: tuple[int, ...]
     held: tuple[float, ...]
     tool: tuple[float, ...] = tuple(np.eye(4).ravel())
+    #: where the file was read (the renderer loads its meshes); not part of the model
+    path: str = field(default="", compare=False)
 
     @cached_property
     def _plan(self) -> tuple[tuple[Array, ...], Array]:
@@ -357,6 +359,7 @@ def read_urdf(
         joints=tuple(chain),
         active=active,
         held=kept,
+        path=os.fspath(p),
     )
 
 
