@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# docs/robots.md: every robot preset (wam4, panda, iiwa, xarm6), both cameras.
+#  - per preset: a rendered frame of each camera (docs/figures/robots/), its babbling box,
+#    the fraction of the box where every marker is seen, the exact-J singular values;
+#  - servo-stats (100 random start/goal pairs, clean data) of analytic, LLS, IRLS-GM and
+#    Broyden on each task family (default, reach-far, sparse-memory, moving-target),
+#    eye-in-hand; and the eye-to-hand default task of panda and iiwa (analytic, IRLS-GM).
+# Run from the repository root: bash datasets/robots/robots.sh   (TRIALS=100 JOBS=2)
+# Work files go to ${OUT:-out/robots}.  It prints how long it took.
+set -euo pipefail
+OUT=${OUT:-out/robots}
+TRIALS=${TRIALS:-100}
+JOBS=${JOBS:-2}
+mkdir -p "$OUT" docs/figures/robots
+start=$(date +%s)
+stats() {  # name, then the options of vmj servo-stats
+    local name=$1
+    shift
+    vmj servo-stats --trials "$TRIALS" --conditions none --seed 0 --jobs "$JOBS" -q \
+        -o "$OUT/$name.parquet" "$@"
+}
+for robot in wam4 panda iiwa xarm6; do
+    stats "$robot-default" --robot "$robot" --estimator analytic,lls,irls-gm,broyden
+    for task in reach-far sparse-memory moving-target; do
+        stats "$robot-$task" --scenario "$task-$robot" --estimator analytic,lls,irls-gm,broyden
+    done
+done
+for robot in panda iiwa; do
+    stats "$robot-world-default" --robot "$robot" --camera world --estimator analytic,irls-gm
+done
+python datasets/robots/robots_doc.py --runs "$OUT" --seconds "$(($(date +%s) - start))" \
+    --trials "$TRIALS" -o docs/robots.md
+echo "robots.sh: $(($(date +%s) - start)) s"
