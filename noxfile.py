@@ -1,5 +1,5 @@
 """Sessions: tests, lint, typecheck (the default); demo, bench, reproduce, beyond, reproduce_servo,
-servo_stats, core, your_robot, reliability.
+servo_stats, robots, core, your_robot, reliability.
 
 ``nox -l`` lists them; ``nox -s NAME`` runs one.
 """
@@ -116,3 +116,10 @@ def servo_stats(session: nox.Session) -> None:
     """Success rates of the servo loop over many random start/goal pairs."""
     session.install("-e", ".[all]")
     session.run("bash", "datasets/servo/stats.sh", external=True)
+
+
+@nox.session(python=PY)
+def robots(session: nox.Session) -> None:
+    """docs/robots.md: every robot preset and camera, servo tables per task family."""
+    session.install("-e", ".[all]")
+    session.run("bash", "datasets/robots/robots.sh", external=True)

@@ -16,7 +16,10 @@ import numpy as np
 import pyarrow.parquet as pq
 from scipy.stats import binom
 
+from vmj.estimation.kselect import CANDIDATES
+from vmj.servo.options import ServoOptions
 from vmj.servo.stats import wilson_interval
+from vmj.servo.tasks import MOVE_STEPS
 from vmj.sim.features import exact_jacobian, geometric_features
 from vmj.sim.robots import PRESETS
 from vmj.sim.scene import build_scene
@@ -256,7 +259,15 @@ def main() -> None:
         "(the goal's features move for 120 frames).  Success = converged below 1 px; the "
         "success interval is Wilson's 95 % score interval, the steps' interval the "
         "distribution-free 95 % interval of the median (order statistics) over the "
-        "converged trials.  All trials use seed 0: every estimator sees the same pairs.",
+        "converged trials.  All trials use seed 0: every estimator sees the same pairs.  "
+        "A moving target's steps count from the start: the run cannot end before the goal "
+        f"stops ({MOVE_STEPS} frames).",
+        "",
+        "K for more joints: `--k auto` chooses among the candidates "
+        f"{', '.join(map(str, CANDIDATES))} those >= N (`vmj.estimation.kselect`), the "
+        f"servo's default K = {ServoOptions().k} neighbours holds for any N <= {ServoOptions().k}, "
+        "and a memory smaller than N + 1 pairs starts with 2 N orthogonal probing motions; "
+        "no default changes for N = 6 or 7.",
         "",
     ]
     lines += _floors(a.runs)
