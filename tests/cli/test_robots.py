@@ -166,3 +166,24 @@ def test_servo_stats_takes_a_scenario_and_its_task(tmp_path: Path, vmj: RunVmj) 
     step = io.read_provenance(out)["steps"][-1]
     assert (step["scenario"], step["task"]) == ("reach-far-panda", "reach-far")
     assert step["scene"]["robot"]["name"] == "panda" and step["scene"]["camera"] == "world"
+
+
+def test_servo_runs_a_scenarios_task(tmp_path: Path, vmj: RunVmj) -> None:
+    from vmj.servo.stats import TASK_STREAM
+    from vmj.servo.tasks import MOVE_STEPS, draw_trial
+
+    out = tmp_path / "run.parquet"
+    r = vmj("servo", "--scenario", "reach-far-panda", "--estimator", "analytic", "--seed", 4,
+            "-o", out, "--json")  # fmt: skip
+    assert r.code == 0, r.err
+    far = draw_trial(
+        build_scene(robot="panda"), "reach-far", np.random.default_rng([4, TASK_STREAM])
+    )
+    result = io.read_table(out).provenance["steps"][-1]["result"]
+    np.testing.assert_array_equal(result["start"], far.start)
+    np.testing.assert_array_equal(result["goal"], far.goal)
+    r = vmj("servo", "--scenario", "moving-target-panda", "--estimator", "analytic",
+            "--seed", 4, "-o", out, "--json")  # fmt: skip
+    assert r.code == 0, r.err
+    summary = json.loads(r.out)
+    assert summary["status"] == "converged" and summary["steps"] >= MOVE_STEPS

@@ -292,6 +292,22 @@ def _scenario(name: str | None) -> Scenario | None:
     return find_scenario(name)
 
 
+def _task_poses(
+    scene: Scene, task: str, seed: int
+) -> tuple[Array | None, Array | None, Array | None]:
+    """A scenario task's own start, goal and moving goal (``vmj.servo.stats`` draws trial
+    poses the same way); none for the tasks whose poses the loop draws."""
+    if task not in ("reach-far", "moving-target"):
+        return None, None, None
+    import numpy as np
+
+    from vmj.servo.stats import TASK_STREAM
+    from vmj.servo.tasks import draw_trial
+
+    t = draw_trial(scene, task, np.random.default_rng([seed, TASK_STREAM]))
+    return t.start, t.goal, t.goal_path
+
+
 def _pose(text: str | None, option: str, sc: Scenario | None, key: str) -> Array | None:
     if text is not None:
         return parse_floats(text, option)
@@ -336,7 +352,10 @@ class _Run:
         if opts.estimator.startswith("irls-"):
             kernel_note(opts.backend, 0, online=True, quiet=self.quiet)
         with progress_bar(f"servo ({opts.source})", opts.steps + 1, enabled=show) as advance:
-            result = servo(self.scene, opts, start, goal, mem, progress=advance)
+            path = None
+            if self.sc is not None and start is None and goal is None:
+                start, goal, path = _task_poses(self.scene, self.sc.task, opts.seed)
+            result = servo(self.scene, opts, start, goal, mem, progress=advance, goal_path=path)
         step: dict[str, Any] = {
             "step": "servo",
             "seed": opts.seed,
