@@ -81,14 +81,7 @@ Legs = Annotated[
     ),
 ]
 
-#: ``--robot``: a preset's name or a URDF file, and the chain of a URDF file
-RobotOption = Annotated[
-    str,
-    typer.Option(
-        "--robot",
-        help="Robot: a preset (wam4, panda, iiwa, xarm6) or the path of a .urdf file.",
-    ),
-]
+#: the chain of a robot given as a URDF file
 BaseLink = Annotated[
     str | None,
     typer.Option("--base-link", help="URDF robot: the chain's base link (default: the root)."),
@@ -130,6 +123,8 @@ if TYPE_CHECKING:
     SourceOption = str
     #: ``--camera``: eye-in-hand or eye-to-hand
     CameraOption = str
+    #: ``--robot``: a preset's name or a URDF file
+    RobotOption = str
 
 
 def __getattr__(name: str) -> Any:
@@ -148,6 +143,18 @@ def __getattr__(name: str) -> Any:
             typer.Option(
                 "--source",
                 help="Features: geometric (exact projection) or image (render + track).",
+            ),
+        ]
+    elif name == "RobotOption":
+        from vmj.sim.robots import robot_names
+
+        presets = robot_names()
+        value = Annotated[
+            str,
+            typer.Option(
+                "--robot",
+                help=f"Robot: a preset ({', '.join(presets)}) or the path of a .urdf file.",
+                autocompletion=complete_names(presets),
             ),
         ]
     elif name == "CameraOption":
