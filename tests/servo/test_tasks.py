@@ -90,3 +90,28 @@ def test_every_robot_has_a_scenario_of_every_family() -> None:
             scene = sc.scene()
             assert scene.robot == build_scene(robot=robot).robot
             assert sc.with_scene(camera="world").scene().camera == "world"
+
+
+@pytest.mark.parametrize(("robot", "markers"), [("panda", 5), ("xarm6", 3)])
+def test_any_even_feature_count(robot: str, markers: int) -> None:
+    """A board of ``markers`` markers (M = 2 * markers): babble, estimate, servo."""
+    from dataclasses import replace
+
+    from vmj.estimation.estimator import LocalJacobianEstimator
+    from vmj.sim.babble import CollectOptions, collect
+    from vmj.sim.features import exact_jacobian
+    from vmj.sim.robots import PRESETS
+
+    preset = replace(PRESETS[robot], name=f"{robot}-{markers}",
+                     layout=PRESETS[robot].layout[:markers])  # fmt: skip
+    scene = build_scene(robot=preset, camera="world")
+    data = collect(scene, CollectOptions(n=400, seed=0))
+    assert data["s"].shape == (400, 2 * markers)
+    q = data["q"][:5] + 1e-4
+    J = exact_jacobian(scene, q)
+    est = LocalJacobianEstimator("lls", k=60).fit(data["q"], data["s"])
+    J_hat = est.predict(q, geometric_features(scene, q)[0]).J
+    assert np.linalg.norm(J_hat - J) / np.linalg.norm(J) < 0.05
+    r = servo(scene, ServoOptions(estimator="irls-gm", steps=200, seed=1),
+              memory=(data["q"], data["s"]))  # fmt: skip
+    assert r.status == "converged"
