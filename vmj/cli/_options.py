@@ -16,7 +16,10 @@ from vmj.cli._choices import METHOD_NAMES, Backend
 from vmj.cli._common import complete_names
 
 __all__ = [
+    "ActiveJoints",
     "BackendOption",
+    "BaseLink",
+    "CameraOption",
     "EstimatorList",
     "Gain",
     "JsonOption",
@@ -30,11 +33,13 @@ __all__ = [
     "NoisePx",
     "OptionalKList",
     "Quiet",
+    "RobotOption",
     "ServoModelOption",
     "ShiftPx",
     "SourceOption",
     "Steps",
     "ThresholdPx",
+    "TipLink",
     "Tol",
 ]
 
@@ -103,6 +108,27 @@ Legs = Annotated[
     ),
 ]
 
+#: the chain of a robot given as a URDF file
+BaseLink = Annotated[
+    str | None,
+    typer.Option("--base-link", help="URDF robot: the chain's base link (default: the root)."),
+]
+TipLink = Annotated[
+    str | None,
+    typer.Option(
+        "--tip-link", help="URDF robot: the chain's tip (default: the end of the longest chain)."
+    ),
+]
+ActiveJoints = Annotated[
+    str | None,
+    typer.Option(
+        "--active-joints",
+        metavar="<name,...>",
+        help="URDF robot: the joints that move (comma list; default: every revolute joint "
+        "of the chain); the others are held in the middle of their limits.",
+    ),
+]
+
 
 def _estimator_option(names: tuple[str, ...]) -> Any:
     """``--estimator``: a comma list of ``names`` (listed in ``--help``, completed)."""
@@ -122,6 +148,10 @@ if TYPE_CHECKING:
     EstimatorList = str
     #: ``--source``: geometric or image features
     SourceOption = str
+    #: ``--camera``: eye-in-hand or eye-to-hand
+    CameraOption = str
+    #: ``--robot``: a preset's name or a URDF file
+    RobotOption = str
 
 
 def __getattr__(name: str) -> Any:
@@ -140,6 +170,27 @@ def __getattr__(name: str) -> Any:
             typer.Option(
                 "--source",
                 help="Features: geometric (exact projection) or image (render + track).",
+            ),
+        ]
+    elif name == "RobotOption":
+        from vmj.sim.robots import robot_names
+
+        presets = robot_names()
+        value = Annotated[
+            str,
+            typer.Option(
+                "--robot",
+                help=f"Robot: a preset ({', '.join(presets)}) or the path of a .urdf file.",
+                autocompletion=complete_names(presets),
+            ),
+        ]
+    elif name == "CameraOption":
+        value = Annotated[
+            _choices.Camera,
+            typer.Option(
+                "--camera",
+                help="Camera: hand (eye-in-hand, on the tool) or world (eye-to-hand: a fixed "
+                "camera watching a board on the tool).",
             ),
         ]
     else:

@@ -21,7 +21,10 @@ from vmj.cli._common import (
     split_list,
 )
 from vmj.cli._options import (
+    ActiveJoints,
     BackendOption,
+    BaseLink,
+    CameraOption,
     EstimatorList,
     Gain,
     JsonOption,
@@ -32,16 +35,20 @@ from vmj.cli._options import (
     MemoryPath,
     NoisePx,
     Quiet,
+    RobotOption,
     ServoModelOption,
     ShiftPx,
     SourceOption,
     Steps,
     ThresholdPx,
+    TipLink,
     Tol,
 )
+from vmj.cli._robot import scene_robot
 from vmj.estimation.norms import NORMS
 from vmj.estimation.params import WEIGHTINGS
 from vmj.servo.options import CONTROLS, ServoOptions
+from vmj.sim.robots import DEFAULT_ROBOT
 from vmj.sim.scene import CAMERA_HZ, Scene, build_scene
 
 if TYPE_CHECKING:
@@ -206,6 +213,11 @@ def servo_command(
     model: ServoModelOption = _D.model,
     nominal: Region = None,
     half_width: HalfWidth = None,
+    robot: RobotOption = DEFAULT_ROBOT,
+    base_link: BaseLink = None,
+    tip_link: TipLink = None,
+    active_joints: ActiveJoints = None,
+    camera: CameraOption = "hand",
     plot: Plot = None,
     json_out: JsonOption = False,
     require_converged: RequireConverged = False,
@@ -243,7 +255,10 @@ def servo_command(
     # with a scenario, its file gives what the command line does not
     given = {n: getattr(explicit, n) for n in _given(ctx, _FIELDS)}
     opts = sc.servo_options(given) if sc else explicit
-    scene = _scene(sc, nominal, half_width)
+    arm = {"robot": scene_robot(robot, base_link, tip_link, active_joints), "camera": camera}
+    if sc is not None:
+        sc = sc.with_scene(**{n: arm[n] for n in _given(ctx, {"robot", "camera"})})
+    scene = _scene(sc, nominal, half_width, arm)
     opts.validate(scene.n_joints)
     io.check_writable(output)
     if plot is not None:
@@ -254,10 +269,12 @@ def servo_command(
         raise typer.Exit(1)
 
 
-def _scene(sc: Scenario | None, nominal: str | None, half_width: str | None) -> Scene:
+def _scene(
+    sc: Scenario | None, nominal: str | None, half_width: str | None, arm: dict[str, Any]
+) -> Scene:
     """The scene of the run: the scenario's region, or the default one (given ones win)."""
     box = parse_floats(nominal, "--nominal"), parse_floats(half_width, "--half-width")
-    return sc.scene(*box) if sc else build_scene(*box)
+    return sc.scene(*box) if sc else build_scene(*box, **arm)
 
 
 #: the ServoOptions fields that are options of this command under their own name
@@ -275,6 +292,22 @@ def _scenario(name: str | None) -> Scenario | None:
     from vmj.servo.scenarios import find_scenario
 
     return find_scenario(name)
+
+
+def _task_poses(
+    scene: Scene, task: str, seed: int
+) -> tuple[Array | None, Array | None, Array | None]:
+    """A scenario task's own start, goal and moving goal (``vmj.servo.stats`` draws trial
+    poses the same way); none for the tasks whose poses the loop draws."""
+    if task not in ("reach-far", "moving-target"):
+        return None, None, None
+    import numpy as np
+
+    from vmj.servo.stats import TASK_STREAM
+    from vmj.servo.tasks import draw_trial
+
+    t = draw_trial(scene, task, np.random.default_rng([seed, TASK_STREAM]))
+    return t.start, t.goal, t.goal_path
 
 
 def _pose(text: str | None, option: str, sc: Scenario | None, key: str) -> Array | None:
@@ -321,7 +354,10 @@ class _Run:
         if opts.estimator.startswith("irls-"):
             kernel_note(opts.backend, 0, online=True, quiet=self.quiet)
         with progress_bar(f"servo ({opts.source})", opts.steps + 1, enabled=show) as advance:
-            result = servo(self.scene, opts, start, goal, mem, progress=advance)
+            path = None
+            if self.sc is not None and start is None and goal is None:
+                start, goal, path = _task_poses(self.scene, self.sc.task, opts.seed)
+            result = servo(self.scene, opts, start, goal, mem, progress=advance, goal_path=path)
         step: dict[str, Any] = {
             "step": "servo",
             "seed": opts.seed,
