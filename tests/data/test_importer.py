@@ -156,12 +156,15 @@ def test_drop_missing_counts_and_keeps_row_numbers(tmp_path: Path) -> None:
         import_log(log, ["q"], ["s", "t"])
     assert info.value.param == "drop_missing"
     assert "column 'q', row 1 (line 3) has a missing or non-finite value ''" in str(info.value)
-    assert "(4 of 6 rows have one)" in str(info.value)
+    # the non-finite features (rows 2 and 3) are lost markers, not missing values
+    assert "(2 of 6 rows have one)" in str(info.value)
     cols, step = import_log(log, ["q"], ["s", "t"], drop_missing=True)
-    np.testing.assert_array_equal(cols["sample"], [0, 4])
-    np.testing.assert_array_equal(cols["q_0"], [1.0, 6.0])
-    np.testing.assert_array_equal(cols["s_0"], [2.0, 7.0])
-    assert (step["rows_read"], step["rows_dropped"], step["rows"]) == (6, 4, 2)
+    np.testing.assert_array_equal(cols["sample"], [0, 2, 3, 4])
+    np.testing.assert_array_equal(cols["q_0"], [1.0, 4.0, 5.0, 6.0])
+    np.testing.assert_array_equal(cols["s_0"], [2.0, 0.0, 0.0, 7.0])
+    np.testing.assert_array_equal(cols["visible_0"], [True, False, False, True])
+    assert (step["rows_read"], step["rows_dropped"], step["rows"]) == (6, 2, 4)
+    assert step["markers_lost"] == 2
 
 
 @pytest.mark.parametrize(

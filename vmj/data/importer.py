@@ -268,16 +268,15 @@ def _nan_as_lost(s: Array, vis: Array | None) -> tuple[Array | None, int]:
     P, M = s.shape
     if M % 2:
         return vis, 0
-    lost = ~np.isfinite(s).reshape(P, -1, 2).all(axis=2)
-    if vis is not None:
-        lost &= vis != 0  # a marker already not visible has features 0
-    n = int(np.count_nonzero(lost))
-    if n == 0:
+    missing = ~np.isfinite(s).reshape(P, -1, 2).all(axis=2)
+    if not missing.any():
         return vis, 0
+    # a marker already not visible is not counted again; its features become 0 as well
+    lost = missing if vis is None else missing & (vis != 0)
     vis = np.ones(lost.shape) if vis is None else vis.copy()
     vis[lost] = 0.0
-    s[np.repeat(lost, 2, axis=1)] = 0.0
-    return vis, n
+    s[np.repeat(missing, 2, axis=1)] = 0.0
+    return vis, int(np.count_nonzero(lost))
 
 
 def _check_roles(log: Log, blocks: dict[str, _Block]) -> None:
