@@ -385,11 +385,11 @@ def collect_chunks(
                 )
             start += q.shape[0]
             yield piece
-    if not seen and poses is not None:
-        raise VmjError("no marker is visible at any of the given poses")
     if not seen:
         raise VmjError(
-            "no marker is visible anywhere in the babbling region; "
+            "no marker is visible at any of the given poses"
+            if poses is not None
+            else "no marker is visible anywhere in the babbling region; "
             "move the region (nominal, half_width) so the camera sees the board"
         )
 
@@ -427,13 +427,10 @@ def collect(
 
 def _available_memory() -> int | None:
     """The bytes this machine can still give (Linux ``MemAvailable``), None if unknown."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
+    with contextlib.suppress(OSError, ValueError, IndexError), open("/proc/meminfo") as fh:
+        for line in fh:
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
     return None
 
 
