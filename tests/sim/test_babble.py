@@ -354,7 +354,9 @@ def test_a_memory_that_cannot_be_held_is_refused_before_any_work(
 
     scene = default_scene()
     row = 8 * (scene.n_joints + scene.n_features + 1) + scene.n_features // 2  # 352 bytes
-    monkeypatch.setattr(babble, "_available_memory", lambda: 2 * row * 1000)
+    from vmj.sim import budget
+
+    monkeypatch.setattr(budget, "_available_memory", lambda: 2 * row * 1000)
     babble.check_in_memory(1000, scene)  # exactly what fits
     with pytest.raises(ParameterError, match="at most about 1000 here") as info:
         babble.collect(scene, babble.CollectOptions(n=1001, seed=0))

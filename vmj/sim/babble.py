@@ -21,8 +21,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vmj._types import Array, BoolArray, FeatureSource, IntArray
-from vmj.errors import ParameterError, VmjError
+from vmj.errors import VmjError
 from vmj.params import SEED, Interval, OneOf, Table, check, validate
+from vmj.sim.budget import check_in_memory
 from vmj.sim.features import exact_jacobian, geometric_features, orthogonal_motion_jacobian
 from vmj.sim.robot import check_joint_rows
 from vmj.sim.scene import CAMERA_HZ, SOURCE_CONSTRAINTS, Scene
@@ -423,30 +424,3 @@ def collect(
     check_in_memory(opts.n, scene, with_reference=opts.reference is not None)
     pieces = list(collect_chunks(scene, opts, progress, at=at))
     return {key: np.concatenate([p[key] for p in pieces]) for key in pieces[0]}
-
-
-def _available_memory() -> int | None:
-    """The bytes this machine can still give (Linux ``MemAvailable``), None if unknown."""
-    with contextlib.suppress(OSError, ValueError, IndexError), open("/proc/meminfo") as fh:
-        for line in fh:
-            if line.startswith("MemAvailable:"):
-                return int(line.split()[1]) * 1024
-    return None
-
-
-def check_in_memory(n: int, scene: Scene, *, with_reference: bool = False) -> None:
-    """Refuse ``n`` pairs that :func:`collect`'s arrays (``q, s, visible``, the sample
-    index, ``J`` with a reference; held twice while the pieces are joined) cannot fit
-    in the memory still available, before anything is allocated (a
-    :class:`~vmj.errors.ParameterError` naming ``n``)."""
-    N, M = scene.n_joints, scene.n_features
-    row = 8 * (N + M + 1) + M // 2 + (8 * M * N if with_reference else 0)
-    free = _available_memory()
-    if free is not None and 2 * n * row > free:
-        raise ParameterError(
-            "n",
-            n,
-            f"at most about {free // (2 * row)} here: {n} pairs held in memory take "
-            f"{2 * n * row / 1e9:.1f} GB ({2 * row} bytes a pair) and {free / 1e9:.1f} GB "
-            "is available",
-        )
