@@ -63,6 +63,9 @@ def bench(session: nox.Session) -> None:
     session.run("python", "benchmarks/bench_servo.py", *quick)
     session.run("python", "benchmarks/bench_weighting.py", *quick)
     session.run("python", "benchmarks/bench_sweep.py", *quick)
+    session.run("python", "benchmarks/bench_models.py")
+    session.run("python", "benchmarks/bench_robots.py")
+    session.run("python", "benchmarks/bench_controller.py")
 
 
 @nox.session(python=PY)
@@ -79,9 +82,11 @@ def reproduce(session: nox.Session) -> None:
 
 @nox.session(python=PY)
 def beyond(session: nox.Session) -> None:
-    """The study beyond the paper alone (weightings, ransac start, K auto): docs/beyond-paper.md."""
+    """The study beyond the paper alone (weightings, ransac start, K auto; the local models):
+    docs/beyond-paper.md and docs/beyond-paper-models.md."""
     session.install("-e", ".[all]")
     session.run("bash", "datasets/beyond-paper/study.sh", external=True)
+    session.run("bash", "datasets/beyond-paper/models.sh", external=True)
 
 
 @nox.session(python=PY)
