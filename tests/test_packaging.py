@@ -30,6 +30,7 @@ OPTIONAL = sorted(EXTRAS)
 NEEDS_EXTRA = {
     "vmj.estimation._kernel",
     "vmj.estimation._kernel_solve",
+    "vmj.estimation._kernel_block",
     "vmj.estimation._kernel_search",
 }
 

@@ -3,7 +3,7 @@
 The same algorithm as the numpy loop (:mod:`vmj.estimation._loop`), statement for
 statement: the starts of :mod:`vmj.estimation.starts` that have a compiled twin
 (``StartRule.kernel_code``: centred, literal, ones, warm) computed here, the others
-(ransac) computed in numpy and passed in; the same sort-based medians of the scale, the
+(ransac) computed in numpy and passed in; the same medians of the scale (by selection), the
 same eigenvalue pseudo-inverse of each block's weighted normal equations (here by an
 in-register Jacobi eigen-solver instead of LAPACK), so the two agree to rounding. A block
 is ``d`` consecutive columns of ``dS`` (``d = M`` for pair weighting). Imported only when
@@ -25,15 +25,13 @@ from numpy.typing import NDArray
 
 from vmj._types import Array
 from vmj.errors import VmjError
-from vmj.estimation._kernel_solve import Neighbourhood, mad, residuals, wls
+from vmj.estimation._kernel_block import Cfg, block, model_start, weight, x_scale
+from vmj.estimation._kernel_block import start as block_start
+from vmj.estimation._kernel_solve import wls
 from vmj.estimation.config import IrlsConfig, LoopOut, Problem, Start
+from vmj.estimation.models import SCALE_RULES
 from vmj.estimation.result import (
-    F_ALL_WEIGHTS_ZERO,
-    F_INIT_DEGENERATE,
     F_NON_FINITE,
-    F_ZERO_SCALE,
-    INIT_CUTOFF,
-    TINY,
 )
 from vmj.estimation.scale import SCALES
 
@@ -41,30 +39,6 @@ __all__ = ["KERNEL_CODES", "Memory", "run", "weights"]
 
 #: the norm codes :func:`weight` computes (least squares, L1, Huber, Tukey, GM, Cauchy)
 KERNEL_CODES: tuple[int, ...] = (0, 1, 2, 3, 4, 5)
-
-
-@njit(cache=True, inline="always")
-def weight(code: int, p: float, z: float) -> float:  # pragma: no cover - compiled
-    """The IRLS weight ``w(z)`` of the norm ``code`` with tuning constant ``p``; NaN for a
-    code not in :data:`KERNEL_CODES` (never reached: :func:`run` refuses it first)."""
-    if code == 0:  # least squares
-        return 1.0
-    if code == 1:  # L1
-        return 1.0 / max(abs(z), p)
-    if code == 2:  # Huber
-        return p / max(abs(z), p)
-    if code == 3:  # Tukey biweight
-        u = (z / p) ** 2
-        if u <= 1.0:
-            return (1.0 - u) ** 2
-        return 0.0
-    if code == 4:  # Geman-McClure
-        c2 = p * p
-        d = c2 + z * z
-        return 2.0 * c2 / (d * d)
-    if code == 5:  # Cauchy
-        return 1.0 / (1.0 + (z / p) ** 2)
-    return math.nan
 
 
 @njit(cache=True)
@@ -81,22 +55,6 @@ def weights(code: int, p: float, z: Array) -> Array:
     return out
 
 
-class _Cfg(NamedTuple):
-    """The config as the kernel's scalars: norm code and constant, scale rule index,
-    tol, max_iter, rcond, block width, start code (-1: the start's weights are given),
-    and whether the block solves by Cholesky first (a richer model's design)."""
-
-    code: int
-    p: float
-    scale: int
-    tol: float
-    max_iter: int
-    rcond: float
-    d: int
-    start: int
-    fast: bool = False
-
-
 class Memory(NamedTuple):
     """Neighbourhoods by reference: memory rows ``q`` ``(P, N)``, ``s`` ``(P, M)``, the
     queries ``q_c`` ``(B, N)``, ``s_c`` ``(B, M)`` and neighbour rows ``idx`` ``(B, K)``;
@@ -108,143 +66,6 @@ class Memory(NamedTuple):
     q_c: Array
     s_c: Array
     idx: NDArray[np.int64]
-
-
-@njit(cache=True)
-def _x_scale(
-    nb: Neighbourhood, c0: int, d: int, x: Array, buf: Array
-) -> tuple[float, float, bool]:  # pragma: no cover - compiled
-    """Eq. (7) on the block norms ``x_k = ||ds_k||`` of columns ``c0 : c0 + d``."""
-    Sb, vidx, n = nb[1], nb[2], nb[3]
-    for j in range(n):
-        k = vidx[j]
-        acc = 0.0
-        for m in range(d):
-            acc += Sb[k, c0 + m] * Sb[k, c0 + m]
-        x[k] = math.sqrt(acc)
-    return mad(x, vidx, n, buf)
-
-
-@njit(cache=True)
-def _reweight(
-    nb: Neighbourhood,
-    c0: int,
-    Jt: Array,
-    sigma: float,
-    cfg: _Cfg,
-    w: Array,
-    work: tuple[Array, Array, Array, Array, Array, Array, Array, Array, Array, Array, Array],
-) -> tuple[float, bool]:  # pragma: no cover - compiled
-    """The norm's weights ``w`` of the block's residuals under ``Jt`` (N, d); the scale
-    re-estimated from them first under ``scale="residual"``.  Returns ``(sigma, any
-    weight > 0)``."""
-    e, r, buf = work[6], work[7], work[8]
-    vidx, n = nb[2], nb[3]
-    residuals(nb, c0, Jt, e, r)
-    if cfg.scale == 1:
-        sig_e, _, zero_e = mad(e, vidx, n, buf)
-        if not zero_e:
-            sigma = sig_e
-    anyw = False
-    for j in range(n):
-        k = vidx[j]
-        w[k] = weight(cfg.code, cfg.p, e[k] / sigma)
-        if w[k] > 0.0:
-            anyw = True
-    return sigma, anyw
-
-
-@njit(cache=True)
-def _start(
-    nb: Neighbourhood,
-    c0: int,
-    cfg: _Cfg,
-    J0b: Array,
-    w: Array,
-    Jp: Array,
-    work: tuple[Array, Array, Array, Array, Array, Array, Array, Array, Array, Array, Array],
-) -> tuple[float, int]:  # pragma: no cover - compiled
-    """A start of :data:`vmj.estimation.starts.STARTS` with a kernel code, on one block:
-    ``w`` (K,) and ``Jp`` (N, d) filled; returns ``(sigma, flags)``.  Statement for
-    statement :mod:`vmj.estimation.starts` (centred 0, literal 1, ones 2, warm 3)."""
-    buf, x = work[8], work[10]
-    vidx, n = nb[2], nb[3]
-    N, d = Jp.shape
-    sigma, med, zero = _x_scale(nb, c0, d, x, buf)
-    flags = F_ZERO_SCALE if zero else 0
-    if cfg.start == 3:  # warm: the norm's weights of J0's residuals
-        for m in range(d):
-            for a in range(N):
-                Jp[a, m] = J0b[c0 + m, a]
-        sigma, _ = _reweight(nb, c0, Jp, sigma, cfg, w, work)
-    else:
-        for j in range(n):
-            k = vidx[j]
-            if cfg.start == 1:
-                w[k] = 1.0 if x[k] <= INIT_CUTOFF * sigma else 0.0
-            elif cfg.start == 0:
-                w[k] = 1.0 if abs(x[k] - med) <= INIT_CUTOFF * sigma else 0.0
-            else:
-                w[k] = 1.0
-    kept = 0
-    for j in range(n):
-        if w[vidx[j]] > 0.0:
-            kept += 1
-    if kept < N:
-        for j in range(n):
-            w[vidx[j]] = 1.0
-        flags |= F_INIT_DEGENERATE
-    return sigma, flags
-
-
-@njit(cache=True)
-def _block(
-    nb: Neighbourhood,
-    c0: int,
-    sigma: float,
-    cfg: _Cfg,
-    w: Array,
-    Jp: Array,
-    work: tuple[Array, Array, Array, Array, Array, Array, Array, Array, Array, Array, Array],
-    J_out: Array,
-) -> tuple[int, bool, float, int, int, float]:  # pragma: no cover - compiled
-    """Fig. 4's loop for one block; ``w`` holds the start weights, ``Jp`` (N, d) the
-    previous J.  Writes ``J_out`` (M, N) rows ``c0 : c0 + d``; ``w`` ends as the last
-    solve's weights.  Returns (iterations, converged, sigma, flags, rank, cond)."""
-    ws = work[:6]  # G, R, Jt, V, lam, T of the solve
-    Jt, w_used = work[2], work[9]
-    N, d = Jp.shape
-    K = w.shape[0]
-    sigma_used = sigma
-    rank, cond = 0, math.nan
-    for t in range(1, cfg.max_iter + 1):
-        rank, cond = wls(nb, c0, w, cfg.rcond, ws, cfg.fast)
-        for m in range(d):
-            for a in range(N):
-                J_out[c0 + m, a] = Jt[a, m]
-        sigma_used = sigma
-        d2 = 0.0
-        n2 = 0.0
-        for a in range(N):
-            for m in range(d):
-                dd = Jt[a, m] - Jp[a, m]
-                d2 += dd * dd
-                n2 += Jt[a, m] * Jt[a, m]
-        if math.sqrt(d2) <= cfg.tol * max(math.sqrt(n2), TINY):
-            return t, True, sigma_used, 0, rank, cond
-        if t == cfg.max_iter:
-            return t, False, sigma_used, 0, rank, cond
-        for k in range(K):
-            w_used[k] = w[k]
-        sigma, anyw = _reweight(nb, c0, Jt, sigma, cfg, w, work)
-        if not anyw:
-            for k in range(K):
-                w[k] = w_used[k]
-            return t, False, sigma_used, F_ALL_WEIGHTS_ZERO, rank, cond
-        for a in range(N):
-            for m in range(d):
-                Jp[a, m] = Jt[a, m]
-    return 0, False, sigma_used, 0, rank, cond
 
 
 @njit(cache=True)
@@ -292,7 +113,7 @@ def _kernel(
     mem: tuple[Array, Array, Array, Array, NDArray[np.int64]],
     by_ref: bool,
     start: tuple[Array, Array, NDArray[np.int64], Array, bool],
-    cfg: _Cfg,
+    cfg: Cfg,
     out: tuple[Array, Array, Array, Array, Array, Array, Array, Array],
 ) -> None:  # pragma: no cover - compiled
     valid, skip = prob[2], prob[3]
@@ -327,7 +148,21 @@ def _kernel(
             np.empty(K),
             np.zeros(K),
             np.zeros(K),
+            np.empty((N, K if cfg.fast else 0)),
+            np.empty((M, K if cfg.fast else 0)),
+            np.empty(K if cfg.fast else 0),
+            np.empty((N, K if cfg.fast else 0)),
+            np.empty(K if cfg.fast else 0),
+            np.empty(K if cfg.fast else 0),
         )
+        if cfg.fast:  # the valid neighbours along the last axis (gram_t, residuals_t)
+            XT, ST = work[11], work[12]
+            for j in range(n):
+                k = vidx[j]
+                for a in range(N):
+                    XT[a, j] = Qb[k, a]
+                for m in range(M):
+                    ST[m, j] = Sb[k, m]
         Jp = np.zeros((N, d))
         nb = (Qb, Sb, vidx, n)
         for blk in range(L):
@@ -336,11 +171,13 @@ def _kernel(
             if skip[b]:  # not iterated: the eq. (7) scale of its valid neighbours only
                 if cfg.start >= 0:
                     sigma_out[b, blk] = (
-                        _x_scale(nb, c0, d, work[10], work[8])[0] if n > 0 else math.nan
+                        x_scale(nb, c0, d, work[10], work[8])[0] if n > 0 else math.nan
                     )
                 continue
             if cfg.start >= 0:
-                sig, f0 = _start(nb, c0, cfg, J0[b], w, Jp, work)
+                sig, f0 = block_start(nb, c0, cfg, J0[b], w, Jp, work)
+                if cfg.fast:
+                    sig, f0 = model_start(nb, c0, cfg, w, Jp, sig, f0, work)
             else:
                 sig, f0 = sig0[b, blk], flags0[b, blk]
                 for k in range(K):
@@ -348,7 +185,7 @@ def _kernel(
                 for a in range(N):
                     for m in range(d):
                         Jp[a, m] = J0[b, c0 + m, a] if has_J0 else 0.0
-            it, conv, sig, f, rank, cond = _block(nb, c0, sig, cfg, w, Jp, work, J_out[b])
+            it, conv, sig, f, rank, cond = block(nb, c0, sig, cfg, w, Jp, work, J_out[b])
             if cond < 0.0:  # a Cholesky solve: rank and cond of the last solve's weights
                 rank, cond = wls(nb, c0, w, cfg.rcond, work[:6], False)
             it_out[b, blk] = it
@@ -398,7 +235,7 @@ def run(
         w0 = np.ascontiguousarray(st.w0, dtype=np.float64)
     else:
         w0 = np.zeros((1, 1, 1))
-    kcfg = _Cfg(
+    kcfg = Cfg(
         code,
         float(cfg.norm.kernel_params()[0]),
         SCALES.index(cfg.scale),
@@ -408,6 +245,8 @@ def run(
         int(d),
         -1 if given else int(start_code),
         bool(cfg.joints > 0),
+        SCALE_RULES.index(cfg.model.scale) if cfg.joints else 0,
+        float(cfg.model.scale_factor),
     )
     e2, e1, ei = np.zeros((1, 1)), np.zeros((1, 1, 1)), np.zeros((1, 1), dtype=np.int64)
     refs = (e2, e2, e2, e2, ei) if mem is None else tuple(np.ascontiguousarray(a) for a in mem)

@@ -21,10 +21,12 @@ __all__ = [
     "Neighbourhood",
     "Workspace",
     "chol_solve",
+    "gram_t",
     "jacobi_eigh",
     "mad",
     "median_sorted",
     "residuals",
+    "residuals_t",
     "wls",
 ]
 
@@ -37,8 +39,12 @@ Workspace = tuple[Array, Array, Array, Array, Array, Array]
 
 @njit(cache=True)
 def median_sorted(buf: Array, n: int) -> float:  # pragma: no cover - compiled
-    s = np.sort(buf[:n])
-    med: float = 0.5 * (s[(n - 1) // 2] + s[n // 2])
+    """The median of ``buf[:n]`` (finite values): the same two order statistics as a sort
+    gives, found by selection (O(n))."""
+    hi = n // 2
+    s = np.partition(buf[:n], hi)
+    lo = s[hi] if n % 2 else np.max(s[:hi])
+    med: float = 0.5 * (lo + s[hi])
     return med
 
 
@@ -244,3 +250,60 @@ def residuals(
         for m in range(M):
             acc += r[m] * r[m]
         e[k] = math.sqrt(acc)
+
+
+@njit(cache=True, fastmath=True)
+def gram_t(
+    XT: Array, ST: Array, n: int, c0: int, wc: Array, wx: Array, G: Array, R: Array
+) -> None:  # pragma: no cover - compiled
+    """A richer model's weighted normal equations, ``G = X^T W X`` (p, p) and ``R = X^T W
+    dS`` (p, d) of columns ``c0 : c0 + d``, from the valid neighbours laid out along the
+    last axis (``XT`` (p, n), ``ST`` (M, n), weights ``wc`` (n,)) so the sums over the
+    neighbours vectorise; ``wx`` (p, n) is work.  Solved by :func:`chol_solve`."""
+    p = XT.shape[0]
+    d = R.shape[1]
+    for a in range(p):
+        for j in range(n):
+            wx[a, j] = wc[j] * XT[a, j]
+    for a in range(p):
+        for c in range(a, p):
+            acc = 0.0
+            for j in range(n):
+                acc += wx[a, j] * XT[c, j]
+            G[a, c] = acc
+            G[c, a] = acc
+        for m in range(d):
+            acc = 0.0
+            for j in range(n):
+                acc += wx[a, j] * ST[c0 + m, j]
+            R[a, m] = acc
+
+
+@njit(cache=True, fastmath=True)
+def residuals_t(
+    XT: Array,
+    ST: Array,
+    vidx: NDArray[np.int64],
+    n: int,
+    c0: int,
+    Jt: Array,
+    e: Array,
+    r: Array,
+    acc: Array,
+) -> None:  # pragma: no cover - compiled
+    """:func:`residuals` on the layout of :func:`gram_t`: ``e[vidx[j]] = ||ds_j - J x_j||``
+    on the block's columns; ``r``, ``acc`` (n,) work."""
+    p, d = Jt.shape
+    for j in range(n):
+        acc[j] = 0.0
+    for m in range(d):
+        for j in range(n):
+            r[j] = ST[c0 + m, j]
+        for a in range(p):
+            jam = Jt[a, m]
+            for j in range(n):
+                r[j] -= jam * XT[a, j]
+        for j in range(n):
+            acc[j] += r[j] * r[j]
+    for j in range(n):
+        e[vidx[j]] = math.sqrt(acc[j])

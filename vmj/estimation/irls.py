@@ -341,7 +341,7 @@ def run(
 
         p = Problem(dQ, dS, valid, skip, J0)  # one pass: the kernel holds no stack temporaries
         rule = rule_of(p, cfg)
-        st = None if rule.kernel_code >= 0 and cfg.joints == 0 else start_of(p, cfg)
+        st = None if rule.kernel_code >= 0 else start_of(p, cfg)  # a model's scale too
         return _fit(_refit(p, cfg, _kernel.run(p, st, cfg, rule.kernel_code)), p, flags0, cfg)
     fits = []
     step = cfg.queries_per_pass(L)

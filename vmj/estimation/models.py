@@ -87,15 +87,19 @@ class Model:
         if self.linear:
             return dQ
         B, K, N = dQ.shape
-        cols = [dQ]
+        X = np.empty((B, K, self.n_unknowns(N)))
+        X[:, :, :N] = dQ
+        col = N
         if self.intercept:
-            cols.append(np.ones((B, K, 1)))
+            X[:, :, col] = 1.0
+            col += 1
         for mono in _monomials(N, self.order):
-            c = dQ[:, :, mono[0]].copy()
-            for a in mono[1:]:
+            c = X[:, :, col]
+            np.multiply(dQ[:, :, mono[0]], dQ[:, :, mono[1]], out=c)
+            for a in mono[2:]:
                 c *= dQ[:, :, a]
-            cols.append(c[:, :, None])
-        return np.ascontiguousarray(np.concatenate(cols, axis=2))
+            col += 1
+        return X
 
 
 @cache
@@ -130,13 +134,15 @@ def scaled_design(model: Model, dQ: Array, valid: BoolArray) -> tuple[Array, Arr
     coefficients of the unscaled design are those of ``X`` divided by ``c``.
     """
     X = model.design(dQ)
-    X = np.where(valid[..., None], X, 0.0)
+    if model.linear:
+        X = X.copy()  # the design is dQ itself: not changed in place
+    X[~valid] = 0.0
     n = np.maximum(valid.sum(axis=1), 1)[:, None]
     with np.errstate(over="ignore", invalid="ignore"):
         c = np.sqrt(np.einsum("bkp,bkp->bp", X, X) / n)
     c = np.where(np.isfinite(c) & (c > 0), c, 1.0)
-    X = X / c[:, None, :]
-    return np.ascontiguousarray(X), c
+    X /= c[:, None, :]
+    return X, c
 
 
 def model_of(model: Model | str) -> Model:

@@ -141,7 +141,11 @@ def kernels_compiled() -> bool:
     source = here / "_kernel.py"
     try:
         lines = source.read_text(encoding="utf-8").splitlines()
-        mtime = source.stat().st_mtime
+        # the kernel's own modules: a change in any of them recompiles it
+        mtime = max(
+            (here / name).stat().st_mtime
+            for name in ("_kernel.py", "_kernel_block.py", "_kernel_solve.py")
+        )
     except OSError:
         return False
     # numba names the index "<module>.<function>-<first line, decorator included>.pyXY.nbi"
