@@ -46,6 +46,30 @@ def test_exact_jacobian_equals_central_differences(robot: str, camera: str) -> N
     assert np.all(np.linalg.norm(J, axis=(1, 2)) > 100.0)  # px/rad: a real signal
 
 
+@pytest.mark.parametrize("camera", ["hand", "world"])
+@pytest.mark.parametrize("robot", ["panda", "iiwa", "xarm6"])
+def test_one_pose_is_computed_as_a_batch_computes_it(robot: str, camera: str) -> None:
+    """The one-pose path of a servo step gives the batch's bits: features, the tool pose
+    and the joint axes (so a servo's observation equals its collected memory's)."""
+    scene = build_scene(robot=robot, camera=camera)
+    arm = scene.robot
+    assert isinstance(arm, UrdfArm)
+    q = _poses(scene, 6, seed=3)
+    T = np.eye(4)
+    T[:3, 3] = [0.01, -0.02, 0.03]
+    batch = arm.pose_soa(q, T)
+    axes, origins, tool = arm.joint_axes(q)
+    s_batch = geometric_features(scene, q)[0]
+    for i in range(len(q)):
+        R1, t1 = arm.pose_soa(q[i], T)
+        assert np.array_equal(R1[:, :, 0], batch[0][:, :, i])
+        assert np.array_equal(t1[:, 0], batch[1][:, i])
+        a1, o1, tool1 = arm.joint_axes(q[i])
+        assert np.array_equal(a1[0], axes[i]) and np.array_equal(o1[0], origins[i])
+        assert np.array_equal(tool1[0], tool[i])
+        assert np.array_equal(geometric_features(scene, q[i : i + 1])[0][0], s_batch[i])
+
+
 def test_the_chains_are_the_files_joints() -> None:
     panda = robot_preset("panda").arm
     assert isinstance(panda, UrdfArm) and panda.n_joints == 7

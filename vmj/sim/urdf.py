@@ -207,6 +207,9 @@ class UrdfArm:
     ) -> tuple[Array, Array, Array, Array]:
         consts, last = self._plan
         P, N = q.shape
+        end = last if T_end is None else last @ T_end
+        if P == 1:  # a servo step: the same arithmetic on Python floats (no array overhead)
+            return _forward_one(consts, end, q, keep_axes)
         eye = np.eye(3)
         cols = [np.repeat(eye[:, k : k + 1], P, axis=1) for k in range(3)]  # columns of R
         t = np.zeros((3, P))
@@ -219,9 +222,42 @@ class UrdfArm:
                 origins[:, j] = t.T
             c, s = np.cos(q[:, j]), np.sin(q[:, j])
             cols = [cols[0] * c + cols[1] * s, cols[1] * c - cols[0] * s, cols[2]]
-        end = last if T_end is None else last @ T_end
         cols, t = _times_constant(cols, t, end)
         return np.stack(cols, axis=1), t, axes, origins
+
+
+def _forward_one(
+    consts: tuple[Array, ...], end: Array, q: Array, keep_axes: bool
+) -> tuple[Array, Array, Array, Array]:
+    """:meth:`UrdfArm._forward` of one pose ``q`` ``(1, N)``, operation for operation on
+    floats (the same rounding as the arrays' elementwise arithmetic)."""
+    N = q.shape[1]
+    cols = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    t = [0.0, 0.0, 0.0]
+    axes = np.empty((1, N, 3)) if keep_axes else np.empty((0, 0, 3))
+    origins = np.empty((1, N, 3)) if keep_axes else np.empty((0, 0, 3))
+    for j, C in enumerate(consts):
+        cols, t = _times_constant_one(cols, t, C.tolist())
+        if keep_axes:
+            axes[0, j] = cols[2]
+            origins[0, j] = t
+        c, s = float(np.cos(q[:, j])[0]), float(np.sin(q[:, j])[0])
+        a, b = cols[0], cols[1]
+        cols = [[a[i] * c + b[i] * s for i in range(3)], [b[i] * c - a[i] * s for i in range(3)],
+                cols[2]]  # fmt: skip
+    cols, t = _times_constant_one(cols, t, end.tolist())
+    R = np.ascontiguousarray(np.array(cols).T)[:, :, None]  # the batch's layout
+    return R, np.array(t)[:, None], axes, origins
+
+
+def _times_constant_one(
+    cols: list[list[float]], t: list[float], C: list[list[float]]
+) -> tuple[list[list[float]], list[float]]:
+    """:func:`_times_constant` of one pose."""
+    a, b, c = cols
+    t = [t[i] + a[i] * C[0][3] + b[i] * C[1][3] + c[i] * C[2][3] for i in range(3)]
+    new = [[a[i] * C[0][k] + b[i] * C[1][k] + c[i] * C[2][k] for i in range(3)] for k in range(3)]
+    return new, t
 
 
 def _times_constant(cols: list[Array], t: Array, C: Array) -> tuple[list[Array], Array]:
