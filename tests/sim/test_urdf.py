@@ -49,8 +49,8 @@ def test_exact_jacobian_equals_central_differences(robot: str, camera: str) -> N
 @pytest.mark.parametrize("camera", ["hand", "world"])
 @pytest.mark.parametrize("robot", ["panda", "iiwa", "xarm6"])
 def test_one_pose_is_computed_as_a_batch_computes_it(robot: str, camera: str) -> None:
-    """The one-pose path of a servo step gives the batch's bits: features, the tool pose
-    and the joint axes (so a servo's observation equals its collected memory's)."""
+    """The one-pose path of a servo step gives the batch's bits: the tool pose, the joint
+    axes and (eye-in-hand) the features, so a servo's observation is its memory's."""
     scene = build_scene(robot=robot, camera=camera)
     arm = scene.robot
     assert isinstance(arm, UrdfArm)
@@ -67,7 +67,11 @@ def test_one_pose_is_computed_as_a_batch_computes_it(robot: str, camera: str) ->
         a1, o1, tool1 = arm.joint_axes(q[i])
         assert np.array_equal(a1[0], axes[i]) and np.array_equal(o1[0], origins[i])
         assert np.array_equal(tool1[0], tool[i])
-        assert np.array_equal(geometric_features(scene, q[i : i + 1])[0][0], s_batch[i])
+        s_one = geometric_features(scene, q[i : i + 1])[0][0]
+        if camera == "hand":
+            assert np.array_equal(s_one, s_batch[i])
+        else:  # the eye-to-hand projection's einsum sums in an order that depends on P
+            np.testing.assert_allclose(s_one, s_batch[i], rtol=1e-13, atol=0)
 
 
 def test_the_chains_are_the_files_joints() -> None:
