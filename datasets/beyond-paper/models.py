@@ -180,6 +180,14 @@ def fragment(
         "neighbours than P = 2000 gives for its 35 unknowns a feature, so `auto` leaves "
         "it out.",
     ]
+    out += ["", "Under outliers (one marker a row):", ""]
+    for c in conds[2:]:
+        b = min(rows[:-1], key=lambda mk: ci(errs[c, mk[0], mk[1]])[0])
+        out.append(
+            f"- {c}: the best fixed cell is {b[0]} at K = {b[1]} "
+            f"({ci(errs[c, *b])[0]:.1f}; the paper's linear K = 100: "
+            f"{ci(errs[c, 'linear', 100])[0]:.1f}; `auto / auto`: {ci(errs[c, 'auto', 0])[0]:.1f})."
+        )
     if servo:
         out += ["", "### Servo effect", "",
                 "`vmj servo-stats`, clean data, on the default scenario and on the WAM's "
@@ -197,17 +205,18 @@ def main() -> None:
     ap.add_argument("--docs", type=Path, required=True)
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--queries", type=int, default=200)
-    ap.add_argument("--servo", nargs="*", default=[], help="title=table.md pairs")
+    ap.add_argument("--servo", nargs="*", default=[], help="TITLE:=TABLE.md pairs")
     a = ap.parse_args()
     t0 = time.perf_counter()
     errs, auto = study(a.seeds, a.queries)
     plot(errs, a.docs / "figures" / "beyond-models-k.png")
     servo = []
     for item in a.servo:
-        title, _, path = item.partition("=")
+        title, _, path = item.rpartition(":=")
         lines = Path(path).read_text().splitlines()
-        keep = [ln for ln in lines if ln.startswith(("|", "Produced by"))]
-        servo.append((title, "\n".join(keep)))
+        made = [ln for ln in lines if ln.startswith("Produced by")]
+        table = [ln for ln in lines if ln.startswith("|")]
+        servo.append((title, "\n\n".join(["\n".join(made), "\n".join(table)])))
     text = fragment(errs, auto, a.seeds, a.queries, servo, time.perf_counter() - t0)
     with io.atomic_path(a.docs / "beyond-paper-models.md") as tmp:
         tmp.write_text(text)

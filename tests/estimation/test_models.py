@@ -162,6 +162,19 @@ def test_a_non_finite_neighbour_keeps_its_status() -> None:
     np.testing.assert_allclose(fit.J[0], J[0], rtol=0, atol=1e-8 * np.abs(J).max())
 
 
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_a_design_that_overflows_is_non_finite_not_a_crash(backend: str) -> None:
+    dQ, dS, _ = poly_stack(np.random.default_rng(4), 3)
+    dQ[1, 7] = 1e120  # finite, but its cube is not
+    for fit in (
+        irls(dQ, dS, "gm", model="cubic", backend=backend),
+        lls(dQ, dS, model="cubic"),
+    ):
+        assert fit.status_names()[1] == "non_finite" and np.isnan(fit.J[1]).all()
+        assert fit.status_names()[0] != "non_finite" and np.isfinite(fit.J[0]).all()
+        assert fit.status_names()[2] != "non_finite"
+
+
 def test_the_estimator_takes_the_model_and_refuses_an_unknown_one() -> None:
     rng = np.random.default_rng(5)
     f = Poly(rng, 2)

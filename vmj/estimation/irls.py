@@ -235,7 +235,7 @@ def lls(
     model = model_of(model)
     dQ, dS, valid, _, flags = check_stack(dQ, dS, valid, None)
     if not model.linear:
-        core = lambda X, S, v, _J, _N: lls(X, S, v, rcond, cond_limit)  # noqa: E731
+        core = lambda X, S, v, _J, f, _N: lls(_nan_rows(X, f), S, v, rcond, cond_limit)  # noqa: E731
         return fit_design(model, (dQ, dS, valid, None, flags), core)
     B, _, N = dQ.shape
     M = dS.shape[2]
@@ -327,9 +327,22 @@ def run(
     (:func:`~vmj.estimation.models.fit_design`).
     """
     dQ, dS, valid, J0, flags0 = check_stack(dQ, dS, valid, J0)
-    if not cfg.model.linear and cfg.joints == 0:
-        core = lambda X, S, v, J, N: run(replace(cfg, joints=N), X, S, v, J)  # noqa: E731
+    if not cfg.model.linear:
+        core = lambda X, S, v, J, f, N: _run_checked(replace(cfg, joints=N), X, S, v, J, f)  # noqa: E731
         return fit_design(cfg.model, (dQ, dS, valid, J0, flags0), core)
+    return _run_checked(cfg, dQ, dS, valid, J0, flags0)
+
+
+def _nan_rows(X: Array, flags: IntArray) -> Array:
+    """``X`` with the rows of its non-finite queries NaN again (for a core that checks)."""
+    X[(flags & F_NON_FINITE) != 0] = np.nan
+    return X
+
+
+def _run_checked(
+    cfg: IrlsConfig, dQ: Array, dS: Array, valid: BoolArray, J0: Array | None, flags0: IntArray
+) -> Fit:
+    """:func:`run` on stacks as :func:`check_stack` returns them, with their flags."""
     B, _K, _N = dQ.shape
     M = dS.shape[2]
     check_weighting(cfg.layout.name, M)

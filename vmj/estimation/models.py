@@ -35,7 +35,7 @@ import numpy as np
 
 from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
-from vmj.estimation.result import F_NON_FINITE, Fit
+from vmj.estimation.result import F_NON_FINITE, F_TOO_FEW, Fit
 
 __all__ = [
     "AUTO",
@@ -93,12 +93,13 @@ class Model:
         if self.intercept:
             X[:, :, col] = 1.0
             col += 1
-        for mono in _monomials(N, self.order):
-            c = X[:, :, col]
-            np.multiply(dQ[:, :, mono[0]], dQ[:, :, mono[1]], out=c)
-            for a in mono[2:]:
-                c *= dQ[:, :, a]
-            col += 1
+        with np.errstate(over="ignore", invalid="ignore"):  # an overflow: scaled_design
+            for mono in _monomials(N, self.order):
+                c = X[:, :, col]
+                np.multiply(dQ[:, :, mono[0]], dQ[:, :, mono[1]], out=c)
+                for a in mono[2:]:
+                    c *= dQ[:, :, a]
+                col += 1
         return X
 
 
@@ -130,8 +131,9 @@ def scaled_design(model: Model, dQ: Array, valid: BoolArray) -> tuple[Array, Arr
     """The design of ``dQ`` with unit root-mean-square columns over ``valid`` neighbours.
 
     Returns ``(X, c)``: ``X`` ``(B, K, p)`` (0 on invalid rows) and the column scales
-    ``c`` ``(B, p)`` (1 for a column that is 0 on every valid neighbour), so that the
-    coefficients of the unscaled design are those of ``X`` divided by ``c``.
+    ``c`` ``(B, p)`` (1 for a column that is 0 on every valid neighbour, NaN for one
+    that overflows), so that the coefficients of the unscaled design are those of ``X``
+    divided by ``c``.
     """
     X = model.design(dQ)
     if model.linear:
@@ -140,7 +142,8 @@ def scaled_design(model: Model, dQ: Array, valid: BoolArray) -> tuple[Array, Arr
     n = np.maximum(valid.sum(axis=1), 1)[:, None]
     with np.errstate(over="ignore", invalid="ignore"):
         c = np.sqrt(np.einsum("bkp,bkp->bp", X, X) / n)
-    c = np.where(np.isfinite(c) & (c > 0), c, 1.0)
+    # 1 for a zero column; NaN where the design overflows (its query cannot be fitted)
+    c = np.where(np.isfinite(c), np.where(c > 0, c, 1.0), np.nan)
     X /= c[:, None, :]
     return X, c
 
@@ -154,8 +157,8 @@ def model_of(model: Model | str) -> Model:
     return MODELS[model]
 
 
-#: a core on a design: ``(X, dS, valid, J0, n_joints) -> Fit``
-Core = Callable[[Array, Array, BoolArray, Array | None, int], Fit]
+#: a core on a checked design: ``(X, dS, valid, J0, flags, n_joints) -> Fit``
+Core = Callable[[Array, Array, BoolArray, Array | None, IntArray, int], Fit]
 #: a checked stack: ``dQ``, ``dS``, ``valid``, ``J0``, the data's flags
 Checked = tuple[Array, Array, BoolArray, Array | None, IntArray]
 
@@ -164,21 +167,25 @@ def fit_design(model: Model, stack: Checked, core: Core) -> Fit:
     """``core`` run on the :func:`scaled_design` of the checked ``stack`` instead of its
     ``dQ``; the fit's J is the design's first-order coefficients, scaled back.
 
-    A warm ``J0`` ``(B, M, N)`` starts the design's fit with zero higher-order terms.  A
-    query with a non-finite valid row keeps its ``non_finite`` status (its design rows are
-    NaN); one with fewer valid neighbours than the model's unknowns gets
-    ``too_few_neighbours`` from the core.
+    A warm ``J0`` ``(B, M, N)`` starts the design's fit with zero higher-order terms.  The
+    design reaches the core checked as :func:`~vmj.estimation.irls.check_stack` would
+    leave it (so the core does not check it again): a query with a non-finite valid row,
+    or whose design overflows, keeps ``non_finite`` (its rows 0); one with fewer valid
+    neighbours than the model's unknowns gets ``too_few_neighbours``.
     """
     dQ, dS, valid, J0, flags0 = stack
     B, _, N = dQ.shape
     X, c = scaled_design(model, dQ, valid)
-    bad = (flags0 & F_NON_FINITE) != 0
-    if bad.any():  # the core sees them again
-        X[bad] = np.nan
+    overflow = np.isnan(c).any(axis=1)
+    c[overflow] = 1.0
+    bad = ((flags0 & F_NON_FINITE) != 0) | overflow
+    flags = np.where(bad, F_NON_FINITE, 0).astype(np.int64)
+    X[bad] = 0.0
+    flags[~bad & (valid.sum(axis=1) < X.shape[2])] |= F_TOO_FEW
     J0x = None
     if J0 is not None:
         J0x = np.zeros((B, dS.shape[2], X.shape[2]))
         J0x[:, :, :N] = J0 * c[:, None, :N]
-    fit = core(X, dS, valid, J0x, N)
+    fit = core(X, dS, valid, J0x, flags, N)
     J = np.ascontiguousarray(fit.J[:, :, :N] / c[:, None, :N])
     return replace(fit, J=J)
