@@ -9,7 +9,7 @@ import pytest
 
 from vmj.errors import ParameterError, VmjError
 from vmj.estimation.estimator import LocalJacobianEstimator
-from vmj.estimation.irls import differences, irls, lls
+from vmj.estimation.irls import Backend, differences, irls, lls
 from vmj.estimation.kselect import select_k
 from vmj.estimation.models import MODELS, scaled_design
 
@@ -163,7 +163,7 @@ def test_a_non_finite_neighbour_keeps_its_status() -> None:
 
 
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
-def test_a_design_that_overflows_is_non_finite_not_a_crash(backend: str) -> None:
+def test_a_design_that_overflows_is_non_finite_not_a_crash(backend: Backend) -> None:
     dQ, dS, _ = poly_stack(np.random.default_rng(4), 3)
     dQ[1, 7] = 1e120  # finite, but its cube is not
     for fit in (
