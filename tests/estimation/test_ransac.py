@@ -116,3 +116,32 @@ def test_the_ransac_start_feeds_both_backends_alike() -> None:
         np.testing.assert_allclose(b.J, a.J, rtol=1e-9, atol=1e-9)
         np.testing.assert_array_equal(b.iterations, a.iterations)
         np.testing.assert_array_equal(b.status, a.status)
+
+
+def test_the_consensus_refit_keeps_the_ransac_breakdown(monkeypatch: pytest.MonkeyPatch) -> None:
+    """60 % of the memory's rows with one occluded marker: the ransac start's scale, from
+    its best minimal subset, is wide there; the refit's cut must come from the IRLS fit's
+    own residuals, or outliers enter the least-squares refit (it was then 2x worse than
+    IRLS from the same start).  With the refit, ransac beats the centred start."""
+    from vmj.data.outliers import KINDS, corrupt_fraction
+    from vmj.estimation import irls as irls_module
+    from vmj.estimation.metrics import frobenius_error
+    from vmj.sim.babble import CollectOptions, collect
+    from vmj.sim.scene import default_scene
+
+    scene = default_scene()
+    mem = collect(scene, CollectOptions(n=2000, seed=1, noise_px=1.0))
+    qry = collect(scene, CollectOptions(n=20, seed=101, noise_px=1.0, reference="exact"))
+    S = corrupt_fraction(
+        mem["s"], mem["visible"], 0.6, KINDS["occlusion"], np.random.default_rng(8)
+    ).s
+
+    def err(init: str) -> float:
+        est = LocalJacobianEstimator("irls-gm", k=200, init=init).fit(mem["q"], S)
+        return float(np.mean(frobenius_error(est.predict(qry["q"], qry["s"]).J, qry["J"])))
+
+    refit, centred = err("ransac"), err("centred")
+    monkeypatch.setattr(irls_module, "_refit", lambda p, cfg, out: out)
+    no_refit = err("ransac")
+    assert refit < 0.95 * no_refit
+    assert refit < 0.5 * centred

@@ -179,7 +179,15 @@ def consensus_refit(p: Problem, cfg: IrlsConfig, out: LoopOut) -> LoopOut:
     J = out.J.reshape(B * L, d, N)
     E = bS - bQ @ np.swapaxes(J, 1, 2)
     e = np.sqrt(np.einsum("bkm,bkm->bk", E, E))
-    w = (v & (e <= INIT_CUTOFF * out.sigma.reshape(B * L, 1))).astype(np.float64)
+    # the cut's scale: the tighter of the IRLS scale and the ransac start's order statistic
+    # (1.4826 e_(h), h = ceil(COVERAGE n)) of the IRLS fit's own residuals; the start's
+    # scale, from its best minimal subset, can be wide under many outliers, and a wide cut
+    # lets outliers into the least-squares refit
+    n = v.sum(axis=1)
+    h = np.clip(np.ceil(_ransac.COVERAGE * n).astype(np.int64), N + 1, max(K, 1))
+    s_fit = MAD_CONSTANT * _ransac._order_stat(np.where(v, e, np.inf), h)
+    s_cut = np.fmin(out.sigma.reshape(B * L), s_fit)
+    w = (v & (e <= INIT_CUTOFF * s_cut[:, None])).astype(np.float64)
     ok = ~np.repeat(p.skip, L) & (w.sum(axis=1) >= N) & np.isfinite(J).all(axis=(1, 2))
     if not ok.any():
         return out
