@@ -174,6 +174,8 @@ def consensus_refit(p: Problem, cfg: IrlsConfig, out: LoopOut) -> LoopOut:
     weights the inliers unevenly, the refit weighs them alike).  Blocks with fewer than
     ``N`` such neighbours, or skipped, keep their IRLS fit."""
     B, K, N, L, d = _shape(p, cfg)
+    if K == 0:  # no neighbour at all: nothing to refit
+        return out
     v = np.repeat(p.valid, L, axis=0)
     bQ, bS = _block_stacks(p, L, d)
     J = out.J.reshape(B * L, d, N)
@@ -184,7 +186,7 @@ def consensus_refit(p: Problem, cfg: IrlsConfig, out: LoopOut) -> LoopOut:
     # scale, from its best minimal subset, can be wide under many outliers, and a wide cut
     # lets outliers into the least-squares refit
     n = v.sum(axis=1)
-    h = np.clip(np.ceil(_ransac.COVERAGE * n).astype(np.int64), N + 1, max(K, 1))
+    h = np.clip(np.ceil(_ransac.COVERAGE * n).astype(np.int64), N + 1, K)
     s_fit = MAD_CONSTANT * _ransac._order_stat(np.where(v, e, np.inf), h)
     s_cut = np.fmin(out.sigma.reshape(B * L), s_fit)
     w = (v & (e <= INIT_CUTOFF * s_cut[:, None])).astype(np.float64)
