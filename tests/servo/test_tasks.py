@@ -65,6 +65,14 @@ def test_the_run_cannot_end_while_the_goal_moves() -> None:
     assert start is not None
     r = servo(scene, opts, start, trial.goal, goal_path=trial.goal_path)
     assert r.status == "converged" and r.summary["steps"] >= MOVE_STEPS
+    # the arm followed the goal: it ends on the path's last goal, and half-way along the
+    # ramp it is nearer the goal of that frame than the first goal is
+    S = np.stack([r.log[f"s_{m}"] for m in range(scene.n_features)], axis=1)
+    assert np.linalg.norm(S[-1] - trial.goal_path[-1]) < 1.0
+    half = MOVE_STEPS // 2
+    s_half = S[half]
+    goal_half = trial.goal_path[half]
+    assert np.linalg.norm(s_half - goal_half) < 0.5 * np.linalg.norm(first - goal_half)
     fixed = servo(scene, opts, start, trial.goal)
     assert fixed.status == "converged" and fixed.summary["steps"] < MOVE_STEPS
 

@@ -131,6 +131,7 @@ class MovingGoalStepper(Stepper):
     def _step(self, step: int, progress: Any) -> str | None:
         last = len(self.goal_path) - 1
         self.s_goal = self.goal_path[min(step, last)]
+        self.law.s_goal = self.s_goal  # the control law servoes to the goal of this frame
         self._moving = step < last
         if self._moving and not isinstance(self.monitor, _Paused):
             self._monitor, self.monitor = self.monitor, _Paused()  # type: ignore[assignment]
