@@ -27,7 +27,7 @@ from vmj._types import Array
 from vmj.errors import VmjError
 from vmj.estimation._kernel_block import Cfg, block, model_start, weight, x_scale
 from vmj.estimation._kernel_block import start as block_start
-from vmj.estimation._kernel_solve import wls
+from vmj.estimation._kernel_solve import rank_cond_t
 from vmj.estimation.config import IrlsConfig, LoopOut, Problem, Start
 from vmj.estimation.models import SCALE_RULES
 from vmj.estimation.result import (
@@ -187,7 +187,10 @@ def _kernel(
                         Jp[a, m] = J0[b, c0 + m, a] if has_J0 else 0.0
             it, conv, sig, f, rank, cond = block(nb, c0, sig, cfg, w, Jp, work, J_out[b])
             if cond < 0.0:  # a Cholesky solve: rank and cond of the last solve's weights
-                rank, cond = wls(nb, c0, w, cfg.rcond, work[:6], False)
+                wc = work[13]
+                for j in range(n):
+                    wc[j] = w[vidx[j]]
+                rank, cond = rank_cond_t(work[11], n, wc, work[14], cfg.rcond, work[0], work[4])
             it_out[b, blk] = it
             conv_out[b, blk] = conv
             sigma_out[b, blk] = sig

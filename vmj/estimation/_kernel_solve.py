@@ -25,6 +25,7 @@ __all__ = [
     "jacobi_eigh",
     "mad",
     "median_sorted",
+    "rank_cond_t",
     "residuals",
     "residuals_t",
     "wls",
@@ -307,3 +308,43 @@ def residuals_t(
             acc[j] += r[j] * r[j]
     for j in range(n):
         e[vidx[j]] = math.sqrt(acc[j])
+
+
+@njit(cache=True, fastmath=True)
+def _gram_only_t(XT: Array, n: int, wc: Array, wx: Array, G: Array) -> None:  # pragma: no cover
+    p = XT.shape[0]
+    for a in range(p):
+        for j in range(n):
+            wx[a, j] = wc[j] * XT[a, j]
+    for a in range(p):
+        for c in range(a, p):
+            acc = 0.0
+            for j in range(n):
+                acc += wx[a, j] * XT[c, j]
+            G[a, c] = acc
+            G[c, a] = acc
+
+
+@njit(cache=True)
+def rank_cond_t(
+    XT: Array, n: int, wc: Array, wx: Array, rcond: float, G: Array, lam: Array
+) -> tuple[int, float]:  # pragma: no cover - compiled
+    """``(rank, cond)`` of a richer model's weighted normal equations ``X^T W X`` on the
+    layout of :func:`gram_t`, as :func:`wls` reports them (the same rank cut; the
+    eigenvalues by LAPACK: once per block, for a 10 x 10 to 35 x 35 matrix it is several
+    times faster than :func:`jacobi_eigh`, and they agree to rounding)."""
+    _gram_only_t(XT, n, wc, wx, G)
+    N = G.shape[0]
+    lam[:] = np.linalg.eigvalsh(G)
+    lmax = lam[0]
+    lmin = lam[0]
+    for i in range(1, N):
+        lmax = max(lmax, lam[i])
+        lmin = min(lmin, lam[i])
+    cut = rcond * rcond * lmax
+    rank = 0
+    for i in range(N):
+        if lam[i] > cut:
+            rank += 1
+    cond = math.sqrt(lmax / lmin) if rank == N else math.inf
+    return rank, cond
