@@ -243,6 +243,13 @@ def test_the_installed_version_is_the_package_version() -> None:
     assert version("vmj") == vmj.__version__
 
 
+def _prune(dirs: list[str]) -> list[str]:
+    """``os.walk``'s folders of the project itself: hidden, generated and cache folders
+    are not walked into."""
+    dirs[:] = [d for d in dirs if not d.startswith((".", "out", "__")) and "egg-info" not in d]
+    return dirs
+
+
 def test_the_readme_links_every_document_and_the_docs_stay_inside() -> None:
     import re
 
@@ -250,10 +257,16 @@ def test_the_readme_links_every_document_and_the_docs_stay_inside() -> None:
     readme = (root / "README.md").read_text()
     linked = set(re.findall(r"\]\((docs/[^)#]+\.md)\)", readme))
     assert linked == {p.relative_to(root).as_posix() for p in (root / "docs").glob("*.md")}
+    inside = {d for _, dirs, _ in os.walk(root) for d in _prune(dirs)}
+    outside = {p.name for p in root.parent.iterdir() if p.is_dir() and p != root} - inside
     for page in [root / "README.md", *(root / "docs").glob("*.md")]:
         text = page.read_text()
         for target in re.findall(r"\]\(([^)#\s]+)", text):
             if "://" not in target:  # a file of the repository, where it says
                 assert (page.parent / target).resolve().is_relative_to(root), (page, target)
                 assert (page.parent / target).exists(), (page.name, target)
-        assert not re.search(r"(?<![\w.])(/work/|shared/facts|shared/paper)", text), page.name
+        # no absolute path of this machine, no folder beside the repository (by its name,
+        # unless the repository has a folder of that name too)
+        assert str(root.parent) not in text, page.name
+        for other in outside:
+            assert not re.search(rf"(?<![\w.-]){re.escape(other)}/", text), (page.name, other)
