@@ -254,15 +254,9 @@ def residuals(
 
 
 @njit(cache=True, fastmath=True)
-def gram_t(
-    XT: Array, ST: Array, n: int, c0: int, wc: Array, wx: Array, G: Array, R: Array
-) -> None:  # pragma: no cover - compiled
-    """A richer model's weighted normal equations, ``G = X^T W X`` (p, p) and ``R = X^T W
-    dS`` (p, d) of columns ``c0 : c0 + d``, from the valid neighbours laid out along the
-    last axis (``XT`` (p, n), ``ST`` (M, n), weights ``wc`` (n,)) so the sums over the
-    neighbours vectorise; ``wx`` (p, n) is work.  Solved by :func:`chol_solve`."""
+def _gram_only_t(XT: Array, n: int, wc: Array, wx: Array, G: Array) -> None:  # pragma: no cover
+    """``G = X^T W X`` of :func:`gram_t`; ``wx`` ends as ``W X`` (p, n)."""
     p = XT.shape[0]
-    d = R.shape[1]
     for a in range(p):
         for j in range(n):
             wx[a, j] = wc[j] * XT[a, j]
@@ -273,6 +267,20 @@ def gram_t(
                 acc += wx[a, j] * XT[c, j]
             G[a, c] = acc
             G[c, a] = acc
+
+
+@njit(cache=True, fastmath=True)
+def gram_t(
+    XT: Array, ST: Array, n: int, c0: int, wc: Array, wx: Array, G: Array, R: Array
+) -> None:  # pragma: no cover - compiled
+    """A richer model's weighted normal equations, ``G = X^T W X`` (p, p) and ``R = X^T W
+    dS`` (p, d) of columns ``c0 : c0 + d``, from the valid neighbours laid out along the
+    last axis (``XT`` (p, n), ``ST`` (M, n), weights ``wc`` (n,)) so the sums over the
+    neighbours vectorise; ``wx`` (p, n) is work.  Solved by :func:`chol_solve`."""
+    _gram_only_t(XT, n, wc, wx, G)
+    p = XT.shape[0]
+    d = R.shape[1]
+    for a in range(p):
         for m in range(d):
             acc = 0.0
             for j in range(n):
@@ -308,21 +316,6 @@ def residuals_t(
             acc[j] += r[j] * r[j]
     for j in range(n):
         e[vidx[j]] = math.sqrt(acc[j])
-
-
-@njit(cache=True, fastmath=True)
-def _gram_only_t(XT: Array, n: int, wc: Array, wx: Array, G: Array) -> None:  # pragma: no cover
-    p = XT.shape[0]
-    for a in range(p):
-        for j in range(n):
-            wx[a, j] = wc[j] * XT[a, j]
-    for a in range(p):
-        for c in range(a, p):
-            acc = 0.0
-            for j in range(n):
-                acc += wx[a, j] * XT[c, j]
-            G[a, c] = acc
-            G[c, a] = acc
 
 
 @njit(cache=True)
