@@ -26,6 +26,7 @@ __all__ = [
     "WAM4_BASE_HEIGHT",
     "WAM4_TOOL_D",
     "Arm",
+    "JointLimits",
     "RobotModel",
     "check_joint_rows",
     "urdf",
@@ -66,12 +67,42 @@ class Arm(Protocol):
         ...
 
 
+class _Limited(Protocol):
+    @property
+    def lower(self) -> tuple[float, ...]: ...
+    @property
+    def upper(self) -> tuple[float, ...]: ...
+
+
+class JointLimits:
+    """The joint-limit part of :class:`Arm`, written once: from ``lower`` and ``upper``."""
+
+    @property
+    def lower_array(self: _Limited) -> Array:
+        return np.asarray(self.lower, dtype=np.float64)
+
+    @property
+    def upper_array(self: _Limited) -> Array:
+        return np.asarray(self.upper, dtype=np.float64)
+
+    def within_limits(self: _Limited, q: Array, tol: float = 0.0) -> BoolArray:
+        """Row-wise: every joint inside ``[lower - tol, upper + tol]``."""
+        q = np.atleast_2d(q)
+        lo, hi = np.asarray(self.lower, dtype=np.float64), np.asarray(self.upper, dtype=np.float64)
+        inside = (q >= lo - tol) & (q <= hi + tol)
+        return np.asarray(np.all(inside, axis=-1), dtype=np.bool_)
+
+    def clip(self: _Limited, q: Array) -> Array:
+        lo, hi = np.asarray(self.lower, dtype=np.float64), np.asarray(self.upper, dtype=np.float64)
+        return np.clip(q, lo, hi)
+
+
 WAM4_TOOL_D = 0.35
 WAM4_BASE_HEIGHT = 0.346
 
 
 @dataclass(frozen=True)
-class RobotModel:
+class RobotModel(JointLimits):
     """A serial arm of revolute joints in standard DH form, plus a fixed tool offset."""
 
     name: str
@@ -94,14 +125,6 @@ class RobotModel:
         """``j1 .. jN``, the joints of the URDF :func:`urdf` generates."""
         return tuple(f"j{i + 1}" for i in range(self.n_joints))
 
-    @property
-    def lower_array(self) -> Array:
-        return np.asarray(self.lower, dtype=np.float64)
-
-    @property
-    def upper_array(self) -> Array:
-        return np.asarray(self.upper, dtype=np.float64)
-
     def to_dict(self) -> dict[str, Any]:
         return {
             "name": self.name,
@@ -115,15 +138,6 @@ class RobotModel:
             "tool_d": self.tool_d,
             "base_height": self.base_height,
         }
-
-    def within_limits(self, q: Array, tol: float = 0.0) -> BoolArray:
-        """Row-wise: every joint inside ``[lower - tol, upper + tol]``."""
-        q = np.atleast_2d(q)
-        inside = (q >= self.lower_array - tol) & (q <= self.upper_array + tol)
-        return np.asarray(np.all(inside, axis=-1), dtype=np.bool_)
-
-    def clip(self, q: Array) -> Array:
-        return np.clip(q, self.lower_array, self.upper_array)
 
     def frames(self, q: Array) -> Array:
         """World poses of frames 0..N and the tool frame: ``(P, N + 2, 4, 4)``."""

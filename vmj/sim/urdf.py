@@ -27,9 +27,10 @@ from typing import Any
 
 import numpy as np
 
-from vmj._types import Array, BoolArray
+from vmj._types import Array
 from vmj.errors import VmjError
 from vmj.sim.kinematics import rpy_matrix
+from vmj.sim.robot import JointLimits
 
 __all__ = ["UrdfArm", "UrdfJoint", "read_urdf"]
 
@@ -76,7 +77,7 @@ def _z_onto(axis: Array) -> Array:
 
 
 @dataclass(frozen=True)
-class UrdfArm:
+class UrdfArm(JointLimits):
     """The chain ``base_link -> tip_link`` of a URDF, ``active`` joints moving.
 
     ``joints`` are the chain's joints base to tip; ``active`` the indices (into the
@@ -119,23 +120,6 @@ class UrdfArm:
     @property
     def joint_names(self) -> tuple[str, ...]:
         return tuple(self.movable[i].name for i in self.active)
-
-    @property
-    def lower_array(self) -> Array:
-        return np.asarray(self.lower, dtype=np.float64)
-
-    @property
-    def upper_array(self) -> Array:
-        return np.asarray(self.upper, dtype=np.float64)
-
-    def within_limits(self, q: Array, tol: float = 0.0) -> BoolArray:
-        """Row-wise: every joint inside ``[lower - tol, upper + tol]``."""
-        q = np.atleast_2d(q)
-        inside = (q >= self.lower_array - tol) & (q <= self.upper_array + tol)
-        return np.asarray(np.all(inside, axis=-1), dtype=np.bool_)
-
-    def clip(self, q: Array) -> Array:
-        return np.clip(q, self.lower_array, self.upper_array)
 
     def to_dict(self) -> dict[str, Any]:
         return {
