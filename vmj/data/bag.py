@@ -22,7 +22,6 @@ wrong message type, an unknown joint name, an empty topic, a file that is not a 
 
 from __future__ import annotations
 
-import fnmatch
 import hashlib
 import os
 from collections.abc import Iterator, Sequence
@@ -33,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from vmj._types import Array, BoolArray
-from vmj.data.importer import natural_key
+from vmj.data.importer import pick_names
 from vmj.errors import VmjError
 
 __all__ = [
@@ -103,25 +102,9 @@ class Streams:
 
 
 def select_names(available: Sequence[str], items: Sequence[str], where: str) -> list[str]:
-    """The names ``items`` pick among ``available`` (globs in natural order), in order."""
-    out: list[str] = []
-    listed = ", ".join(available) or "no joints"
-    for item in items:
-        if item in available:
-            out.append(item)
-        elif any(c in item for c in "*?["):
-            matches = [n for n in available if fnmatch.fnmatchcase(n, item)]
-            if not matches:
-                raise VmjError(
-                    f"{where}: joint pattern {item!r} matches no joint (it has {listed})"
-                )
-            out.extend(sorted(matches, key=natural_key))
-        else:
-            raise VmjError(f"{where}: no joint {item!r} (it has {listed})")
-    for i, name in enumerate(out):
-        if name in out[:i]:
-            raise VmjError(f"{where}: joint {name!r} is selected twice")
-    return out
+    """The joint names ``items`` pick among ``available`` (globs in natural order), in order."""
+    listing = "it has " + (", ".join(available) or "no joints")
+    return pick_names(available, items, where, "joint", listing)
 
 
 def _stamp(msg: Any) -> int | None:

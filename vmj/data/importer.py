@@ -46,7 +46,15 @@ from vmj.data._logs import FORMATS, Log, read_log
 from vmj.errors import ParameterError, VmjError
 from vmj.params import InstanceOf, OneOf, Table, validate
 
-__all__ = ["FORMATS", "IMPORT_CONSTRAINTS", "MISSING", "import_log", "natural_key", "select"]
+__all__ = [
+    "FORMATS",
+    "IMPORT_CONSTRAINTS",
+    "MISSING",
+    "import_log",
+    "natural_key",
+    "pick_names",
+    "select",
+]
 
 #: cell texts read as a missing value (compared in lower case, spaces stripped)
 MISSING = frozenset({"", "na", "nan", "null", "none"})
@@ -71,28 +79,42 @@ def natural_key(name: str) -> tuple[tuple[int, str], ...]:
 # ---------------------------------------------------------------------------- selection
 
 
+def pick_names(
+    available: Sequence[str],
+    items: Sequence[str],
+    where: str,
+    what: str,
+    listing: str,
+    role: str = "",
+) -> list[str]:
+    """The names ``items`` pick among ``available``, in order: a name itself, or a glob
+    (``*?[``) expanded in natural order; each picked once.  Errors start with ``where``,
+    call the names ``what`` (and say ``for role``) and end with ``(listing)``."""
+    for_role = f" for {role}" if role else ""
+    out: list[str] = []
+    for item in items:
+        if item in available:
+            out.append(item)
+        elif any(c in item for c in "*?["):
+            matches = [n for n in available if fnmatch.fnmatchcase(n, item)]
+            if not matches:
+                raise VmjError(
+                    f"{where}: {role or what} pattern {item!r} matches no {what} ({listing})"
+                )
+            out.extend(sorted(matches, key=natural_key))
+        else:
+            raise VmjError(f"{where}: no {what} {item!r}{for_role} ({listing})")
+    for i, name in enumerate(out):
+        if name in out[:i]:
+            raise VmjError(f"{where}: {what} {name!r} is selected twice{for_role}")
+    return out
+
+
 def _resolve(log: Log, items: Sequence[str], role: str) -> list[str]:
     """The names ``items`` pick, in order (globs expanded in natural order)."""
     names = list(log.columns)
     what = "array" if log.format == "npz" else "column"
-    out: list[str] = []
-    for item in items:
-        if item in log.columns:
-            out.append(item)
-            continue
-        if any(c in item for c in "*?["):
-            matches = [n for n in names if fnmatch.fnmatchcase(n, item)]
-            if not matches:
-                raise VmjError(
-                    f"{log.path}: {role} pattern {item!r} matches no {what} ({_listed(names)})"
-                )
-            out.extend(sorted(matches, key=natural_key))
-            continue
-        raise VmjError(f"{log.path}: no {what} {item!r} for {role} ({_listed(names)})")
-    for i, name in enumerate(out):
-        if name in out[:i]:
-            raise VmjError(f"{log.path}: {what} {name!r} is selected twice for {role}")
-    return out
+    return pick_names(names, items, str(log.path), what, _listed(names), role)
 
 
 def _listed(names: list[str]) -> str:

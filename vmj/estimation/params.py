@@ -141,11 +141,8 @@ def kernels_compiled() -> bool:
     source = here / "_kernel.py"
     try:
         lines = source.read_text(encoding="utf-8").splitlines()
-        # the kernel's own modules: a change in any of them recompiles it
-        mtime = max(
-            (here / name).stat().st_mtime
-            for name in ("_kernel.py", "_kernel_block.py", "_kernel_solve.py")
-        )
+        # numba keys the cache on this file alone (not on the modules it calls into)
+        mtime = source.stat().st_mtime
     except OSError:
         return False
     # numba names the index "<module>.<function>-<first line, decorator included>.pyXY.nbi"
