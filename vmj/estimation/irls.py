@@ -43,6 +43,7 @@ from vmj.estimation.result import (
     Fit,
     concat_fits,
     finish,
+    stack_flags,
 )
 from vmj.estimation.scale import mad_scale
 from vmj.estimation.starts import consensus_refit, rule_of, start_of
@@ -117,10 +118,7 @@ def check_stack(
     J0 = _check_J0(J0, B, M, N)
     finite = np.isfinite(dQ).all(axis=2) & np.isfinite(dS).all(axis=2)
     bad: BoolArray = np.asarray((valid & ~finite).any(axis=1), dtype=bool)
-    flags = np.zeros(B, dtype=np.int64)
-    flags[bad] |= F_NON_FINITE
-    n_valid = valid.sum(axis=1)
-    flags[~bad & (n_valid < N)] |= F_TOO_FEW
+    flags = stack_flags(valid, bad, N)
     keep = valid & ~bad[:, None]
     if keep.all():
         dQ, dS = np.ascontiguousarray(dQ), np.ascontiguousarray(dS)
@@ -235,8 +233,15 @@ def lls(
     model = model_of(model)
     dQ, dS, valid, _, flags = check_stack(dQ, dS, valid, None)
     if not model.linear:
-        core = lambda X, S, v, _J, f, _N: lls(_nan_rows(X, f), S, v, rcond, cond_limit)  # noqa: E731
+        core = lambda X, S, v, _J, f, _N: _lls_checked(X, S, v, f, rcond, cond_limit)  # noqa: E731
         return fit_design(model, (dQ, dS, valid, None, flags), core)
+    return _lls_checked(dQ, dS, valid, flags, rcond, cond_limit)
+
+
+def _lls_checked(
+    dQ: Array, dS: Array, valid: BoolArray, flags: IntArray, rcond: float, cond_limit: float
+) -> Fit:
+    """:func:`lls` on stacks as :func:`check_stack` returns them, with their flags."""
     B, _, N = dQ.shape
     M = dS.shape[2]
     w = valid.astype(np.float64)
@@ -331,12 +336,6 @@ def run(
         core = lambda X, S, v, J, f, N: _run_checked(replace(cfg, joints=N), X, S, v, J, f)  # noqa: E731
         return fit_design(cfg.model, (dQ, dS, valid, J0, flags0), core)
     return _run_checked(cfg, dQ, dS, valid, J0, flags0)
-
-
-def _nan_rows(X: Array, flags: IntArray) -> Array:
-    """``X`` with the rows of its non-finite queries NaN again (for a core that checks)."""
-    X[(flags & F_NON_FINITE) != 0] = np.nan
-    return X
 
 
 def _run_checked(

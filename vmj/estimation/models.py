@@ -35,7 +35,7 @@ import numpy as np
 
 from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
-from vmj.estimation.result import F_NON_FINITE, F_TOO_FEW, Fit
+from vmj.estimation.result import F_NON_FINITE, Fit, stack_flags
 
 __all__ = [
     "AUTO",
@@ -179,9 +179,8 @@ def fit_design(model: Model, stack: Checked, core: Core) -> Fit:
     overflow = np.isnan(c).any(axis=1)
     c[overflow] = 1.0
     bad = ((flags0 & F_NON_FINITE) != 0) | overflow
-    flags = np.where(bad, F_NON_FINITE, 0).astype(np.int64)
     X[bad] = 0.0
-    flags[~bad & (valid.sum(axis=1) < X.shape[2])] |= F_TOO_FEW
+    flags = stack_flags(valid, bad, X.shape[2])
     J0x = None
     if J0 is not None:
         J0x = np.zeros((B, dS.shape[2], X.shape[2]))

@@ -41,6 +41,7 @@ __all__ = [
     "Status",
     "concat_fits",
     "finish",
+    "stack_flags",
     "status_from_flags",
 ]
 
@@ -168,6 +169,15 @@ class Fit:
     def status_names(self) -> list[str]:
         """``STATUS_NAMES`` of every query's status."""
         return [STATUS_NAMES[int(s)] for s in self.status]
+
+
+def stack_flags(valid: BoolArray, bad: BoolArray, n_unknowns: int) -> IntArray:
+    """A stack's initial flags ``(B,)``: ``NON_FINITE`` where ``bad``, else ``TOO_FEW`` where
+    fewer ``valid`` neighbours than the fit's ``n_unknowns``."""
+    flags = np.zeros(len(bad), dtype=np.int64)
+    flags[bad] |= F_NON_FINITE
+    flags[~bad & (valid.sum(axis=1) < n_unknowns)] |= F_TOO_FEW
+    return flags
 
 
 def status_from_flags(flags: IntArray) -> NDArray[np.int8]:
