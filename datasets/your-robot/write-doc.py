@@ -178,30 +178,30 @@ def bag_table(paths: dict[str, Path]) -> str:
         "|---|---|---|---|---|---|",
     ]
     for name, path in paths.items():
-        t = pq.read_table(path).to_pydict()
-        est, k, err = np.array(t["estimator"]), np.array(t["k"]), np.array(t["error"])
-        for e in dict.fromkeys(t["estimator"]):
-            for kk in dict.fromkeys(t["k"]):
-                sel = (est == e) & (k == kk)
-                lines.append(
-                    f"| {name} | {e} | {kk} | {int(sel.sum())} | {np.mean(err[sel]):.1f} | "
-                    f"{np.median(err[sel]):.1f} |"
-                )
+        lines += [f"| {name} {row}" for row in _error_rows(path)]
     return "\n".join(lines) + "\n"
 
 
 def arm6_table(path: Path) -> str:
+    lines = ["| estimator | K | queries | mean error | median error |", "|---|---|---|---|---|"]
+    lines += _error_rows(path)
+    return "\n".join(lines) + "\n"
+
+
+def _error_rows(path: Path) -> list[str]:
+    """``| estimator | K | queries | mean | median |`` of a results file, per estimator and K
+    (in file order)."""
     t = pq.read_table(path).to_pydict()
     est, k, err = np.array(t["estimator"]), np.array(t["k"]), np.array(t["error"])
-    lines = ["| estimator | K | queries | mean error | median error |", "|---|---|---|---|---|"]
+    rows = []
     for e in dict.fromkeys(t["estimator"]):
         for kk in dict.fromkeys(t["k"]):
             sel = (est == e) & (k == kk)
-            lines.append(
+            rows.append(
                 f"| {e} | {kk} | {int(sel.sum())} | {np.mean(err[sel]):.1f} | "
                 f"{np.median(err[sel]):.1f} |"
             )
-    return "\n".join(lines) + "\n"
+    return rows
 
 
 def main(
