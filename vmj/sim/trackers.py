@@ -1,0 +1,396 @@
+"""Trackers with state: grayscale frames in, marker centres out, frame after frame.
+
+A tracker is a pure state machine on arrays (no I/O, no rendering): ``start`` takes
+the first frame and the true marker centres there (as a user clicks the markers),
+``step`` takes the state and the next frame and returns the new state, the reported
+centres ``(L, 2)`` and which markers were found ``(L,)``.  Markers not found are
+reported at ``(0, 0)``, the paper's convention for a lost feature; the state keeps
+where each marker was last seen (the prediction of the next search: a zero-velocity
+motion model, as ViSP's trackers by default).
+
+The registry :data:`TRACKERS` (one :class:`TrackerKind` each) is where names, rules,
+CLI choices and documentation come from:
+
+- ``detect``: ArUco detection from scratch in every frame (:mod:`vmj.sim.tracking`);
+  no state, never confused (ids are decoded), lost when not decoded.
+- ``dot``: a dark blob in a ``track_window`` square around the prediction (as ViSP's
+  ``vpDot2``): pixels darker than ``track_gray``, the outer outlines of their
+  connected regions, the region nearest the prediction among those wholly inside the
+  window, its area centroid.
+- ``template``: the ``track_patch`` square around each marker on the first frame,
+  matched (normalised cross-correlation ``ncc``, or ``ssd`` as one minus the
+  normalised squared difference) over a ``track_window`` square around the
+  prediction; the best score, refined to sub-pixel by a parabola through its
+  neighbours, is accepted when at least ``track_score``.
+- ``klt``: pyramidal Lucas-Kanade (``cv2.calcOpticalFlowPyrLK``) of the marker centres
+  from the previous frame, ``track_levels`` pyramid levels, a ``track_window`` square.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from vmj._types import Array, BoolArray
+from vmj.errors import VmjError
+from vmj.params import Interval, OneOf, Table, validate
+from vmj.sim.scene import ARUCO_DICTIONARY
+from vmj.sim.tracking import detect_markers
+
+__all__ = [
+    "MATCHES",
+    "MIN_DOT_AREA",
+    "TRACKERS",
+    "TRACKER_CONSTRAINTS",
+    "TrackState",
+    "TrackerKind",
+    "TrackerOptions",
+    "tracker_kind",
+]
+
+Gray = NDArray[np.uint8]
+
+#: the template scores: normalised cross-correlation, or 1 - normalised SSD
+MATCHES = ("ncc", "ssd")
+#: the smallest area (px^2) of a blob the dot tracker takes for a dot
+MIN_DOT_AREA = 9.0
+#: LK's stopping rule: at most this many iterations, or a step under this (px)
+_LK_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)
+
+
+@dataclass(frozen=True)
+class TrackState:
+    """What a tracker carries from frame to frame (arrays only).
+
+    ``last`` ``(L, 2)``: where each marker was last found (the next prediction);
+    ``alive`` ``(L,)``: the markers still followed (a marker never started, or one
+    ``klt`` lost, is not); ``patches`` and ``offsets`` ``(L, 2)``: the templates and
+    where the marker's centre lies in each; ``prev``: the previous frame (``klt``).
+    """
+
+    last: Array
+    alive: BoolArray
+    ids: tuple[int, ...]
+    patches: tuple[NDArray[np.float32] | None, ...] = ()
+    offsets: Array = field(default_factory=lambda: np.zeros((0, 2)))
+    prev: Gray | None = None
+
+
+@dataclass(frozen=True)
+class TrackerOptions:
+    """Which tracker and its parameters (rules: :data:`TRACKER_CONSTRAINTS`).
+
+    ``track_window`` (px): the side of the search square (``dot``, ``template``) or
+    of LK's integration window (``klt``); ``None``: the tracker's own default.
+    """
+
+    tracker: str = "detect"
+    track_window: int | None = None
+    track_patch: int = 21
+    track_score: float = 0.6
+    track_match: str = "ncc"
+    track_gray: int = 128
+    track_levels: int = 3
+    track_error: float = 30.0
+
+    def validate(self) -> None:
+        validate(self.to_dict(), TRACKER_CONSTRAINTS)
+        kind = tracker_kind(self.tracker)
+        if kind.name == "template" and self.track_patch >= self.window:
+            raise VmjError(
+                f"track_patch ({self.track_patch} px) must be smaller than track_window "
+                f"({self.window} px): the template is searched for inside the window"
+            )
+
+    @property
+    def kind(self) -> TrackerKind:
+        return tracker_kind(self.tracker)
+
+    @property
+    def window(self) -> int:
+        """The search window's side (px): ``track_window`` or the tracker's default."""
+        return self.kind.window if self.track_window is None else int(self.track_window)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+    def start(self, gray: Gray, uv: Array, visible: BoolArray, ids: tuple[int, ...]) -> TrackState:
+        """The state on the first frame ``gray`` from the true centres ``uv`` ``(L, 2)``."""
+        return self.kind.start(
+            self, _gray(gray), np.asarray(uv, float), np.asarray(visible, bool), ids
+        )
+
+    def step(self, state: TrackState, gray: Gray) -> tuple[TrackState, Array, BoolArray]:
+        """The next state, the reported centres ``(L, 2)`` (0 where not found), found ``(L,)``."""
+        new, uv, found = self.kind.step(self, state, _gray(gray))
+        return new, np.where(found[:, None], uv, 0.0), found
+
+
+def _gray(gray: Any) -> Gray:
+    img = np.asarray(gray)
+    if img.ndim != 2 or img.dtype != np.uint8:
+        raise VmjError(f"a tracker takes 2-D uint8 frames, got {img.dtype} of shape {img.shape}")
+    return img
+
+
+_Start = Callable[[TrackerOptions, Gray, Array, BoolArray, tuple[int, ...]], TrackState]
+_Step = Callable[[TrackerOptions, TrackState, Gray], tuple[TrackState, Array, BoolArray]]
+
+
+@dataclass(frozen=True)
+class TrackerKind:
+    """One tracker: its name, what it does, its declared loss and re-acquire rules,
+    whether it follows frames in order (``stateful``), its default window (px)."""
+
+    name: str
+    help: str
+    loss: str
+    reacquire: str
+    stateful: bool
+    window: int
+    start: _Start
+    step: _Step
+
+
+def _plain_start(
+    opts: TrackerOptions, gray: Gray, uv: Array, visible: BoolArray, ids: tuple[int, ...]
+) -> TrackState:
+    return TrackState(last=uv.copy(), alive=visible.copy(), ids=tuple(ids))
+
+
+# -- detect ---------------------------------------------------------------------------
+def _detect_step(
+    opts: TrackerOptions, state: TrackState, gray: Gray
+) -> tuple[TrackState, Array, BoolArray]:
+    uv, found = detect_markers(gray, state.ids, ARUCO_DICTIONARY)
+    return state, uv, found
+
+
+# -- windows --------------------------------------------------------------------------
+def _window(centre: Array, half: int, shape: tuple[int, ...]) -> tuple[int, int, int, int]:
+    """The square of half-side ``half`` around ``centre`` clipped to the image:
+    ``(x0, y0, x1, y1)``, end exclusive."""
+    cx, cy = int(np.floor(centre[0] + 0.5)), int(np.floor(centre[1] + 0.5))
+    H, W = shape
+    return max(0, cx - half), max(0, cy - half), min(W, cx + half + 1), min(H, cy + half + 1)
+
+
+# -- dot ------------------------------------------------------------------------------
+def _find_dot(opts: TrackerOptions, gray: Gray, centre: Array) -> Array | None:
+    """The centroid of the dark blob nearest ``centre`` wholly inside the window."""
+    x0, y0, x1, y1 = _window(centre, opts.window // 2, gray.shape)
+    if x1 - x0 < 3 or y1 - y0 < 3:
+        return None
+    mask = (gray[y0:y1, x0:x1] < opts.track_gray).astype(np.uint8)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    best: Array | None = None
+    best_d = np.inf
+    w, h = x1 - x0, y1 - y0
+    for c in contours:
+        bx, by, bw, bh = cv2.boundingRect(c)
+        if bx == 0 or by == 0 or bx + bw == w or by + bh == h:
+            continue  # cut by the window: not a whole dot
+        m = cv2.moments(c)
+        if m["m00"] < MIN_DOT_AREA:
+            continue
+        p = np.array([x0 + m["m10"] / m["m00"], y0 + m["m01"] / m["m00"]])
+        d = float(np.hypot(*(p - centre)))
+        if d < best_d:
+            best, best_d = p, d
+    return best
+
+
+def _dot_step(
+    opts: TrackerOptions, state: TrackState, gray: Gray
+) -> tuple[TrackState, Array, BoolArray]:
+    L = state.last.shape[0]
+    uv = np.zeros((L, 2))
+    found = np.zeros(L, dtype=bool)
+    for j in np.flatnonzero(state.alive):
+        p = _find_dot(opts, gray, state.last[j])
+        if p is not None:
+            uv[j], found[j] = p, True
+    last = np.where(found[:, None], uv, state.last)
+    return replace(state, last=last), uv, found
+
+
+# -- template -------------------------------------------------------------------------
+def _template_start(
+    opts: TrackerOptions, gray: Gray, uv: Array, visible: BoolArray, ids: tuple[int, ...]
+) -> TrackState:
+    """Cut each visible marker's template (``track_patch`` square at its rounded centre);
+    a marker whose template leaves the image is not followed."""
+    size = opts.track_patch
+    H, W = gray.shape
+    patches: list[NDArray[np.float32] | None] = []
+    offsets = np.zeros_like(uv)
+    alive = visible.copy()
+    for j, p in enumerate(uv):
+        corner = np.floor(p + 0.5).astype(int) - size // 2
+        x, y = int(corner[0]), int(corner[1])
+        if not alive[j] or x < 0 or y < 0 or x + size > W or y + size > H:
+            alive[j] = False
+            patches.append(None)
+            continue
+        patches.append(gray[y : y + size, x : x + size].astype(np.float32))
+        offsets[j] = p - corner
+    return TrackState(
+        last=uv.copy(), alive=alive, ids=tuple(ids), patches=tuple(patches), offsets=offsets
+    )
+
+
+def _peak(line: Array, i: int) -> float:
+    """Sub-pixel offset of the peak at index ``i`` of ``line`` by a parabola through its
+    neighbours (0 at an edge or where the three values do not bend down)."""
+    if i <= 0 or i >= line.size - 1:
+        return 0.0
+    a, b, c = float(line[i - 1]), float(line[i]), float(line[i + 1])
+    den = a - 2 * b + c
+    return 0.0 if den >= 0 else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
+
+
+def _match(
+    opts: TrackerOptions, gray: Gray, patch: NDArray[np.float32], corner: Array
+) -> tuple[Array, float] | None:
+    """The best template position (its corner, sub-pixel) near ``corner`` and its score."""
+    size = patch.shape[0]
+    half = (opts.window - size) // 2
+    x0, y0, x1, y1 = _window(corner + size // 2, half + size // 2, gray.shape)
+    if x1 - x0 < size or y1 - y0 < size:
+        return None
+    region = gray[y0:y1, x0:x1].astype(np.float32)
+    if opts.track_match == "ncc":
+        score = cv2.matchTemplate(region, patch, cv2.TM_CCOEFF_NORMED)
+    else:
+        score = 1.0 - cv2.matchTemplate(region, patch, cv2.TM_SQDIFF_NORMED)
+    _, best, _, (bx, by) = cv2.minMaxLoc(score)
+    dx = _peak(np.asarray(score[by, :], dtype=np.float64), bx)
+    dy = _peak(np.asarray(score[:, bx], dtype=np.float64), by)
+    return np.array([x0 + bx + dx, y0 + by + dy]), float(best)
+
+
+def _template_step(
+    opts: TrackerOptions, state: TrackState, gray: Gray
+) -> tuple[TrackState, Array, BoolArray]:
+    L = state.last.shape[0]
+    uv = np.zeros((L, 2))
+    found = np.zeros(L, dtype=bool)
+    for j in np.flatnonzero(state.alive):
+        patch = state.patches[j]
+        assert patch is not None
+        hit = _match(opts, gray, patch, state.last[j] - state.offsets[j])
+        if hit is not None and hit[1] >= opts.track_score:
+            uv[j], found[j] = hit[0] + state.offsets[j], True
+    last = np.where(found[:, None], uv, state.last)
+    return replace(state, last=last), uv, found
+
+
+# -- klt ------------------------------------------------------------------------------
+def _klt_start(
+    opts: TrackerOptions, gray: Gray, uv: Array, visible: BoolArray, ids: tuple[int, ...]
+) -> TrackState:
+    return TrackState(last=uv.copy(), alive=visible.copy(), ids=tuple(ids), prev=gray.copy())
+
+
+def _klt_step(
+    opts: TrackerOptions, state: TrackState, gray: Gray
+) -> tuple[TrackState, Array, BoolArray]:
+    L = state.last.shape[0]
+    uv = np.zeros((L, 2))
+    found = np.zeros(L, dtype=bool)
+    idx = np.flatnonzero(state.alive)
+    assert state.prev is not None
+    if idx.size:
+        pts = state.last[idx].astype(np.float32).reshape(-1, 1, 2)
+        w = opts.window
+        nxt, status, err = cv2.calcOpticalFlowPyrLK(
+            state.prev,
+            gray,
+            pts,
+            None,
+            winSize=(w, w),
+            maxLevel=opts.track_levels,
+            criteria=_LK_CRITERIA,
+        )
+        p = nxt.reshape(-1, 2).astype(np.float64)
+        H, W = gray.shape
+        inside = (p[:, 0] >= 0) & (p[:, 1] >= 0) & (p[:, 0] <= W - 1) & (p[:, 1] <= H - 1)
+        ok = (status.ravel() == 1) & (err.ravel() <= opts.track_error) & inside
+        uv[idx[ok]] = p[ok]
+        found[idx[ok]] = True
+    alive = state.alive & found
+    last = np.where(found[:, None], uv, state.last)
+    return replace(state, last=last, alive=alive, prev=gray.copy()), uv, found
+
+
+#: the trackers, by name (``detect`` first: the default)
+TRACKERS: dict[str, TrackerKind] = {
+    k.name: k
+    for k in (
+        TrackerKind(
+            "detect",
+            "ArUco detection from scratch in every frame (no state)",
+            "a marker not decoded in the frame",
+            "every frame (nothing is carried over)",
+            False,
+            0,
+            _plain_start,
+            _detect_step,
+        ),
+        TrackerKind(
+            "dot",
+            "the dark blob nearest the prediction in a window (as ViSP's vpDot2)",
+            "no blob darker than track_gray of at least MIN_DOT_AREA px^2 wholly inside the window",
+            "a lost dot is searched for at its last position in every later frame",
+            True,
+            61,
+            _plain_start,
+            _dot_step,
+        ),
+        TrackerKind(
+            "template",
+            "the first frame's patch matched (NCC or SSD) in a window around the prediction",
+            "the best score in the window under track_score, or the window off the image",
+            "a lost template is searched for at its last position in every later frame",
+            True,
+            41,
+            _template_start,
+            _template_step,
+        ),
+        TrackerKind(
+            "klt",
+            "pyramidal Lucas-Kanade optical flow of the marker centres (OpenCV)",
+            "LK status 0, an LK error over track_error, or the point off the image",
+            "never: a lost point stays lost",
+            True,
+            21,
+            _klt_start,
+            _klt_step,
+        ),
+    )
+}
+
+
+def tracker_kind(name: str) -> TrackerKind:
+    try:
+        return TRACKERS[name]
+    except KeyError:
+        raise VmjError(f"unknown tracker {name!r}; known: {', '.join(TRACKERS)}") from None
+
+
+#: the rules (:mod:`vmj.params`) of :class:`TrackerOptions`, one per field
+TRACKER_CONSTRAINTS: Table = {
+    "tracker": [OneOf(*TRACKERS)],
+    "track_window": [Interval(int, 3, 1001), None],
+    "track_patch": [Interval(int, 3, 201)],
+    "track_score": [Interval(float, -1, 1)],
+    "track_match": [OneOf(*MATCHES)],
+    "track_gray": [Interval(int, 1, 255)],
+    "track_levels": [Interval(int, 0, 8)],
+    "track_error": [Interval(float, 0, None, closed="neither")],
+}
