@@ -237,7 +237,16 @@ def test_the_table_has_one_rule_per_option_and_the_provenance_keeps_its_form() -
         "walk_step": 0.02,
         "jobs": 1,
     }
-    assert list(opts.to_dict()) == names
+    # the path's, tracker's and labels' fields are recorded only when set
+    assert list(opts.to_dict()) == names[: names.index("joint_speed")]
+    followed = CollectOptions(n=5, seed=3, source="image", tracker="klt", joint_speed=0.5)
+    assert followed.to_dict() == opts.to_dict() | {
+        "mode": "uniform",
+        "reference": None,
+        "source": "image",
+        "tracker": "klt",
+        "joint_speed": 0.5,
+    }
 
 
 # -- streaming: pieces of any size are the collection, bit for bit ----------------------

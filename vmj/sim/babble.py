@@ -1,6 +1,6 @@
 """Babbling: sample the arm over the babbling region and record what the camera sees.
 
-Two sampling modes:
+Two sampling modes (and a path, below):
 
 - ``uniform`` (default): i.i.d. uniform samples in the joint box.  The memory's
   density is then the same everywhere, which is what the paper's protocol (1000
@@ -8,6 +8,13 @@ Two sampling modes:
   a piece of one straight trajectory (a rank-deficient dQ).
 - ``walk``: random-walk episodes (Gaussian steps, reflected at the box), as a real
   arm babbles; rows carry ``episode`` and ``t`` (s, at the camera's 60 Hz).
+
+With ``joint_speed`` (rad/s) the rows are one continuous path instead
+(:func:`vmj.sim.path.path_pieces`), one row per frame at ``fps``, with ``t``: what a
+tracker with state (``tracker``, :mod:`vmj.sim.trackers`) needs to follow the markers.
+A tracker other than ``detect``, or a path, on the image source keeps the truth beside
+what is tracked: ``s_true``, ``visible_true`` and the label of each marker
+(:mod:`vmj.sim.labels`, threshold ``label_px``).
 """
 
 from __future__ import annotations
@@ -18,15 +25,19 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
-from vmj._types import Array, BoolArray, FeatureSource, IntArray
+from vmj._types import Array, BoolArray, FeatureSource
 from vmj.errors import VmjError
 from vmj.params import SEED, Interval, OneOf, Table, check, validate
 from vmj.sim.budget import check_in_memory
 from vmj.sim.features import exact_jacobian, geometric_features, orthogonal_motion_jacobian
+from vmj.sim.follow import DEFAULT_LABEL_PX, check_following
+from vmj.sim.labels import LABEL_CONSTRAINTS
+from vmj.sim.path import PATH_CONSTRAINTS, path_pieces, sample_walk, walk_pieces
 from vmj.sim.robot import check_joint_rows
 from vmj.sim.scene import CAMERA_HZ, SOURCE_CONSTRAINTS, Scene
+from vmj.sim.trackers import TRACKER_CONSTRAINTS, TrackerOptions
 
 __all__ = [
     "CHUNK_ROWS",
@@ -67,7 +78,12 @@ COLLECT_CONSTRAINTS: Table = {
     "episode_length": [Interval(int, 1, None)],
     "walk_step": [_STEP],
     "jobs": SOURCE_CONSTRAINTS["jobs"],
+    **PATH_CONSTRAINTS,
+    **TRACKER_CONSTRAINTS,
+    **LABEL_CONSTRAINTS,
 }
+#: the default tracker and its parameters
+_TRACKING = TrackerOptions()
 
 
 @dataclass(frozen=True)
@@ -76,7 +92,11 @@ class CollectOptions:
 
     ``reference_step`` (rad) is the joint step of the orthogonal motions, ``walk_step``
     the random-walk step's standard deviation as a fraction of the box width, ``jobs``
-    the worker processes of the image source.
+    the worker processes of the image source; ``joint_speed`` (rad/s, each joint's bound)
+    and ``fps`` the continuous path; ``tracker`` and ``track_*`` the tracker
+    (:class:`~vmj.sim.trackers.TrackerOptions`), ``label_px`` the labels' threshold (px).
+    These last fields are recorded by :meth:`to_dict` only when not at their defaults, so
+    a collection without them keeps the provenance (and the sweep keys) of before.
     """
 
     n: int
@@ -89,13 +109,47 @@ class CollectOptions:
     episode_length: int = 200
     walk_step: float = 0.02
     jobs: int = 1
+    joint_speed: float | None = None
+    fps: float = CAMERA_HZ
+    tracker: str = _TRACKING.tracker
+    track_window: int | None = _TRACKING.track_window
+    track_patch: int = _TRACKING.track_patch
+    track_score: float = _TRACKING.track_score
+    track_match: str = _TRACKING.track_match
+    track_gray: int = _TRACKING.track_gray
+    track_levels: int = _TRACKING.track_levels
+    track_error: float = _TRACKING.track_error
+    label_px: float = DEFAULT_LABEL_PX
 
     def validate(self) -> None:
-        """Raise :class:`vmj.errors.ParameterError` for the first field breaking its rule."""
+        """Raise :class:`vmj.errors.ParameterError` for the first field breaking its rule,
+        :class:`VmjError` for a tracker that cannot follow these rows."""
         validate(self.to_dict(), COLLECT_CONSTRAINTS)
+        self.tracking.validate()
+        check_following(self.source, self.tracking, self.joint_speed, self.mode, self.jobs)
+
+    @property
+    def tracking(self) -> TrackerOptions:
+        return TrackerOptions(**{k: getattr(self, k) for k in TRACKER_CONSTRAINTS})
+
+    @property
+    def keeps_truth(self) -> bool:
+        """The image source followed frame by frame, the truth and labels kept beside."""
+        return self.source == "image" and (
+            self.tracker != _TRACKING.tracker or self.joint_speed is not None
+        )
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+        out = {}
+        for k, f in self.__dataclass_fields__.items():
+            v = getattr(self, k)
+            if k not in _RECORDED_IF_SET or v != f.default:
+                out[k] = v
+        return out
+
+
+#: the fields :meth:`CollectOptions.to_dict` records only when set
+_RECORDED_IF_SET = frozenset(PATH_CONSTRAINTS) | set(TRACKER_CONSTRAINTS) | set(LABEL_CONSTRAINTS)
 
 
 def check_region(scene: Scene) -> None:
@@ -119,74 +173,6 @@ def check_region(scene: Scene) -> None:
 
 def sample_uniform(rng: np.random.Generator, lo: Array, hi: Array, n: int) -> Array:
     return lo + (hi - lo) * rng.random((n, lo.size))
-
-
-def sample_walk(
-    rng: np.random.Generator, lo: Array, hi: Array, n: int, episode_length: int, step: float
-) -> tuple[Array, IntArray, Array]:
-    """Random-walk episodes; ``step`` is the step's standard deviation as a fraction
-    of the box width.  Reflection at the box keeps every sample inside it.
-
-    The whole walk at once: the pieces of :func:`walk_pieces`, joined.
-    """
-    pieces = list(walk_pieces(rng, lo, hi, n, episode_length, step, CHUNK_ROWS))
-    return (
-        np.concatenate([p[0] for p in pieces]),
-        np.concatenate([p[1] for p in pieces]),
-        np.concatenate([p[2] for p in pieces]),
-    )
-
-
-def walk_pieces(
-    rng: np.random.Generator,
-    lo: Array,
-    hi: Array,
-    n: int,
-    episode_length: int,
-    step: float,
-    chunk: int,
-) -> Iterator[tuple[Array, IntArray, Array]]:
-    """:func:`sample_walk` in consecutive pieces of at most ``chunk`` rows.
-
-    The draws are those of one walk drawn at once: every episode's start (uniform in
-    the box), then every episode's steps (standard normal, episode by episode, step
-    by step).  The steps are drawn from a copy of ``rng`` advanced past the starts
-    (a uniform draw takes one 64-bit output of the bit generator), so memory holds
-    one piece, whatever ``n``.
-    """
-    check("chunk", chunk, [Interval(int, 1, None)])
-    width = hi - lo
-    n_episodes = -(-n // episode_length)
-    steps_rng = np.random.Generator(type(rng.bit_generator)())
-    steps_rng.bit_generator.state = rng.bit_generator.state
-    steps_rng.bit_generator.advance(n_episodes * lo.size)  # type: ignore[attr-defined]
-    per_piece = max(1, chunk // episode_length)
-    span = min(episode_length, chunk)
-    for e0 in range(0, n_episodes, per_piece):
-        E = min(per_piece, n_episodes - e0)
-        x = sample_uniform(rng, lo, hi, E)
-        for t0 in range(0, episode_length, span):
-            first = e0 * episode_length + t0
-            if first >= n:
-                break
-            T = min(span, episode_length - t0)
-            steps = steps_rng.normal(0.0, 1.0, size=(E, T, lo.size)) * step * width
-            q = np.empty((E, T, lo.size))
-            for t in range(T):
-                if t0 + t > 0:
-                    x = x + steps[:, t]
-                    # reflect into [lo, hi] (a step is much smaller than the box)
-                    x = np.where(x < lo, 2 * lo - x, x)
-                    x = np.where(x > hi, 2 * hi - x, x)
-                    x = np.clip(x, lo, hi)
-                q[:, t] = x
-            # E > 1 only with whole episodes (T = episode_length): the rows are contiguous
-            rows = np.arange(first, min(n, first + E * T), dtype=np.int64)
-            yield (
-                q.reshape(-1, lo.size)[: rows.size],
-                rows // episode_length,
-                (rows % episode_length) / CAMERA_HZ,
-            )
 
 
 GEOMETRIC_CHUNK = 32768
@@ -230,8 +216,8 @@ def _geometric_parallel(
     return s, vis
 
 
-#: features: joint rows and a noise generator in, ``(s, visible)`` out
-_Features = Callable[[Array, np.random.Generator], tuple[Array, BoolArray]]
+#: features: joint rows and a noise generator in, ``s``, ``visible`` (and the truth) out
+_Features = Callable[[Array, np.random.Generator], dict[str, NDArray[Any]]]
 
 
 @contextlib.contextmanager
@@ -241,14 +227,26 @@ def _features(
     """The feature source of ``opts`` for the whole collection (image workers start once).
 
     Geometric features are chunked on threads; image features come from one
-    in-process renderer (``jobs=1``) or one pool of worker processes.
+    in-process renderer (``jobs=1``) or one pool of worker processes, or, keeping the
+    truth (:attr:`CollectOptions.keeps_truth`), from the tracker following the frames.
     """
     if opts.source == "geometric":
 
-        def geometric(q: Array, rng: np.random.Generator) -> tuple[Array, BoolArray]:
-            return _geometric_parallel(scene, q, opts.noise_px, rng, opts.jobs, progress)
+        def geometric(q: Array, rng: np.random.Generator) -> dict[str, NDArray[Any]]:
+            s, vis = _geometric_parallel(scene, q, opts.noise_px, rng, opts.jobs, progress)
+            return {"s": s, "visible": vis}
 
         yield geometric
+        return
+    if opts.keeps_truth:
+        from vmj.sim.follow import followed_features
+
+        with followed_features(scene, opts.tracking, opts.label_px, opts.noise_px) as follow:
+
+            def followed(q: Array, rng: np.random.Generator) -> dict[str, NDArray[Any]]:
+                return follow(q, rng, progress)
+
+            yield followed
         return
     from vmj.sim.image_source import ImagePool, ImageSource
 
@@ -259,8 +257,9 @@ def _features(
         renderer = ImageSource(scene)
     with renderer:
 
-        def image(q: Array, rng: np.random.Generator) -> tuple[Array, BoolArray]:
-            return renderer.features(q, opts.noise_px, rng, progress)
+        def image(q: Array, rng: np.random.Generator) -> dict[str, NDArray[Any]]:
+            s, vis = renderer.features(q, opts.noise_px, rng, progress)
+            return {"s": s, "visible": vis}
 
         yield image
 
@@ -297,7 +296,10 @@ def _reference_source(
         def source(rows: Array) -> tuple[Array, BoolArray]:
             cuts = [(0, P, gens[0]), (P, P + P * N, gens[1]), (P + P * N, P + 2 * P * N, gens[2])]
             parts = [features(rows[a:b], g) for a, b, g in cuts]
-            return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+            return (
+                np.concatenate([p["s"] for p in parts]),
+                np.concatenate([p["visible"] for p in parts]),
+            )
 
         return source
 
@@ -313,6 +315,10 @@ def _joint_rows(
     if at is not None:
         for a in range(0, at.shape[0], chunk):
             yield at[a : a + chunk], {}
+        return
+    if opts.joint_speed is not None:
+        for q, t in path_pieces(rng, lo, hi, opts.n, opts.joint_speed, opts.fps, chunk):
+            yield q, {"t": t}
         return
     if opts.mode == "uniform":
         for a in range(0, opts.n, chunk):
@@ -352,6 +358,13 @@ def collect_chunks(
     check_region(scene)
     check("chunk", chunk, [Interval(int, 1, None)])
     poses = None if at is None else _given_poses(scene, opts, at)
+    tracking = opts.tracking
+    check_following(opts.source, tracking, opts.joint_speed, opts.mode, opts.jobs, at is not None)
+    if opts.reference == "orthogonal" and tracking.kind.stateful:
+        raise VmjError(
+            f"the orthogonal reference moves the arm away from the path: tracker "
+            f"{tracking.tracker!r} cannot follow it (use reference 'exact')"
+        )
     ss = np.random.SeedSequence(opts.seed)
     rng_sample, rng_noise, rng_ref = (np.random.default_rng(s) for s in ss.spawn(3))
     seen = False
@@ -362,13 +375,12 @@ def collect_chunks(
             reference = _reference_source(features, rng_ref, opts, (scene.n_joints, m))
         start = 0
         for q, extra in _joint_rows(rng_sample, scene, opts, chunk, poses):
-            s, vis = features(q, rng_noise)
-            seen = seen or bool(vis.any())
+            seen_here = features(q, rng_noise)
+            seen = seen or bool(seen_here["visible"].any())
             piece = {
                 **extra,
                 "q": q,
-                "s": s,
-                "visible": vis,
+                **seen_here,
                 "sample": np.arange(start, start + q.shape[0], dtype=np.int64),
             }
             if opts.reference is not None:
@@ -396,6 +408,8 @@ def collect_chunks(
 
 
 def _given_poses(scene: Scene, opts: CollectOptions, at: ArrayLike) -> Array:
+    if opts.joint_speed is not None:
+        raise VmjError("joint_speed babbles a path of its own; given poses are followed as given")
     if opts.mode != "uniform":
         raise VmjError(f"mode {opts.mode!r} babbles poses of its own; given poses need 'uniform'")
     try:
@@ -413,7 +427,8 @@ def collect(
     progress: Callable[[int], None] | None = None,
     at: ArrayLike | None = None,
 ) -> dict[str, Any]:
-    """Babble; returns arrays ``q, s, visible, sample`` (+ ``episode, t``, ``J``).
+    """Babble; returns arrays ``q, s, visible, sample`` (+ ``episode, t``, ``J``; with
+    :attr:`CollectOptions.keeps_truth` ``s_true, visible_true, labels``).
 
     Random streams: one :class:`numpy.random.SeedSequence` from ``seed`` spawns
     independent streams for sampling, feature noise and reference noise, so adding

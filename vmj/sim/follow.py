@@ -11,8 +11,10 @@ given, from the true centres there (as a user clicks the markers).
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,10 +25,53 @@ from vmj.sim.labels import label_markers
 from vmj.sim.scene import Scene
 from vmj.sim.trackers import TrackerOptions, TrackState
 
-__all__ = ["DEFAULT_LABEL_PX", "Followed", "Follower", "Frames", "SimulationFrames"]
+__all__ = [
+    "DEFAULT_LABEL_PX",
+    "Followed",
+    "Follower",
+    "Frames",
+    "SimulationFrames",
+    "check_following",
+    "followed_features",
+]
 
 #: the labels' default threshold (px): a report farther from the truth is an outlier
 DEFAULT_LABEL_PX = 5.0
+
+
+def check_following(
+    source: str,
+    tracking: TrackerOptions,
+    joint_speed: float | None,
+    mode: str,
+    jobs: int,
+    given_poses: bool = False,
+) -> None:
+    """The rules between a tracker, the feature source and the rows it follows.
+
+    A tracker other than ``detect`` tracks rendered frames (``source="image"``); a
+    tracker with state follows consecutive frames: a continuous path (``joint_speed``)
+    or poses given in order; the path replaces the babbling modes; frames followed in
+    order are rendered in one process.
+    """
+    kind = tracking.kind
+    if kind.name != "detect" and source != "image":
+        raise VmjError(f"tracker {kind.name!r} tracks rendered frames: it needs source 'image'")
+    if joint_speed is not None and mode != "uniform":
+        raise VmjError(
+            f"joint_speed babbles one continuous path: it replaces mode {mode!r} "
+            "(leave mode at 'uniform')"
+        )
+    if kind.stateful and joint_speed is None and not given_poses:
+        raise VmjError(
+            f"tracker {kind.name!r} follows the markers from frame to frame: give joint_speed "
+            "(a continuous path of consecutive frames) or the poses in order"
+        )
+    if source == "image" and jobs > 1 and (kind.stateful or joint_speed is not None):
+        raise VmjError(
+            f"tracker {kind.name!r} on a path follows its frames in order in one process: "
+            f"jobs must be 1, not {jobs}"
+        )
 
 
 class Frames(Protocol):
@@ -107,15 +152,23 @@ class Follower:
         return uv.reshape(-1), found, s_true, vis_true, targets
 
     def follow(
-        self, q: Array, noise_px: float = 0.0, rng: np.random.Generator | None = None
+        self,
+        q: Array,
+        noise_px: float = 0.0,
+        rng: np.random.Generator | None = None,
+        progress: Callable[[int], None] | None = None,
     ) -> Followed:
         """Rows ``q`` ``(P, N)`` as consecutive frames, after those already seen.
 
         ``noise_px``: Gaussian pixel noise on what is reported, drawn from ``rng`` for
         every coordinate (as the image source draws it) and kept where found; the
-        labels are those of the noisy reports.
+        labels are those of the noisy reports.  ``progress(1)`` after each frame.
         """
-        rows = [self.see(row) for row in np.atleast_2d(np.asarray(q, dtype=np.float64))]
+        rows = []
+        for row in np.atleast_2d(np.asarray(q, dtype=np.float64)):
+            rows.append(self.see(row))
+            if progress is not None:
+                progress(1)
         s = np.stack([r[0] for r in rows])
         found = np.stack([r[1] for r in rows])
         if noise_px > 0:
@@ -130,3 +183,38 @@ class Follower:
             targets[i, : r[4].shape[0]] = r[4]
         labels = label_markers(s, found, s_true, vis_true, self.label_px, targets)
         return Followed(s, found, s_true, vis_true, labels)
+
+
+#: rows (and their noise generator, progress) in, ``s``, ``visible`` and the truth out
+FollowFn = Callable[
+    [Array, np.random.Generator, Callable[[int], None] | None], dict[str, NDArray[Any]]
+]
+
+
+@contextlib.contextmanager
+def followed_features(
+    scene: Scene, tracking: TrackerOptions, label_px: float, noise_px: float
+) -> Iterator[FollowFn]:
+    """A tracker following the scene's rendered frames for a whole collection: each call
+    gives the next rows' reported ``s``, ``visible`` (found), ``s_true``,
+    ``visible_true`` and ``labels``."""
+    assert scene.markers is not None
+    frames = SimulationFrames(scene)
+    try:
+        follower = Follower(tracking, frames, scene.markers.ids, label_px)
+
+        def follow(
+            q: Array, rng: np.random.Generator, progress: Callable[[int], None] | None
+        ) -> dict[str, NDArray[Any]]:
+            out = follower.follow(q, noise_px, rng, progress)
+            return {
+                "s": out.s,
+                "visible": out.found,
+                "s_true": out.s_true,
+                "visible_true": out.visible_true,
+                "labels": out.labels,
+            }
+
+        yield follow
+    finally:
+        frames.close()
