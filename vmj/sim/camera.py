@@ -3,6 +3,12 @@
 Camera frame convention (OpenCV): x right, y down, z along the optical axis.
 Pixel coordinates: ``u = fx x / z + cx``, ``v = fy y / z + cy``, with the centre of
 the top-left pixel at (0, 0).
+
+Radial lens distortion (Brown's model, OpenCV's ``k1, k2``): the normalised point
+``(x / z, y / z)`` at radius ``r`` moves to ``(1 + k1 r^2 + k2 r^4)`` times itself before
+the focal lengths apply.  :func:`distort` and :func:`undistort` map normalised points,
+:func:`distortion_jacobian` is the derivative of the distorted pixels with respect to the
+pinhole ones (the chain rule the exact Jacobian applies).
 """
 
 from __future__ import annotations
@@ -12,10 +18,14 @@ import numpy as np
 from vmj._types import Array
 
 __all__ = [
+    "distort",
+    "distortion_jacobian",
+    "distortion_monotone",
     "points_in_camera",
     "project",
     "projection_jacobian_moving_points",
     "projection_jacobian_wrt_joints",
+    "undistort",
 ]
 
 
@@ -102,3 +112,47 @@ def _pixel_rates(p_cam: Array, dp: Array, fx: float, fy: float, n: int) -> Array
     J[:, 0::2, :] = du
     J[:, 1::2, :] = dv
     return J
+
+
+def distort(x: Array, y: Array, k1: float, k2: float) -> tuple[Array, Array]:
+    """Normalised points ``(x, y)`` (``X / Z``, ``Y / Z``) moved by the radial distortion."""
+    r2 = x * x + y * y
+    d = 1.0 + r2 * (k1 + k2 * r2)
+    return x * d, y * d
+
+
+def undistort(
+    xd: Array, yd: Array, k1: float, k2: float, iterations: int = 12
+) -> tuple[Array, Array]:
+    """The normalised points whose distortion is ``(xd, yd)``: Newton's method on the radius
+    (``r (1 + k1 r^2 + k2 r^4) = r_d``, from ``r = r_d``), exact to round-off within the
+    radius where the distortion is monotone (:func:`distortion_monotone`)."""
+    rd = np.hypot(xd, yd)
+    r = rd.copy()
+    for _ in range(iterations):
+        r2 = r * r
+        f = r * (1.0 + r2 * (k1 + k2 * r2)) - rd
+        r = r - f / (1.0 + r2 * (3.0 * k1 + 5.0 * k2 * r2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(rd > 0, r / np.where(rd > 0, rd, 1.0), 1.0)
+    return xd * scale, yd * scale
+
+
+def distortion_monotone(k1: float, k2: float, r_max: float, samples: int = 1001) -> bool:
+    """Whether the distorted radius grows with the radius on ``[0, r_max]`` (the map from
+    undistorted to distorted points is then one to one there)."""
+    r2 = np.linspace(0.0, r_max, samples) ** 2
+    return bool(np.all(1.0 + r2 * (3.0 * k1 + 5.0 * k2 * r2) > 0))
+
+
+def distortion_jacobian(
+    x: Array, y: Array, k1: float, k2: float, fx: float, fy: float
+) -> tuple[Array, Array, Array, Array]:
+    """``d(u_d, v_d) / d(u, v)`` at normalised points ``(x, y)``: the four entries
+    ``(uu, uv, vu, vv)``, each shaped like ``x`` (``u = fx x + cx`` the pinhole pixel,
+    ``u_d = fx x d(r^2) + cx`` the distorted one)."""
+    r2 = x * x + y * y
+    d = 1.0 + r2 * (k1 + k2 * r2)
+    dd = 2.0 * (k1 + 2.0 * k2 * r2)  # d d / d(r^2) times 2
+    xy = x * y * dd
+    return d + x * x * dd, xy * (fx / fy), xy * (fy / fx), d + y * y * dd

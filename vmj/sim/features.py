@@ -4,6 +4,7 @@
 from vectorised forward kinematics and exact pinhole projection.  A marker is
 visible when it is in front of the camera and all four of its corners project
 inside the image (the condition under which the image source can detect it).
+Pixels go through the lens's radial distortion (``Intrinsics.k1, k2``; none by default).
 Lost markers have ``visible = False`` and both coordinates 0 (the paper's
 convention for Type-1 outliers).
 """
@@ -15,13 +16,20 @@ import numpy as np
 from vmj._types import Array, BoolArray, FeatureMap, FeatureSource
 from vmj.errors import VmjError
 from vmj.params import check
-from vmj.sim.camera import projection_jacobian_moving_points, projection_jacobian_wrt_joints
-from vmj.sim.scene import SOURCE_CONSTRAINTS, Scene
+from vmj.sim.camera import (
+    distort,
+    distortion_jacobian,
+    projection_jacobian_moving_points,
+    projection_jacobian_wrt_joints,
+)
+from vmj.sim.scene import SOURCE_CONSTRAINTS, Intrinsics, Scene
 
 __all__ = [
+    "camera_points",
     "central_difference_jacobian",
     "exact_jacobian",
     "geometric_features",
+    "lens_pixels",
     "orthogonal_motion_jacobian",
     "visibility",
 ]
@@ -32,7 +40,7 @@ def _in_image(u: Array, v: Array, z: Array, width: int, height: int) -> BoolArra
         return (z > 0) & (u >= 0) & (u <= width - 1) & (v >= 0) & (v <= height - 1)
 
 
-def _camera_points(scene: Scene, q: Array, points: Array) -> tuple[Array, Array, Array]:
+def camera_points(scene: Scene, q: Array, points: Array) -> tuple[Array, Array, Array]:
     """Camera-frame coordinates ``x, y, z`` ``(P, L)`` of marker points ``(L, 3)``.
 
     Struct-of-arrays forward kinematics and one GEMM for all poses and points.  The
@@ -58,6 +66,14 @@ def _camera_points(scene: Scene, q: Array, points: Array) -> tuple[Array, Array,
     return pc[:, 0], pc[:, 1], pc[:, 2]
 
 
+def lens_pixels(intr: Intrinsics, x: Array, y: Array, z: Array) -> tuple[Array, Array]:
+    """Pixels of camera-frame points (``z > 0``; ``nan`` where the division fails),
+    through the lens's radial distortion (:func:`vmj.sim.camera.distort`)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xn, yn = distort(x / z, y / z, intr.k1, intr.k2)
+    return intr.fx * xn + intr.cx, intr.fy * yn + intr.cy
+
+
 def _project_visible(scene: Scene, q: Array) -> tuple[Array, Array, BoolArray]:
     """Centre pixels ``u, v`` ``(P, L)`` and full-marker visibility ``(P, L)``.
 
@@ -67,12 +83,13 @@ def _project_visible(scene: Scene, q: Array) -> tuple[Array, Array, BoolArray]:
     answer is in doubt: a corner lies within ``f h (z + |x|) / (z (z - h))`` px of
     the centre's image (``h`` the half-diagonal, ``x, y, z`` the centre in the
     camera frame), so a centre farther than that from every border is visible
-    and one outside the image is not.
+    and one outside the image is not.  With lens distortion that bound does not
+    hold: every centre in the image is in doubt.
     """
     assert scene.markers is not None
     intr = scene.intrinsics
     markers = scene.markers
-    x, y, z = _camera_points(scene, q, markers.centres_array)
+    x, y, z = camera_points(scene, q, markers.centres_array)
     h = markers.size / np.sqrt(2.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         inv_z = 1.0 / z
@@ -84,16 +101,22 @@ def _project_visible(scene: Scene, q: Array) -> tuple[Array, Array, BoolArray]:
     W, H = intr.width - 1, intr.height - 1
     with np.errstate(invalid="ignore"):
         sure = (z > h) & (u - ru >= 0) & (u + ru <= W) & (v - rv >= 0) & (v + rv <= H)
+    if intr.distorted:
+        u, v = lens_pixels(intr, x, y, z)
+        sure[:] = False
     centre_in = _in_image(u, v, z, intr.width, intr.height)
     doubt = centre_in & ~sure
     vis = sure.copy()
     rows = np.flatnonzero(doubt.any(axis=1))
     if rows.size:
         L = markers.n
-        cx_, cy_, cz_ = _camera_points(scene, q[rows], markers.corners().reshape(-1, 3))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            cu = intr.fx * cx_ / cz_ + intr.cx
-            cv = intr.fy * cy_ / cz_ + intr.cy
+        cx_, cy_, cz_ = camera_points(scene, q[rows], markers.corners().reshape(-1, 3))
+        if intr.distorted:
+            cu, cv = lens_pixels(intr, cx_, cy_, cz_)
+        else:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                cu = intr.fx * cx_ / cz_ + intr.cx
+                cv = intr.fy * cy_ / cz_ + intr.cy
         ok = _in_image(cu, cv, cz_, intr.width, intr.height).reshape(rows.size, L, 4).all(axis=-1)
         vis[rows] = np.where(doubt[rows], ok & (z[rows] > 0), vis[rows])
     return u, v, vis
@@ -104,11 +127,14 @@ def _visibility_by_corners(scene: Scene, q: Array) -> BoolArray:
     assert scene.markers is not None
     intr = scene.intrinsics
     L = scene.markers.n
-    x, y, z = _camera_points(scene, q, scene.markers.corners().reshape(-1, 3))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = intr.fx * x / z + intr.cx
-        v = intr.fy * y / z + intr.cy
-    _, _, zc = _camera_points(scene, q, scene.markers.centres_array)
+    x, y, z = camera_points(scene, q, scene.markers.corners().reshape(-1, 3))
+    if intr.distorted:
+        u, v = lens_pixels(intr, x, y, z)
+    else:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = intr.fx * x / z + intr.cx
+            v = intr.fy * y / z + intr.cy
+    _, _, zc = camera_points(scene, q, scene.markers.centres_array)
     ok = _in_image(u, v, z, intr.width, intr.height).reshape(q.shape[0], L, 4).all(axis=-1)
     return ok & (zc > 0)
 
@@ -169,8 +195,26 @@ def exact_jacobian(scene: Scene, q: Array) -> Array:
         J = projection_jacobian_wrt_joints(
             T, axes, origins, scene.markers.centres_array, intr.fx, intr.fy
         )
+    if intr.distorted:
+        J = _through_distortion(scene, q, J)
     vis = visibility(scene, q)
     return np.where(np.repeat(vis, 2, axis=1)[..., None], J, 0.0)
+
+
+def _through_distortion(scene: Scene, q: Array, J: Array) -> Array:
+    """The pinhole Jacobian ``(P, 2L, N)`` composed with the lens's distortion (the chain
+    rule: ``d(u_d, v_d)/dq = D d(u, v)/dq``, ``D`` of
+    :func:`vmj.sim.camera.distortion_jacobian` at each marker centre)."""
+    assert scene.markers is not None
+    intr = scene.intrinsics
+    x, y, z = camera_points(scene, q, scene.markers.centres_array)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uu, uv, vu, vv = distortion_jacobian(x / z, y / z, intr.k1, intr.k2, intr.fx, intr.fy)
+    Ju, Jv = J[:, 0::2, :], J[:, 1::2, :]
+    out = np.empty_like(J)
+    out[:, 0::2, :] = uu[..., None] * Ju + uv[..., None] * Jv
+    out[:, 1::2, :] = vu[..., None] * Ju + vv[..., None] * Jv
+    return out
 
 
 def central_difference_jacobian(features: FeatureMap, q: Array, h: float) -> Array:

@@ -20,6 +20,7 @@ import numpy as np
 from vmj._types import Array
 from vmj.errors import ParameterError, VmjError
 from vmj.params import Interval, OneOf, Table, validate
+from vmj.sim.camera import distortion_monotone
 from vmj.sim.kinematics import matrix_to_rpy, transform
 from vmj.sim.robot import Arm
 from vmj.sim.robots import DEFAULT_ROBOT, PRESETS, RobotPreset, robot_preset
@@ -68,12 +69,15 @@ SCENE_CONSTRAINTS: Table = {
     "cx": [Interval(float, None, None), None],
     "cy": [Interval(float, None, None), None],
     "camera": [OneOf(*CAMERAS)],
+    "k1": [Interval(float, -1, 1)],
+    "k2": [Interval(float, -1, 1)],
 }
 
 
 @dataclass(frozen=True)
 class Intrinsics:
-    """Pinhole intrinsics, no distortion, zero skew (facts sheet defaults)."""
+    """Pinhole intrinsics, zero skew (facts sheet defaults), and the radial distortion
+    ``k1, k2`` of :func:`vmj.sim.camera.distort` (0: none)."""
 
     width: int = 640
     height: int = 480
@@ -81,9 +85,21 @@ class Intrinsics:
     fy: float = 800.0
     cx: float = 320.0
     cy: float = 240.0
+    k1: float = 0.0
+    k2: float = 0.0
+
+    @property
+    def distorted(self) -> bool:
+        return self.k1 != 0.0 or self.k2 != 0.0
+
+    def corner_radius(self) -> float:
+        """The largest normalised radius of the pinhole image's corners."""
+        du = max(self.cx, self.width - 1 - self.cx) / self.fx
+        dv = max(self.cy, self.height - 1 - self.cy) / self.fy
+        return float(np.hypot(du, dv))
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "width": self.width,
             "height": self.height,
             "fx": self.fx,
@@ -91,6 +107,9 @@ class Intrinsics:
             "cx": self.cx,
             "cy": self.cy,
         }
+        if self.distorted:  # a lens without distortion keeps the record it had before
+            out |= {"k1": self.k1, "k2": self.k2}
+        return out
 
 
 _WAM = PRESETS[DEFAULT_ROBOT]
@@ -330,6 +349,8 @@ def build_scene(
     fy: float = 800.0,
     cx: float | None = None,
     cy: float | None = None,
+    k1: float = 0.0,
+    k2: float = 0.0,
 ) -> Scene:
     """The scene of ``robot`` (a preset of :mod:`vmj.sim.robots`, or its name) with
     these intrinsics and babbling box.
@@ -339,10 +360,12 @@ def build_scene(
     camera at the preset's nominal pose, so another ``nominal`` moves the arm, not the
     board.  With ``camera="world"`` the board rides on the tool and the camera stands
     where it faces the board at the preset's nominal pose (:func:`tool_board`).
+    ``k1, k2`` are the lens's radial distortion (:mod:`vmj.sim.camera`): it must be one
+    to one out to twice the image's corner radius.
     """
     preset = robot_preset(robot)
     lens = {"width": width, "height": height, "fx": fx, "fy": fy, "cx": cx, "cy": cy}
-    validate(lens | {"camera": camera}, SCENE_CONSTRAINTS)
+    validate(lens | {"camera": camera, "k1": k1, "k2": k2}, SCENE_CONSTRAINTS)
     intr = Intrinsics(
         width=width,
         height=height,
@@ -350,7 +373,14 @@ def build_scene(
         fy=fy,
         cx=width / 2 if cx is None else cx,
         cy=height / 2 if cy is None else cy,
+        k1=float(k1),
+        k2=float(k2),
     )
+    if not distortion_monotone(intr.k1, intr.k2, 2.0 * intr.corner_radius()):
+        raise VmjError(
+            f"the distortion k1 = {k1:g}, k2 = {k2:g} folds the image over (its radius "
+            "must grow out to twice the image corner's)"
+        )
     model = preset.arm
     mount_xyz, mount_rpy = preset.mount_xyz, preset.mount_rpy
     if camera == "hand":

@@ -1,0 +1,293 @@
+"""The planar renderer: the board is a plane, so one homography renders it exactly.
+
+:class:`PlanarRenderer` draws the camera image of a :class:`vmj.sim.scene.Scene` in the
+:class:`vmj.sim.world.World` around it, without PyBullet: the board's texture (each
+marker's ArUco pattern with a dark dot in a white ring at its centre, the fiducial a dot
+tracker follows; distractors alike, of unused ids) warped by the homography of the pose
+(``cv2.warpPerspective``), the arm and gripper and the occluder drawn over it, sub-frames
+averaged for motion blur, the lens distortion applied by ``cv2.remap`` with a map computed
+once, then the lighting drift and the noise.  A frame is a pure function of the joint
+rows over its exposure, its number and the world: the noise comes from a generator seeded
+by ``(world.seed, frame)``.
+
+:meth:`PlanarRenderer.truth` is what a perfect tracker would report: the geometric
+features (distortion included) and the markers truly visible, in view and not hidden by
+the occluder or the arm, by the same geometry the image is drawn with.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from vmj._types import Array, BoolArray
+from vmj.errors import VmjError
+from vmj.sim.camera import undistort
+from vmj.sim.features import camera_points, geometric_features, lens_pixels
+from vmj.sim.scene import ARUCO_DICTIONARY, Scene
+from vmj.sim.world import (
+    OCCLUDERS,
+    World,
+    distractor_places,
+    inside_polygon,
+    lighting_gain_offset,
+    occluder_polygon,
+)
+
+__all__ = ["BACKGROUND_GRAY", "INK_GRAY", "PAPER_GRAY", "PlanarRenderer", "board_texture"]
+
+PAPER_GRAY = 230  #: the board
+INK_GRAY = 20  #: the markers' black and the dots
+BACKGROUND_GRAY = 120  #: behind the board
+MODULES = 6  # DICT_4X4: 4 x 4 bits in a one-module border
+TEXELS_PER_MODULE = 8  # the texture's resolution
+SUPER = 4  # the texture is drawn SUPER times finer, then area-averaged
+DOT_RADIUS_MODULES = 0.35  #: the centre dot's radius (modules)
+RING_RADIUS_MODULES = 0.7  #: the white ring around it (modules)
+MARGIN_MODULES = 2.0  # white board beyond the outermost markers and distractors
+NEAR_M = 0.01  # a board corner nearer than this (or behind) is not drawn
+
+
+def _marker_patch(marker_id: int, side: int) -> NDArray[np.uint8]:
+    """The ArUco pattern ``side x side`` with the centre dot in its white ring."""
+    dic = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, ARUCO_DICTIONARY))
+    img = cv2.aruco.generateImageMarker(dic, int(marker_id), side, borderBits=1)
+    patch = np.where(img > 127, PAPER_GRAY, INK_GRAY).astype(np.uint8)
+    module = side / MODULES
+    c = (side - 1) / 2
+    yy, xx = np.mgrid[0:side, 0:side]
+    r = np.hypot(xx - c, yy - c)
+    patch[r <= RING_RADIUS_MODULES * module] = PAPER_GRAY
+    patch[r <= DOT_RADIUS_MODULES * module] = INK_GRAY
+    return patch
+
+
+def board_texture(
+    centres_xy: Array, ids: list[int], size: float
+) -> tuple[NDArray[np.uint8], Array, float]:
+    """The board's texture for markers at board-plane ``centres_xy`` ``(T, 2)`` (m), of
+    ``ids`` and side ``size`` (m): the image (uint8), the board coordinates (m) of texel
+    (0, 0)'s centre, and the texel's size (m)."""
+    texel = size / (MODULES * TEXELS_PER_MODULE)
+    margin = size / 2 + MARGIN_MODULES * size / MODULES
+    lo = centres_xy.min(axis=0) - margin
+    hi = centres_xy.max(axis=0) + margin
+    n = np.ceil((hi - lo) / texel).astype(int) + 1
+    fine = np.full((n[1] * SUPER, n[0] * SUPER), PAPER_GRAY, dtype=np.uint8)
+    side = MODULES * TEXELS_PER_MODULE * SUPER
+    for c, mid in zip(centres_xy, ids, strict=True):
+        # the patch's centre (fine pixel (side - 1) / 2) lands on the centre's texel place
+        ij = (c - lo) / texel * SUPER + (SUPER - 1) / 2 - (side - 1) / 2
+        i0, j0 = np.rint(ij).astype(int)
+        if np.max(np.abs(ij - np.rint(ij))) > 1e-6:
+            raise VmjError("a marker's centre is not on the board texture's grid")
+        fine[j0 : j0 + side, i0 : i0 + side] = _marker_patch(mid, side)
+    tex = cv2.resize(fine, (int(n[0]), int(n[1])), interpolation=cv2.INTER_AREA)
+    return np.asarray(tex, dtype=np.uint8), lo, texel
+
+
+def _snap(xy: Array, lo: Array, texel: float) -> Array:
+    """Board coordinates moved onto the texture's grid (whole texels from ``lo``)."""
+    return lo + np.rint((xy - lo) / texel) * texel
+
+
+class PlanarRenderer:
+    """The camera image of ``scene`` in ``world`` (see the module's docstring)."""
+
+    def __init__(self, scene: Scene, world: World) -> None:
+        if scene.markers is None:
+            raise VmjError("the scene has no markers")
+        self.scene = scene
+        self.world = world
+        m = scene.markers
+        bx, by = np.asarray(m.board_x), np.asarray(m.board_y)
+        c = m.centres_array
+        self._origin = c[0]
+        rel = c - c[0]
+        if np.max(np.abs(rel @ np.cross(bx, by))) > 1e-9:
+            raise VmjError("the planar renderer needs every marker on one plane")
+        xy = np.column_stack([rel @ bx, rel @ by])
+        texel = m.size / (MODULES * TEXELS_PER_MODULE)
+        xy = _snap(xy, xy[0], texel)  # a marker off the grid by round-off: onto it
+        extra = distractor_places(world, xy, m.size)
+        extra = _snap(extra, xy[0], texel)
+        self._xy = np.vstack([xy, extra])  # markers, then distractors
+        n_board = len(m.ids)
+        spare = [i for i in range(50) if i not in m.ids]
+        ids = list(m.ids) + spare[: extra.shape[0]]
+        self.texture, lo, texel = board_texture(self._xy, ids, m.size)
+        self._texel = texel
+        self._n_markers = n_board
+        h, w = self.texture.shape
+        # texel (i, j) <-> origin + (lo + texel (i, j)) on the board's axes
+        p0 = self._origin + lo[0] * bx + lo[1] * by
+        self._frame = np.stack([p0, p0 + bx * texel, p0 + by * texel])
+        span = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], dtype=np.float64)
+        self._corners = self._origin + (lo + span * texel) @ np.stack([bx, by])
+        self._targets = self._origin + self._xy @ np.stack([bx, by])
+        self._pad, self._maps = self._distortion_maps()
+        self._bank: NDArray[np.float32] | None = None
+
+    # -- geometry ------------------------------------------------------------------------
+    def _distortion_maps(self) -> tuple[int, Any]:
+        """The padding of the undistorted canvas (px) and the ``cv2.remap`` maps from
+        the output image to it (``None`` without distortion)."""
+        intr = self.scene.intrinsics
+        if not intr.distorted:
+            return 0, None
+        v, u = np.mgrid[0 : intr.height, 0 : intr.width].astype(np.float64)
+        x, y = undistort((u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, intr.k1, intr.k2)
+        mu, mv = intr.fx * x + intr.cx, intr.fy * y + intr.cy
+        out = max(-mu.min(), mu.max() - (intr.width - 1), -mv.min(), mv.max() - (intr.height - 1))
+        pad = int(np.ceil(max(out, 0.0))) + 2
+        maps = cv2.convertMaps(
+            (mu + pad).astype(np.float32), (mv + pad).astype(np.float32), cv2.CV_16SC2
+        )
+        return pad, maps
+
+    def homographies(self, rows: Array) -> list[Array | None]:
+        """``(3, 3)`` for each joint row ``(S, N)``: texel ``(i, j, 1)`` -> undistorted
+        canvas pixel; ``None`` where a board corner is behind (or nearly at) the camera."""
+        qa = np.atleast_2d(np.asarray(rows, dtype=np.float64))
+        x, y, z = camera_points(self.scene, qa, np.vstack([self._frame, self._corners]))
+        intr = self.scene.intrinsics
+        K = np.array(
+            [
+                [intr.fx, 0.0, intr.cx + self._pad],
+                [0.0, intr.fy, intr.cy + self._pad],
+                [0.0, 0.0, 1.0],
+            ]
+        )
+        out: list[Array | None] = []
+        for k in range(qa.shape[0]):
+            if np.min(z[k, 3:]) <= NEAR_M:
+                out.append(None)
+                continue
+            p = np.stack([x[k, :3], y[k, :3], z[k, :3]])  # columns: origin, + i, + j
+            out.append(K @ np.column_stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 0]]))
+        return out
+
+    # -- drawing -------------------------------------------------------------------------
+    def _canvas(self, H: Array | None, t: float) -> NDArray[np.uint8]:
+        """One sharp undistorted frame: the board by homography ``H`` (none if ``None``),
+        the occluder at time ``t`` (frames)."""
+        intr = self.scene.intrinsics
+        size = (intr.width + 2 * self._pad, intr.height + 2 * self._pad)
+        canvas: NDArray[np.uint8]
+        if H is None:
+            canvas = np.full((size[1], size[0]), BACKGROUND_GRAY, dtype=np.uint8)
+        else:
+            canvas = cv2.warpPerspective(  # type: ignore[assignment]
+                self.texture,
+                H,
+                size,
+                flags=cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=BACKGROUND_GRAY,
+            )
+        poly = occluder_polygon(self.world, intr.width, intr.height, t)
+        if poly is not None:
+            shape = OCCLUDERS[self.world.occluder]
+            assert shape is not None
+            _fill(canvas, poly + self._pad, shape.gray)
+        return np.asarray(canvas, dtype=np.uint8)
+
+    def render(self, q_exposure: Array, frame: int) -> NDArray[np.uint8]:
+        """``(S, N)`` joint rows at :meth:`World.exposure_offsets` (``S = 1`` without
+        blur) -> the ``(H, W)`` uint8 image of frame ``frame``.
+
+        Blur averages the ``S`` sharp sub-frames (a float32 sum of whole gray levels,
+        exact; rounded once)."""
+        rows = np.atleast_2d(np.asarray(q_exposure, dtype=np.float64))
+        offsets = self.world.exposure_offsets()
+        if rows.shape[0] != offsets.size:
+            raise VmjError(
+                f"expected {offsets.size} joint row(s) over the exposure, got {rows.shape[0]}"
+            )
+        times = frame + offsets * self.world.fps
+        Hs = self.homographies(rows)
+        if rows.shape[0] == 1:
+            img = self._canvas(Hs[0], float(times[0]))
+        else:
+            acc = np.zeros(self._canvas_shape(), dtype=np.float32)
+            for H, t in zip(Hs, times, strict=True):
+                cv2.accumulate(self._canvas(H, float(t)), acc)
+            img = np.asarray(cv2.convertScaleAbs(acc, alpha=1.0 / rows.shape[0]), dtype=np.uint8)
+        if self._maps is not None:
+            img = np.asarray(cv2.remap(img, self._maps[0], self._maps[1], cv2.INTER_LINEAR))
+        return self._finish(img, frame)
+
+    def _canvas_shape(self) -> tuple[int, int]:
+        intr = self.scene.intrinsics
+        return intr.height + 2 * self._pad, intr.width + 2 * self._pad
+
+    def _finish(self, img: NDArray[np.uint8], frame: int) -> NDArray[np.uint8]:
+        """The lighting drift and the noise of frame ``frame`` (rounded, saturated).
+
+        The noise of a frame is a window of a field of independent normal draws made
+        once from ``world.seed`` (twice the image's size each way), at an offset drawn
+        from ``(world.seed, frame)``: every frame's noise is i.i.d. Gaussian, at the cost
+        of one slice instead of 300,000 draws a frame."""
+        w = self.world
+        gain, offset = lighting_gain_offset(w, float(frame))
+        if w.noise_gray == 0 and gain == 1.0 and offset == 0.0:
+            return img
+        f = img.astype(np.float32)
+        if w.noise_gray > 0:
+            H, W = img.shape
+            dy, dx = np.random.default_rng([w.seed, 2, int(frame)]).integers(0, [H, W])
+            noise, amp = self._noise_bank()[dy : dy + H, dx : dx + W], w.noise_gray
+        else:
+            noise, amp = f, 0.0
+        return np.asarray(cv2.addWeighted(f, gain, noise, amp, offset, dtype=cv2.CV_8U))
+
+    def _noise_bank(self) -> NDArray[np.float32]:
+        if self._bank is None:
+            intr = self.scene.intrinsics
+            rng = np.random.default_rng([self.world.seed, 3])
+            shape = (2 * intr.height, 2 * intr.width)
+            self._bank = rng.standard_normal(shape, dtype=np.float32)
+        return self._bank
+
+    # -- truth ---------------------------------------------------------------------------
+    def truth(self, q: Array, frame: int) -> tuple[Array, BoolArray]:
+        """The true features ``(2L,)`` of the geometric model at ``q`` (distortion
+        included) and the true visibility ``(L,)``: in view (every corner in the image)
+        and the centre not under the occluder at the frame's instant."""
+        qa = np.asarray(q, dtype=np.float64).reshape(1, -1)
+        s, vis = geometric_features(self.scene, qa)
+        visible = vis[0] & ~self.hidden(qa[0], frame)
+        s = s[0].copy()
+        s[~np.repeat(visible, 2)] = 0.0
+        return s, visible
+
+    def hidden(self, q: Array, frame: int) -> BoolArray:
+        """``(L,)``: markers whose centre the occluder covers at frame ``frame``."""
+        intr = self.scene.intrinsics
+        L = self._n_markers
+        poly = occluder_polygon(self.world, intr.width, intr.height, float(frame))
+        if poly is None:
+            return np.zeros(L, dtype=bool)
+        qa = np.asarray(q, dtype=np.float64).reshape(1, -1)
+        x, y, z = camera_points(self.scene, qa, self._targets[:L])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = np.column_stack([intr.fx * x[0] / z[0] + intr.cx, intr.fy * y[0] / z[0] + intr.cy])
+        return np.asarray(inside_polygon(uv, poly) & (z[0] > 0))
+
+    def targets(self, q: Array, frame: int) -> Array:
+        """``(T, 2)`` image positions (distortion included) of everything a tracker could
+        lock onto: the ``L`` markers, then the distractors (``nan`` behind the camera)."""
+        qa = np.asarray(q, dtype=np.float64).reshape(1, -1)
+        x, y, z = camera_points(self.scene, qa, self._targets)
+        u, v = lens_pixels(self.scene.intrinsics, x[0], y[0], np.where(z[0] > 0, z[0], np.nan))
+        return np.column_stack([u, v])
+
+
+def _fill(canvas: NDArray[np.uint8], polygon: Array, gray: int) -> None:
+    """Fill a convex polygon (float vertices, 1/16 px precision, anti-aliased edges)."""
+    shift = 4
+    pts = np.rint(polygon * (1 << shift)).astype(np.int32)
+    cv2.fillConvexPoly(canvas, pts, int(gray), lineType=cv2.LINE_AA, shift=shift)
