@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from vmj._types import Array, BoolArray
 from vmj.errors import VmjError
+from vmj.sim.arm_shapes import Pieces, arm_pieces
 from vmj.sim.camera import undistort
 from vmj.sim.features import camera_points, geometric_features, lens_pixels
 from vmj.sim.scene import ARUCO_DICTIONARY, Scene
@@ -151,6 +152,11 @@ class PlanarRenderer:
     def homographies(self, rows: Array) -> list[Array | None]:
         """``(3, 3)`` for each joint row ``(S, N)``: texel ``(i, j, 1)`` -> undistorted
         canvas pixel; ``None`` where a board corner is behind (or nearly at) the camera."""
+        return [view[0] for view in self._views(rows)]
+
+    def _views(self, rows: Array) -> list[tuple[Array | None, Array, Array]]:
+        """For each joint row: its homography (:meth:`homographies`), a point of the
+        board's plane and its normal in the camera frame."""
         qa = np.atleast_2d(np.asarray(rows, dtype=np.float64))
         x, y, z = camera_points(self.scene, qa, np.vstack([self._frame, self._corners]))
         intr = self.scene.intrinsics
@@ -161,23 +167,54 @@ class PlanarRenderer:
                 [0.0, 0.0, 1.0],
             ]
         )
-        out: list[Array | None] = []
+        out: list[tuple[Array | None, Array, Array]] = []
         for k in range(qa.shape[0]):
-            if np.min(z[k, 3:]) <= NEAR_M:
-                out.append(None)
-                continue
             p = np.stack([x[k, :3], y[k, :3], z[k, :3]])  # columns: origin, + i, + j
-            out.append(K @ np.column_stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 0]]))
+            M = np.column_stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 0]])
+            H = None if np.min(z[k, 3:]) <= NEAR_M else K @ M
+            out.append((H, p[:, 0], np.cross(M[:, 0], M[:, 1])))
         return out
 
+    def _pieces(self, q: Array, point: Array, normal: Array) -> Pieces | None:
+        """The arm's pieces at ``q`` in canvas pixels, ``None`` unless the arm is drawn."""
+        if not self.world.draw_arm:
+            return None
+        pieces = arm_pieces(self.scene, q, point, normal)
+        pieces.quads = pieces.quads + self._pad
+        return pieces
+
     # -- drawing -------------------------------------------------------------------------
-    def _canvas(self, H: Array | None, t: float) -> NDArray[np.uint8]:
-        """One sharp undistorted frame: the board by homography ``H`` (none if ``None``),
-        the occluder at time ``t`` (frames)."""
+    def _canvas(
+        self, q: Array, view: tuple[Array | None, Array, Array], t: float
+    ) -> NDArray[np.uint8]:
+        """One sharp undistorted frame at joint row ``q``: the board by its ``view``
+        (:meth:`_views`), the arm's pieces behind it and in front of it, the occluder at
+        time ``t`` (frames)."""
         intr = self.scene.intrinsics
         size = (intr.width + 2 * self._pad, intr.height + 2 * self._pad)
+        H = view[0]
+        pieces = self._pieces(q, view[1], view[2])
         canvas: NDArray[np.uint8]
-        if H is None:
+        if pieces is not None:
+            canvas = np.full((size[1], size[0]), BACKGROUND_GRAY, dtype=np.uint8)
+            for quad, gray in zip(
+                pieces.quads[~pieces.front], pieces.gray[~pieces.front], strict=True
+            ):
+                _fill(canvas, quad, int(gray))
+            if H is not None:  # over what is behind it: a transparent border
+                cv2.warpPerspective(
+                    self.texture,
+                    H,
+                    size,
+                    dst=canvas,
+                    flags=cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_TRANSPARENT,
+                )
+            for quad, gray in zip(
+                pieces.quads[pieces.front], pieces.gray[pieces.front], strict=True
+            ):
+                _fill(canvas, quad, int(gray))
+        elif H is None:
             canvas = np.full((size[1], size[0]), BACKGROUND_GRAY, dtype=np.uint8)
         else:
             canvas = cv2.warpPerspective(  # type: ignore[assignment]
@@ -208,13 +245,13 @@ class PlanarRenderer:
                 f"expected {offsets.size} joint row(s) over the exposure, got {rows.shape[0]}"
             )
         times = frame + offsets * self.world.fps
-        Hs = self.homographies(rows)
+        views = self._views(rows)
         if rows.shape[0] == 1:
-            img = self._canvas(Hs[0], float(times[0]))
+            img = self._canvas(rows[0], views[0], float(times[0]))
         else:
             acc = np.zeros(self._canvas_shape(), dtype=np.float32)
-            for H, t in zip(Hs, times, strict=True):
-                cv2.accumulate(self._canvas(H, float(t)), acc)
+            for row, view, t in zip(rows, views, times, strict=True):
+                cv2.accumulate(self._canvas(row, view, float(t)), acc)
             img = np.asarray(cv2.convertScaleAbs(acc, alpha=1.0 / rows.shape[0]), dtype=np.uint8)
         if self._maps is not None:
             img = np.asarray(cv2.remap(img, self._maps[0], self._maps[1], cv2.INTER_LINEAR))
@@ -256,7 +293,8 @@ class PlanarRenderer:
     def truth(self, q: Array, frame: int) -> tuple[Array, BoolArray]:
         """The true features ``(2L,)`` of the geometric model at ``q`` (distortion
         included) and the true visibility ``(L,)``: in view (every corner in the image)
-        and the centre not under the occluder at the frame's instant."""
+        and the centre neither under the occluder at the frame's instant nor under the
+        arm (:meth:`hidden`)."""
         qa = np.asarray(q, dtype=np.float64).reshape(1, -1)
         s, vis = geometric_features(self.scene, qa)
         visible = vis[0] & ~self.hidden(qa[0], frame)
@@ -265,17 +303,25 @@ class PlanarRenderer:
         return s, visible
 
     def hidden(self, q: Array, frame: int) -> BoolArray:
-        """``(L,)``: markers whose centre the occluder covers at frame ``frame``."""
+        """``(L,)``: markers whose centre the occluder (at frame ``frame``'s instant) or
+        a piece of the arm in front of the board covers, in the undistorted image where
+        both are drawn."""
         intr = self.scene.intrinsics
         L = self._n_markers
-        poly = occluder_polygon(self.world, intr.width, intr.height, float(frame))
-        if poly is None:
-            return np.zeros(L, dtype=bool)
         qa = np.asarray(q, dtype=np.float64).reshape(1, -1)
         x, y, z = camera_points(self.scene, qa, self._targets[:L])
         with np.errstate(divide="ignore", invalid="ignore"):
             uv = np.column_stack([intr.fx * x[0] / z[0] + intr.cx, intr.fy * y[0] / z[0] + intr.cy])
-        return np.asarray(inside_polygon(uv, poly) & (z[0] > 0))
+        out = np.zeros(L, dtype=bool)
+        poly = occluder_polygon(self.world, intr.width, intr.height, float(frame))
+        if poly is not None:
+            out |= inside_polygon(uv, poly)
+        _, point, normal = self._views(qa)[0]
+        pieces = self._pieces(qa[0], point, normal)
+        if pieces is not None:
+            for quad in pieces.quads[pieces.front]:
+                out |= inside_polygon(uv, quad - self._pad)
+        return np.asarray(out & (z[0] > 0))
 
     def targets(self, q: Array, frame: int) -> Array:
         """``(T, 2)`` image positions (distortion included) of everything a tracker could
