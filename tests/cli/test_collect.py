@@ -220,3 +220,55 @@ def _children(pid: int) -> set[int]:
             if int(fields[1]) == pid:
                 found.add(int(entry))
     return found
+
+
+def test_a_tracker_on_a_path_writes_the_truth_and_labels(tmp_path: Path, vmj: RunVmj) -> None:
+    out = tmp_path / "m.parquet"
+    r = vmj("collect", "--n", 6, "--source", "image", "--tracker", "template", "--joint-speed",
+            0.05, "--fps", 30, "--track-window", 45, "--json", "-o", out)  # fmt: skip
+    assert r.code == 0, r.err
+    doc = json.loads(r.out)
+    assert doc["tracker"] == "template" and doc["joint_speed"] == 0.05 and doc["fps"] == 30
+    assert doc["natural_outliers"]["counts"] == {
+        "ok": 48, "lost": 0, "jumped": 0, "drifted": 0, "phantom": 0
+    }  # fmt: skip
+    assert "tracker template: natural outliers per marker-frame lost 0.00%" in r.err
+    t = io.read_table(out)
+    assert t.labels is not None and t.labels.shape == (6, 8) and (t.labels == 0).all()
+    assert t.s_true is not None and np.abs(t.s - t.s_true).max() < 1.0
+    np.testing.assert_array_equal(np.asarray(t.columns["t"]), np.arange(6) / 30)
+    names = list(t.columns)
+    assert names.index("visible_7") < names.index("s_true_0") < names.index("label_0")
+    step = t.provenance["steps"][-1]["options"]
+    assert step["tracker"] == "template" and step["track_window"] == 45
+    assert "track_patch" not in step  # recorded only when set
+
+
+def test_detect_with_no_new_option_writes_todays_columns(tmp_path: Path, vmj: RunVmj) -> None:
+    out = tmp_path / "m.parquet"
+    assert vmj("collect", "--n", 3, "--source", "image", "--json", "-o", out).code == 0
+    t = io.read_table(out)
+    assert not [c for c in t.columns if c.startswith(("s_true", "visible_true", "label"))]
+    assert "tracker" not in t.provenance["steps"][-1]["options"]
+
+
+@pytest.mark.parametrize(
+    ("args", "line"),
+    [
+        (["--source", "image", "--tracker", "dot"],
+         "tracker 'dot' follows the markers from frame to frame: give joint_speed"),
+        (["--tracker", "klt", "--joint-speed", "0.1"],
+         "tracker 'klt' tracks rendered frames: it needs source 'image'"),
+        (["--joint-speed", "0"], "--joint-speed must be"),
+        (["--source", "image", "--tracker", "template", "--joint-speed", "1",
+          "--track-patch", "51"], "track_patch (51 px) must be smaller than track_window"),
+        (["--track-score", "2"], "--track-score must be"),
+    ],
+)  # fmt: skip
+def test_tracker_errors_are_one_line(
+    tmp_path: Path, vmj: RunVmj, args: list[str], line: str
+) -> None:
+    out = tmp_path / "m.parquet"
+    r = vmj("collect", "--n", 5, *args, "-o", out)
+    assert r.code == 2 and line in r.err and r.err.count("\n") == 1, r.err
+    assert not out.exists()

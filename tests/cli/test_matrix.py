@@ -368,6 +368,22 @@ def _value_cases() -> list[Case]:
         ),
         ("collect-unknown-option", ("collect", "--n", "10", "--colour", "red", "-o", "o.parquet")),
         ("collect-jobs-zero", ("collect", "--n", "10", "--jobs", "0", "-o", "o.parquet")),
+        (
+            "collect-tracker-without-path",
+            ("collect", "--n", "10", "--source", "image", "--tracker", "dot", "-o", "o.parquet"),
+        ),
+        (
+            "collect-tracker-geometric",
+            ("collect", "--n", "10", "--tracker", "klt", "--joint-speed", "0.1", "-o", "o.parquet"),
+        ),
+        (
+            "collect-joint-speed-zero",
+            ("collect", "--n", "10", "--joint-speed", "0", "-o", "o.parquet"),
+        ),
+        (
+            "collect-unknown-tracker",
+            ("collect", "--n", "10", "--tracker", "sift", "-o", "o.parquet"),
+        ),
         ("corrupt-fraction-above-1", (*CORRUPT[:5], "1.5", *CORRUPT[6:])),
         ("corrupt-fraction-negative", (*CORRUPT[:5], "-0.1", *CORRUPT[6:])),
         ("corrupt-fraction-nan", (*CORRUPT[:5], "nan", *CORRUPT[6:])),

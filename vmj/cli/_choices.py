@@ -30,6 +30,8 @@ __all__ = [
     "REFERENCE_NAMES",
     "SCALE_NAMES",
     "SOURCE_NAMES",
+    "TRACKER_NAMES",
+    "TRACK_MATCH_NAMES",
     "Backend",
     "Camera",
     "Init",
@@ -38,6 +40,8 @@ __all__ = [
     "Reference",
     "Scale",
     "Source",
+    "TrackMatch",
+    "Tracker",
     "names",
 ]
 
@@ -55,6 +59,8 @@ _NAMES: dict[str, tuple[str, str, str]] = {
     "INIT_NAMES": (*_ESTIMATOR, "init"),
     "SCALE_NAMES": (*_ESTIMATOR, "scale"),
     "BACKEND_NAMES": (*_ESTIMATOR, "backend"),
+    "TRACKER_NAMES": ("vmj.sim.trackers", "TRACKER_CONSTRAINTS", "tracker"),
+    "TRACK_MATCH_NAMES": ("vmj.sim.trackers", "TRACKER_CONSTRAINTS", "track_match"),
     # the Jacobian sources of the servo: the estimators and the loop's own
     "ESTIMATOR_NAMES": ("vmj.servo.options", "SERVO_CONSTRAINTS", "estimator"),
 }
@@ -69,6 +75,8 @@ _TYPES = {
     "Scale": "SCALE_NAMES",
     "Backend": "BACKEND_NAMES",
     "Camera": "CAMERA_NAMES",
+    "Tracker": "TRACKER_NAMES",
+    "TrackMatch": "TRACK_MATCH_NAMES",
 }
 
 
@@ -91,6 +99,8 @@ if TYPE_CHECKING:
     BACKEND_NAMES: tuple[str, ...]
     ESTIMATOR_NAMES: tuple[str, ...]
     CAMERA_NAMES: tuple[str, ...]
+    TRACKER_NAMES: tuple[str, ...]
+    TRACK_MATCH_NAMES: tuple[str, ...]
     Mode = str
     Source = str
     Reference = str
@@ -99,6 +109,8 @@ if TYPE_CHECKING:
     Scale = str
     Backend = str
     Camera = str
+    Tracker = str
+    TrackMatch = str
 
 
 def __getattr__(name: str) -> Any:

@@ -21,9 +21,12 @@ __all__ = [
     "BaseLink",
     "CameraOption",
     "EstimatorList",
+    "Fps",
     "Gain",
+    "JointSpeed",
     "JsonOption",
     "KList",
+    "LabelPx",
     "Legs",
     "MaxIter",
     "MaxStep",
@@ -41,6 +44,14 @@ __all__ = [
     "ThresholdPx",
     "TipLink",
     "Tol",
+    "TrackError",
+    "TrackGray",
+    "TrackLevels",
+    "TrackMatchOption",
+    "TrackPatch",
+    "TrackScore",
+    "TrackWindow",
+    "TrackerOption",
 ]
 
 #: ``--json``: one JSON document on stdout (:func:`vmj.cli._common.emit_json`)
@@ -88,6 +99,32 @@ ServoModelOption = Annotated[
     ),
 ]
 NoisePx = Annotated[float, typer.Option("--noise-px", help="Gaussian pixel noise (std, px).")]
+#: the trackers' parameters (:class:`vmj.sim.trackers.TrackerOptions`) and the labels'
+TrackWindow = Annotated[
+    int | None,
+    typer.Option(
+        help="Tracker's search window side, px (klt: LK window); default: the tracker's own."
+    ),
+]
+TrackPatch = Annotated[int, typer.Option(help="Template side (px) of the template tracker.")]
+TrackScore = Annotated[
+    float, typer.Option(help="Template tracker: the least match score accepted (-1 .. 1).")
+]
+TrackGray = Annotated[int, typer.Option(help="Dot tracker: pixels darker than this are dots.")]
+TrackLevels = Annotated[int, typer.Option(help="KLT tracker: pyramid levels above the image.")]
+TrackError = Annotated[float, typer.Option(help="KLT tracker: the largest LK error accepted.")]
+LabelPx = Annotated[
+    float,
+    typer.Option(help="Labels: a report farther than this (px) from the truth is an outlier."),
+]
+JointSpeed = Annotated[
+    float | None,
+    typer.Option(
+        help="Babble one continuous path, each joint at most this fast (rad/s); "
+        "consecutive rows are consecutive frames."
+    ),
+]
+Fps = Annotated[float, typer.Option(help="Camera frame rate of the path (frames/s).")]
 ShiftPx = Annotated[float, typer.Option("--shift-px", help="Mistracking displacement (px).")]
 MemoryPath = Annotated[
     Path | None, typer.Option("--memory", help="Starting visual-motor memory (Parquet).")
@@ -152,6 +189,10 @@ if TYPE_CHECKING:
     CameraOption = str
     #: ``--robot``: a preset's name or a URDF file
     RobotOption = str
+    #: ``--tracker``: how the image source follows the markers
+    TrackerOption = str
+    #: ``--track-match``: the template tracker's score
+    TrackMatchOption = str
 
 
 def __getattr__(name: str) -> Any:
@@ -192,6 +233,23 @@ def __getattr__(name: str) -> Any:
                 help="Camera: hand (eye-in-hand, on the tool) or world (eye-to-hand: a fixed "
                 "camera watching a board on the tool).",
             ),
+        ]
+    elif name == "TrackerOption":
+        from vmj.sim.trackers import TRACKERS
+
+        value = Annotated[
+            _choices.Tracker,
+            typer.Option(
+                "--tracker",
+                help="Image source's tracker: "
+                + "; ".join(f"{k.name}: {k.help}" for k in TRACKERS.values())
+                + ".",
+            ),
+        ]
+    elif name == "TrackMatchOption":
+        value = Annotated[
+            _choices.TrackMatch,
+            typer.Option("--track-match", help="Template tracker's score: ncc or 1 - SSD."),
         ]
     else:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 from typing import Annotated, Any
 
+import numpy as np
 import typer
 
 from vmj.cli._choices import Mode, Reference
@@ -16,12 +17,23 @@ from vmj.cli._options import (
     ActiveJoints,
     BaseLink,
     CameraOption,
+    Fps,
+    JointSpeed,
     JsonOption,
+    LabelPx,
     NoisePx,
     Quiet,
     RobotOption,
     SourceOption,
     TipLink,
+    TrackerOption,
+    TrackError,
+    TrackGray,
+    TrackLevels,
+    TrackMatchOption,
+    TrackPatch,
+    TrackScore,
+    TrackWindow,
 )
 from vmj.cli._robot import scene_robot
 from vmj.sim.babble import CollectOptions, collect_chunks, collect_work
@@ -97,6 +109,17 @@ def collect_command(
         float | None, typer.Option(help="Principal point y (px); default height/2.")
     ] = None,
     jobs: Annotated[int, typer.Option(help="Processes for the image source.")] = _D.jobs,
+    joint_speed: JointSpeed = _D.joint_speed,
+    fps: Fps = _D.fps,
+    tracker: TrackerOption = _D.tracker,
+    track_window: TrackWindow = _D.track_window,
+    track_patch: TrackPatch = _D.track_patch,
+    track_score: TrackScore = _D.track_score,
+    track_match: TrackMatchOption = _D.track_match,
+    track_gray: TrackGray = _D.track_gray,
+    track_levels: TrackLevels = _D.track_levels,
+    track_error: TrackError = _D.track_error,
+    label_px: LabelPx = _D.label_px,
     json_out: JsonOption = False,
     quiet: Quiet = False,
 ) -> None:
@@ -128,6 +151,17 @@ def collect_command(
         episode_length=episode_length,
         walk_step=walk_step,
         jobs=jobs,
+        joint_speed=joint_speed,
+        fps=fps,
+        tracker=tracker,
+        track_window=track_window,
+        track_patch=track_patch,
+        track_score=track_score,
+        track_match=track_match,
+        track_gray=track_gray,
+        track_levels=track_levels,
+        track_error=track_error,
+        label_px=label_px,
     )
     opts.validate()
     io.check_writable(output)
@@ -174,8 +208,10 @@ def _stream(
         "inputs": inputs or {},
     }
     N, M = scene.n_joints, 2 * (scene.markers.n if scene.markers is not None else 0)
-    floats = N + M + (opts.mode == "walk") + (M * N if opts.reference else 0)
+    timed = opts.mode == "walk" or opts.joint_speed is not None
+    floats = N + M + timed + (M * N if opts.reference else 0) + (M if opts.keeps_truth else 0)
     all_visible = lost = 0
+    labels: list[Any] = []
     with (
         stream_table(output, io.provenance(step), rows=opts.n, float_columns=floats) as out,
         contextlib.closing(collect_chunks(scene, opts, progress=advance, at=at)) as pieces,
@@ -184,18 +220,17 @@ def _stream(
             vis = piece["visible"]
             all_visible += int(vis.all(axis=1).sum())
             lost += int(vis.size - vis.sum())
-            out.write(
-                io.visual_motor_columns(
-                    piece["q"],
-                    piece["s"],
-                    visible=vis,
-                    sample=piece["sample"],
-                    episode=piece.get("episode"),
-                    t=piece.get("t"),
-                    J=piece.get("J"),
-                )
-            )
-    return {"joints": N, "features": M, "all_visible": all_visible, "lost_markers": lost}
+            if "labels" in piece:
+                labels.append(piece["labels"])
+            out.write(io.visual_motor_columns(**piece))
+    summary: dict[str, Any] = {"joints": N, "features": M, "all_visible": all_visible}
+    summary["lost_markers"] = lost
+    if labels:
+        from vmj.sim.labels import count_labels, label_rates
+
+        codes = np.concatenate(labels)
+        summary["natural_outliers"] = {"counts": count_labels(codes), "rates": label_rates(codes)}
+    return summary
 
 
 def _report(
@@ -212,6 +247,14 @@ def _report(
         f"{summary['seconds']:.2f} s",
         quiet,
     )
+    if "natural_outliers" in summary:
+        rates = summary["natural_outliers"]["rates"]
+        kinds = ", ".join(f"{k} {v:.2%}" for k, v in rates.items() if k != "rows")
+        info(
+            f"tracker {opts.tracker}: natural outliers per marker-frame {kinds}; "
+            f"{rates['rows']:.1%} of rows have one (threshold {opts.label_px:g} px)",
+            quiet,
+        )
     if json_out:
         emit_json(
             {
@@ -229,6 +272,21 @@ def _report(
                 "lost_markers": summary["lost_markers"],
                 "lost_marker_fraction": summary["lost_markers"] / max(1, opts.n * markers),
                 "rows_all_visible": summary["all_visible"],
+                **_tracking_summary(opts, summary),
                 "seconds": summary["seconds"],
             }
         )
+
+
+def _tracking_summary(opts: CollectOptions, summary: dict[str, Any]) -> dict[str, Any]:
+    """The path, the tracker and the natural outliers of a collection that kept the truth
+    (nothing otherwise: the document of a collection without them is as before)."""
+    if "natural_outliers" not in summary:
+        return {}
+    return {
+        "tracker": opts.tracker,
+        "joint_speed": opts.joint_speed,
+        "fps": opts.fps,
+        "label_px": opts.label_px,
+        "natural_outliers": summary["natural_outliers"],
+    }

@@ -4,7 +4,9 @@ See ``docs/data-format.md``.  In short: one row per visual-motor pair, float64
 columns ``q_0 .. q_{N-1}`` (rad) and ``s_0 .. s_{M-1}`` (px, u_0, v_0, u_1, ...);
 optional ``sample``, ``episode``, ``t``, ``visible_0 .. visible_{L-1}``; reference
 files add ``J_{i}_{j}`` = ds_i/dq_j; corrupted files add ``outlier`` and
-``s_clean_*``.  Schema metadata key ``vmj`` holds JSON provenance.
+``s_clean_*``; files tracked with the truth kept add ``s_true_*``, ``visible_true_*`` and
+``label_*`` (the natural outlier of each marker, :data:`vmj.sim.labels.LABELS`).
+Schema metadata key ``vmj`` holds JSON provenance.
 
 N and M are read from the columns; nothing here assumes 4 joints or 16 features.
 """
@@ -62,6 +64,7 @@ __all__ = [
     "file_hash",
     "find_step",
     "j_columns",
+    "label_columns",
     "numpy_column",
     "provenance",
     "q_columns",
@@ -70,9 +73,11 @@ __all__ = [
     "read_table",
     "run_context",
     "s_columns",
+    "s_true_columns",
     "schema_metadata",
     "set_command_line",
     "visible_columns",
+    "visible_true_columns",
     "visual_motor_columns",
     "write_table",
 ]
@@ -80,7 +85,7 @@ __all__ = [
 #: the schema metadata key holding the JSON provenance
 METADATA_KEY = b"vmj"
 
-_INDEXED = re.compile(r"^(q|s|visible|s_clean)_(\d+)$")
+_INDEXED = re.compile(r"^(q|s|visible|s_clean|s_true|visible_true|label)_(\d+)$")
 _JAC = re.compile(r"^J_(\d+)_(\d+)$")
 
 
@@ -98,6 +103,18 @@ def visible_columns(n_markers: int) -> list[str]:
 
 def clean_columns(m: int) -> list[str]:
     return [f"s_clean_{i}" for i in range(m)]
+
+
+def s_true_columns(m: int) -> list[str]:
+    return [f"s_true_{i}" for i in range(m)]
+
+
+def visible_true_columns(n_markers: int) -> list[str]:
+    return [f"visible_true_{i}" for i in range(n_markers)]
+
+
+def label_columns(n_markers: int) -> list[str]:
+    return [f"label_{i}" for i in range(n_markers)]
 
 
 def j_columns(m: int, n: int) -> list[str]:
@@ -181,6 +198,20 @@ class Table:
         return np.column_stack([np.asarray(self.columns[c], dtype=bool) for c in names])
 
     @property
+    def s_true(self) -> Array | None:
+        """The true features beside the tracked ones (None: not kept)."""
+        names = self.indexed("s_true")
+        return self.matrix(names) if names else None
+
+    @property
+    def labels(self) -> IntArray | None:
+        """The natural-outlier label of each marker ``(P, L)`` (None: not kept)."""
+        names = self.indexed("label")
+        if not names:
+            return None
+        return np.column_stack([np.asarray(self.columns[c], dtype=np.int8) for c in names])
+
+    @property
     def has_reference(self) -> bool:
         return any(_JAC.match(c) for c in self.columns)
 
@@ -228,7 +259,8 @@ def read_table(path: str | os.PathLike[str], *, kind: str = "visual-motor") -> T
         raise VmjError(f"{p}: no joint columns q_0 .. q_(N-1): not a {kind} file")
     if not sn:
         raise VmjError(f"{p}: no feature columns s_0 .. s_(M-1): not a {kind} file")
-    for name in qn + sn + [c for c in columns if _JAC.match(c)] + t.indexed("s_clean"):
+    floats = t.indexed("s_clean") + t.indexed("s_true")
+    for name in qn + sn + [c for c in columns if _JAC.match(c)] + floats:
         arr = columns[name]
         if arr.dtype.kind not in "fiu":
             raise VmjError(f"{p}: column {name} is {arr.dtype}, expected float64")
@@ -359,8 +391,11 @@ def visual_motor_columns(
     episode: IntArray | None = None,
     t: Array | None = None,
     J: Array | None = None,
+    s_true: Array | None = None,
+    visible_true: BoolArray | None = None,
+    labels: IntArray | None = None,
 ) -> dict[str, np.ndarray]:
-    """Columns of the contract, in the canonical order."""
+    """Columns of the contract, in the canonical order (the truth after ``visible_*``)."""
     cols: dict[str, np.ndarray] = {}
     if sample is not None:
         cols["sample"] = np.asarray(sample, dtype=np.int64)
@@ -375,6 +410,15 @@ def visual_motor_columns(
     if visible is not None:
         for i, name in enumerate(visible_columns(visible.shape[1])):
             cols[name] = np.ascontiguousarray(visible[:, i], dtype=bool)
+    if s_true is not None:
+        for i, name in enumerate(s_true_columns(s_true.shape[1])):
+            cols[name] = np.ascontiguousarray(s_true[:, i], dtype=np.float64)
+    if visible_true is not None:
+        for i, name in enumerate(visible_true_columns(visible_true.shape[1])):
+            cols[name] = np.ascontiguousarray(visible_true[:, i], dtype=bool)
+    if labels is not None:
+        for i, name in enumerate(label_columns(labels.shape[1])):
+            cols[name] = np.ascontiguousarray(labels[:, i], dtype=np.int8)
     if J is not None:
         m, n = J.shape[1:]
         flat = J.reshape(J.shape[0], m * n)

@@ -41,15 +41,7 @@ def collect_columns(spec: CollectSpec) -> tuple[dict[str, np.ndarray], float]:
 
     t0 = time.perf_counter()
     data = collect(spec.scene, spec.options)
-    cols = io.visual_motor_columns(
-        data["q"],
-        data["s"],
-        visible=data["visible"],
-        sample=data["sample"],
-        episode=data.get("episode"),
-        t=data.get("t"),
-        J=data.get("J"),
-    )
+    cols = io.visual_motor_columns(**data)
     return cols, time.perf_counter() - t0
 
 
