@@ -119,3 +119,19 @@ def test_bad_distortion_is_refused() -> None:
         build_scene(k1=1.5)
     with pytest.raises(VmjError, match="folds the image over"):
         build_scene(k1=-0.9)
+
+
+def test_the_pybullet_image_source_sees_through_the_same_lens() -> None:
+    from vmj.sim.image_source import ImageSource
+
+    scene = build_scene(k1=-0.25, k2=0.05)
+    q = _poses(scene, 5, seed=11)
+    with ImageSource(scene) as src:
+        s, vis = src.features(q)
+    geo, geo_vis = geometric_features(scene, q)
+    pinhole, _ = geometric_features(build_scene(), q)
+    both = np.repeat(vis & geo_vis, 2, axis=1)
+    assert both.mean() > 0.9
+    err = np.abs(s - geo)[both]
+    assert np.median(err) < 0.3 and err.max() < 1.0  # as without distortion (docs)
+    assert np.abs(pinhole - geo)[both].max() > 5.0  # and the lens does move them

@@ -21,6 +21,7 @@ from vmj.sim.camera import (
     distortion_jacobian,
     projection_jacobian_moving_points,
     projection_jacobian_wrt_joints,
+    undistort,
 )
 from vmj.sim.scene import SOURCE_CONSTRAINTS, Intrinsics, Scene
 
@@ -29,6 +30,7 @@ __all__ = [
     "central_difference_jacobian",
     "exact_jacobian",
     "geometric_features",
+    "lens_map",
     "lens_pixels",
     "orthogonal_motion_jacobian",
     "visibility",
@@ -72,6 +74,18 @@ def lens_pixels(intr: Intrinsics, x: Array, y: Array, z: Array) -> tuple[Array, 
     with np.errstate(divide="ignore", invalid="ignore"):
         xn, yn = distort(x / z, y / z, intr.k1, intr.k2)
     return intr.fx * xn + intr.cx, intr.fy * yn + intr.cy
+
+
+def lens_map(intr: Intrinsics) -> tuple[int, Array, Array]:
+    """Where each pixel of the distorted image comes from in an undistorted (pinhole)
+    image padded by ``pad`` px on every side: ``pad`` and the maps ``u, v`` ``(H, W)``
+    (float64, for ``cv2.remap``; the padding covers the wider field a barrel lens sees)."""
+    v, u = np.mgrid[0 : intr.height, 0 : intr.width].astype(np.float64)
+    x, y = undistort((u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, intr.k1, intr.k2)
+    mu, mv = intr.fx * x + intr.cx, intr.fy * y + intr.cy
+    out = max(-mu.min(), mu.max() - (intr.width - 1), -mv.min(), mv.max() - (intr.height - 1))
+    pad = int(np.ceil(max(float(out), 0.0))) + 2
+    return pad, mu + pad, mv + pad
 
 
 def _project_visible(scene: Scene, q: Array) -> tuple[Array, Array, BoolArray]:

@@ -26,8 +26,7 @@ from numpy.typing import NDArray
 from vmj._types import Array, BoolArray
 from vmj.errors import VmjError
 from vmj.sim.arm_shapes import Pieces, arm_pieces
-from vmj.sim.camera import undistort
-from vmj.sim.features import camera_points, geometric_features, lens_pixels
+from vmj.sim.features import camera_points, geometric_features, lens_map, lens_pixels
 from vmj.sim.scene import ARUCO_DICTIONARY, Scene
 from vmj.sim.world import (
     OCCLUDERS,
@@ -139,14 +138,8 @@ class PlanarRenderer:
         intr = self.scene.intrinsics
         if not intr.distorted:
             return 0, None
-        v, u = np.mgrid[0 : intr.height, 0 : intr.width].astype(np.float64)
-        x, y = undistort((u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, intr.k1, intr.k2)
-        mu, mv = intr.fx * x + intr.cx, intr.fy * y + intr.cy
-        out = max(-mu.min(), mu.max() - (intr.width - 1), -mv.min(), mv.max() - (intr.height - 1))
-        pad = int(np.ceil(max(out, 0.0))) + 2
-        maps = cv2.convertMaps(
-            (mu + pad).astype(np.float32), (mv + pad).astype(np.float32), cv2.CV_16SC2
-        )
+        pad, mu, mv = lens_map(intr)
+        maps = cv2.convertMaps(mu.astype(np.float32), mv.astype(np.float32), cv2.CV_16SC2)
         return pad, maps
 
     def homographies(self, rows: Array) -> list[Array | None]:
@@ -194,43 +187,59 @@ class PlanarRenderer:
         size = (intr.width + 2 * self._pad, intr.height + 2 * self._pad)
         H = view[0]
         pieces = self._pieces(q, view[1], view[2])
-        canvas: NDArray[np.uint8]
+        canvas = np.full((size[1], size[0]), BACKGROUND_GRAY, dtype=np.uint8)
         if pieces is not None:
-            canvas = np.full((size[1], size[0]), BACKGROUND_GRAY, dtype=np.uint8)
             for quad, gray in zip(
                 pieces.quads[~pieces.front], pieces.gray[~pieces.front], strict=True
             ):
                 _fill(canvas, quad, int(gray))
-            if H is not None:  # over what is behind it: a transparent border
-                cv2.warpPerspective(
-                    self.texture,
-                    H,
-                    size,
-                    dst=canvas,
-                    flags=cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_TRANSPARENT,
-                )
+        if H is not None:
+            self._warp_into(canvas, H, over=pieces is not None)
+        if pieces is not None:
             for quad, gray in zip(
                 pieces.quads[pieces.front], pieces.gray[pieces.front], strict=True
             ):
                 _fill(canvas, quad, int(gray))
-        elif H is None:
-            canvas = np.full((size[1], size[0]), BACKGROUND_GRAY, dtype=np.uint8)
-        else:
-            canvas = cv2.warpPerspective(  # type: ignore[assignment]
-                self.texture,
-                H,
-                size,
-                flags=cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_CONSTANT,
-                borderValue=BACKGROUND_GRAY,
-            )
         poly = occluder_polygon(self.world, intr.width, intr.height, t)
         if poly is not None:
             shape = OCCLUDERS[self.world.occluder]
             assert shape is not None
             _fill(canvas, poly + self._pad, shape.gray)
         return np.asarray(canvas, dtype=np.uint8)
+
+    def _warp_into(self, canvas: NDArray[np.uint8], H: Array, *, over: bool) -> None:
+        """Warp the board into ``canvas`` by ``H``, within the bounding box of its image
+        only (a quarter of the image or less: the warp's cost is per pixel written);
+        ``over``: onto what is drawn there (else onto the background)."""
+        h, w = self.texture.shape
+        corners = np.array([[0, w - 1, w - 1, 0], [0, 0, h - 1, h - 1], [1, 1, 1, 1]], float)
+        p = H @ corners
+        u, v = p[0] / p[2], p[1] / p[2]
+        rows, cols = canvas.shape
+        x0, x1 = max(int(np.floor(u.min())) - 1, 0), min(int(np.ceil(u.max())) + 2, cols)
+        y0, y1 = max(int(np.floor(v.min())) - 1, 0), min(int(np.ceil(v.max())) + 2, rows)
+        if x1 <= x0 or y1 <= y0:
+            return
+        shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ H
+        size = (x1 - x0, y1 - y0)
+        if over:
+            canvas[y0:y1, x0:x1] = cv2.warpPerspective(
+                self.texture,
+                shift,
+                size,
+                dst=canvas[y0:y1, x0:x1].copy(),
+                flags=cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_TRANSPARENT,
+            )
+        else:
+            canvas[y0:y1, x0:x1] = cv2.warpPerspective(
+                self.texture,
+                shift,
+                size,
+                flags=cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=BACKGROUND_GRAY,
+            )
 
     def render(self, q_exposure: Array, frame: int) -> NDArray[np.uint8]:
         """``(S, N)`` joint rows at :meth:`World.exposure_offsets` (``S = 1`` without

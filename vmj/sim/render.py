@@ -24,6 +24,7 @@ import contextlib
 import os
 import shutil
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -36,6 +37,7 @@ from vmj._types import Array
 from vmj.errors import VmjError
 from vmj.params import Interval, check
 from vmj.sim._quiet import stdout_to_stderr
+from vmj.sim.features import lens_map
 from vmj.sim.render_arm import load_urdf_arm, pose_to_pybullet
 from vmj.sim.robot import RobotModel, check_joint_rows, urdf
 from vmj.sim.scene import ARUCO_DICTIONARY, Intrinsics, Scene
@@ -143,6 +145,32 @@ def _quiet_zone_texels(scene: Scene) -> int:
     return int(np.floor(margin / texel + 1e-9))
 
 
+class _Lens:
+    """The lens's distortion as a remap of a pinhole render padded to the wider field it
+    sees (:func:`vmj.sim.features.lens_map`); nothing at all without distortion."""
+
+    def __init__(self, intr: Intrinsics) -> None:
+        self.pinhole = intr
+        self._maps: tuple[Any, Any] | None = None
+        if intr.distorted:
+            pad, mu, mv = lens_map(intr)
+            self.pinhole = replace(
+                intr,
+                width=intr.width + 2 * pad,
+                height=intr.height + 2 * pad,
+                cx=intr.cx + pad,
+                cy=intr.cy + pad,
+                k1=0.0,
+                k2=0.0,
+            )
+            self._maps = cv2.convertMaps(mu.astype(np.float32), mv.astype(np.float32), cv2.CV_16SC2)
+
+    def apply(self, gray: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        if self._maps is None:
+            return gray
+        return np.asarray(cv2.remap(gray, self._maps[0], self._maps[1], cv2.INTER_LINEAR))
+
+
 class Simulation:
     """A headless PyBullet world holding the arm and the marker board.
 
@@ -177,7 +205,8 @@ class Simulation:
                 pb.changeVisualShape(
                     self._robot, link, rgbaColor=[1, 1, 1, 0], physicsClientId=self._cid
                 )
-        self._view_proj = projection_matrix(scene.intrinsics, supersample=self.supersample)
+        self._lens = _Lens(scene.intrinsics)
+        self._view_proj = projection_matrix(self._lens.pinhole, supersample=self.supersample)
 
     # -- setup -------------------------------------------------------------------------
     def _load_robot(self, tmp: Path) -> int:
@@ -342,7 +371,7 @@ class Simulation:
     def render_from(self, T_world_cam: Array) -> NDArray[np.uint8]:
         """Grayscale image ``(H, W)`` uint8 seen by a camera at ``T_world_cam``."""
         cid = self._client()
-        intr = self.scene.intrinsics
+        intr = self._lens.pinhole
         k = self.supersample
         W, H = intr.width * k, intr.height * k
         view = view_matrix(T_world_cam)
@@ -364,7 +393,7 @@ class Simulation:
         if k > 1:
             mean = gray.reshape(intr.height, k, intr.width, k).mean(axis=(1, 3))
             gray = np.rint(mean).astype(np.uint8)
-        return np.asarray(gray, dtype=np.uint8)
+        return self._lens.apply(np.asarray(gray, dtype=np.uint8))
 
     def render(self, q: Array) -> NDArray[np.uint8]:
         """Grayscale image ``(H, W)`` uint8 of the eye-in-hand camera with the arm at ``q``."""
