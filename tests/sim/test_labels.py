@@ -91,3 +91,12 @@ def test_bad_threshold_and_shapes_are_refused() -> None:
         label_markers(z, f, np.zeros((2, 6)), f, 5.0)
     with pytest.raises(VmjError, match="targets"):
         label_markers(z, f, z, f, 5.0, np.zeros((2, 1, 2)))
+
+
+def test_the_data_format_table_lists_every_label() -> None:
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).parents[2] / "docs" / "data-format.md").read_text()
+    rows = re.findall(r"^\| `([a-z]+)` \| (\d+) \|", text, flags=re.M)
+    assert [(name, int(code)) for name, code in rows] == [(k.name, k.code) for k in LABELS.values()]
