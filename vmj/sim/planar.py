@@ -325,9 +325,10 @@ class PlanarRenderer:
         poly = occluder_polygon(self.world, intr.width, intr.height, float(frame))
         if poly is not None:
             out |= inside_polygon(uv, poly)
-        _, point, normal = self._views(qa)[0]
-        pieces = self._pieces(qa[0], point, normal)
-        if pieces is not None:
+        if self.world.draw_arm:
+            _, point, normal = self._views(qa)[0]
+            pieces = self._pieces(qa[0], point, normal)
+            assert pieces is not None
             for quad in pieces.quads[pieces.front]:
                 out |= inside_polygon(uv, quad - self._pad)
         return np.asarray(out & (z[0] > 0))
