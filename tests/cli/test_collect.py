@@ -261,7 +261,7 @@ def test_detect_with_no_new_option_writes_todays_columns(tmp_path: Path, vmj: Ru
          "tracker 'klt' tracks rendered frames: it needs source 'image'"),
         (["--joint-speed", "0"], "--joint-speed must be"),
         (["--source", "image", "--tracker", "template", "--joint-speed", "1",
-          "--track-patch", "51"], "track_patch (51 px) must be smaller than track_window"),
+          "--track-patch", "91"], "track_patch (91 px) must be smaller than track_window"),
         (["--track-score", "2"], "--track-score must be"),
     ],
 )  # fmt: skip
@@ -272,3 +272,17 @@ def test_tracker_errors_are_one_line(
     r = vmj("collect", "--n", 5, *args, "-o", out)
     assert r.code == 2 and line in r.err and r.err.count("\n") == 1, r.err
     assert not out.exists()
+
+
+def test_the_world_options_reach_the_rendered_world(tmp_path: Path, vmj: RunVmj) -> None:
+    out = tmp_path / "m.parquet"
+    r = vmj("collect", "--n", 4, "--source", "image", "--distractors", 3, "--occluder", "bar",
+            "--exposure-s", 0.004, "--noise-gray", 2, "--json", "-o", out)  # fmt: skip
+    assert r.code == 0, r.err
+    world = json.loads(r.out)["world"]
+    assert world["distractors"] == 3 and world["occluder"] == "bar"
+    assert world["exposure_s"] == 0.004 and world["fps"] == 60.0 and world["seed"] == 0
+    step = io.read_table(out).provenance["steps"][-1]["options"]
+    assert step["distractors"] == 3 and "lighting" not in step
+    r = vmj("collect", "--n", 4, "--source", "image", "--exposure-s", 0.5, "-o", out)
+    assert r.code == 2 and "longer than a frame at 60 frames/s" in r.err, r.err

@@ -41,6 +41,8 @@ class Scripted:
         self.marker = marker
         self.others = others
         self.patterns = [pattern(1)] + [pattern(1) for _ in others]
+        self.offsets = np.zeros(1)  # sharp frames: one instant each
+        self.fps = 60.0
 
     def centres(self, frame: int) -> list[tuple[int, int]]:
         return [self.marker[frame]] + [o[frame] for o in self.others]

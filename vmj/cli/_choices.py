@@ -27,6 +27,7 @@ __all__ = [
     "KIND_NAMES",
     "METHOD_NAMES",
     "MODE_NAMES",
+    "OCCLUDER_NAMES",
     "REFERENCE_NAMES",
     "SCALE_NAMES",
     "SOURCE_NAMES",
@@ -37,6 +38,7 @@ __all__ = [
     "Init",
     "Kind",
     "Mode",
+    "Occluder",
     "Reference",
     "Scale",
     "Source",
@@ -61,6 +63,7 @@ _NAMES: dict[str, tuple[str, str, str]] = {
     "BACKEND_NAMES": (*_ESTIMATOR, "backend"),
     "TRACKER_NAMES": ("vmj.sim.trackers", "TRACKER_CONSTRAINTS", "tracker"),
     "TRACK_MATCH_NAMES": ("vmj.sim.trackers", "TRACKER_CONSTRAINTS", "track_match"),
+    "OCCLUDER_NAMES": ("vmj.sim.world", "WORLD_CONSTRAINTS", "occluder"),
     # the Jacobian sources of the servo: the estimators and the loop's own
     "ESTIMATOR_NAMES": ("vmj.servo.options", "SERVO_CONSTRAINTS", "estimator"),
 }
@@ -77,6 +80,7 @@ _TYPES = {
     "Camera": "CAMERA_NAMES",
     "Tracker": "TRACKER_NAMES",
     "TrackMatch": "TRACK_MATCH_NAMES",
+    "Occluder": "OCCLUDER_NAMES",
 }
 
 
@@ -101,6 +105,7 @@ if TYPE_CHECKING:
     CAMERA_NAMES: tuple[str, ...]
     TRACKER_NAMES: tuple[str, ...]
     TRACK_MATCH_NAMES: tuple[str, ...]
+    OCCLUDER_NAMES: tuple[str, ...]
     Mode = str
     Source = str
     Reference = str
@@ -111,6 +116,7 @@ if TYPE_CHECKING:
     Camera = str
     Tracker = str
     TrackMatch = str
+    Occluder = str
 
 
 def __getattr__(name: str) -> Any:

@@ -20,7 +20,10 @@ __all__ = [
     "BackendOption",
     "BaseLink",
     "CameraOption",
+    "Distractors",
+    "DrawArm",
     "EstimatorList",
+    "ExposureS",
     "Fps",
     "Gain",
     "JointSpeed",
@@ -28,12 +31,16 @@ __all__ = [
     "KList",
     "LabelPx",
     "Legs",
+    "Lighting",
     "MaxIter",
     "MaxStep",
     "MemoryPath",
     "MethodList",
     "ModelOption",
+    "NoiseGray",
     "NoisePx",
+    "OccluderOption",
+    "OccluderSpeed",
     "OptionalKList",
     "Quiet",
     "RobotOption",
@@ -41,6 +48,7 @@ __all__ = [
     "ShiftPx",
     "SourceOption",
     "Steps",
+    "Subframes",
     "ThresholdPx",
     "TipLink",
     "Tol",
@@ -125,6 +133,20 @@ JointSpeed = Annotated[
     ),
 ]
 Fps = Annotated[float, typer.Option(help="Camera frame rate of the path (frames/s).")]
+#: the rendered world's parts (:class:`vmj.sim.world.World`), each off by default
+Distractors = Annotated[
+    int, typer.Option(help="Markers of unused ids placed near the board (rendered world).")
+]
+OccluderSpeed = Annotated[float, typer.Option(help="The occluder's speed (px per frame).")]
+ExposureS = Annotated[
+    float, typer.Option(help="Exposure (s) for motion blur over sub-frames; 0: sharp.")
+]
+Subframes = Annotated[int, typer.Option(help="Sub-frames averaged over the exposure.")]
+NoiseGray = Annotated[float, typer.Option(help="Image noise (gray levels, std).")]
+Lighting = Annotated[float, typer.Option(help="Relative amplitude of a slow lighting drift.")]
+DrawArm = Annotated[
+    bool, typer.Option(help="Draw the arm's links and gripper, hiding what they cover.")
+]
 ShiftPx = Annotated[float, typer.Option("--shift-px", help="Mistracking displacement (px).")]
 MemoryPath = Annotated[
     Path | None, typer.Option("--memory", help="Starting visual-motor memory (Parquet).")
@@ -193,6 +215,8 @@ if TYPE_CHECKING:
     TrackerOption = str
     #: ``--track-match``: the template tracker's score
     TrackMatchOption = str
+    #: ``--occluder``: what crosses the view
+    OccluderOption = str
 
 
 def __getattr__(name: str) -> Any:
@@ -245,6 +269,11 @@ def __getattr__(name: str) -> Any:
                 + "; ".join(f"{k.name}: {k.help}" for k in TRACKERS.values())
                 + ".",
             ),
+        ]
+    elif name == "OccluderOption":
+        value = Annotated[
+            _choices.Occluder,
+            typer.Option("--occluder", help="An occluder crossing the view (rendered world)."),
         ]
     elif name == "TrackMatchOption":
         value = Annotated[

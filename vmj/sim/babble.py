@@ -19,25 +19,26 @@ what is tracked: ``s_true``, ``visible_true`` and the label of each marker
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Callable, Generator, Iterator
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from vmj._types import Array, BoolArray, FeatureSource
 from vmj.errors import VmjError
 from vmj.params import SEED, Interval, OneOf, Table, check, validate
 from vmj.sim.budget import check_in_memory
-from vmj.sim.features import exact_jacobian, geometric_features, orthogonal_motion_jacobian
+from vmj.sim.features import exact_jacobian, orthogonal_motion_jacobian
 from vmj.sim.follow import DEFAULT_LABEL_PX, check_following
 from vmj.sim.labels import LABEL_CONSTRAINTS
 from vmj.sim.path import PATH_CONSTRAINTS, path_pieces, sample_walk, walk_pieces
 from vmj.sim.robot import check_joint_rows
 from vmj.sim.scene import CAMERA_HZ, SOURCE_CONSTRAINTS, Scene
+from vmj.sim.sources import Features, collection_features
 from vmj.sim.trackers import TRACKER_CONSTRAINTS, TrackerOptions
+from vmj.sim.world import WORLD_CONSTRAINTS, World
 
 __all__ = [
     "CHUNK_ROWS",
@@ -81,9 +82,10 @@ COLLECT_CONSTRAINTS: Table = {
     **PATH_CONSTRAINTS,
     **TRACKER_CONSTRAINTS,
     **LABEL_CONSTRAINTS,
+    **{k: v for k, v in WORLD_CONSTRAINTS.items() if k not in ("fps", "seed")},
 }
-#: the default tracker and its parameters
-_TRACKING = TrackerOptions()
+#: the default tracker and its parameters, the default world (the board alone)
+_TRACKING, _WORLD = TrackerOptions(), World()
 
 
 @dataclass(frozen=True)
@@ -120,12 +122,21 @@ class CollectOptions:
     track_levels: int = _TRACKING.track_levels
     track_error: float = _TRACKING.track_error
     label_px: float = DEFAULT_LABEL_PX
+    distractors: int = _WORLD.distractors
+    occluder: str = _WORLD.occluder
+    occluder_speed: float = _WORLD.occluder_speed
+    exposure_s: float = _WORLD.exposure_s
+    subframes: int = _WORLD.subframes
+    noise_gray: float = _WORLD.noise_gray
+    lighting: float = _WORLD.lighting
+    draw_arm: bool = _WORLD.draw_arm
 
     def validate(self) -> None:
         """Raise :class:`vmj.errors.ParameterError` for the first field breaking its rule,
         :class:`VmjError` for a tracker that cannot follow these rows."""
         validate(self.to_dict(), COLLECT_CONSTRAINTS)
         self.tracking.validate()
+        _ = self.world  # the world's own rule (an exposure within a frame)
         check_following(self.source, self.tracking, self.joint_speed, self.mode, self.jobs)
 
     @property
@@ -133,10 +144,21 @@ class CollectOptions:
         return TrackerOptions(**{k: getattr(self, k) for k in TRACKER_CONSTRAINTS})
 
     @property
+    def world(self) -> World:
+        """The rendered world (its ``fps`` the path's, its ``seed`` the collection's)."""
+        fields = {k: getattr(self, k) for k in WORLD_CONSTRAINTS if k not in ("fps", "seed")}
+        return World(**fields, fps=self.fps, seed=self.seed)
+
+    @property
     def keeps_truth(self) -> bool:
-        """The image source followed frame by frame, the truth and labels kept beside."""
+        """The image source followed frame by frame in the rendered world of
+        :mod:`vmj.sim.planar`, the truth and labels kept beside: a tracker other than
+        ``detect``, a path or a world other than the board alone."""
+        world = {k: getattr(self, k) for k in WORLD_CONSTRAINTS if k not in ("fps", "seed")}
         return self.source == "image" and (
-            self.tracker != _TRACKING.tracker or self.joint_speed is not None
+            self.tracker != _TRACKING.tracker
+            or self.joint_speed is not None
+            or any(v != getattr(_WORLD, k) for k, v in world.items())
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -149,7 +171,9 @@ class CollectOptions:
 
 
 #: the fields :meth:`CollectOptions.to_dict` records only when set
-_RECORDED_IF_SET = frozenset(PATH_CONSTRAINTS) | set(TRACKER_CONSTRAINTS) | set(LABEL_CONSTRAINTS)
+_RECORDED_IF_SET = (
+    frozenset(PATH_CONSTRAINTS) | set(TRACKER_CONSTRAINTS) | set(LABEL_CONSTRAINTS)
+) | set(WORLD_CONSTRAINTS)
 
 
 def check_region(scene: Scene) -> None:
@@ -175,95 +199,6 @@ def sample_uniform(rng: np.random.Generator, lo: Array, hi: Array, n: int) -> Ar
     return lo + (hi - lo) * rng.random((n, lo.size))
 
 
-GEOMETRIC_CHUNK = 32768
-
-
-def _geometric_parallel(
-    scene: Scene,
-    q: Array,
-    noise_px: float,
-    rng: np.random.Generator,
-    jobs: int,
-    progress: Callable[[int], None] | None,
-) -> tuple[Array, BoolArray]:
-    """Geometric features in chunks on ``max(jobs, 2)`` threads (numpy releases the GIL).
-
-    The result does not depend on the chunking or the thread count: chunks are
-    noise-free and the noise is drawn afterwards for the whole array in one call,
-    exactly as :func:`geometric_features` draws it.
-    """
-    from concurrent.futures import ThreadPoolExecutor
-
-    n = q.shape[0]
-    starts = list(range(0, n, GEOMETRIC_CHUNK))
-
-    def run(i: int) -> tuple[Array, BoolArray]:
-        out = geometric_features(scene, q[i : i + GEOMETRIC_CHUNK])
-        if progress is not None:
-            progress(min(GEOMETRIC_CHUNK, n - i))
-        return out
-
-    if len(starts) == 1:
-        parts = [run(0)]
-    else:
-        with ThreadPoolExecutor(max_workers=max(jobs, 2)) as pool:
-            parts = list(pool.map(run, starts))
-    s = np.concatenate([p[0] for p in parts])
-    vis = np.concatenate([p[1] for p in parts])
-    if noise_px > 0:
-        s += rng.normal(0.0, noise_px, size=s.shape)
-        s[~np.repeat(vis, 2, axis=1)] = 0.0
-    return s, vis
-
-
-#: features: joint rows and a noise generator in, ``s``, ``visible`` (and the truth) out
-_Features = Callable[[Array, np.random.Generator], dict[str, NDArray[Any]]]
-
-
-@contextlib.contextmanager
-def _features(
-    scene: Scene, opts: CollectOptions, progress: Callable[[int], None] | None
-) -> Iterator[_Features]:
-    """The feature source of ``opts`` for the whole collection (image workers start once).
-
-    Geometric features are chunked on threads; image features come from one
-    in-process renderer (``jobs=1``) or one pool of worker processes, or, keeping the
-    truth (:attr:`CollectOptions.keeps_truth`), from the tracker following the frames.
-    """
-    if opts.source == "geometric":
-
-        def geometric(q: Array, rng: np.random.Generator) -> dict[str, NDArray[Any]]:
-            s, vis = _geometric_parallel(scene, q, opts.noise_px, rng, opts.jobs, progress)
-            return {"s": s, "visible": vis}
-
-        yield geometric
-        return
-    if opts.keeps_truth:
-        from vmj.sim.follow import followed_features
-
-        with followed_features(scene, opts.tracking, opts.label_px, opts.noise_px) as follow:
-
-            def followed(q: Array, rng: np.random.Generator) -> dict[str, NDArray[Any]]:
-                return follow(q, rng, progress)
-
-            yield followed
-        return
-    from vmj.sim.image_source import ImagePool, ImageSource
-
-    renderer: ImagePool | ImageSource
-    if opts.jobs > 1 and opts.n > 1:
-        renderer = ImagePool(scene, jobs=min(opts.jobs, opts.n))
-    else:
-        renderer = ImageSource(scene)
-    with renderer:
-
-        def image(q: Array, rng: np.random.Generator) -> dict[str, NDArray[Any]]:
-            s, vis = renderer.features(q, opts.noise_px, rng, progress)
-            return {"s": s, "visible": vis}
-
-        yield image
-
-
 def _skip_noise(rng: np.random.Generator, count: int, noise_px: float) -> np.random.Generator:
     """A copy of ``rng`` moved past ``count`` noise draws (``rng`` itself is untouched)."""
     out = np.random.Generator(type(rng.bit_generator)())
@@ -275,7 +210,7 @@ def _skip_noise(rng: np.random.Generator, count: int, noise_px: float) -> np.ran
 
 
 def _reference_source(
-    features: _Features, rng_ref: np.random.Generator, opts: CollectOptions, shape: tuple[int, int]
+    features: Features, rng_ref: np.random.Generator, opts: CollectOptions, shape: tuple[int, int]
 ) -> Callable[[int], FeatureSource]:
     """Per piece of ``P`` rows, the source :func:`orthogonal_motion_jacobian` calls.
 
@@ -357,18 +292,21 @@ def collect_chunks(
     opts.validate()
     check_region(scene)
     check("chunk", chunk, [Interval(int, 1, None)])
+    follow = (opts.tracking, opts.label_px, opts.world) if opts.keeps_truth else None
     poses = None if at is None else _given_poses(scene, opts, at)
     tracking = opts.tracking
     check_following(opts.source, tracking, opts.joint_speed, opts.mode, opts.jobs, at is not None)
-    if opts.reference == "orthogonal" and tracking.kind.stateful:
+    if opts.reference == "orthogonal" and follow is not None:
         raise VmjError(
-            f"the orthogonal reference moves the arm away from the path: tracker "
-            f"{tracking.tracker!r} cannot follow it (use reference 'exact')"
+            "the orthogonal reference moves the arm off the frames followed: the tracker "
+            f"{tracking.tracker!r} in the rendered world cannot follow it (use reference 'exact')"
         )
     ss = np.random.SeedSequence(opts.seed)
     rng_sample, rng_noise, rng_ref = (np.random.default_rng(s) for s in ss.spawn(3))
     seen = False
-    with _features(scene, opts, progress) as features:
+    with collection_features(
+        scene, opts.source, opts.noise_px, opts.jobs, opts.n, progress, follow
+    ) as features:
         reference = None
         if opts.reference == "orthogonal":
             m = 2 * (scene.markers.n if scene.markers is not None else 0)

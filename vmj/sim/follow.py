@@ -22,8 +22,9 @@ from numpy.typing import NDArray
 from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
 from vmj.sim.labels import label_markers
-from vmj.sim.scene import Scene
+from vmj.sim.scene import CAMERA_HZ, Scene
 from vmj.sim.trackers import TrackerOptions, TrackState
+from vmj.sim.world import World
 
 __all__ = [
     "DEFAULT_LABEL_PX",
@@ -31,6 +32,7 @@ __all__ = [
     "Follower",
     "Frames",
     "SimulationFrames",
+    "WorldFrames",
     "check_following",
     "followed_features",
 ]
@@ -75,9 +77,16 @@ def check_following(
 
 
 class Frames(Protocol):
-    """A world the tracker looks at, frame by frame."""
+    """A world the tracker looks at, frame by frame: ``render`` takes the joint rows at
+    the sub-frame instants ``offsets`` (s, centred on the frame's: ``(S,)``)."""
 
-    def render(self, q: Array, frame: int) -> NDArray[np.uint8]: ...
+    @property
+    def offsets(self) -> Array: ...
+
+    @property
+    def fps(self) -> float: ...
+
+    def render(self, q_exposure: Array, frame: int) -> NDArray[np.uint8]: ...
 
     def truth(self, q: Array, frame: int) -> tuple[Array, BoolArray]: ...
 
@@ -93,9 +102,11 @@ class SimulationFrames:
 
         self.scene = scene
         self.sim = Simulation(scene, supersample=supersample)
+        self.offsets = np.zeros(1)
+        self.fps = CAMERA_HZ
 
-    def render(self, q: Array, frame: int) -> NDArray[np.uint8]:
-        return self.sim.render(np.asarray(q, dtype=np.float64))
+    def render(self, q_exposure: Array, frame: int) -> NDArray[np.uint8]:
+        return self.sim.render(np.asarray(q_exposure, dtype=np.float64)[0])
 
     def truth(self, q: Array, frame: int) -> tuple[Array, BoolArray]:
         from vmj.sim.features import geometric_features
@@ -108,6 +119,31 @@ class SimulationFrames:
 
     def close(self) -> None:
         self.sim.close()
+
+
+class WorldFrames:
+    """The rendered world of :class:`vmj.sim.planar.PlanarRenderer` (the board by one
+    homography, and what :class:`vmj.sim.world.World` adds: distractors, occluder, blur,
+    noise, lighting, the arm): its occlusion-aware truth, its markers and distractors."""
+
+    def __init__(self, scene: Scene, world: World) -> None:
+        from vmj.sim.planar import PlanarRenderer
+
+        self.renderer = PlanarRenderer(scene, world)
+        self.offsets = world.exposure_offsets()
+        self.fps = world.fps
+
+    def render(self, q_exposure: Array, frame: int) -> NDArray[np.uint8]:
+        return self.renderer.render(q_exposure, frame)
+
+    def truth(self, q: Array, frame: int) -> tuple[Array, BoolArray]:
+        return self.renderer.truth(q, frame)
+
+    def targets(self, q: Array, frame: int) -> Array:
+        return self.renderer.targets(q, frame)
+
+    def close(self) -> None:
+        pass
 
 
 @dataclass(frozen=True)
@@ -139,10 +175,19 @@ class Follower:
         self.label_px = float(label_px)
         self.state: TrackState | None = None
         self.frame = 0
+        self.previous: Array | None = None
+
+    def exposure(self, q: Array) -> Array:
+        """The joint rows over the exposure of the frame at ``q``: ``q + v dt`` at each
+        sub-frame instant, with ``v`` the joint velocity since the previous frame (none on
+        the first frame)."""
+        v = np.zeros_like(q) if self.previous is None else (q - self.previous) * self.frames.fps
+        return q[None, :] + np.asarray(self.frames.offsets)[:, None] * v[None, :]
 
     def see(self, q: Array) -> tuple[Array, BoolArray, Array, BoolArray, Array]:
         """One frame at pose ``q`` ``(N,)``: reported ``(s, found)``, truth, targets."""
-        gray = self.frames.render(q, self.frame)
+        gray = self.frames.render(self.exposure(q), self.frame)
+        self.previous = np.array(q, dtype=np.float64)
         s_true, vis_true = self.frames.truth(q, self.frame)
         targets = self.frames.targets(q, self.frame)
         if self.state is None:
@@ -193,13 +238,13 @@ FollowFn = Callable[
 
 @contextlib.contextmanager
 def followed_features(
-    scene: Scene, tracking: TrackerOptions, label_px: float, noise_px: float
+    scene: Scene, tracking: TrackerOptions, label_px: float, noise_px: float, world: World
 ) -> Iterator[FollowFn]:
-    """A tracker following the scene's rendered frames for a whole collection: each call
+    """A tracker following the frames of ``world`` for a whole collection: each call
     gives the next rows' reported ``s``, ``visible`` (found), ``s_true``,
     ``visible_true`` and ``labels``."""
     assert scene.markers is not None
-    frames = SimulationFrames(scene)
+    frames = WorldFrames(scene, world)
     try:
         follower = Follower(tracking, frames, scene.markers.ids, label_px)
 

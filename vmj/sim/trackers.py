@@ -358,7 +358,7 @@ TRACKERS: dict[str, TrackerKind] = {
             "the best score in the window under track_score, or the window off the image",
             "a lost template is searched for at its last position in every later frame",
             True,
-            41,
+            81,
             _template_start,
             _template_step,
         ),
