@@ -160,3 +160,18 @@ def test_targets_are_the_markers_then_the_distractors(scene: Scene) -> None:
     for u, v in t[8:]:  # a dark dot at every distractor too
         if 0 <= u < 640 and 0 <= v < 480:
             assert img[round(v), round(u)] < 60
+
+
+def test_distractors_need_ids_the_board_leaves_free(scene: Scene) -> None:
+    from dataclasses import replace
+
+    assert scene.markers is not None
+    m = scene.markers
+    bx, by = np.asarray(m.board_x), np.asarray(m.board_y)
+    c0 = m.centres_array[0]
+    grid = [c0 + 0.05 * i * bx + 0.05 * j * by for i in range(5) for j in range(4)]
+    centres = tuple((float(p[0]), float(p[1]), float(p[2])) for p in grid)
+    board = replace(m, centres=centres, ids=tuple(range(20)))
+    message = "31 distractors need as many ids the board does not use; DICT_4X4_50 has 30 left"
+    with pytest.raises(VmjError, match=f"^{message}$"):
+        PlanarRenderer(replace(scene, markers=board), World(distractors=31))

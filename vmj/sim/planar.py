@@ -42,6 +42,7 @@ __all__ = ["BACKGROUND_GRAY", "INK_GRAY", "PAPER_GRAY", "PlanarRenderer", "board
 PAPER_GRAY = 230  #: the board
 INK_GRAY = 20  #: the markers' black and the dots
 BACKGROUND_GRAY = 120  #: behind the board
+DICTIONARY_IDS = 50  # DICT_4X4_50: ids 0 .. 49
 MODULES = 6  # DICT_4X4: 4 x 4 bits in a one-module border
 TEXELS_PER_MODULE = 8  # the texture's resolution
 SUPER = 4  # the texture is drawn SUPER times finer, then area-averaged
@@ -112,11 +113,16 @@ class PlanarRenderer:
         xy = np.column_stack([rel @ bx, rel @ by])
         texel = m.size / (MODULES * TEXELS_PER_MODULE)
         xy = _snap(xy, xy[0], texel)  # a marker off the grid by round-off: onto it
+        spare = [i for i in range(DICTIONARY_IDS) if i not in m.ids]
+        if len(spare) < world.distractors:
+            raise VmjError(
+                f"{world.distractors} distractors need as many ids the board does not use; "
+                f"{ARUCO_DICTIONARY} has {len(spare)} left"
+            )
         extra = distractor_places(world, xy, m.size)
         extra = _snap(extra, xy[0], texel)
         self._xy = np.vstack([xy, extra])  # markers, then distractors
         n_board = len(m.ids)
-        spare = [i for i in range(50) if i not in m.ids]
         ids = list(m.ids) + spare[: extra.shape[0]]
         self.texture, lo, texel = board_texture(self._xy, ids, m.size)
         self._texel = texel
