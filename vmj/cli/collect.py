@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import os
 import time
+from dataclasses import fields
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -55,6 +56,24 @@ app = typer.Typer()
 #: the defaults of the library (n and seed have none there: these are the command's)
 _D = CollectOptions(n=2000, seed=0)
 _CAMERA = Intrinsics()
+#: the fields of the options, taken from the command's parameters of the same names
+_FIELDS = tuple(f.name for f in fields(CollectOptions))
+_At = Annotated[
+    Path | None,
+    typer.Option(
+        "--at",
+        help="Record exactly these poses, in order (CSV or Parquet with q_* columns, "
+        "- for stdin) instead of babbling; --n follows the file.",
+    ),
+]
+_ReferenceOption = Annotated[
+    Reference | None,
+    typer.Option(
+        "--reference",
+        help="Also write J_i_j: exact (analytic) or orthogonal (central differences of "
+        "small joint motions through the source). Bare --reference means exact.",
+    ),
+]
 
 
 @command(app, "collect", inputs=("at",), outputs=("output",))
@@ -68,28 +87,14 @@ def collect_command(
     tip_link: TipLink = None,
     active_joints: ActiveJoints = None,
     camera: CameraOption = "hand",
-    at: Annotated[
-        Path | None,
-        typer.Option(
-            "--at",
-            help="Record exactly these poses, in order (CSV or Parquet with q_* columns, "
-            "- for stdin) instead of babbling; --n follows the file.",
-        ),
-    ] = None,
+    at: _At = None,
     seed: Annotated[int, typer.Option(help="Seed of every random draw.")] = _D.seed,
     mode: Annotated[
         Mode, typer.Option(help="Babbling: i.i.d. uniform samples or random-walk episodes.")
     ] = _D.mode,
     source: SourceOption = _D.source,
     noise_px: NoisePx = _D.noise_px,
-    reference: Annotated[
-        Reference | None,
-        typer.Option(
-            "--reference",
-            help="Also write J_i_j: exact (analytic) or orthogonal (central differences of "
-            "small joint motions through the source). Bare --reference means exact.",
-        ),
-    ] = _D.reference,
+    reference: _ReferenceOption = _D.reference,
     reference_step: Annotated[
         float, typer.Option(help="Joint step (rad) of the orthogonal motions.")
     ] = _D.reference_step,
@@ -156,36 +161,9 @@ def collect_command(
         cy=cy,
     )
     poses, inputs = _poses(at, scene)
+    given = locals()
     opts = CollectOptions(
-        n=n if poses is None else poses.shape[0],
-        seed=seed,
-        mode=mode,
-        source=source,
-        noise_px=noise_px,
-        reference=reference,
-        reference_step=reference_step,
-        episode_length=episode_length,
-        walk_step=walk_step,
-        jobs=jobs,
-        joint_speed=joint_speed,
-        fps=fps,
-        tracker=tracker,
-        track_window=track_window,
-        track_patch=track_patch,
-        track_score=track_score,
-        track_match=track_match,
-        track_gray=track_gray,
-        track_levels=track_levels,
-        track_error=track_error,
-        label_px=label_px,
-        distractors=distractors,
-        occluder=occluder,
-        occluder_speed=occluder_speed,
-        exposure_s=exposure_s,
-        subframes=subframes,
-        noise_gray=noise_gray,
-        lighting=lighting,
-        draw_arm=draw_arm,
+        **{k: given[k] for k in _FIELDS if k != "n"}, n=n if poses is None else poses.shape[0]
     )
     opts.validate()
     io.check_writable(output)
