@@ -175,3 +175,23 @@ def test_distractors_need_ids_the_board_leaves_free(scene: Scene) -> None:
     message = "31 distractors need as many ids the board does not use; DICT_4X4_50 has 30 left"
     with pytest.raises(VmjError, match=f"^{message}$"):
         PlanarRenderer(replace(scene, markers=board), World(distractors=31))
+
+
+def test_markers_off_the_texture_grid_are_drawn_where_they_are(scene: Scene) -> None:
+    from dataclasses import replace
+
+    assert scene.markers is not None
+    m = scene.markers
+    bx, by = np.asarray(m.board_x), np.asarray(m.board_y)
+    # every marker but the first moved by a fraction of a texel (0.625 mm) each way
+    moved = [c + (0.00013 * k * bx - 0.00021 * k * by) * (k > 0) for k, c in
+             enumerate(m.centres_array)]  # fmt: skip
+    centres = tuple((float(p[0]), float(p[1]), float(p[2])) for p in moved)
+    off = replace(scene, markers=replace(m, centres=centres))
+    r = PlanarRenderer(off, World())
+    module_px = 800.0 * m.size / 6 / 0.6
+    for q in _poses(off, 4, seed=31):
+        s, vis = r.truth(q, 0)
+        c, darkest = _dot_centroids(r.render(q[None], 0), s, 0.85 * RING_RADIUS_MODULES * module_px)
+        assert vis.all() and np.all(darkest < 80)
+        assert np.max(np.abs(c - s.reshape(-1, 2))) < 0.3

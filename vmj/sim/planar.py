@@ -82,10 +82,16 @@ def board_texture(
     for c, mid in zip(centres_xy, ids, strict=True):
         # the patch's centre (fine pixel (side - 1) / 2) lands on the centre's texel place
         ij = (c - lo) / texel * SUPER + (SUPER - 1) / 2 - (side - 1) / 2
-        i0, j0 = np.rint(ij).astype(int)
-        if np.max(np.abs(ij - np.rint(ij))) > 1e-6:
-            raise VmjError("a marker's centre is not on the board texture's grid")
-        fine[j0 : j0 + side, i0 : i0 + side] = _marker_patch(mid, side)
+        i0, j0 = np.floor(ij + 1e-9).astype(int)
+        fu, fv = ij - (i0, j0)
+        patch = _marker_patch(mid, side)
+        if max(abs(fu), abs(fv)) > 1e-9:  # off the fine grid: shifted by interpolation
+            shift = np.array([[1.0, 0.0, fu], [0.0, 1.0, fv]])
+            size_ = (side + 1, side + 1)
+            patch = np.asarray(
+                cv2.warpAffine(patch, shift, size_, borderValue=PAPER_GRAY), np.uint8
+            )
+        fine[j0 : j0 + patch.shape[0], i0 : i0 + patch.shape[1]] = patch
     tex = cv2.resize(fine, (int(n[0]), int(n[1])), interpolation=cv2.INTER_AREA)
     return np.asarray(tex, dtype=np.uint8), lo, texel
 
@@ -112,7 +118,6 @@ class PlanarRenderer:
             raise VmjError("the planar renderer needs every marker on one plane")
         xy = np.column_stack([rel @ bx, rel @ by])
         texel = m.size / (MODULES * TEXELS_PER_MODULE)
-        xy = _snap(xy, xy[0], texel)  # a marker off the grid by round-off: onto it
         spare = [i for i in range(DICTIONARY_IDS) if i not in m.ids]
         if len(spare) < world.distractors:
             raise VmjError(
@@ -120,7 +125,7 @@ class PlanarRenderer:
                 f"{ARUCO_DICTIONARY} has {len(spare)} left"
             )
         extra = distractor_places(world, xy, m.size)
-        extra = _snap(extra, xy[0], texel)
+        extra = _snap(extra, xy[0], texel)  # drawn on the texture's grid, exactly
         self._xy = np.vstack([xy, extra])  # markers, then distractors
         n_board = len(m.ids)
         ids = list(m.ids) + spare[: extra.shape[0]]
