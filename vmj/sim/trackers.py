@@ -76,7 +76,7 @@ class TrackState:
     last: Array
     alive: BoolArray
     ids: tuple[int, ...]
-    patches: tuple[NDArray[np.float32] | None, ...] = ()
+    patches: tuple[Gray | None, ...] = ()
     offsets: Array = field(default_factory=lambda: np.zeros((0, 2)))
     prev: Gray | None = None
 
@@ -227,7 +227,7 @@ def _template_start(
     a marker whose template leaves the image is not followed."""
     size = opts.track_patch
     H, W = gray.shape
-    patches: list[NDArray[np.float32] | None] = []
+    patches: list[Gray | None] = []
     offsets = np.zeros_like(uv)
     alive = visible.copy()
     for j, p in enumerate(uv):
@@ -237,7 +237,7 @@ def _template_start(
             alive[j] = False
             patches.append(None)
             continue
-        patches.append(gray[y : y + size, x : x + size].astype(np.float32))
+        patches.append(gray[y : y + size, x : x + size].copy())
         offsets[j] = p - corner
     return TrackState(
         last=uv.copy(), alive=alive, ids=tuple(ids), patches=tuple(patches), offsets=offsets
@@ -255,7 +255,7 @@ def _peak(line: Array, i: int) -> float:
 
 
 def _match(
-    opts: TrackerOptions, gray: Gray, patch: NDArray[np.float32], corner: Array
+    opts: TrackerOptions, gray: Gray, patch: Gray, corner: Array
 ) -> tuple[Array, float] | None:
     """The best template position (its corner, sub-pixel) near ``corner`` and its score."""
     size = patch.shape[0]
@@ -263,7 +263,7 @@ def _match(
     x0, y0, x1, y1 = _window(corner + size // 2, half + size // 2, gray.shape)
     if x1 - x0 < size or y1 - y0 < size:
         return None
-    region = gray[y0:y1, x0:x1].astype(np.float32)
+    region = gray[y0:y1, x0:x1]
     if opts.track_match == "ncc":
         score = cv2.matchTemplate(region, patch, cv2.TM_CCOEFF_NORMED)
     else:
@@ -358,7 +358,7 @@ TRACKERS: dict[str, TrackerKind] = {
             "the best score in the window under track_score, or the window off the image",
             "a lost template is searched for at its last position in every later frame",
             True,
-            81,
+            61,
             _template_start,
             _template_step,
         ),

@@ -1,0 +1,134 @@
+"""Trackers with state: how often they fail for real, and how fast they run.
+
+    .venv/bin/python benchmarks/bench_trackers.py [--rows 600] [--seeds 10] [--frames 600]
+        [--parts 1,2,3]
+
+Prints figures only (no assertions), each against its baseline measured in the same run:
+
+1. Mistracking of the template tracker on the WAM with ``distractors=4``: the fraction of
+   rows in which a truly visible marker is reported more than 5 px from the truth (jumped
+   or drifted), at ``joint_speed`` 1.0 and 0.05 rad/s, 60 frames/s, over seeds 1000 ..
+   (no test uses them); lost markers are counted apart.
+2. The occluder (``bar``, ``box``): marker-frames the occluder hides from the truth, and
+   how many of them each tracker still reported (phantoms; 0 means lost in every frame
+   covered).
+3. Speed on one core (OpenCV's threads set to 1), 640 x 480, blur over 4 sub-frames: the
+   tracker alone per frame (on frames rendered beforehand), and the frame loop (render +
+   track + truth + labels) against the render-only loop on the same path.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import cv2
+import numpy as np
+
+from vmj.sim.babble import CollectOptions, collect
+from vmj.sim.follow import Follower, WorldFrames
+from vmj.sim.labels import LABELS
+from vmj.sim.path import sample_path
+from vmj.sim.scene import Scene, default_scene
+from vmj.sim.trackers import TRACKERS, TrackerOptions
+from vmj.sim.world import World
+
+SEED0 = 1000
+
+
+def mistracking(scene: Scene, rows: int, seeds: int) -> None:
+    print("-- 1. template tracker, distractors=4, WAM, 60 frames/s: rows mistracked --")
+    far = (LABELS["jumped"].code, LABELS["drifted"].code)
+    for speed in (1.0, 0.05):
+        rates, lost = [], []
+        for seed in range(SEED0, SEED0 + seeds):
+            opts = CollectOptions(
+                n=rows,
+                seed=seed,
+                source="image",
+                tracker="template",
+                joint_speed=speed,
+                distractors=4,
+            )
+            c = collect(scene, opts)["labels"]
+            rates.append(float(np.isin(c, far).any(axis=1).mean()))
+            lost.append(float((c == LABELS["lost"].code).any(axis=1).mean()))
+        r = np.array(rates)
+        print(
+            f"joint_speed {speed:4.2f} rad/s: mistracked rows {r.mean():7.2%} "
+            f"(seeds {r.min():.2%} .. {r.max():.2%}, {seeds} seeds x {rows} rows); "
+            f"rows with a lost marker {np.mean(lost):.2%}"
+        )
+
+
+def occlusion(scene: Scene, rows: int) -> None:
+    print("\n-- 2. occluders crossing the view (joint_speed 0.05): covered marker-frames --")
+    for occluder in ("bar", "box"):
+        frames = WorldFrames(scene, World(occluder=occluder, seed=SEED0))
+        for name in TRACKERS:
+            opts = CollectOptions(
+                n=rows, seed=SEED0, source="image", tracker=name, joint_speed=0.05,
+                occluder=occluder,
+            )  # fmt: skip
+            d = collect(scene, opts)
+            hidden = np.array([frames.renderer.hidden(row, k) for k, row in enumerate(d["q"])])
+            reported = int((d["visible"] & hidden).sum())
+            print(
+                f"{occluder:4s} {name:9s}: {int(hidden.sum()):5d} marker-frames covered, "
+                f"{reported} of them reported (phantom)"
+            )
+
+
+def speed(scene: Scene, frames: int) -> None:
+    cv2.setNumThreads(1)
+    print(f"\n-- 3. speed on one core, 640 x 480, {frames} frames, blur over 4 sub-frames --")
+    world = World(exposure_s=1 / 120, subframes=4, distractors=4, seed=SEED0)
+    q, _ = sample_path(np.random.default_rng(SEED0), *scene.region, frames, 0.5, 60.0)
+    assert scene.markers is not None
+    base = WorldFrames(scene, world)
+    follower = Follower(TrackerOptions(), base, scene.markers.ids)
+    exposures = []
+    for row in q:  # the same sub-frame rows the loops below render
+        exposures.append(follower.exposure(row))
+        follower.previous = row
+    t0 = time.perf_counter()
+    images = [base.render(e, k) for k, e in enumerate(exposures)]
+    render_s = (time.perf_counter() - t0) / frames
+    print(f"render only           : {render_s * 1e3:6.3f} ms a frame ({1 / render_s:7.1f} /s)")
+    for name in TRACKERS:
+        opts = TrackerOptions(tracker=name)
+        s0, v0 = base.truth(q[0], 0)
+        state = opts.start(images[0], s0.reshape(-1, 2), v0, scene.markers.ids)
+        t0 = time.perf_counter()
+        for img in images:
+            state, _, _ = opts.step(state, img)
+        track_s = (time.perf_counter() - t0) / frames
+        t0 = time.perf_counter()
+        Follower(opts, WorldFrames(scene, world), scene.markers.ids).follow(q)
+        loop_s = (time.perf_counter() - t0) / frames
+        print(
+            f"{name:9s} tracker alone: {track_s * 1e3:6.3f} ms a frame; frame loop (render + "
+            f"track + truth + labels) {loop_s * 1e3:6.3f} ms = {1 / loop_s:6.1f} frames/s, "
+            f"{loop_s / render_s:4.2f}x the render-only loop"
+        )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", type=int, default=600)
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--frames", type=int, default=600)
+    ap.add_argument("--parts", default="1,2,3", help="Which parts to run (comma list).")
+    args = ap.parse_args()
+    scene = default_scene()
+    parts = set(args.parts.split(","))
+    if "1" in parts:
+        mistracking(scene, args.rows, args.seeds)
+    if "2" in parts:
+        occlusion(scene, args.rows)
+    if "3" in parts:
+        speed(scene, args.frames)
+
+
+if __name__ == "__main__":
+    main()
