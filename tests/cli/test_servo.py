@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -255,3 +256,20 @@ def test_plot_format_from_the_suffix(tmp_path: Path, vmj: RunVmj, suffix: str) -
     assert r.code == 0, r.err
     head = fig.read_bytes()[:5]
     assert head == (b"%PDF-" if suffix == ".pdf" else b"<?xml")
+
+
+def test_a_live_tracker_reports_its_natural_outliers(tmp_path: Path, vmj: RunVmj) -> None:
+    out = tmp_path / "run.parquet"
+    r = vmj("servo", "--source", "image", "--tracker", "klt", "--estimator", "analytic",
+            "--max-step", 0.005, "--steps", 40, "--json", "-o", out)  # fmt: skip
+    assert r.code == 0, r.err
+    doc = json.loads(r.out)
+    assert doc["status"] == "converged" and doc["tracker"] == "klt"
+    counts = doc["natural_outliers"]["counts"]
+    # one frame a step (and the first): every marker-frame labelled
+    assert sum(counts.values()) == 8 * doc["log_rows"] and counts["ok"] > 0
+
+
+def test_a_tracker_needs_the_image_source(tmp_path: Path, vmj: RunVmj) -> None:
+    r = vmj("servo", "--tracker", "dot", "--steps", 5, "-o", tmp_path / "run.parquet")
+    assert r.code == 2 and "tracker 'dot' tracks rendered frames" in r.err, r.err

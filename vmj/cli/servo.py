@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import typer
 
+from vmj.cli import _options as _o
 from vmj.cli._common import (
     command,
     emit_json,
@@ -211,6 +212,23 @@ def servo_command(
     backend: BackendOption = _D.backend,
     weighting: WeightingOption = _D.weighting,
     model: ServoModelOption = _D.model,
+    tracker: _o.TrackerOption = _D.tracker,
+    track_window: _o.TrackWindow = _D.track_window,
+    track_patch: _o.TrackPatch = _D.track_patch,
+    track_score: _o.TrackScore = _D.track_score,
+    track_match: _o.TrackMatchOption = _D.track_match,
+    track_gray: _o.TrackGray = _D.track_gray,
+    track_levels: _o.TrackLevels = _D.track_levels,
+    track_error: _o.TrackError = _D.track_error,
+    label_px: _o.LabelPx = _D.label_px,
+    distractors: _o.Distractors = _D.distractors,
+    occluder: _o.OccluderOption = _D.occluder,
+    occluder_speed: _o.OccluderSpeed = _D.occluder_speed,
+    exposure_s: _o.ExposureS = _D.exposure_s,
+    subframes: _o.Subframes = _D.subframes,
+    noise_gray: _o.NoiseGray = _D.noise_gray,
+    lighting: _o.Lighting = _D.lighting,
+    draw_arm: _o.DrawArm = _D.draw_arm,
     nominal: Region = None,
     half_width: HalfWidth = None,
     robot: RobotOption = DEFAULT_ROBOT,
@@ -233,22 +251,8 @@ def servo_command(
     --require-converged, 1 when it did not converge; 2 for an error.
     """
     from vmj.data import io
-    from vmj.servo.options import parse_outliers
 
-    explicit = ServoOptions(
-        estimator=one_value(split_list(estimator, "--estimator", unique=True), "--estimator",
-                            "servo", "estimator"),
-        k=one_value(parse_ints(k, "--k"), "--k", "servo", "K"), steps=steps, seed=seed,
-        gain=gain, max_step=max_step, threshold_px=threshold_px, source=source,
-        noise_px=noise_px, outliers=parse_outliers(outliers), shift_px=shift_px, legs=legs,
-        probe_step=probe_step, alpha=alpha, rho=rho, warm_start=warm_start,
-        diverge_window=diverge_window, diverge_ratio=diverge_ratio,
-        diverge_margin_px=diverge_margin_px, detect_divergence=detect_divergence, tol=tol,
-        max_iter=max_iter, backend=backend,
-        measurement_outliers=parse_outliers(measurement_outliers, "measurement_outliers"),
-        control=control, control_norm=control_norm, control_scale_px=control_scale_px,
-        reset_at=reset_at, weighting=weighting, model=model,
-    )  # fmt: skip
+    explicit = _explicit(dict(locals()))
     if plot is not None:
         io.figure_format(plot)
     sc = _scenario(scenario)
@@ -269,6 +273,20 @@ def servo_command(
         raise typer.Exit(1)
 
 
+def _explicit(a: dict[str, Any]) -> ServoOptions:
+    """The options the command line gives (parsed), by the parameters' names."""
+    from vmj.servo.options import parse_outliers
+
+    return ServoOptions(
+        **{n: a[n] for n in _PLAIN},
+        estimator=one_value(split_list(a["estimator"], "--estimator", unique=True),
+                            "--estimator", "servo", "estimator"),
+        k=one_value(parse_ints(a["k"], "--k"), "--k", "servo", "K"),
+        outliers=parse_outliers(a["outliers"]),
+        measurement_outliers=parse_outliers(a["measurement_outliers"], "measurement_outliers"),
+    )  # fmt: skip
+
+
 def _scene(
     sc: Scenario | None, nominal: str | None, half_width: str | None, arm: dict[str, Any]
 ) -> Scene:
@@ -279,6 +297,8 @@ def _scene(
 
 #: the ServoOptions fields that are options of this command under their own name
 _FIELDS = set(ServoOptions.__dataclass_fields__)
+#: the fields the command takes as they are (the others are parsed)
+_PLAIN = sorted(_FIELDS - {"estimator", "k", "outliers", "measurement_outliers"})
 
 
 def _given(ctx: typer.Context, names: set[str]) -> set[str]:
@@ -406,6 +426,7 @@ def _json_summary(
         "log_rows": len(result.log["step"]),
         "measurement_outliers": s["measurement_outliers"],
         "corrupted_memory_rows": s["corrupted_memory_rows"],
+        **{k: s[k] for k in ("tracker", "natural_outliers") if k in s},
         "wall_time_s": wall,
         "estimator_ms_per_step": result.timing["estimator_ms_per_step"],
         "output": str(output),

@@ -53,8 +53,10 @@ from vmj._types import Array, FeatureSource
 from vmj.estimation.estimator import LocalJacobianEstimator
 from vmj.servo.log import RunLog
 from vmj.servo.observe import (
+    LiveTracker,
     Measurement,
     feature_source,
+    goal_source,
     observer,
     single_threaded_kernels,
     teach_goal,
@@ -186,8 +188,10 @@ def servo(
     )
     with contextlib.ExitStack() as stack:
         stack.enter_context(single_threaded_kernels())
-        observe = observer(feature_source(scene, opts, features, stack), opts.noise_px, rng_noise)
-        s_star, vis_goal = teach_goal(observe, q_goal, s_goal, N, M)
+        raw = feature_source(scene, opts, features, stack)
+        observe = observer(raw, opts.noise_px, rng_noise)
+        teach = observer(goal_source(raw), opts.noise_px, rng_noise)
+        s_star, vis_goal = teach_goal(teach, q_goal, s_goal, N, M)
         moving = {} if goal_path is None else {"goal_path": np.asarray(goal_path, dtype=np.float64)}
         loop = (Stepper if goal_path is None else MovingGoalStepper)(
             **moving,  # type: ignore[arg-type]
@@ -205,4 +209,8 @@ def servo(
         )
         n_probe = source.start(q0, loop.s, lambda rows: observe(rows)[0])
         status = loop.run(progress)
-    return _result(scene, loop, status, q_goal, n_probe)
+    result = _result(scene, loop, status, q_goal, n_probe)
+    if isinstance(raw, LiveTracker):
+        result.summary["tracker"] = opts.tracker
+        result.summary["natural_outliers"] = raw.natural_outliers()
+    return result

@@ -1,7 +1,8 @@
 """What the loop sees: the feature source, the goal taught by showing, live outliers.
 
 - :func:`feature_source`: the camera and tracker (the geometric source, the image
-  source, or a function given by the caller), :func:`observer` adds pixel noise.
+  source, a live tracker with state in the rendered world (:class:`LiveTracker`), or a
+  function given by the caller), :func:`observer` adds pixel noise.
 - :func:`teach_goal`: ``s*``, recorded with the arm put at the goal.
 - :class:`Measurement`: the live measurement outliers (``--measurement-outliers
   KIND:F@T``): from step ``T`` on, at each step with probability ``F``, the features
@@ -13,17 +14,26 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator, Sequence
+from typing import Any
 
 import numpy as np
 
-from vmj._types import Array, BoolArray, FeatureSource
+from vmj._types import Array, BoolArray, FeatureSource, IntArray
 from vmj.data.outliers import corrupt_rows, outlier_kind, visible_from_features
 from vmj.errors import VmjError
 from vmj.servo.options import OutlierSpec, ServoOptions
 from vmj.sim.features import geometric_features
 from vmj.sim.scene import Scene
 
-__all__ = ["Measurement", "feature_source", "observer", "single_threaded_kernels", "teach_goal"]
+__all__ = [
+    "LiveTracker",
+    "Measurement",
+    "feature_source",
+    "goal_source",
+    "observer",
+    "single_threaded_kernels",
+    "teach_goal",
+]
 
 
 @contextlib.contextmanager
@@ -59,12 +69,55 @@ def _image_source_features(scene: Scene, stack: contextlib.ExitStack) -> Feature
     return feats
 
 
+class LiveTracker:
+    """A tracker with state following the loop's frames in the rendered world: each call
+    is the next frame (probing motions and control steps alike, in the order asked); the
+    tracker starts on the first, from the true centres there.  The labels of every frame
+    are kept (:meth:`natural_outliers`)."""
+
+    def __init__(self, scene: Scene, opts: ServoOptions) -> None:
+        from vmj.sim.follow import Follower, WorldFrames
+
+        assert scene.markers is not None
+        self.frames = WorldFrames(scene, opts.world)
+        self.follower = Follower(opts.tracking, self.frames, scene.markers.ids, opts.label_px)
+        self.labels: list[IntArray] = []
+
+    def __call__(self, q: Array) -> tuple[Array, BoolArray]:
+        out = self.follower.follow(np.atleast_2d(q))
+        self.labels.append(out.labels)
+        return out.s, out.found
+
+    def truth(self, q: Array) -> tuple[Array, BoolArray]:
+        """The true features of rows ``q`` (B, N) (the goal is taught from the truth: a
+        user clicks the goal's markers), without moving the tracker."""
+        rows = [self.frames.truth(row, self.follower.frame) for row in np.atleast_2d(q)]
+        return np.stack([r[0] for r in rows]), np.stack([r[1] for r in rows])
+
+    def natural_outliers(self) -> dict[str, Any]:
+        """Marker-frames of each label and the rates (:func:`vmj.sim.labels.label_rates`)."""
+        from vmj.sim.labels import count_labels, label_rates
+
+        codes: IntArray = np.asarray(
+            np.concatenate(self.labels) if self.labels else np.zeros((0, 0)), dtype=np.int64
+        )
+        return {"counts": count_labels(codes), "rates": label_rates(codes)}
+
+
+def goal_source(raw: FeatureSource) -> FeatureSource:
+    """What the goal is taught with: the truth under a live tracker, else ``raw``."""
+    return raw.truth if isinstance(raw, LiveTracker) else raw
+
+
 def feature_source(
     scene: Scene, opts: ServoOptions, features: FeatureSource | None, stack: contextlib.ExitStack
 ) -> FeatureSource:
-    """What the camera and the tracker give: ``features``, the image source or geometry."""
+    """What the camera and the tracker give: ``features``, the image source (detection, or
+    a live tracker: :class:`LiveTracker`) or geometry."""
     if features is not None:
         return features
+    if opts.live_tracker:
+        return LiveTracker(scene, opts)
     if opts.source == "image":
         return _image_source_features(scene, stack)
 

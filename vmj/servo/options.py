@@ -23,7 +23,11 @@ from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, METHODS, check_k
 from vmj.params import SEED, InstanceOf, Interval, OneOf, Table, check, validate
 from vmj.servo.control import DIVERGENCE_CONSTRAINTS
 from vmj.servo.secant import SECANT_CONSTRAINTS
-from vmj.sim.scene import SOURCE_CONSTRAINTS
+from vmj.sim.follow import TRACKING_DEFAULTS, check_following, follows, tracking_of, world_of
+from vmj.sim.labels import LABEL_CONSTRAINTS
+from vmj.sim.scene import CAMERA_HZ, SOURCE_CONSTRAINTS
+from vmj.sim.trackers import TRACKER_CONSTRAINTS, TrackerOptions
+from vmj.sim.world import WORLD_CONSTRAINTS, World
 
 __all__ = [
     "CONTROLS",
@@ -178,7 +182,12 @@ SERVO_CONSTRAINTS: Table = {
     "reset_at": [Interval(int, 0, MAX_STEPS)],
     "weighting": ESTIMATOR_CONSTRAINTS["weighting"],
     "model": ESTIMATOR_CONSTRAINTS["model"],
+    # the live tracker and the rendered world it looks at (the image source)
+    **TRACKER_CONSTRAINTS,
+    **LABEL_CONSTRAINTS,
+    **{k: v for k, v in WORLD_CONSTRAINTS.items() if k in TRACKING_DEFAULTS},
 }
+_T = TRACKING_DEFAULTS
 
 
 @dataclass(frozen=True)
@@ -216,6 +225,26 @@ class ServoOptions:
     weighting: str = "pair"
     #: the memory estimator's local model (:data:`vmj.estimation.models.MODELS`)
     model: str = "linear"
+    #: the live tracker (:mod:`vmj.sim.trackers`), the labels' threshold, the rendered
+    #: world (:class:`vmj.sim.world.World`, at the loop's 60 frames/s, the run's seed);
+    #: recorded by :meth:`to_dict` only when set
+    tracker: str = _T["tracker"]
+    track_window: int | None = _T["track_window"]
+    track_patch: int = _T["track_patch"]
+    track_score: float = _T["track_score"]
+    track_match: str = _T["track_match"]
+    track_gray: int = _T["track_gray"]
+    track_levels: int = _T["track_levels"]
+    track_error: float = _T["track_error"]
+    label_px: float = _T["label_px"]
+    distractors: int = _T["distractors"]
+    occluder: str = _T["occluder"]
+    occluder_speed: float = _T["occluder_speed"]
+    exposure_s: float = _T["exposure_s"]
+    subframes: int = _T["subframes"]
+    noise_gray: float = _T["noise_gray"]
+    lighting: float = _T["lighting"]
+    draw_arm: bool = _T["draw_arm"]
 
     def validate(self, n_joints: int | None = None) -> None:
         """Check every field (:data:`SERVO_CONSTRAINTS`) and each outlier condition.
@@ -237,6 +266,22 @@ class ServoOptions:
             )
         if n_joints is not None:
             check_k(self.k, n_joints)
+        self.tracking.validate()
+        _ = self.world  # the world's own rule (an exposure within a frame)
+        check_following(self.source, self.tracking, None, "uniform", 1, given_poses=True)
+
+    @property
+    def tracking(self) -> TrackerOptions:
+        return tracking_of(self)
+
+    @property
+    def world(self) -> World:
+        return world_of(self, CAMERA_HZ, self.seed)
+
+    @property
+    def live_tracker(self) -> bool:
+        """The loop sees what a tracker with state reports in the rendered world."""
+        return self.source == "image" and follows(self)
 
     @classmethod
     def plan_keys(cls) -> dict[str, tuple[Any, Any]]:
@@ -254,7 +299,11 @@ class ServoOptions:
         return keys
 
     def to_dict(self) -> dict[str, Any]:
-        d = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        d = {
+            k: getattr(self, k)
+            for k in self.__dataclass_fields__
+            if k not in _T or getattr(self, k) != _T[k]
+        }
         d["outliers"] = [str(o) for o in self.outliers]
         d["measurement_outliers"] = [str(o) for o in self.measurement_outliers]
         return d

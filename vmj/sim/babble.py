@@ -31,7 +31,7 @@ from vmj.errors import VmjError
 from vmj.params import SEED, Interval, OneOf, Table, check, validate
 from vmj.sim.budget import check_in_memory
 from vmj.sim.features import exact_jacobian, orthogonal_motion_jacobian
-from vmj.sim.follow import DEFAULT_LABEL_PX, check_following
+from vmj.sim.follow import DEFAULT_LABEL_PX, check_following, follows, tracking_of, world_of
 from vmj.sim.labels import LABEL_CONSTRAINTS
 from vmj.sim.path import PATH_CONSTRAINTS, path_pieces, sample_walk, walk_pieces
 from vmj.sim.robot import check_joint_rows
@@ -141,25 +141,19 @@ class CollectOptions:
 
     @property
     def tracking(self) -> TrackerOptions:
-        return TrackerOptions(**{k: getattr(self, k) for k in TRACKER_CONSTRAINTS})
+        return tracking_of(self)
 
     @property
     def world(self) -> World:
         """The rendered world (its ``fps`` the path's, its ``seed`` the collection's)."""
-        fields = {k: getattr(self, k) for k in WORLD_CONSTRAINTS if k not in ("fps", "seed")}
-        return World(**fields, fps=self.fps, seed=self.seed)
+        return world_of(self, self.fps, self.seed)
 
     @property
     def keeps_truth(self) -> bool:
         """The image source followed frame by frame in the rendered world of
         :mod:`vmj.sim.planar`, the truth and labels kept beside: a tracker other than
         ``detect``, a path or a world other than the board alone."""
-        world = {k: getattr(self, k) for k in WORLD_CONSTRAINTS if k not in ("fps", "seed")}
-        return self.source == "image" and (
-            self.tracker != _TRACKING.tracker
-            or self.joint_speed is not None
-            or any(v != getattr(_WORLD, k) for k, v in world.items())
-        )
+        return self.source == "image" and (self.joint_speed is not None or follows(self))
 
     def to_dict(self) -> dict[str, Any]:
         out = {}

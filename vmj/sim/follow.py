@@ -24,10 +24,12 @@ from vmj.errors import VmjError
 from vmj.sim.labels import label_markers
 from vmj.sim.scene import CAMERA_HZ, Scene
 from vmj.sim.trackers import TrackerOptions, TrackState
-from vmj.sim.world import World
+from vmj.sim.world import WORLD_CONSTRAINTS, World
 
 __all__ = [
     "DEFAULT_LABEL_PX",
+    "TRACKING_DEFAULTS",
+    "WORLD_FIELDS",
     "Followed",
     "Follower",
     "Frames",
@@ -35,10 +37,38 @@ __all__ = [
     "WorldFrames",
     "check_following",
     "followed_features",
+    "follows",
+    "tracking_of",
+    "world_of",
 ]
 
 #: the labels' default threshold (px): a report farther from the truth is an outlier
 DEFAULT_LABEL_PX = 5.0
+#: the world's fields an options dataclass carries (its frame rate and seed are the run's)
+WORLD_FIELDS = tuple(k for k in WORLD_CONSTRAINTS if k not in ("fps", "seed"))
+#: the tracker's, the labels' and the world's fields of an options dataclass
+#: (:class:`vmj.sim.babble.CollectOptions`, the servo's), with their defaults
+TRACKING_DEFAULTS: dict[str, Any] = {
+    **TrackerOptions().to_dict(),
+    "label_px": DEFAULT_LABEL_PX,
+    **{k: getattr(World(), k) for k in WORLD_FIELDS},
+}
+
+
+def tracking_of(opts: Any) -> TrackerOptions:
+    """The tracker of an options dataclass with the fields of :data:`TRACKING_DEFAULTS`."""
+    return TrackerOptions(**{k: getattr(opts, k) for k in TrackerOptions().to_dict()})
+
+
+def world_of(opts: Any, fps: float, seed: int) -> World:
+    """The rendered world of such options (checked: :func:`vmj.sim.world.check_world`)."""
+    return World(**{k: getattr(opts, k) for k in WORLD_FIELDS}, fps=fps, seed=seed)
+
+
+def follows(opts: Any) -> bool:
+    """Whether such options ask for more than today's image source: a tracker other than
+    ``detect`` or a world other than the board alone."""
+    return any(getattr(opts, k) != v for k, v in TRACKING_DEFAULTS.items() if k != "label_px")
 
 
 def check_following(
