@@ -21,7 +21,7 @@ import numpy as np
 from vmj._types import Array, BoolArray
 from vmj.sim.scene import Scene
 
-__all__ = ["LINK_RADIUS_M", "Pieces", "arm_pieces"]
+__all__ = ["LINK_RADIUS_M", "ArmShapes", "Pieces", "arm_pieces"]
 
 LINK_RADIUS_M = 0.04  #: the links' radius
 FINGER_RADIUS_M = 0.01  #: the fingers' radius
@@ -35,6 +35,7 @@ HAND_FINGERS = (
 )
 WORLD_FINGER_FRONT_M = 0.05  #: how far the eye-to-hand fingers stand out before the board
 WORLD_FINGER_BACK_M = 0.04  #: and reach behind it
+NEAR_M = 0.01  # a piece nearer than this to the camera plane (or behind it) is left out
 
 
 class Pieces:
@@ -45,32 +46,6 @@ class Pieces:
         self.quads = quads
         self.gray = gray
         self.front = front
-
-
-def _segments(scene: Scene, q: Array) -> tuple[Array, Array, Array, Array]:
-    """World end points ``(K, 3)``, ``(K, 3)``, radii and grays ``(K,)`` at row ``q``."""
-    qa = np.asarray(q, dtype=np.float64).reshape(1, -1)
-    _, origins, T_tool = scene.robot.joint_axes(qa)
-    chain = np.vstack([origins[0], T_tool[0, :3, 3]])
-    a, b = chain[:-1], chain[1:]
-    keep = np.linalg.norm(b - a, axis=1) > 1e-6
-    a, b = a[keep], b[keep]
-    radius = np.full(a.shape[0], LINK_RADIUS_M)
-    if scene.camera == "hand":
-        T = T_tool[0] @ scene.T_tool_cam
-        fingers = np.asarray(HAND_FINGERS, dtype=np.float64)  # camera frame
-    else:
-        T = T_tool[0]
-        fingers = _world_fingers(scene)  # tool frame
-    fa = fingers[:, 0] @ T[:3, :3].T + T[:3, 3]
-    fb = fingers[:, 1] @ T[:3, :3].T + T[:3, 3]
-    gray = np.r_[np.full(a.shape[0], LINK_GRAY), np.full(len(fingers), FINGER_GRAY)]
-    return (
-        np.vstack([a, fa]),
-        np.vstack([b, fb]),
-        np.r_[radius, np.full(len(fingers), FINGER_RADIUS_M)],
-        gray,
-    )
 
 
 def _world_fingers(scene: Scene) -> Array:
@@ -91,42 +66,80 @@ def _world_fingers(scene: Scene) -> Array:
     return np.asarray(out)
 
 
+class ArmShapes:
+    """The pieces of ``scene``'s arm and gripper, cut once (the links are rigid: how many
+    pieces each makes does not depend on the pose); :meth:`pieces` places them at a pose."""
+
+    def __init__(self, scene: Scene) -> None:
+        self.scene = scene
+        hand = scene.camera == "hand"
+        fingers = np.asarray(HAND_FINGERS, dtype=np.float64) if hand else _world_fingers(scene)
+        self._fingers = fingers  # camera frame (eye-in-hand) or tool frame
+        self._finger_mount = scene.T_tool_cam if hand else np.eye(4)
+        a, b, _ = self._ends(np.asarray(scene.nominal, dtype=np.float64))
+        length = np.linalg.norm(b - a, axis=1)
+        n_links = a.shape[0] - fingers.shape[0]
+        keep = length > 1e-6  # joints sharing a point make no link
+        n = np.where(keep, np.maximum(1, np.ceil(length / PIECE_M - 1e-9)), 0).astype(int)
+        self._index = np.repeat(np.arange(a.shape[0]), n)
+        self._f0 = np.concatenate([np.arange(k) / k for k in n if k])
+        self._f1 = np.concatenate([np.arange(1, k + 1) / k for k in n if k])
+        is_link = self._index < n_links
+        self._radius = np.where(is_link, LINK_RADIUS_M, FINGER_RADIUS_M)
+        self._gray = np.where(is_link, LINK_GRAY, FINGER_GRAY)
+
+    def _ends(self, q: Array) -> tuple[Array, Array, Array]:
+        """World end points ``(K, 3)`` of the links then the fingers at row ``q``, and the
+        camera's world pose."""
+        qa = np.asarray(q, dtype=np.float64).reshape(1, -1)
+        _, origins, T_tool = self.scene.robot.joint_axes(qa)
+        chain = np.vstack([origins[0], T_tool[0, :3, 3]])
+        T = T_tool[0] @ self._finger_mount
+        fa = self._fingers[:, 0] @ T[:3, :3].T + T[:3, 3]
+        fb = self._fingers[:, 1] @ T[:3, :3].T + T[:3, 3]
+        camera = T if self.scene.camera == "hand" else self.scene.T_world_cam
+        return np.vstack([chain[:-1], fa]), np.vstack([chain[1:], fb]), camera
+
+    def pieces(self, q: Array, board_point: Array, board_normal: Array) -> Pieces:
+        """The pieces at row ``q`` seen by the camera (see :func:`arm_pieces`)."""
+        a, b, T = self._ends(q)
+        d = b - a
+        pa = a[self._index] + d[self._index] * self._f0[:, None]
+        pb = a[self._index] + d[self._index] * self._f1[:, None]
+        R, t = T[:3, :3], T[:3, 3]
+        ca, cb = (pa - t) @ R, (pb - t) @ R  # camera frame
+        ok = (ca[:, 2] > NEAR_M) & (cb[:, 2] > NEAR_M)
+        ca, cb, radius, gray = ca[ok], cb[ok], self._radius[ok], self._gray[ok]
+        intr = self.scene.intrinsics
+        f = np.array([intr.fx, intr.fy])
+        c = np.array([intr.cx, intr.cy])
+        ua = ca[:, :2] / ca[:, 2:] * f + c
+        ub = cb[:, :2] / cb[:, 2:] * f + c
+        quads = _quads(ua, ub, radius * intr.fx / ca[:, 2], radius * intr.fx / cb[:, 2])
+        side = (0.5 * (ca + cb) - board_point) @ board_normal
+        camera_side = (-board_point) @ board_normal
+        front = np.asarray(np.sign(side) == np.sign(camera_side))
+        return Pieces(quads, gray, front)
+
+
+def _quads(ua: Array, ub: Array, wa: Array, wb: Array) -> Array:
+    """``(K, 4, 2)``: the image segments ``ua -> ub`` widened by ``wa``, ``wb`` px at their
+    ends; a piece seen end on (shorter than its width) is grown along itself to it."""
+    d = ub - ua
+    length = np.linalg.norm(d, axis=1, keepdims=True)
+    safe = np.maximum(length, 1e-9)
+    along = np.where(length > 1e-9, d / safe, np.array([0.0, 1.0]))
+    perp = np.column_stack([-along[:, 1], along[:, 0]])
+    wa, wb = wa[:, None], wb[:, None]
+    grow = np.where(length < np.maximum(wa, wb), np.maximum(wa, wb), 0.0)
+    sa, sb = ua - along * grow, ub + along * grow
+    return np.stack([sa + perp * wa, sb + perp * wb, sb - perp * wb, sa - perp * wa], axis=1)
+
+
 def arm_pieces(scene: Scene, q: Array, board_point: Array, board_normal: Array) -> Pieces:
     """The arm's and gripper's pieces at row ``q`` seen by ``scene``'s camera.
 
     ``board_point``, ``board_normal``: the board's plane in the camera frame (to tell a
     piece in front of it from one behind it).  Pieces behind (or at) the camera are left
-    out."""
-    a, b, radius, gray = _segments(scene, q)
-    n = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / PIECE_M - 1e-9)).astype(int)
-    frac = [np.linspace(0.0, 1.0, k + 1) for k in n]
-    pa = np.vstack([a[i] + (b[i] - a[i]) * f[:-1, None] for i, f in enumerate(frac)])
-    pb = np.vstack([a[i] + (b[i] - a[i]) * f[1:, None] for i, f in enumerate(frac)])
-    pr = np.repeat(radius, n)
-    pg = np.repeat(gray, n)
-    T = scene.camera_poses(np.asarray(q, dtype=np.float64).reshape(1, -1))[0]
-    Rt, t = T[:3, :3].T, T[:3, 3]
-    ca, cb = (pa - t) @ Rt.T, (pb - t) @ Rt.T  # camera frame
-    near = 0.01
-    ok = (ca[:, 2] > near) & (cb[:, 2] > near)
-    ca, cb, pr, pg = ca[ok], cb[ok], pr[ok], pg[ok]
-    intr = scene.intrinsics
-    f = np.array([intr.fx, intr.fy])
-    c = np.array([intr.cx, intr.cy])
-    ua = ca[:, :2] / ca[:, 2:] * f + c
-    ub = cb[:, :2] / cb[:, 2:] * f + c
-    d = ub - ua
-    length = np.linalg.norm(d, axis=1, keepdims=True)
-    perp = np.where(length > 1e-9, np.column_stack([-d[:, 1], d[:, 0]]) / np.maximum(length, 1e-9),
-                    np.array([1.0, 0.0]))  # fmt: skip
-    wa = (pr * intr.fx / ca[:, 2])[:, None]
-    wb = (pr * intr.fx / cb[:, 2])[:, None]
-    # a piece seen end on is a square of its width, not a line
-    grow = np.where(length < np.maximum(wa, wb), np.maximum(wa, wb), 0.0)
-    along = np.where(length > 1e-9, d / np.maximum(length, 1e-9), np.array([0.0, 1.0]))
-    sa, sb = ua - along * grow, ub + along * grow
-    quads = np.stack([sa + perp * wa, sb + perp * wb, sb - perp * wb, sa - perp * wa], axis=1)
-    side = (0.5 * (ca + cb) - board_point) @ board_normal
-    camera_side = (-board_point) @ board_normal
-    front = np.asarray(np.sign(side) == np.sign(camera_side))
-    return Pieces(quads, pg, front)
+    out.  (:class:`ArmShapes` cuts the pieces once for many poses.)"""
+    return ArmShapes(scene).pieces(q, board_point, board_normal)

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from vmj._types import Array, BoolArray
 from vmj.errors import VmjError
-from vmj.sim.arm_shapes import Pieces, arm_pieces
+from vmj.sim.arm_shapes import ArmShapes, Pieces
 from vmj.sim.features import camera_points, geometric_features, lens_map, lens_pixels
 from vmj.sim.scene import ARUCO_DICTIONARY, Scene
 from vmj.sim.world import (
@@ -141,6 +141,7 @@ class PlanarRenderer:
         self._targets = self._origin + self._xy @ np.stack([bx, by])
         self._pad, self._maps = self._distortion_maps()
         self._bank: NDArray[np.float32] | None = None
+        self._arm: ArmShapes | None = None
 
     # -- geometry ------------------------------------------------------------------------
     def _distortion_maps(self) -> tuple[int, Any]:
@@ -183,7 +184,9 @@ class PlanarRenderer:
         """The arm's pieces at ``q`` in canvas pixels, ``None`` unless the arm is drawn."""
         if not self.world.draw_arm:
             return None
-        pieces = arm_pieces(self.scene, q, point, normal)
+        if self._arm is None:
+            self._arm = ArmShapes(self.scene)
+        pieces = self._arm.pieces(q, point, normal)
         pieces.quads = pieces.quads + self._pad
         return pieces
 
