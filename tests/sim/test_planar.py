@@ -62,7 +62,7 @@ def test_aruco_detection_runs_on_a_planar_render(scene: Scene) -> None:
         uv, found = detect_markers(img, scene.markers.ids)  # type: ignore[union-attr]
         assert found.sum() >= 7  # distractors carry other ids: never taken for a marker
         errors += list(np.abs(uv[found] - s.reshape(-1, 2)[found]).max(axis=1))
-    # the centre dot pulls a corner's refinement now and then (0.03 px without it)
+    # a long tail: the centre dot changes the pattern the detector sees
     assert np.median(errors) < 0.1 and np.max(errors) < 1.0
 
 
