@@ -105,6 +105,23 @@ BAD: dict[str, tuple[Any, str]] = {
     "reset_at": (-5, "an integer in [0, 1000000]"),
     "weighting": ("row", "one of pair, marker, feature"),
     "model": ("auto", "one of linear, affine, quadratic, cubic"),
+    "tracker": ("sift", "one of detect, dot, template, klt"),
+    "track_window": (1, "an integer in [3, 1001]"),
+    "track_patch": (2, "an integer in [3, 201]"),
+    "track_score": (1.5, "a finite number in [-1, 1]"),
+    "track_match": ("sad", "one of ncc, ssd"),
+    "track_gray": (0, "an integer in [1, 255]"),
+    "track_levels": (9, "an integer in [0, 8]"),
+    "track_error": (0.0, "a finite number > 0"),
+    "label_px": (0.0, "a finite number > 0"),
+    "distractors": (-1, "an integer in [0, 32]"),
+    "occluder": ("hand", "one of none, bar, box"),
+    "occluder_speed": (-1.0, "a finite number in (0, 200]"),
+    "exposure_s": (2.0, "a finite number in [0, 1]"),
+    "subframes": (0, "an integer in [1, 32]"),
+    "noise_gray": (-1.0, "a finite number in [0, 64]"),
+    "lighting": (1.0, "a finite number in [0, 0.9]"),
+    "draw_arm": (1, "True or False"),
 }
 
 
@@ -205,7 +222,11 @@ def test_to_dict_is_the_provenance_record() -> None:
     }
     d = ServoOptions(outliers=parse_outliers("occlusion:0.3@60,mistracking:0.25@0")).to_dict()
     assert d["outliers"] == ["occlusion:0.3@60", "mistracking:0.25@0"]
-    assert list(d) == [f.name for f in dataclasses.fields(ServoOptions)]
+    names = [f.name for f in dataclasses.fields(ServoOptions)]
+    # the live tracker's and the world's fields are recorded only when set
+    assert list(d) == names[: names.index("tracker")]
+    d = ServoOptions(source="image", tracker="klt", distractors=2).to_dict()
+    assert d["tracker"] == "klt" and d["distractors"] == 2 and "occluder" not in d
 
 
 def test_measurement_outliers_are_checked_under_their_name() -> None:
