@@ -175,3 +175,16 @@ def test_a_colour_frame_is_refused() -> None:
     opts = TrackerOptions(tracker="dot")
     with pytest.raises(VmjError, match="2-D uint8 frames"):
         opts.start(np.zeros((4, 4, 3), np.uint8), np.zeros((1, 2)), np.ones(1, bool), (0,))
+
+
+def test_the_simulation_page_lists_every_tracker_and_its_rules() -> None:
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).parents[2] / "docs" / "simulation.md").read_text()
+    rows = re.findall(r"^\| `([a-z]+)` \| (.+?) \| (.+?) \| (.+?) \| (.+?) \|$", text, re.M)
+    expected = [
+        (k.name, k.help, "—" if not k.stateful else str(k.window), k.loss, k.reacquire)
+        for k in TRACKERS.values()
+    ]
+    assert rows == expected
