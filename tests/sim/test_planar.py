@@ -102,6 +102,8 @@ def test_blur_is_the_mean_of_the_sharp_subframes(scene: Scene) -> None:
     np.testing.assert_array_equal(blurred.render(still, 3), sharp.render(q0[None], 3))
     with pytest.raises(VmjError, match="expected 4 joint row"):
         blurred.render(q0[None], 3)
+    with pytest.raises(VmjError, match=r"^row 2: joint 4 = 3.5 rad is outside its limits"):
+        blurred.render(np.vstack([still[:2], [0.0, 0.6, 0.0, 3.5], still[3]]), 3)
 
 
 def test_lighting_scales_and_shifts_the_image(scene: Scene) -> None:

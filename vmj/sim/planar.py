@@ -27,6 +27,7 @@ from vmj._types import Array, BoolArray
 from vmj.errors import VmjError
 from vmj.sim.arm_shapes import ArmShapes, Pieces
 from vmj.sim.features import camera_points, geometric_features, lens_map, lens_pixels
+from vmj.sim.robot import check_joint_rows
 from vmj.sim.scene import ARUCO_DICTIONARY, Scene
 from vmj.sim.world import (
     OCCLUDERS,
@@ -261,7 +262,7 @@ class PlanarRenderer:
 
         Blur averages the ``S`` sharp sub-frames (a float32 sum of whole gray levels,
         exact; rounded once)."""
-        rows = np.atleast_2d(np.asarray(q_exposure, dtype=np.float64))
+        rows = check_joint_rows(self.scene.robot, q_exposure)
         offsets = self.world.exposure_offsets()
         if rows.shape[0] != offsets.size:
             raise VmjError(
