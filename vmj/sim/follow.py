@@ -162,9 +162,12 @@ class WorldFrames:
         self.renderer = PlanarRenderer(scene, world)
         self.offsets = world.exposure_offsets()
         self.fps = world.fps
+        self._limits = (scene.robot.lower_array, scene.robot.upper_array)
 
     def render(self, q_exposure: Array, frame: int) -> NDArray[np.uint8]:
-        return self.renderer.render(q_exposure, frame)
+        """The frame of the sub-frame rows (held within the joint limits: the motion
+        extrapolated over an exposure at a limit stops there)."""
+        return self.renderer.render(np.clip(q_exposure, *self._limits), frame)
 
     def truth(self, q: Array, frame: int) -> tuple[Array, BoolArray]:
         return self.renderer.truth(q, frame)
