@@ -13,8 +13,10 @@ Prints figures only (no assertions), each against its baseline measured in the s
    how many of them each tracker still reported (phantoms; 0 means lost in every frame
    covered).
 3. Speed on one core (OpenCV's threads set to 1), 640 x 480, blur over 4 sub-frames: the
-   tracker alone per frame (on frames rendered beforehand), and the frame loop (render +
-   track + truth + labels) against the render-only loop on the same path.
+   tracker alone per frame (on frames rendered beforehand), the frame loop (render +
+   track + truth + labels) against the render-only loop on the same path, and the
+   eye-in-hand closed loop (``vmj servo --source image --tracker template --exposure-s
+   0.0083``, Broyden and an online IRLS-GM memory): its frames a second.
 """
 
 from __future__ import annotations
@@ -110,6 +112,21 @@ def speed(scene: Scene, frames: int) -> None:
             f"{name:9s} tracker alone: {track_s * 1e3:6.3f} ms a frame; frame loop (render + "
             f"track + truth + labels) {loop_s * 1e3:6.3f} ms = {1 / loop_s:6.1f} frames/s, "
             f"{loop_s / render_s:4.2f}x the render-only loop"
+        )
+    from vmj.servo.loop import servo
+    from vmj.servo.options import ServoOptions
+
+    for estimator in ("broyden", "irls-gm"):
+        run = ServoOptions(
+            estimator=estimator, source="image", tracker="template", exposure_s=1 / 120,
+            max_step=0.005, steps=200, seed=SEED0,
+        )  # fmt: skip
+        r = servo(scene, run)
+        fps = r.timing["steps_per_s"]
+        print(
+            f"closed loop, template + blur, {estimator:8s}: {fps:6.1f} frames/s "
+            f"({r.summary['status']} in {r.summary['steps']} steps), "
+            f"{(1 / fps) / render_s:4.2f}x the render-only loop's time a frame"
         )
 
 
