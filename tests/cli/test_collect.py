@@ -286,3 +286,15 @@ def test_the_world_options_reach_the_rendered_world(tmp_path: Path, vmj: RunVmj)
     assert step["distractors"] == 3 and "lighting" not in step
     r = vmj("collect", "--n", 4, "--source", "image", "--exposure-s", 0.5, "-o", out)
     assert r.code == 2 and "longer than a frame at 60 frames/s" in r.err, r.err
+
+
+def test_a_tracker_follows_poses_given_in_order(tmp_path: Path, vmj: RunVmj, scene: Scene) -> None:
+    poses = tmp_path / "poses.csv"
+    q = np.asarray(scene.nominal) + np.outer(np.arange(5), [0.001, 0.0, 0.001, 0.0])
+    poses.write_text("q_0,q_1,q_2,q_3\n" + "\n".join(",".join(map(str, r)) for r in q) + "\n")
+    out = tmp_path / "m.parquet"
+    r = vmj("collect", "--at", poses, "--source", "image", "--tracker", "klt", "-o", out)
+    assert r.code == 0, r.err
+    t = io.read_table(out)
+    np.testing.assert_array_equal(t.q, q)
+    assert t.labels is not None and (t.labels == 0).all()

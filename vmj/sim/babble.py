@@ -137,7 +137,8 @@ class CollectOptions:
         validate(self.to_dict(), COLLECT_CONSTRAINTS)
         self.tracking.validate()
         _ = self.world  # the world's own rule (an exposure within a frame)
-        check_following(self.source, self.tracking, self.joint_speed, self.mode, self.jobs)
+        # poses given in order are a path too: collect_chunks, which sees them, checks that
+        check_following(self.source, self.tracking, self.joint_speed, self.mode, self.jobs, True)
 
     @property
     def tracking(self) -> TrackerOptions:
