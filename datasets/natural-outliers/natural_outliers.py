@@ -41,6 +41,8 @@ from vmj.sim.scene import Scene, default_scene
 FIRST_SEED = 3000
 TRACKERS = ("detect", "dot", "template", "klt")
 SPEEDS = (0.05, 0.5, 1.0)
+#: the closed loop's cells: trackers x distractors x control laws
+LOOP_CELLS = (("detect", "template"), (4,), ("plain", "robust"))
 KINDS = [k for k in LABELS if k != "ok"]
 ESTIMATORS = ("lls", "irls-bw", "irls-gm")
 MEMORY_SPEED = 0.45
