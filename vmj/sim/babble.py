@@ -31,7 +31,15 @@ from vmj.errors import VmjError
 from vmj.params import SEED, Interval, OneOf, Table, check, validate
 from vmj.sim.budget import check_in_memory
 from vmj.sim.features import exact_jacobian, orthogonal_motion_jacobian
-from vmj.sim.follow import DEFAULT_LABEL_PX, check_following, follows, tracking_of, world_of
+from vmj.sim.follow import (
+    DEFAULT_LABEL_PX,
+    TRACKING_DEFAULTS,
+    WORLD_FIELDS,
+    check_following,
+    follows,
+    tracking_of,
+    world_of,
+)
 from vmj.sim.labels import LABEL_CONSTRAINTS
 from vmj.sim.path import PATH_CONSTRAINTS, path_pieces, sample_walk, walk_pieces
 from vmj.sim.robot import check_joint_rows
@@ -82,7 +90,7 @@ COLLECT_CONSTRAINTS: Table = {
     **PATH_CONSTRAINTS,
     **TRACKER_CONSTRAINTS,
     **LABEL_CONSTRAINTS,
-    **{k: v for k, v in WORLD_CONSTRAINTS.items() if k not in ("fps", "seed")},
+    **{k: WORLD_CONSTRAINTS[k] for k in WORLD_FIELDS},
 }
 #: the default tracker and its parameters, the default world (the board alone)
 _TRACKING, _WORLD = TrackerOptions(), World()
@@ -166,9 +174,7 @@ class CollectOptions:
 
 
 #: the fields :meth:`CollectOptions.to_dict` records only when set
-_RECORDED_IF_SET = (
-    frozenset(PATH_CONSTRAINTS) | set(TRACKER_CONSTRAINTS) | set(LABEL_CONSTRAINTS)
-) | set(WORLD_CONSTRAINTS)
+_RECORDED_IF_SET = frozenset(PATH_CONSTRAINTS) | set(TRACKING_DEFAULTS)
 
 
 def check_region(scene: Scene) -> None:
