@@ -77,3 +77,15 @@ def test_outputs_must_differ_and_conditions_cover_live_outliers(
     assert "| live:mistracking:0.3@0 | robust | analytic | 2 |" in md.read_text()
     r = vmj("servo-stats", "--trials", 1, "--memory-n", 0, "--control", "plain,fancy", "-o", out)
     assert r.code == 2 and r.err.startswith("vmj: error: --control must be one of plain, robust")
+
+
+def test_the_trials_can_see_through_a_live_tracker(tmp_path: Path, vmj: RunVmj) -> None:
+    out = tmp_path / "stats.parquet"
+    r = vmj("servo-stats", "--trials", 2, "--estimator", "analytic", "--conditions", "none",
+            "--memory-n", 0, "--steps", 60, "--max-step", 0.005, "--source", "image",
+            "--tracker", "template", "--distractors", 2, "--jobs", 1, "-o", out, "-q")  # fmt: skip
+    assert r.code == 0, r.err
+    prov = json.loads(pq.read_schema(out).metadata[b"vmj"])
+    options = prov["steps"][-1]["options"]["servo_options"]
+    assert options["tracker"] == "template" and options["distractors"] == 2
+    assert options["source"] == "image"

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
+from vmj.cli import _options as _o
 from vmj.cli._common import (
     command,
     info,
@@ -42,6 +43,7 @@ from vmj.cli._robot import scene_robot
 from vmj.params import Interval, check
 from vmj.servo.options import DEFAULT_CONDITIONS, ServoOptions, StatsOptions, parse_conditions
 from vmj.sim.babble import CollectOptions, collect
+from vmj.sim.follow import TRACKING_DEFAULTS
 from vmj.sim.robots import DEFAULT_ROBOT
 from vmj.sim.scene import Scene, build_scene
 
@@ -60,6 +62,9 @@ _OPTIONS = {
     "controls": "--control",
     "half_width": "--memory-half-width",
 }
+#: the loop options the command takes as they are (the live tracker's and world's too)
+_BASE = ("steps", "gain", "max_step", "threshold_px", "legs", "weighting", "model", "source",
+         *TRACKING_DEFAULTS)  # fmt: skip
 #: the one parameter this command adds: how many pairs to babble (0: an empty memory)
 _MEMORY_N = [Interval(int, 0, None)]
 
@@ -132,6 +137,24 @@ def servo_stats_command(
     tip_link: TipLink = None,
     active_joints: ActiveJoints = None,
     camera: CameraOption = "hand",
+    source: _o.SourceOption = _LOOP.source,
+    tracker: _o.TrackerOption = _LOOP.tracker,
+    track_window: _o.TrackWindow = _LOOP.track_window,
+    track_patch: _o.TrackPatch = _LOOP.track_patch,
+    track_score: _o.TrackScore = _LOOP.track_score,
+    track_match: _o.TrackMatchOption = _LOOP.track_match,
+    track_gray: _o.TrackGray = _LOOP.track_gray,
+    track_levels: _o.TrackLevels = _LOOP.track_levels,
+    track_error: _o.TrackError = _LOOP.track_error,
+    label_px: _o.LabelPx = _LOOP.label_px,
+    distractors: _o.Distractors = _LOOP.distractors,
+    occluder: _o.OccluderOption = _LOOP.occluder,
+    occluder_speed: _o.OccluderSpeed = _LOOP.occluder_speed,
+    exposure_s: _o.ExposureS = _LOOP.exposure_s,
+    subframes: _o.Subframes = _LOOP.subframes,
+    noise_gray: _o.NoiseGray = _LOOP.noise_gray,
+    lighting: _o.Lighting = _LOOP.lighting,
+    draw_arm: _o.DrawArm = _LOOP.draw_arm,
     scenario: _ScenarioOption = None,
     quiet: Quiet = False,
 ) -> None:
@@ -142,28 +165,8 @@ def servo_stats_command(
     """
     from vmj.data import io
 
-    opts = StatsOptions(
-        trials=trials,
-        estimators=tuple(split_list(estimator, "--estimator", unique=True)),
-        conditions=parse_conditions(conditions),
-        controls=tuple(split_list(control, "--control", unique=True)),
-        seed=seed,
-        jobs=jobs,
-        base=ServoOptions(
-            k=one_value(parse_ints(k, "--k"), "--k", "servo-stats", "K"),
-            steps=steps,
-            gain=gain,
-            max_step=max_step,
-            threshold_px=threshold_px,
-            legs=legs,
-            weighting=weighting,
-            model=model,
-        ),
-    )
-    arm: dict[str, Any] = {
-        "robot": scene_robot(robot, base_link, tip_link, active_joints),
-        "camera": camera,
-    }
+    opts = _stats_options(dict(locals()))
+    arm = {"robot": scene_robot(robot, base_link, tip_link, active_joints), "camera": camera}
     typed = _typed(ctx)
     opts, scene, sc = _scenario(opts, scenario, arm, typed)
     opts.validate(scene.n_joints)
@@ -174,6 +177,22 @@ def servo_stats_command(
     recipe = sc is not None and memory is None and not typed & {"memory_n", "memory_half_width"}
     _run(
         opts, scene, output, table, (memory, memory_n, memory_half_width), quiet, (sc, recipe), arm
+    )
+
+
+def _stats_options(a: dict[str, Any]) -> StatsOptions:
+    """The grid and the loop options the command line gives, by the parameters' names."""
+    return StatsOptions(
+        trials=a["trials"],
+        estimators=tuple(split_list(a["estimator"], "--estimator", unique=True)),
+        conditions=parse_conditions(a["conditions"]),
+        controls=tuple(split_list(a["control"], "--control", unique=True)),
+        seed=a["seed"],
+        jobs=a["jobs"],
+        base=ServoOptions(
+            k=one_value(parse_ints(a["k"], "--k"), "--k", "servo-stats", "K"),
+            **{n: a[n] for n in _BASE},
+        ),
     )
 
 
