@@ -33,7 +33,7 @@ def path(scene: Scene, frames: int, fps: float) -> np.ndarray:
     t = np.arange(frames) / fps
     nominal = np.asarray(scene.nominal)
     phase = np.arange(nominal.size)
-    return nominal + 0.05 * np.sin(2 * np.pi * 1.0 * t[:, None] + phase)
+    return np.asarray(nominal + 0.05 * np.sin(2 * np.pi * 1.0 * t[:, None] + phase))
 
 
 def exposure_rows(world: World, q: np.ndarray, k: int, fps: float) -> np.ndarray:
