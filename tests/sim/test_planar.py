@@ -145,8 +145,10 @@ def test_the_occluder_hides_exactly_the_markers_it_covers(scene: Scene, occluder
     # the bar (the image's full height) covers every marker at some frame, the box (a
     # quarter of its height, rows 180-300) the markers within those rows
     rows = (uv[:, 1] >= 180) & (uv[:, 1] <= 300)
-    assert 0 < rows.sum() < 8
-    np.testing.assert_array_equal(hidden_any, True if occluder == "bar" else rows)
+    sure = (np.abs(uv[:, 1] - 180) > 1e-6) & (np.abs(uv[:, 1] - 300) > 1e-6)  # not on an edge
+    assert 0 < rows[sure].sum() < sure.sum()
+    want = np.ones(8, dtype=bool) if occluder == "bar" else rows
+    np.testing.assert_array_equal(hidden_any[sure], want[sure])
 
 
 def test_targets_are_the_markers_then_the_distractors(scene: Scene) -> None:
