@@ -47,7 +47,7 @@ def test_servo_stats_tiny(tmp_path: Path, vmj: RunVmj) -> None:
         (["--memory-half-width", "0.1,0.1"], "--memory-half-width must be 4 finite values"),
         (["--conditions", "none;glare:0.3@0"], "--conditions: unknown kind 'glare'"),
         (["--estimators", "lls"],
-         f"No such option: --estimators (Possible options: --estimator) {HELP}"),
+         f"No such option: --estimators (Possible options: --distractors, --estimator) {HELP}"),
     ],
 )  # fmt: skip
 def test_errors_are_one_line(tmp_path: Path, vmj: RunVmj, args: list[object], line: str) -> None:
