@@ -20,14 +20,14 @@ L = M // 2
 
 #: the run log's columns for N = 4 joints and M = 16 features, in the file's order
 COLUMNS = [
-    "step", "t", "leg",
+    "step", "frame", "t", "leg",
     *(f"q_{j}" for j in range(N)), *(f"s_{i}" for i in range(M)),
     *(f"visible_{i}" for i in range(L)), *(f"dq_{j}" for j in range(N)),
     "image_error_px", "position_error_m", "cond", "memory_size", "estimator",
     "n_inliers", "iterations", "status", "n_visible", "outlier", "clamped", "limited",
     *(f"seen_s_{i}" for i in range(M)), *(f"seen_visible_{i}" for i in range(L)),
     *(f"weight_{i}" for i in range(L)), "seen_error_px", "control_error_px",
-    "measurement_outlier",
+    "measurement_outlier", "damping", "gain",
 ]  # fmt: skip
 
 
@@ -71,6 +71,7 @@ def _reference(rows: dict[str, list[Any]], pos: NDArray[np.float64]) -> dict[str
     q, s, vis, dq = (np.array(rows[k]) for k in ("q", "s", "vis", "dq"))
     ref: dict[str, NDArray[Any]] = {
         "step": np.arange(n, dtype=np.int64),
+        "frame": np.arange(n, dtype=np.int64),
         "t": np.arange(n, dtype=np.float64) / 60.0,
         "leg": np.array(rows["leg"], dtype=np.int64),
     }
@@ -98,6 +99,9 @@ def _reference(rows: dict[str, list[Any]], pos: NDArray[np.float64]) -> dict[str
         "seen_error_px": np.array(rows["err"], dtype=np.float64),
         "control_error_px": np.array(rows["err"], dtype=np.float64),
         "measurement_outlier": np.zeros(n, dtype=bool),
+        # the test's commands give no damping or gain: NaN
+        "damping": np.full(n, np.nan),
+        "gain": np.full(n, np.nan),
     }
     return ref
 
@@ -138,7 +142,8 @@ def test_the_log_grows_by_doubling() -> None:
 def test_memory_is_proportional_to_the_rows() -> None:
     row_bytes = RunLog(N, M, capacity=1).nbytes
     # the truth, the seen features and the weights: 429 bytes a step
-    assert row_bytes == 8 * (N + M + N) + L + 8 * 6 + 1 + 3 + 8 * M + L + 8 * L + 8 * 2 + 1
+    # (and the law's damping and gain: 16 more)
+    assert row_bytes == 8 * (N + M + N) + L + 8 * 6 + 1 + 3 + 8 * M + L + 8 * L + 8 * 2 + 1 + 16
     for n in (10, 1000, 20000):
         log = RunLog(N, M)
         rng = np.random.default_rng(n)

@@ -105,6 +105,9 @@ BAD: dict[str, tuple[Any, str]] = {
     "reset_at": (-5, "an integer in [0, 1000000]"),
     "weighting": ("row", "one of pair, marker, feature"),
     "model": ("auto", "one of linear, affine, quadratic, cubic"),
+    "damping": ("-1", "auto or a number >= 0 (px/rad)"),
+    "adaptive_gain": ("4,0.4", "none or L0,LINF,SLOPE"),
+    "joint_limit_gain": (-0.1, "a finite number >= 0"),
 }
 
 
@@ -202,6 +205,9 @@ def test_to_dict_is_the_provenance_record() -> None:
         "reset_at": 0,
         "weighting": "pair",
         "model": "linear",
+        "damping": "auto",
+        "adaptive_gain": "none",
+        "joint_limit_gain": 0.0,
     }
     d = ServoOptions(outliers=parse_outliers("occlusion:0.3@60,mistracking:0.25@0")).to_dict()
     assert d["outliers"] == ["occlusion:0.3@60", "mistracking:0.25@0"]

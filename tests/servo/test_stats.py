@@ -134,6 +134,7 @@ def test_summary_and_table_from_results() -> None:
             "status": status,
             "converged": status == "converged", "steps": steps, "first_leg_steps": steps,
             "last_leg_steps": steps, "final_position_error_m": err_m,
+            "frames": steps + 8, "start_error_px": 100.0 + steps,  # 2N = 8 probing frames
         }  # fmt: skip
 
     results = [
@@ -145,13 +146,15 @@ def test_summary_and_table_from_results() -> None:
     (row,) = summarise(results)
     assert row["trials"] == 4 and row["success_rate"] == 0.5
     assert row["median_steps"] == 20.0  # over the converged trials only
+    assert row["median_frames"] == 28.0  # the probing frames counted
+    assert row["median_start_error_px"] == 120.0  # over all trials
     assert row["median_final_position_error_mm"] == pytest.approx(26.0)  # over all trials
     assert (row["converged"], row["diverged"], row["lost"], row["max_steps"]) == (2, 1, 0, 1)
     table = markdown_table([row])
     # Wilson 95 %: 2 of 4 -> [0.150, 0.850]
     assert (row["success_low"], row["success_high"]) == pytest.approx((0.15004, 0.84996), abs=1e-5)
     assert table.splitlines()[2] == (
-        "| none | plain | lls | 4 | 50 % | 15-85 % | 20 | 2 / 1 / 0 / 1 | 26.00 |"
+        "| none | plain | lls | 4 | 50 % | 15-85 % | 28 | 2 / 1 / 0 / 1 | 26.00 |"
     )
     none = summarise([trial("rls", "lost", 3, 0.2)])
     assert "| none | plain | rls | 1 | 0 % | 0-79 % | - |" in markdown_table(none)

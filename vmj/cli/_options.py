@@ -17,11 +17,14 @@ from vmj.cli._common import complete_names
 
 __all__ = [
     "ActiveJoints",
+    "AdaptiveGainOption",
     "BackendOption",
     "BaseLink",
     "CameraOption",
+    "DampingOption",
     "EstimatorList",
     "Gain",
+    "JointLimitGain",
     "JsonOption",
     "KList",
     "Legs",
@@ -97,6 +100,30 @@ Steps = Annotated[
 ]
 Gain = Annotated[float, typer.Option(help="lambda of eq. (4).")]
 MaxStep = Annotated[float, typer.Option("--max-step", help="Per-step clamp on max|dq_j| (rad).")]
+DampingOption = Annotated[
+    str,
+    typer.Option(
+        "--damping",
+        help="Damped least squares: auto (damping from the smallest singular value of the "
+        "6-DOF task), 0 (the plain pseudo-inverse), or a fixed damping (px/rad).",
+    ),
+]
+AdaptiveGainOption = Annotated[
+    str,
+    typer.Option(
+        "--adaptive-gain",
+        metavar="<L0,LINF,SLOPE>|none",
+        help="ViSP's adaptive gain of ||s - s*||_inf (px) instead of --gain: L0 at 0, LINF "
+        "at infinity, slope SLOPE at 0.",
+    ),
+]
+JointLimitGain = Annotated[
+    float,
+    typer.Option(
+        "--joint-limit-gain",
+        help="Redundant arms: joint-limit avoidance in the null space of J, this gain (0: off).",
+    ),
+]
 ThresholdPx = Annotated[
     float, typer.Option("--threshold-px", help="Converged when ||s - s*|| is below this (px).")
 ]

@@ -22,11 +22,14 @@ from vmj.cli._common import (
 )
 from vmj.cli._options import (
     ActiveJoints,
+    AdaptiveGainOption,
     BackendOption,
     BaseLink,
     CameraOption,
+    DampingOption,
     EstimatorList,
     Gain,
+    JointLimitGain,
     JsonOption,
     KList,
     Legs,
@@ -193,6 +196,9 @@ def servo_command(
     control_scale_px: ControlScale = _D.control_scale_px,
     gain: Gain = _D.gain,
     max_step: MaxStep = _D.max_step,
+    damping: DampingOption = _D.damping,
+    adaptive_gain: AdaptiveGainOption = _D.adaptive_gain,
+    joint_limit_gain: JointLimitGain = _D.joint_limit_gain,
     threshold_px: ThresholdPx = _D.threshold_px,
     source: SourceOption = _D.source,
     noise_px: NoisePx = _D.noise_px,
@@ -247,7 +253,8 @@ def servo_command(
         max_iter=max_iter, backend=backend,
         measurement_outliers=parse_outliers(measurement_outliers, "measurement_outliers"),
         control=control, control_norm=control_norm, control_scale_px=control_scale_px,
-        reset_at=reset_at, weighting=weighting, model=model,
+        reset_at=reset_at, weighting=weighting, model=model, damping=damping,
+        adaptive_gain=adaptive_gain, joint_limit_gain=joint_limit_gain,
     )  # fmt: skip
     if plot is not None:
         io.figure_format(plot)

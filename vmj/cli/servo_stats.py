@@ -23,10 +23,13 @@ from vmj.cli._common import (
 )
 from vmj.cli._options import (
     ActiveJoints,
+    AdaptiveGainOption,
     BaseLink,
     CameraOption,
+    DampingOption,
     EstimatorList,
     Gain,
+    JointLimitGain,
     KList,
     Legs,
     MaxStep,
@@ -121,6 +124,9 @@ def servo_stats_command(
     steps: Steps = _LOOP.steps,
     gain: Gain = _LOOP.gain,
     max_step: MaxStep = _LOOP.max_step,
+    damping: DampingOption = _LOOP.damping,
+    adaptive_gain: AdaptiveGainOption = _LOOP.adaptive_gain,
+    joint_limit_gain: JointLimitGain = _LOOP.joint_limit_gain,
     threshold_px: ThresholdPx = _LOOP.threshold_px,
     legs: Legs = _LOOP.legs,
     seed: Annotated[
@@ -142,6 +148,12 @@ def servo_stats_command(
     """
     from vmj.data import io
 
+    base = ServoOptions(
+        k=one_value(parse_ints(k, "--k"), "--k", "servo-stats", "K"), steps=steps, gain=gain,
+        max_step=max_step, threshold_px=threshold_px, legs=legs, weighting=weighting,
+        model=model, damping=damping, adaptive_gain=adaptive_gain,
+        joint_limit_gain=joint_limit_gain,
+    )  # fmt: skip
     opts = StatsOptions(
         trials=trials,
         estimators=tuple(split_list(estimator, "--estimator", unique=True)),
@@ -149,16 +161,7 @@ def servo_stats_command(
         controls=tuple(split_list(control, "--control", unique=True)),
         seed=seed,
         jobs=jobs,
-        base=ServoOptions(
-            k=one_value(parse_ints(k, "--k"), "--k", "servo-stats", "K"),
-            steps=steps,
-            gain=gain,
-            max_step=max_step,
-            threshold_px=threshold_px,
-            legs=legs,
-            weighting=weighting,
-            model=model,
-        ),
+        base=base,
     )
     arm: dict[str, Any] = {
         "robot": scene_robot(robot, base_link, tip_link, active_joints),

@@ -2,8 +2,30 @@
 
 Pure functions on arrays (no I/O).  One control period:
 
-1. ``dq = -gain * pinv(J) (s - s*)`` (eq. 4), the pseudo-inverse from one SVD of
-   ``J`` with singular values below ``rcond * sigma_max`` dropped;
+1. ``dq = -gain * J^# (s - s*)`` (eq. 4) from one SVD ``J = U S V^T``, with
+   ``J^# = sum_i sigma_i / (sigma_i^2 + mu^2) v_i u_i^T`` over the kept directions
+   (:class:`Damping`):
+
+   - ``--damping 0``: the pseudo-inverse (``mu = 0``), singular values below
+     ``rcond * sigma_max`` dropped (the paper's law, bit for bit as before);
+   - ``--damping MU`` (px/rad): damped least squares with a fixed ``mu``, every
+     direction kept: ``J^# e = J^T (J J^T + mu^2 I)^-1 e`` (Wampler 1986);
+   - ``--damping auto`` (the default): the singular-region rule of Maciejewski and
+     Klein (1988) and Chiaverini (1997), the singular-value form of Nakamura and
+     Hanafusa's (1986) manipulability-based damping: with ``r = min(M, N, 6)`` (an
+     image Jacobian has rank at most 6, the camera's degrees of freedom: the
+     directions past the r-th are the estimate's noise and are dropped) and
+     ``sigma_r`` the r-th singular value,
+     ``mu^2 = (1 - (sigma_r / eps)^2) mu_max^2`` when ``sigma_r < eps``, else 0,
+     with ``eps = AUTO_EPSILON * sigma_max`` and ``mu_max = AUTO_MU_MAX * sigma_max``;
+
+   ``gain`` is a constant, or ViSP's ``vpAdaptiveGain`` of the error's infinity norm
+   ``x = ||s - s*||_inf`` (px) (:class:`AdaptiveGain`):
+   ``lambda(x) = (l0 - linf) exp(-l0' x / (l0 - linf)) + linf``;
+   an optional secondary task, joint-limit avoidance in the null space of the kept
+   directions (Liegeois 1977): ``dq += (I - V_r V_r^T) z``, ``z = -k dH/dq`` with
+   ``H = 1/2 sum_j ((q_j - c_j) / (hi_j - lo_j))^2`` (``c`` the middle of the
+   limits; ``k`` the ``joint_limit_gain``, 0: off);
 2. the per-step clamp: if ``max|dq_j| > max_step`` the whole vector is scaled down
    to ``max|dq_j| = max_step`` (its direction is kept, unlike a per-joint clip);
 3. the joint limits: ``q_next = clip(q + dq, lower, upper)``, so no commanded
@@ -30,57 +52,201 @@ from dataclasses import dataclass
 import numpy as np
 
 from vmj._types import Array
-from vmj.params import Interval, Table, validate
+from vmj.errors import ParameterError
+from vmj.params import Interval, Matches, Table, validate
 
 __all__ = [
+    "AUTO_EPSILON",
+    "AUTO_MU_MAX",
     "DIVERGENCE_CONSTRAINTS",
+    "LAW_CONSTRAINTS",
+    "PINV",
+    "TASK_RANK",
+    "AdaptiveGain",
+    "Damping",
     "DivergenceMonitor",
+    "LawSettings",
     "StepResult",
     "clamp_step",
     "control_step",
     "ibvs_velocity",
     "is_diverging",
+    "joint_limit_gradient",
+    "parse_adaptive_gain",
+    "parse_damping",
 ]
 
 #: relative singular-value cutoff of the pseudo-inverse in eq. (4)
 RCOND = 1e-6
+#: the rank of an image Jacobian: a rigid camera or target has 6 degrees of freedom
+TASK_RANK = 6
+#: auto damping: the singular region starts at ``AUTO_EPSILON * sigma_max`` ...
+AUTO_EPSILON = 1e-3
+#: ... and the damping reaches ``AUTO_MU_MAX * sigma_max`` at a singularity
+AUTO_MU_MAX = 1e-3
 #: rising rule: the error went up in at least this fraction of the window's steps ...
 RISE_FRACTION = 0.8
 #: ... and ended the window above this multiple of where it started, plus the margin
 RISE_GROWTH = 1.0
 
 
-def ibvs_velocity(J: Array, error: Array, gain: float, rcond: float = RCOND) -> tuple[Array, float]:
-    """``(-gain * pinv(J) error, cond(J))`` for ``J`` ``(M, N)`` and ``error`` ``(M,)``.
+_NUMBER = r"(\d+(\.\d*)?|\.\d+)([eE][-+]?\d+)?"
 
-    ``cond`` is ``sigma_max / sigma_min`` of ``J`` (``inf`` when ``J`` is rank
-    deficient or zero); singular values below ``rcond * sigma_max`` are dropped from
-    the pseudo-inverse (the minimum-norm step, as ``np.linalg.pinv``).  A non-finite
-    ``J`` or ``error`` gives a zero step and ``cond = nan``.
+#: the rules of the control law's parameters (``damping``: ``auto`` or ``mu`` >= 0 in
+#: px/rad; ``adaptive_gain``: ``none`` or ``L0,LINF,SLOPE``, checked further by
+#: :func:`parse_adaptive_gain`; ``joint_limit_gain``: the null-space task's ``k``)
+LAW_CONSTRAINTS: Table = {
+    "damping": [Matches(f"auto|{_NUMBER}", "auto or a number >= 0 (px/rad)")],
+    "adaptive_gain": [
+        Matches(
+            f"none|{_NUMBER},{_NUMBER},{_NUMBER}",
+            "none or L0,LINF,SLOPE (three numbers >= 0, e.g. 0.6,0.2,0.01)",
+        )
+    ],
+    "joint_limit_gain": [Interval(float, 0, None)],
+}
+
+
+@dataclass(frozen=True)
+class Damping:
+    """How ``J^#`` is damped: ``auto`` (the singular-region rule) or a fixed ``mu``."""
+
+    auto: bool = False
+    mu: float = 0.0  # px/rad, when not auto
+
+    def __str__(self) -> str:
+        return "auto" if self.auto else f"{self.mu:g}"
+
+
+def parse_damping(text: str) -> Damping:
+    """``"auto"``, ``"0"`` (the pseudo-inverse) or a fixed ``mu`` such as ``"20"``."""
+    validate({"damping": text}, LAW_CONSTRAINTS, strict=False)
+    return Damping(auto=True) if text == "auto" else Damping(mu=float(text))
+
+
+@dataclass(frozen=True)
+class AdaptiveGain:
+    """ViSP's ``vpAdaptiveGain``: ``lambda(0) = l0``, ``lambda(inf) = linf``, slope
+    ``l0'`` at 0: ``lambda(x) = (l0 - linf) exp(-l0' x / (l0 - linf)) + linf``."""
+
+    l0: float
+    linf: float
+    slope: float
+
+    def value(self, x: float) -> float:
+        a = self.l0 - self.linf
+        if a == 0.0:
+            return self.l0
+        return float(a * np.exp(-self.slope * x / a) + self.linf)
+
+
+def parse_adaptive_gain(text: str) -> AdaptiveGain | None:
+    """``"none"`` or ``"L0,LINF,SLOPE"`` with ``L0 >= LINF > 0``."""
+    validate({"adaptive_gain": text}, LAW_CONSTRAINTS, strict=False)
+    if text == "none":
+        return None
+    l0, linf, slope = (float(x) for x in text.split(","))
+    if not (l0 >= linf > 0):
+        raise ParameterError(
+            "adaptive_gain", text, "L0 >= LINF > 0 (the gain at 0 and at infinity)"
+        )
+    return AdaptiveGain(l0, linf, slope)
+
+
+@dataclass(frozen=True)
+class LawSettings:
+    """The control law beyond eq. (4)'s gain: damping, adaptive gain, null-space task."""
+
+    damping: Damping = Damping()
+    adaptive: AdaptiveGain | None = None
+    joint_limit_gain: float = 0.0
+
+
+#: the paper's law: the pseudo-inverse, a constant gain, no secondary task
+PINV = LawSettings()
+
+
+def _inverse_weights(S: Array, damping: Damping, rcond: float) -> tuple[Array, float]:
+    """The weights ``sigma_i / (sigma_i^2 + mu^2)`` of ``J^#`` (0: dropped) and ``mu``."""
+    smax = float(S[0])
+    if damping.auto:
+        r = min(S.size, TASK_RANK)
+        keep = (np.arange(S.size) < r) & (rcond * smax < S)
+        s_r, eps = float(S[r - 1]), AUTO_EPSILON * smax
+        mu = AUTO_MU_MAX * smax * float(np.sqrt(1.0 - (s_r / eps) ** 2)) if s_r < eps else 0.0
+    elif damping.mu > 0.0:
+        keep, mu = S > 0.0, damping.mu
+    else:
+        keep = rcond * smax < S
+        return np.where(keep, 1.0 / np.where(keep, S, 1.0), 0.0), 0.0
+    return np.where(keep, S / (S * S + mu * mu), 0.0), mu
+
+
+def ibvs_velocity(
+    J: Array,
+    error: Array,
+    gain: float,
+    rcond: float = RCOND,
+    damping: Damping = PINV.damping,
+) -> tuple[Array, float]:
+    """``(-gain * J^# error, cond(J))`` for ``J`` ``(M, N)`` and ``error`` ``(M,)``.
+
+    ``J^#`` as the module docstring (``damping`` 0: the pseudo-inverse, singular
+    values below ``rcond * sigma_max`` dropped, the minimum-norm step as
+    ``np.linalg.pinv``).  ``cond`` is ``sigma_max / sigma_min`` of ``J`` (``inf`` when
+    ``J`` is rank deficient or zero).  A non-finite ``J`` or ``error`` gives a zero step
+    and ``cond = nan``.
     """
+    dq, cond, _, _ = _solve(J, error, gain, rcond, damping)
+    return dq, cond
+
+
+def _solve(
+    J: Array, error: Array, gain: float, rcond: float, damping: Damping
+) -> tuple[Array, float, float, Array | None]:
+    """``(dq, cond, mu, V_kept^T)`` of :func:`ibvs_velocity` (``None``: no direction kept)."""
     J = np.asarray(J, dtype=np.float64)
     error = np.asarray(error, dtype=np.float64)
     n = J.shape[1]
     if J.shape[0] == 0 or not (np.all(np.isfinite(J)) and np.all(np.isfinite(error))):
-        return np.zeros(n), float("nan")
+        return np.zeros(n), float("nan"), 0.0, None
     U, S, Vt = np.linalg.svd(J, full_matrices=False)
     smax = float(S[0]) if S.size else 0.0
     if smax <= 0.0:
-        return np.zeros(n), float("inf")
-    keep = rcond * smax < S
-    inv = np.where(keep, 1.0 / np.where(keep, S, 1.0), 0.0)
+        return np.zeros(n), float("inf"), 0.0, None
+    inv, mu = _inverse_weights(S, damping, rcond)
     dq = -gain * (Vt.T @ (inv * (U.T @ error)))
     smin = float(S[-1]) if S.size == n else 0.0
     cond = smax / smin if smin > 0 else float("inf")
-    return dq, cond
+    return dq, cond, mu, Vt[inv != 0.0]
 
 
-def clamp_step(dq: Array, max_step: float) -> tuple[Array, bool]:
-    """Scale ``dq`` so that ``max|dq_j| <= max_step``; ``(dq', clamped)``."""
+def joint_limit_gradient(q: Array, lower: Array, upper: Array) -> Array:
+    """``dH/dq`` of ``H = 1/2 sum_j ((q_j - c_j) / (hi_j - lo_j))^2`` (0 for an unbounded
+    joint): the joint-limit cost of the null-space task."""
+    lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+    bounded = np.isfinite(lo) & np.isfinite(hi) & (hi > lo)
+    lo, hi = np.where(bounded, lo, 0.0), np.where(bounded, hi, 1.0)
+    centre, width = (hi + lo) / 2.0, hi - lo
+    grad: Array = np.where(bounded, (q - centre) / (width * width), 0.0)
+    return grad
+
+
+def clamp_step(dq: Array, max_step: float | Array) -> tuple[Array, bool]:
+    """Scale ``dq`` so that ``|dq_j| <= max_step`` (a number, or one per joint); ``(dq', clamped)``.
+
+    The whole vector is scaled by one factor, so its direction is kept.
+    """
     dq = np.asarray(dq, dtype=np.float64)
-    peak = float(np.max(np.abs(dq))) if dq.size else 0.0
-    if peak > max_step:
-        return dq * (max_step / peak), True
+    if np.ndim(max_step) == 0:
+        peak = float(np.max(np.abs(dq))) if dq.size else 0.0
+        if peak > max_step:
+            return dq * (float(max_step) / peak), True
+        return dq, False
+    ratio = np.abs(dq) / np.asarray(max_step, dtype=np.float64)
+    worst = float(np.max(ratio)) if dq.size else 0.0
+    if worst > 1.0:
+        return dq / worst, True
     return dq, False
 
 
@@ -88,11 +254,13 @@ def clamp_step(dq: Array, max_step: float) -> tuple[Array, bool]:
 class StepResult:
     """One control period: the raw eq. (4) step, the commanded configuration."""
 
-    dq_raw: Array  # -gain pinv(J) e, before the clamp
+    dq_raw: Array  # -gain J^# e (+ the null-space step), before the clamp
     q_next: Array  # clip(q + clamp(dq_raw), lower, upper): inside the limits
     cond: float  # cond(J) of the rows used
     clamped: bool  # the per-step clamp scaled the step down
     limited: bool  # a joint limit cut the step
+    damping: float = 0.0  # the mu used (px/rad)
+    gain: float = float("nan")  # the gain used
 
 
 def control_step(
@@ -100,22 +268,32 @@ def control_step(
     J: Array,
     error: Array,
     gain: float,
-    max_step: float,
+    max_step: float | Array,
     lower: Array,
     upper: Array,
     rcond: float = RCOND,
+    settings: LawSettings = PINV,
 ) -> StepResult:
     """Eq. (4) with the per-step clamp and the joint limits (see the module docstring).
 
-    ``q`` ``(N,)`` must be inside ``[lower, upper]``; the result always is.
+    ``q`` ``(N,)`` must be inside ``[lower, upper]``; the result always is.  ``settings``
+    chooses the damping, the adaptive gain and the null-space task (default: the
+    paper's pseudo-inverse law).
     """
     q = np.asarray(q, dtype=np.float64)
-    dq_raw, cond = ibvs_velocity(J, error, gain, rcond)
+    error = np.asarray(error, dtype=np.float64)
+    if settings.adaptive is not None:
+        x = float(np.max(np.abs(error))) if error.size and np.all(np.isfinite(error)) else 0.0
+        gain = settings.adaptive.value(x)
+    dq_raw, cond, mu, Vt = _solve(J, error, gain, rcond, settings.damping)
+    if settings.joint_limit_gain > 0.0 and Vt is not None:
+        z = -settings.joint_limit_gain * joint_limit_gradient(q, lower, upper)
+        dq_raw = dq_raw + (z - Vt.T @ (Vt @ z))
     dq, clamped = clamp_step(dq_raw, max_step)
     target = q + dq
     q_next = np.minimum(np.maximum(target, lower), upper)
     limited = bool(np.any(q_next != target))
-    return StepResult(dq_raw=dq_raw, q_next=q_next, cond=cond, clamped=clamped, limited=limited)
+    return StepResult(dq_raw, q_next, cond, clamped, limited, mu, float(gain))
 
 
 def is_diverging(errors: Array, window: int, ratio: float, margin: float) -> bool:

@@ -79,6 +79,7 @@ class ControlLaw:
         self.monitor = DivergenceMonitor(
             opts.diverge_window, opts.diverge_ratio, opts.diverge_margin_px
         )
+        self.settings = opts.law()
         self.forget()
 
     def forget(self) -> None:
@@ -135,7 +136,9 @@ class ControlLaw:
             rows = self.rows_goal & np.repeat(vis_seen, 2)
             J_used, e_used = J[rows], s_seen[rows] - self.s_goal[rows]
         o = self.opts
-        res = control_step(q, J_used, e_used, o.gain, o.max_step, self.lower, self.upper)
+        res = control_step(
+            q, J_used, e_used, o.gain, o.max_step, self.lower, self.upper, settings=self.settings
+        )
         self.prev = (s_seen, vis_seen)
         self.J_cmd, self.dq_cmd = J, res.q_next - q
         return res, changed

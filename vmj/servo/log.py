@@ -45,6 +45,8 @@ _BUFFERS: dict[str, tuple[str, type, Any]] = {
     "seen_error_px": ("", np.float64, np.nan),
     "control_error_px": ("", np.float64, np.nan),
     "measurement_outlier": ("", np.bool_, False),
+    "damping": ("", np.float64, np.nan),
+    "gain": ("", np.float64, np.nan),
 }
 
 
@@ -146,8 +148,11 @@ class RunLog:
         outlier: bool,
         clamped: bool,
         limited: bool,
+        damping: float = float("nan"),
+        gain: float = float("nan"),
     ) -> None:
-        """Complete the last row with the command sent and the estimate it came from."""
+        """Complete the last row with the command sent and the estimate it came from
+        (``damping``: the law's ``mu``, ``gain``: the gain it used)."""
         if self._n == 0:
             raise ValueError("command before the first row")
         i = self._n - 1
@@ -160,6 +165,8 @@ class RunLog:
         b["outlier"][i] = outlier
         b["clamped"][i] = clamped
         b["limited"][i] = limited
+        b["damping"][i] = damping
+        b["gain"][i] = gain
 
     def view(self, name: str) -> NDArray[Any]:
         """The recorded rows of one buffer (a read-only view), e.g. ``view("q")`` ``(n, N)``."""
@@ -172,15 +179,23 @@ class RunLog:
         """Rows with a command (an estimate was asked for)."""
         return int(np.count_nonzero(self.view("status") != NO_ESTIMATE))
 
-    def columns(self, estimator: str, position_error_m: Array) -> dict[str, NDArray[Any]]:
-        """The run log's columns, in the file's order (one value per row)."""
+    def columns(
+        self, estimator: str, position_error_m: Array, first_frame: int = 0
+    ) -> dict[str, NDArray[Any]]:
+        """The run log's columns, in the file's order (one value per row).
+
+        ``first_frame`` is the camera frame of step 0 (the probing frames before it):
+        ``frame = first_frame + step`` and ``t = frame / CAMERA_HZ`` count every frame.
+        """
         n = self._n
         if np.shape(position_error_m) != (n,):
             raise ValueError(f"position_error_m must have shape ({n},)")
         v = self.view
+        frame = first_frame + np.arange(n, dtype=np.int64)
         cols: dict[str, NDArray[Any]] = {
             "step": np.arange(n, dtype=np.int64),
-            "t": np.arange(n, dtype=np.float64) / CAMERA_HZ,
+            "frame": frame,
+            "t": frame.astype(np.float64) / CAMERA_HZ,
             "leg": v("leg").copy(),
         }
         for name, width in (("q", self.n_joints), ("s", self.n_features)):
@@ -207,5 +222,7 @@ class RunLog:
         for i in range(self.n_markers):
             cols[f"weight_{i}"] = v("weight")[:, i].copy()
         for name in ("seen_error_px", "control_error_px", "measurement_outlier"):
+            cols[name] = v(name).copy()
+        for name in ("damping", "gain"):
             cols[name] = v(name).copy()
         return cols

@@ -110,6 +110,7 @@ def _result(scene: Scene, loop: Stepper, status: str, q_goal: Array, n_probe: in
         "status": status,
         "estimator": source.name,
         "steps": n_commands,
+        "frames": int(n_probe) + n_commands,
         "legs_completed": sum(s >= 0 for s in loop.leg_steps),
         "leg_steps": loop.leg_steps,
         "final_image_error_px": float(err[n - 1]),
@@ -136,7 +137,7 @@ def _result(scene: Scene, loop: Stepper, status: str, q_goal: Array, n_probe: in
         "control_ms_per_step": 1e3 * loop.control_time / max(n_commands, 1),
     }
     return ServoResult(
-        log=log.columns(source.name, pos_err),
+        log=log.columns(source.name, pos_err, int(n_probe)),
         summary=summary,
         start=loop.q0,
         goal=q_goal,

@@ -21,7 +21,13 @@ from vmj.errors import ParameterError
 from vmj.estimation.norms import NORMS
 from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, METHODS, check_k
 from vmj.params import SEED, InstanceOf, Interval, OneOf, Table, check, validate
-from vmj.servo.control import DIVERGENCE_CONSTRAINTS
+from vmj.servo.control import (
+    DIVERGENCE_CONSTRAINTS,
+    LAW_CONSTRAINTS,
+    LawSettings,
+    parse_adaptive_gain,
+    parse_damping,
+)
 from vmj.servo.secant import SECANT_CONSTRAINTS
 from vmj.sim.scene import SOURCE_CONSTRAINTS
 
@@ -178,6 +184,7 @@ SERVO_CONSTRAINTS: Table = {
     "reset_at": [Interval(int, 0, MAX_STEPS)],
     "weighting": ESTIMATOR_CONSTRAINTS["weighting"],
     "model": ESTIMATOR_CONSTRAINTS["model"],
+    **LAW_CONSTRAINTS,
 }
 
 
@@ -216,6 +223,13 @@ class ServoOptions:
     weighting: str = "pair"
     #: the memory estimator's local model (:data:`vmj.estimation.models.MODELS`)
     model: str = "linear"
+    #: the control law's damping (:func:`vmj.servo.control.parse_damping`): ``auto``,
+    #: ``0`` (the paper's pseudo-inverse) or a fixed ``mu`` (px/rad)
+    damping: str = "auto"
+    #: ``none`` (the constant ``gain``) or ViSP's adaptive gain ``L0,LINF,SLOPE``
+    adaptive_gain: str = "none"
+    #: the null-space joint-limit avoidance task's gain (0: off)
+    joint_limit_gain: float = 0.0
 
     def validate(self, n_joints: int | None = None) -> None:
         """Check every field (:data:`SERVO_CONSTRAINTS`) and each outlier condition.
@@ -231,6 +245,7 @@ class ServoOptions:
                 if not isinstance(spec, OutlierSpec):
                     raise ParameterError(param, spec, "a tuple of OutlierSpec")
                 check_outlier_spec(spec, param)
+        parse_adaptive_gain(self.adaptive_gain)
         if self.reset_at > 0 and self.legs > 1:
             raise ParameterError(
                 "reset_at", self.reset_at, "0 when legs > 1 (a reset makes the second leg)"
@@ -258,6 +273,14 @@ class ServoOptions:
         d["outliers"] = [str(o) for o in self.outliers]
         d["measurement_outliers"] = [str(o) for o in self.measurement_outliers]
         return d
+
+    def law(self) -> LawSettings:
+        """The control law's damping, adaptive gain and null-space task."""
+        return LawSettings(
+            parse_damping(self.damping),
+            parse_adaptive_gain(self.adaptive_gain),
+            float(self.joint_limit_gain),
+        )
 
     @property
     def n_legs(self) -> int:

@@ -149,9 +149,12 @@ def _run_task(task: Task) -> dict[str, Any]:
         "status": s["status"],
         "converged": s["status"] == "converged",
         "steps": s["steps"],
+        "frames": s["frames"],
         "first_leg_steps": legs[0] if legs else -1,
         "last_leg_steps": legs[-1] if len(legs) == run_opts.n_legs else -1,
         "initial_image_error_px": s["initial_image_error_px"],
+        "start_error_px": s["initial_image_error_px"],
+        "start_markers_out": r.s_goal.size // 2 - int(r.log["n_visible"][0]),
         "final_image_error_px": s["final_image_error_px"],
         "final_position_error_m": s["final_position_error_m"],
         "start": s["start"],
@@ -252,13 +255,20 @@ def trial_columns(results: Sequence[dict[str, Any]], n_joints: int) -> dict[str,
         "trial",
         "trial_seed",
         "steps",
+        "frames",
+        "start_markers_out",
         "condition_index",
         "first_leg_steps",
         "last_leg_steps",
     ):
         cols[key] = np.array([r[key] for r in results], dtype=np.int64)
     cols["converged"] = np.array([r["converged"] for r in results], dtype=bool)
-    for key in ("initial_image_error_px", "final_image_error_px", "final_position_error_m"):
+    for key in (
+        "initial_image_error_px",
+        "start_error_px",
+        "final_image_error_px",
+        "final_position_error_m",
+    ):
         cols[key] = np.array([r[key] for r in results], dtype=np.float64)
     for j in range(n_joints):
         cols[f"start_{j}"] = np.array([r["start"][j] for r in results], dtype=np.float64)
@@ -305,6 +315,8 @@ def summarise(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                 "success_low": low,
                 "success_high": high,
                 "median_steps": _median([r["steps"] for r in conv]),
+                "median_frames": _median([r["frames"] for r in conv]),
+                "median_start_error_px": float(np.median([r["start_error_px"] for r in rs])),
                 "median_first_leg_steps": _median([r["first_leg_steps"] for r in conv]),
                 "median_last_leg_steps": _median([r["last_leg_steps"] for r in conv]),
                 "median_final_position_error_mm": float(
@@ -330,7 +342,7 @@ def markdown_table(rows: Sequence[dict[str, Any]], legs: int = 1) -> str:
     extra_head = " median steps, leg 1 | median steps, last leg |" if legs > 1 else ""
     head = (
         "| condition | control | estimator | trials | success | 95 % interval | "
-        f"median steps to converge |{extra_head} converged / diverged / lost / max_steps | "
+        f"median frames to converge |{extra_head} converged / diverged / lost / max_steps | "
         "median final position error (mm) |\n"
         f"|---|---|---|---:|---:|---:|---:|{'---:|---:|' if legs > 1 else ''}---|---:|\n"
     )
@@ -345,7 +357,7 @@ def markdown_table(rows: Sequence[dict[str, Any]], legs: int = 1) -> str:
             f"| {r['condition']} | {r['control']} | {r['estimator']} | {r['trials']} | "
             f"{100 * r['success_rate']:.0f} % | "
             f"{100 * r['success_low']:.0f}-{100 * r['success_high']:.0f} % | "
-            f"{num(r['median_steps'])} |{extra} "
+            f"{num(r['median_frames'])} |{extra} "
             f"{r['converged']} / {r['diverged']} / {r['lost']} / {r['max_steps']} | "
             f"{r['median_final_position_error_mm']:.2f} |"
         )

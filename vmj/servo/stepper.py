@@ -224,5 +224,7 @@ class Stepper:
             outlier=outlier,
             clamped=res.clamped,
             limited=res.limited,
+            damping=res.damping,
+            gain=res.gain,
         )
         self._put(res.q_next)
