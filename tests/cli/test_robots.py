@@ -38,7 +38,7 @@ def test_collect_a_preset_with_either_camera(
     np.testing.assert_array_equal(t.s, s)
     np.testing.assert_array_equal(t.jacobians(), exact_jacobian(scene, t.q))
     step = t.provenance["steps"][-1]
-    assert step["scene"]["robot"]["name"] == robot
+    assert step["scene"]["robot"]["name"] == {"iiwa": "iiwa 14 R820"}.get(robot, robot)
     assert step["scene"]["camera_mount"]["frame"] == ("tool" if camera == "hand" else "world")
 
 

@@ -78,8 +78,9 @@ def test_the_chains_are_the_files_joints() -> None:
     panda = robot_preset("panda").arm
     assert isinstance(panda, UrdfArm) and panda.n_joints == 7
     assert panda.joint_names == tuple(f"panda_joint{i}" for i in range(1, 8))
-    assert panda.lower[3] == -3.1416 and panda.upper[3] == 0.0
-    assert panda.lower[5] == -0.0873 and panda.upper[5] == 3.8223
+    # the preset replaces the file's hard limits by the datasheet's soft ones
+    assert panda.lower[3] == -3.0718 and panda.upper[3] == -0.0698
+    assert panda.lower[5] == -0.0175 and panda.upper[5] == 3.7525
     xarm = robot_preset("xarm6").arm
     assert isinstance(xarm, UrdfArm)
     assert (xarm.n_joints, xarm.base_link, xarm.tip_link) == (6, "link_base", "link6")
@@ -108,7 +109,8 @@ def test_forward_kinematics_agrees_with_pybullet(robot: str) -> None:
             state = pb.getLinkState(body, link[arm.tip_link], computeForwardKinematics=True,
                                     physicsClientId=cid)  # fmt: skip
             R = np.asarray(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
-            T = arm.tool_pose(q)[0]
+            # the tool frame is the tip link's times the preset's flange offset
+            T = arm.tool_pose(q)[0] @ np.linalg.inv(np.asarray(arm.tool).reshape(4, 4))
             np.testing.assert_allclose(T[:3, 3], state[4], atol=1e-6)
             np.testing.assert_allclose(T[:3, :3], R, atol=1e-6)
     finally:

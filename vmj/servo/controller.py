@@ -67,10 +67,13 @@ class ControlLaw:
         opts: ServoOptions,
         lower: Array,
         upper: Array,
+        step_limits: Array | None = None,
     ) -> None:
         self.s_goal, self.vis_goal = s_goal, vis_goal
         self.opts = opts
         self.lower, self.upper = lower, upper
+        #: the per-joint clamp (``v_max * dt`` capped by ``max_step``), or ``max_step``
+        self.max_step: float | Array = opts.max_step if step_limits is None else step_limits
         self.rows_goal = np.repeat(vis_goal, 2)
         self.robust = opts.control == "robust"
         self.norm = NORMS[opts.control_norm]
@@ -137,7 +140,7 @@ class ControlLaw:
             J_used, e_used = J[rows], s_seen[rows] - self.s_goal[rows]
         o = self.opts
         res = control_step(
-            q, J_used, e_used, o.gain, o.max_step, self.lower, self.upper, settings=self.settings
+            q, J_used, e_used, o.gain, self.max_step, self.lower, self.upper, settings=self.settings
         )
         self.prev = (s_seen, vis_seen)
         self.J_cmd, self.dq_cmd = J, res.q_next - q

@@ -203,6 +203,7 @@ def servo(
             s_goal=s_star,
             vis_goal=vis_goal,
             log=RunLog(N, M),
+            step_limits=scene.step_limits(opts.max_step),
         )
         n_probe = source.start(q0, loop.s, lambda rows: observe(rows)[0])
         status = loop.run(progress)

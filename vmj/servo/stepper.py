@@ -73,10 +73,14 @@ class Stepper:
     est_time: float = 0.0
     control_time: float = 0.0
     loop_time: float = 0.0
+    #: the per-joint clamp of one frame (:meth:`vmj.sim.scene.Scene.step_limits`)
+    step_limits: Array | None = None
 
     def __post_init__(self) -> None:
         o = self.opts
-        self.law = ControlLaw(self.s_goal, self.vis_goal, self.q0.size, o, self.lower, self.upper)
+        self.law = ControlLaw(
+            self.s_goal, self.vis_goal, self.q0.size, o, self.lower, self.upper, self.step_limits
+        )
         self.monitor = self.law.monitor
         self.pending = sorted(o.outliers, key=lambda spec: spec.start)
         self.active: list[OutlierSpec] = []

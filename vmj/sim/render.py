@@ -305,7 +305,7 @@ class Simulation:
         for j, angle in zip(self._revolute, qa[0], strict=True):
             pb.resetJointState(self._robot, j, float(angle), physicsClientId=cid)
         if self.scene.camera == "world":  # the board rides on the tool
-            pos, orn = pose_to_pybullet(self._pose(self._tip_link))
+            pos, orn = pose_to_pybullet(self._tool_pose())
             for body in self._markers:
                 pb.resetBasePositionAndOrientation(body, pos, orn, physicsClientId=cid)
 
@@ -323,6 +323,13 @@ class Simulation:
         T[:3, 3] = pos
         return T
 
+    def _tool_pose(self) -> Array:
+        """The tool (flange) frame: the tip link's pose times a URDF arm's ``tool``."""
+        T = self._pose(self._tip_link)
+        if isinstance(self.scene.robot, UrdfArm):
+            T = T @ np.asarray(self.scene.robot.tool, dtype=np.float64).reshape(4, 4)
+        return T
+
     def link_poses(self, q: Array) -> dict[str, Array]:
         """World poses ``(4, 4)`` of every link (``link0`` .. ``link4``, ``frame4``, ``tool``,
         ``camera``) at ``q``, by PyBullet's own forward kinematics."""
@@ -335,7 +342,7 @@ class Simulation:
         if self.scene.camera == "world":
             return self.scene.T_world_cam
         if self._camera_link == -2:
-            return self._pose(self._tip_link) @ self.scene.T_tool_cam
+            return self._tool_pose() @ self.scene.T_tool_cam
         return self._pose(self._camera_link)
 
     # -- rendering ---------------------------------------------------------------------

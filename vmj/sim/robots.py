@@ -53,6 +53,11 @@ class UrdfSource:
     name: str | None = None
     #: angles (rad) of the chain's joints that are not active, by name (default 0)
     held: tuple[tuple[str, float], ...] = ()
+    #: the manufacturer's (soft) limits ``(lower, upper)`` (rad) of the active joints,
+    #: replacing the file's (None: the file's)
+    limits: tuple[tuple[float, float], ...] | None = None
+    #: the real flange past the tip link: a translation (m) in the tip link's frame
+    flange_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def load(self) -> UrdfArm:
         return _load_urdf(self)
@@ -65,9 +70,23 @@ def _load_urdf(src: UrdfSource) -> UrdfArm:
         import pybullet_data
 
         path = Path(pybullet_data.getDataPath()) / path
-    return read_urdf(
+    arm = read_urdf(
         path, src.base_link, src.tip_link, src.active_joints, name=src.name, held=dict(src.held)
     )
+    if src.limits is not None:
+        if len(src.limits) != arm.n_joints:
+            raise ValueError(f"{src.path}: limits needs {arm.n_joints} (lower, upper) pairs")
+        mine = {arm.movable[i].name: lim for i, lim in zip(arm.active, src.limits, strict=True)}
+        joints = tuple(
+            replace(j, lower=mine[j.name][0], upper=mine[j.name][1]) if j.name in mine else j
+            for j in arm.joints
+        )
+        arm = replace(arm, joints=joints)
+    if any(src.flange_xyz):
+        tool = np.asarray(arm.tool, dtype=np.float64).reshape(4, 4).copy()
+        tool[:3, 3] += tool[:3, :3] @ np.asarray(src.flange_xyz)
+        arm = replace(arm, tool=tuple(map(float, tool.ravel())))
+    return arm
 
 
 @dataclass(frozen=True)
@@ -97,14 +116,16 @@ class RobotPreset:
     world_distance: float = 0.8
     world_board_z: float = 0.02
     description: str = field(default="", compare=False)
+    #: the manufacturer's joint velocity limits (rad/s; None: not published here)
+    velocity_limits: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, UrdfSource):  # a URDF is checked when it is read
             self._check(self.model.n_joints)
 
     def _check(self, n: int) -> None:
-        for what in ("nominal", "half_width"):
-            if len(getattr(self, what)) != n:
+        for what in ("nominal", "half_width", "velocity_limits"):
+            if getattr(self, what) is not None and len(getattr(self, what)) != n:
                 raise ValueError(f"robot preset {self.name!r}: {what} needs {n} values")
 
     @property
@@ -168,28 +189,60 @@ _WAM_CAMERA = {
     "board_distance": WAM4_PRESET.board_distance,
 }
 
-#: Franka Emika Panda (7 DOF), base ``panda_link0`` to the hand's flange ``panda_hand``.
+#: Franka Emika Panda (7 DOF), base ``panda_link0`` to the hand's flange ``panda_hand``
+#: (the hand's frame sits on the flange, 0.107 m past joint 7).  Limits: Franka's
+#: datasheet (the file's ``safety_controller`` soft limits, joint 4 [-3.0718, -0.0698]),
+#: not the file's hard ones; velocity 2.175 rad/s (joints 1-4), 2.61 rad/s (5-7).
 PANDA_PRESET = RobotPreset(
     name="panda",
-    model=UrdfSource("franka_panda/panda.urdf", "panda_link0", "panda_hand", name="panda"),
+    model=UrdfSource(
+        "franka_panda/panda.urdf",
+        "panda_link0",
+        "panda_hand",
+        name="panda",
+        limits=(
+            (-2.8973, 2.8973),
+            (-1.7628, 1.7628),
+            (-2.8973, 2.8973),
+            (-3.0718, -0.0698),
+            (-2.8973, 2.8973),
+            (-0.0175, 3.7525),
+            (-2.8973, 2.8973),
+        ),
+    ),
     nominal=(0.1, -0.75, -0.1, -2.6, 0.1, 3.0, 0.8),
     half_width=(0.028, 0.031, 0.037, 0.024, 0.25, 0.036, 0.25),
+    velocity_limits=(2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61),
     **_WAM_CAMERA,  # type: ignore[arg-type]
 )
-#: KUKA LBR iiwa 7 R800 (7 DOF), ``lbr_iiwa_link_0`` to the flange ``lbr_iiwa_link_7``.
+#: KUKA LBR iiwa 14 R820 (7 DOF; the file in ``pybullet_data`` has its link lengths
+#: 0.36 / 0.42 / 0.40 m), ``lbr_iiwa_link_0`` to the flange: the file's link 7 frame
+#: moved 0.045 m out along its axis, so the flange is 0.126 m past the joint-6 axis as
+#: KUKA's drawing.  Limits: the datasheet's (the file's: +-170, 120, 170, 120, 170,
+#: 120, 175 degrees); velocity 85, 85, 100, 75, 130, 135, 135 degrees/s.
 IIWA_PRESET = RobotPreset(
     name="iiwa",
-    model=UrdfSource("kuka_iiwa/model.urdf", "lbr_iiwa_link_0", "lbr_iiwa_link_7", name="iiwa"),
+    model=UrdfSource(
+        "kuka_iiwa/model.urdf",
+        "lbr_iiwa_link_0",
+        "lbr_iiwa_link_7",
+        name="iiwa 14 R820",
+        flange_xyz=(0.0, 0.0, 0.045),
+    ),
     nominal=(0.1, 0.7, -0.1, -1.7, 0.1, -0.5, 0.1),
     half_width=(0.022, 0.022, 0.025, 0.025, 0.074, 0.037, 0.25),
+    velocity_limits=tuple(float(np.radians(v)) for v in (85, 85, 100, 75, 130, 135, 135)),
+    description="KUKA LBR iiwa 14 R820",
     **_WAM_CAMERA,  # type: ignore[arg-type]
 )
-#: UFACTORY xArm 6 (6 DOF), ``link_base`` to the flange ``link6``.
+#: UFACTORY xArm 6 (6 DOF), ``link_base`` to the flange ``link6`` (the file's link 6
+#: frame is the flange).  Limits: the datasheet's, as the file; velocity 180 degrees/s.
 XARM6_PRESET = RobotPreset(
     name="xarm6",
     model=UrdfSource("xarm/xarm6_robot.urdf", "link_base", "link6", name="xarm6"),
     nominal=(0.1, 0.06, -1.56, 0.1, 0.36, 0.1),
     half_width=(0.024, 0.027, 0.026, 0.126, 0.036, 0.25),
+    velocity_limits=(np.pi,) * 6,
     **_WAM_CAMERA,  # type: ignore[arg-type]
 )
 

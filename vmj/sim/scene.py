@@ -162,6 +162,16 @@ class Scene:
     region_lower: tuple[float, ...] = ()
     region_upper: tuple[float, ...] = ()
     camera: str = "hand"
+    #: the arm's joint velocity limits (rad/s; empty: none given)
+    velocity_limits: tuple[float, ...] = ()
+
+    def step_limits(self, max_step: float) -> Array | None:
+        """The largest joint step of one frame: ``min(max_step, v_max_j / CAMERA_HZ)``
+        per joint, or None when the arm has no velocity limits (``max_step`` alone)."""
+        if not self.velocity_limits:
+            return None
+        v: Array = np.minimum(max_step, np.asarray(self.velocity_limits) / CAMERA_HZ)
+        return v
 
     @property
     def T_tool_cam(self) -> Array:
@@ -389,4 +399,5 @@ def build_scene(
         mount_rpy=mount_rpy,
         markers=markers,
         camera=camera,
+        velocity_limits=tuple(preset.velocity_limits or ()),
     ).with_region(np.maximum(lo, model.lower_array), np.minimum(hi, model.upper_array))
