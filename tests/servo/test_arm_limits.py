@@ -28,8 +28,10 @@ def test_joint_velocities_never_exceed_the_limits(robot: str, estimator: str) ->
 def test_scene_step_limits() -> None:
     scene = build_scene(robot="panda")
     v = 2.175 / 60
-    np.testing.assert_allclose(scene.step_limits(1.0), [v] * 4 + [2.61 / 60] * 3)
-    np.testing.assert_array_equal(scene.step_limits(0.02), np.full(7, 0.02))
+    cap = scene.step_limits(1.0)
+    assert cap is not None
+    np.testing.assert_allclose(cap, np.array([v] * 4 + [2.61 / 60] * 3))
+    np.testing.assert_array_equal(np.asarray(scene.step_limits(0.02)), np.full(7, 0.02))
     assert build_scene(robot="wam4").step_limits(0.02) is None  # no published limits here
 
 

@@ -23,6 +23,7 @@ A scenario file ``NAME.toml`` has up to four tables, every key optional::
     seed = 1
     mode = "uniform"
     half_width = [0.12, 0.09, 0.12, 0.09]  # its babbling box (default: the region's)
+    scale = 20         # or: the region's half-widths times this (a task of any arm)
 
     [poses]            # a fixed start and goal (default: drawn from the seed)
     start = [...]
@@ -66,7 +67,7 @@ _TABLES = {"description", "task", "scene", "servo", "region", "memory", "poses"}
 _SCENE_KEYS = {"robot", "camera"}
 _SERVO_FIELDS = {f.name for f in fields(ServoOptions)}
 _REGION_KEYS = {"nominal", "half_width"}
-_MEMORY_KEYS = {"n", "seed", "mode", "nominal", "half_width"}
+_MEMORY_KEYS = {"n", "seed", "mode", "nominal", "half_width", "scale"}
 _POSE_KEYS = {"start", "goal"}
 
 
@@ -126,6 +127,9 @@ class Scenario:
             self.memory.get("nominal", self.region.get("nominal")),
             self.memory.get("half_width", self.region.get("half_width")),
         )
+        if "scale" in self.memory:  # the babbling box widened (clipped to the limits)
+            lo, hi = box.region
+            box = self._build(box.nominal, (hi - lo) / 2 * float(self.memory["scale"]))
         opts = CollectOptions(
             n=n, seed=int(self.memory.get("seed", 0)), mode=str(self.memory.get("mode", "uniform"))
         )
@@ -211,6 +215,9 @@ def load_scenario(path: str | Path, name: str | None = None) -> Scenario:
     for key in ("n", "seed"):
         if key in memory and (not isinstance(memory[key], int) or isinstance(memory[key], bool)):
             raise VmjError(f"scenario {path}: memory.{key} must be an integer")
+    scale = memory.get("scale", 1.0)
+    if isinstance(scale, bool) or not isinstance(scale, int | float) or not scale > 0:
+        raise VmjError(f"scenario {path}: memory.scale must be a number > 0")
     return Scenario(
         name=name or path.stem,
         path=path,

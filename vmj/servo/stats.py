@@ -38,7 +38,7 @@ from vmj.servo.options import (
     condition_name,
     parse_conditions,
 )
-from vmj.servo.tasks import TASKS, draw_trial
+from vmj.servo.tasks import TASKS, Trial, draw_trial
 from vmj.sim.scene import Scene
 
 #: the entropy word that separates a trial's task draw from its loop streams
@@ -47,8 +47,10 @@ TASK_STREAM = 18
 __all__ = [
     "DEFAULT_CONDITIONS",
     "DEFAULT_ESTIMATORS",
+    "OWN_POSES",
     "STATS_CONSTRAINTS",
     "StatsOptions",
+    "draw_trials",
     "markdown_table",
     "parse_conditions",
     "run_stats",
@@ -74,10 +76,30 @@ Task = tuple[str, int, str, int]
 _W: dict[str, Any] = {}
 
 
+#: the task families whose trials draw poses of their own (:func:`vmj.servo.tasks.draw_trial`)
+OWN_POSES = ("reach-far", "moving-target", "large-motion")
+
+
+def draw_trials(scene: Scene, opts: StatsOptions, task: str) -> dict[int, Trial]:
+    """Trial ``i``'s poses from ``[trial seed, TASK_STREAM]``, drawn once for every
+    estimator, condition and control (empty for a family the loop draws itself)."""
+    if task not in OWN_POSES:
+        return {}
+    return {
+        i: draw_trial(scene, task, np.random.default_rng([trial_seed(opts.seed, i), TASK_STREAM]))
+        for i in range(opts.trials)
+    }
+
+
 def _init(
-    scene: Scene, memory: tuple[Array, Array] | None, opts: StatsOptions, task: str = "default"
+    scene: Scene,
+    memory: tuple[Array, Array] | None,
+    opts: StatsOptions,
+    task: str = "default",
+    trials: dict[int, Trial] | None = None,
 ) -> None:
     _W["scene"], _W["memory"], _W["opts"], _W["task"] = scene, memory, opts, task
+    _W["trials"] = trials if trials is not None else draw_trials(scene, opts, task)
 
 
 def _init_worker(
@@ -86,11 +108,12 @@ def _init_worker(
     memory: tuple[Array, Array] | None,
     opts: StatsOptions,
     task: str = "default",
+    trials: dict[int, Trial] | None = None,
 ) -> None:
     """A worker process: Ctrl-C is the parent's to handle, and it dies with the parent."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     end_with_parent(parent)
-    _init(scene, memory, opts, task)
+    _init(scene, memory, opts, task, trials)
 
 
 def end_with_parent(parent: int) -> None:
@@ -131,9 +154,8 @@ def _run_task(task: Task) -> dict[str, Any]:
         control=control,
         seed=trial_seed(opts.seed, trial),
     )
-    task_name = _W.get("task", "default")
-    if task_name in ("reach-far", "moving-target"):  # poses of their own (vmj.servo.tasks)
-        t = draw_trial(scene, task_name, np.random.default_rng([run_opts.seed, TASK_STREAM]))
+    t = _W["trials"].get(trial)
+    if t is not None:  # poses of their own (vmj.servo.tasks)
         r = servo(scene, run_opts, t.start, t.goal, memory, goal_path=t.goal_path)
     else:
         r = servo(scene, run_opts, memory=memory)
@@ -178,7 +200,8 @@ def _pooled(
     os.environ["NUMBA_NUM_THREADS"] = "1"  # one core per worker process
     results: list[dict[str, Any]] = []
     try:
-        pool = ctx.Pool(opts.jobs, _init_worker, (os.getpid(), scene, memory, opts, task))
+        trials = draw_trials(scene, opts, task)
+        pool = ctx.Pool(opts.jobs, _init_worker, (os.getpid(), scene, memory, opts, task, trials))
     finally:
         if env_threads is None:
             os.environ.pop("NUMBA_NUM_THREADS", None)

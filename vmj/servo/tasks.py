@@ -11,7 +11,10 @@ every marker).  The families below stress the Jacobian (``docs/robots.md``):
 - ``moving-target``: the goal moves: its features follow a smooth path (a cosine ramp
   in joint space from a first goal to a second one, over :data:`MOVE_STEPS` frames,
   every pose of it seeing every marker); the run converges only on the final goal,
-  after the target has stopped.
+  after the target has stopped;
+- ``large-motion``: starts at the scale of real IBVS tasks (:mod:`vmj.servo.large_motion`:
+  image errors of 200-400 px, turns of 20-45 degrees about the optical axis, depth
+  changes of 20-35 %, half of the starts with markers out of view).
 
 Each draw is a pure function of the scene and a generator, so trial ``i`` of every
 estimator sees the same task (a paired comparison).
@@ -27,6 +30,7 @@ import numpy as np
 from vmj._types import Array
 from vmj.errors import VmjError
 from vmj.params import OneOf, check
+from vmj.servo.large_motion import draw_large_motion
 from vmj.servo.poses import draw_start_goal
 from vmj.servo.stepper import Stepper
 from vmj.sim.features import geometric_features
@@ -43,7 +47,7 @@ __all__ = [
 ]
 
 #: the task families (``default``: uniform start and goal)
-TASKS = ("default", "reach-far", "sparse-memory", "moving-target")
+TASKS = ("default", "reach-far", "sparse-memory", "moving-target", "large-motion")
 #: reach-far: each joint of the start lies in the outer band ``[1 - FAR_BAND, 1]`` of
 #: its half-width on one side, the goal's on the other
 FAR_BAND = 0.3
@@ -104,6 +108,8 @@ def draw_trial(scene: Scene, task: str, rng: np.random.Generator) -> Trial:
         return Trial(*draw_far_pair(scene, rng))
     if task == "moving-target":
         return _moving(scene, rng)
+    if task == "large-motion":
+        return Trial(*draw_large_motion(scene, rng))
     return Trial(*draw_start_goal(scene, rng))
 
 

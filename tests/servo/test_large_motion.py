@@ -1,0 +1,64 @@
+"""The large-motion task family: real-scale starts, composed with any arm and camera."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vmj.servo.large_motion import DEPTH, ROLL_DEG, START_ERROR_PX, draw_large_motion, motion_of
+from vmj.servo.options import Condition, ServoOptions, StatsOptions
+from vmj.servo.scenarios import find_scenario
+from vmj.servo.stats import run_stats
+from vmj.sim.features import geometric_features
+from vmj.sim.scene import build_scene
+
+
+@pytest.mark.parametrize("camera", ["hand", "world"])
+def test_large_motion_draws_are_at_real_scale(camera: str) -> None:
+    scene = build_scene(robot="panda", camera=camera)
+    lo, hi = scene.robot.lower_array, scene.robot.upper_array
+    outs = 0
+    for i in range(3):
+        start, goal = draw_large_motion(scene, np.random.default_rng([i, 7]))
+        again = draw_large_motion(scene, np.random.default_rng([i, 7]))
+        assert np.array_equal(start, again[0]) and np.array_equal(goal, again[1])
+        assert np.all((start >= lo) & (start <= hi) & (goal >= lo) & (goal <= hi))
+        s, vis = geometric_features(scene, np.stack([start, goal]))
+        assert vis[1].all() and vis[0].sum() >= 4
+        rows = np.repeat(vis[0] & vis[1], 2)
+        err = float(np.linalg.norm(s[0][rows] - s[1][rows]))
+        assert START_ERROR_PX[0] <= err <= START_ERROR_PX[1]
+        turn, depth = motion_of(scene, start, goal)
+        # a 7-joint arm reaches the drawn relative pose: the turn and depth change as drawn
+        assert ROLL_DEG[0] - 1e-6 <= turn <= ROLL_DEG[1] + 1e-6
+        lo_d, hi_d = DEPTH[0] / (1 + DEPTH[0]), DEPTH[1] / (1 - DEPTH[1])
+        assert lo_d - 1e-6 <= depth <= hi_d + 1e-6
+        outs += int(not vis[0].all())
+    assert outs >= 1 or camera == "world"  # seeds 0-2 (hand): markers out of view at start
+
+
+def test_family_scenarios_compose_with_robot_and_camera() -> None:
+    sc = find_scenario("large-motion").with_scene(robot="iiwa", camera="world")
+    scene = sc.scene()
+    assert sc.task == "large-motion"
+    assert scene.robot.name == "iiwa 14 R820" and scene.camera == "world"
+    assert find_scenario("reach-far").with_scene(robot="xarm6").scene().n_joints == 6
+    # the old names stay: the same family on the named arm
+    old = find_scenario("reach-far-panda")
+    assert old.task == "reach-far" and old.arm["robot"] == "panda"
+
+
+def test_stats_rows_carry_the_start_error_and_markers_out() -> None:
+    scene = build_scene(robot="panda")
+    opts = StatsOptions(
+        trials=2, estimators=("analytic",), conditions=(Condition(),), base=ServoOptions(steps=3)
+    )
+    rows = run_stats(scene, None, opts, task="large-motion")
+    for r in rows:
+        start = np.asarray(r["start"])
+        goal = np.asarray(r["goal"])
+        s, vis = geometric_features(scene, np.stack([start, goal]))
+        both = np.repeat(vis[0] & vis[1], 2)
+        assert r["start_error_px"] == pytest.approx(np.linalg.norm(s[0][both] - s[1][both]))
+        assert r["start_error_px"] >= 200
+        assert r["start_markers_out"] == int((~vis[0]).sum())
