@@ -31,7 +31,7 @@ def test_scene_step_limits() -> None:
     cap = scene.step_limits(1.0)
     assert cap is not None
     np.testing.assert_allclose(cap, np.array([v] * 4 + [2.61 / 60] * 3))
-    np.testing.assert_array_equal(np.asarray(scene.step_limits(0.02)), np.full(7, 0.02))
+    assert scene.step_limits(0.02) is None  # 0.02 rad a frame is below every joint's limit
     assert build_scene(robot="wam4").step_limits(0.02) is None  # no published limits here
 
 

@@ -167,10 +167,12 @@ class Scene:
 
     def step_limits(self, max_step: float) -> Array | None:
         """The largest joint step of one frame: ``min(max_step, v_max_j / CAMERA_HZ)``
-        per joint, or None when the arm has no velocity limits (``max_step`` alone)."""
-        if not self.velocity_limits:
+        per joint, or None when ``max_step`` alone is the limit (no velocity limits, or
+        none below ``max_step`` a frame: the clamp of earlier versions, bit for bit)."""
+        per_frame = np.asarray(self.velocity_limits, dtype=np.float64) / CAMERA_HZ
+        if not self.velocity_limits or np.all(per_frame >= max_step):
             return None
-        v: Array = np.minimum(max_step, np.asarray(self.velocity_limits) / CAMERA_HZ)
+        v: Array = np.minimum(max_step, per_frame)
         return v
 
     @property

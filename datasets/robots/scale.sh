@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# docs/servo-scale.md: the tasks at real scale, the damped law, the arms' limits.
+#  - floors (the default): the large-motion family on every preset (eye-in-hand), clean,
+#    analytic / LLS / IRLS-GM / Broyden / RLS with the default law (--damping auto); and
+#    reach-far on panda, LLS and IRLS-GM, with and without damped least squares;
+#  - FULL=1: every preset and camera, the families large-motion and reach-far, the
+#    estimators analytic, LLS, IRLS-GM, IRLS-GM with the quadratic model, Broyden, RLS,
+#    clean and with 20 % live mistracking, with (--damping auto) and without (--damping 0)
+#    damped least squares.  CPU-heavy: about 1 s a large-motion run on one core.
+# Run from the repository root: bash datasets/robots/scale.sh   (TRIALS=100 JOBS=2 FULL=0)
+# Work files go to ${OUT:-out/scale}.  It prints how long it took.
+set -euo pipefail
+OUT=${OUT:-out/scale}
+TRIALS=${TRIALS:-100}
+JOBS=${JOBS:-2}
+FULL=${FULL:-0}
+mkdir -p "$OUT"
+start=$(date +%s)
+stats() {  # file name, then the options of vmj servo-stats
+    local name=$1
+    shift
+    if [ ! -f "$OUT/$name.parquet" ]; then
+        vmj servo-stats --trials "$TRIALS" --seed 0 --jobs "$JOBS" -q \
+            -o "$OUT/$name.parquet" "$@"
+    fi
+}
+if [ "$FULL" = 1 ]; then
+    for robot in wam4 panda iiwa xarm6; do
+        for camera in hand world; do
+            for task in large-motion reach-far; do
+                for damping in auto 0; do
+                    for model in linear quadratic; do
+                        est=analytic,lls,irls-gm,broyden,rls
+                        [ "$model" = quadratic ] && est=irls-gm
+                        stats "$task-$robot-$camera-d$damping-$model" --scenario "$task" \
+                            --robot "$robot" --camera "$camera" --damping "$damping" \
+                            --model "$model" --estimator "$est" \
+                            --conditions "none;live:mistracking:0.2@0"
+                    done
+                done
+            done
+        done
+    done
+else
+    for robot in wam4 panda iiwa xarm6; do
+        stats "large-motion-$robot-hand-dauto-linear" --scenario large-motion --robot "$robot" \
+            --estimator analytic,lls,irls-gm,broyden,rls --conditions none
+    done
+    for damping in auto 0; do
+        stats "reach-far-panda-hand-d$damping-linear" --scenario reach-far --robot panda \
+            --damping "$damping" --estimator lls,irls-gm,analytic --conditions none
+    done
+fi
+python datasets/robots/scale_doc.py --runs "$OUT" --seconds "$(($(date +%s) - start))" \
+    --trials "$TRIALS" -o docs/servo-scale.md
+echo "scale.sh: $(($(date +%s) - start)) s"

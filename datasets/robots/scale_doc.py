@@ -1,0 +1,183 @@
+"""Write docs/servo-scale.md from the runs of datasets/robots/scale.sh.
+
+Usage: ``python datasets/robots/scale_doc.py --runs out/scale --seconds S --trials T
+-o docs/servo-scale.md``.  Every number of the page is computed here from the runs
+(one servo-stats file a cell, named ``TASK-ROBOT-CAMERA-dDAMPING-MODEL.parquet``): the
+success rates with their Wilson 95 % intervals, the median frames (probing frames
+counted), the start errors, the starts with a marker out of view, the image turns and
+depth changes of the starts, and the checks of issue 25's floors.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from vmj.servo.large_motion import motion_of
+from vmj.servo.stats import wilson_interval
+from vmj.sim.scene import build_scene
+
+ROBOTS = ("wam4", "panda", "iiwa", "xarm6")
+
+
+def _cell(path: Path) -> dict[str, str]:
+    stem = path.stem
+    for task in ("large-motion", "reach-far"):
+        if stem.startswith(task + "-"):
+            robot, camera, damping, model = stem[len(task) + 1 :].split("-")
+            return {
+                "task": task,
+                "robot": robot,
+                "camera": camera,
+                "damping": damping[1:],
+                "model": model,
+            }
+    raise SystemExit(f"{path}: not a cell of scale.sh")
+
+
+def _groups(path: Path) -> list[dict[str, Any]]:
+    """One row per (estimator, condition) of a cell's file."""
+    t = pq.read_table(path).to_pydict()
+    cell = _cell(path)
+    scene = build_scene(robot=cell["robot"], camera=cell["camera"])
+    n = len(t["estimator"])
+    keys = list(dict.fromkeys(zip(t["estimator"], t["condition"], strict=True)))
+    rows = []
+    for est, cond in keys:
+        idx = [i for i in range(n) if t["estimator"][i] == est and t["condition"][i] == cond]
+        conv = [i for i in idx if t["converged"][i]]
+        low, high = wilson_interval(len(conv), len(idx))
+        starts = [np.array([t[f"start_{j}"][i] for j in range(scene.n_joints)]) for i in idx]
+        goals = [np.array([t[f"goal_{j}"][i] for j in range(scene.n_joints)]) for i in idx]
+        motion = np.array([motion_of(scene, s, g) for s, g in zip(starts, goals, strict=True)])
+        turns, depths = motion[:, 0], motion[:, 1]
+        rows.append(
+            {
+                **cell,
+                "estimator": est + ("" if cell["model"] == "linear" else f" ({cell['model']})"),
+                "condition": cond,
+                "trials": len(idx),
+                "rate": len(conv) / len(idx),
+                "wilson": (low, high),
+                "frames": float(np.median([t["frames"][i] for i in conv])) if conv else np.nan,
+                "start_error": float(np.median([t["start_error_px"][i] for i in idx])),
+                "out": float(np.mean([t["start_markers_out"][i] > 0 for i in idx])),
+                "turn": float(np.median(turns)),
+                "depth": float(np.median(depths)),
+                "status": {s: sum(t["status"][i] == s for i in idx) for s in set(t["status"])},
+            }
+        )
+    return rows
+
+
+def _table(rows: list[dict[str, Any]]) -> list[str]:
+    out = [
+        "| task | robot | camera | damping | condition | estimator | trials | success | "
+        "95 % interval | median frames | median start error (px) | starts with a marker out | "
+        "median turn (deg) | median depth change | endings |",
+        "|---|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for r in rows:
+        lo, hi = r["wilson"]
+        frames = "-" if np.isnan(r["frames"]) else f"{r['frames']:.0f}"
+        ends = ", ".join(f"{k} {v}" for k, v in sorted(r["status"].items()))
+        out.append(
+            f"| {r['task']} | {r['robot']} | {r['camera']} | {r['damping']} | {r['condition']} | "
+            f"{r['estimator']} | {r['trials']} | {100 * r['rate']:.0f} % | "
+            f"{100 * lo:.0f}-{100 * hi:.0f} % | {frames} | {r['start_error']:.0f} | "
+            f"{100 * r['out']:.0f} % | {r['turn']:.0f} | {100 * r['depth']:.0f} % | {ends} |"
+        )
+    return out
+
+
+def _floors(rows: list[dict[str, Any]]) -> list[str]:
+    lines = []
+    clean = [r for r in rows if r["condition"] == "none" and r["damping"] == "auto"]
+    for robot in ROBOTS:
+        for camera in ("hand", "world"):
+            cell = [
+                r
+                for r in clean
+                if r["task"] == "large-motion" and r["robot"] == robot and r["camera"] == camera
+            ]
+            exact = [r for r in cell if r["estimator"] == "analytic"]
+            if not exact:
+                continue
+            ex = exact[0]
+            est = [r for r in cell if r["estimator"] != "analytic"]
+            best = max(est, key=lambda r: r["rate"])
+            apart = [
+                r["estimator"]
+                for r in est
+                if r["rate"] <= ex["rate"] - 0.2 or r["frames"] >= 1.3 * ex["frames"]
+            ]
+            checks = [
+                ("median start error >= 200 px", ex["start_error"] >= 200,
+                 f"{ex['start_error']:.0f} px"),
+                ("starts with a marker out >= 25 %", ex["out"] >= 0.25, f"{100 * ex['out']:.0f} %"),
+                ("exact J >= 95 %", ex["rate"] >= 0.95, f"{100 * ex['rate']:.0f} %"),
+                ("best estimate >= 85 %", best["rate"] >= 0.85,
+                 f"{best['estimator']} {100 * best['rate']:.0f} %"),
+                ("estimators apart", bool(apart), ", ".join(apart) or "none"),
+            ]  # fmt: skip
+            for what, ok, value in checks:
+                lines.append(
+                    f"- large-motion on {robot} ({camera}): {what}: {value}: "
+                    f"{'met' if ok else 'NOT met'}."
+                )
+    for est in ("lls", "irls-gm"):
+        by = {
+            r["damping"]: r
+            for r in rows
+            if r["task"] == "reach-far" and r["robot"] == "panda" and r["estimator"] == est
+            and r["condition"] == "none" and r["camera"] == "hand"
+        }  # fmt: skip
+        if "auto" in by and "0" in by:
+            a, z = by["auto"], by["0"]
+            lines.append(
+                f"- reach-far on panda, {est}: {100 * z['rate']:.0f} % with the pseudo-inverse "
+                f"(--damping 0), {100 * a['rate']:.0f} % with --damping auto (floor 90 %): "
+                f"{'met' if a['rate'] >= 0.9 else 'NOT met'}."
+            )
+    return lines
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--runs", type=Path, required=True)
+    ap.add_argument("--seconds", type=int, required=True)
+    ap.add_argument("--trials", type=int, required=True)
+    ap.add_argument("-o", "--output", type=Path, required=True)
+    a = ap.parse_args()
+    rows = [r for p in sorted(a.runs.glob("*.parquet")) for r in _groups(p)]
+    lines = [
+        "# Servoing at real scale",
+        "",
+        "Written by `datasets/robots/scale.sh` (`scale_doc.py`): "
+        f"{a.trials} trials (seed 0) a cell, in {a.seconds} s.  Families: `large-motion` "
+        "(`vmj servo-stats --scenario large-motion --robot R --camera C`; starts 200-400 px "
+        "from the goal, turned 20-45 degrees, 20-35 % nearer or farther, half with markers "
+        "out of view) and `reach-far`.  Frames count every camera frame, the probing frames "
+        "of Broyden and RLS included.  Damping: `auto` is the default law (damped least "
+        "squares, docs/servo.md), `0` the paper's pseudo-inverse.  Joint steps are clamped "
+        "per joint to min(--max-step, v_max / 60 Hz); `tests/servo/test_arm_limits.py` "
+        "checks every logged step against the arms' velocity limits.",
+        "",
+        "## Floors (issue 25)",
+        "",
+        *_floors(rows),
+        "",
+        "## Every cell",
+        "",
+        *_table(rows),
+        "",
+    ]
+    a.output.write_text("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
