@@ -400,6 +400,7 @@ def _json_summary(
     return {
         "status": s["status"],
         "steps": s["steps"],
+        "frames": s["frames"],
         "final_image_error_px": s["final_image_error_px"],
         "final_position_error_m": s["final_position_error_m"],
         "final_seen_error_px": s["final_seen_error_px"],

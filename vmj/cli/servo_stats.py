@@ -307,10 +307,11 @@ def _header(opts: StatsOptions, memory: Path | None, memory_n: int) -> str:
         f"{opts.trials} random start/goal pairs (seed {seed}) per estimator, condition and "
         "control law, "
         f"drawn from the babbling region; {mem_text}; K = {so.k}, gain {so.gain}, "
-        f"clamp {so.max_step} rad/step, "
+        f"clamp {so.max_step} rad/step, damping {so.damping}, "
         f"converged below {so.threshold_px} px, at most {so.steps} steps"
         f"{legs}. The interval is the 95 % Wilson score interval of the success rate; "
-        "median steps over the converged trials. Conditions: memory outliers KIND:F@T "
+        "median frames over the converged trials (every camera frame, the probing frames "
+        "of Broyden, RLS and an empty memory included). Conditions: memory outliers KIND:F@T "
         "corrupt what the estimator stores, live:KIND:F@T what the controller sees.\n\n"
         f"Produced by: `{shlex.join(io.command_line())}`\n\n"
     )
