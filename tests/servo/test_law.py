@@ -213,3 +213,15 @@ def test_per_joint_clamp_keeps_the_direction() -> None:
     assert np.all(np.abs(out) <= v + 1e-15)
     same, c2 = clamp_step(dq / 10, v)
     assert not c2 and np.array_equal(same, dq / 10)
+
+
+def test_servo_controller_takes_the_law() -> None:
+    from vmj.servo.controller import ServoController
+
+    goal = np.arange(16, dtype=np.float64) * 10
+    with pytest.raises(ParameterError, match=r"^damping must be auto or a number"):
+        ServoController(goal, damping="strong")
+    with pytest.raises(ParameterError, match=r"^adaptive_gain must be L0 >= LINF > 0"):
+        ServoController(goal, adaptive_gain="0.1,0.5,1")
+    ctl = ServoController(goal, damping="3", adaptive_gain="0.6,0.2,0.01", joint_limit_gain=0.5)
+    assert ctl.opts.law() == LawSettings(Damping(mu=3.0), AdaptiveGain(0.6, 0.2, 0.01), 0.5)

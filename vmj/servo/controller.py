@@ -191,6 +191,9 @@ class ServoController:
         diverge_ratio: float = _DEFAULTS.diverge_ratio,
         diverge_margin_px: float = _DEFAULTS.diverge_margin_px,
         memory: tuple[Array, Array] | None = None,
+        damping: str = _DEFAULTS.damping,
+        adaptive_gain: str = _DEFAULTS.adaptive_gain,
+        joint_limit_gain: float = _DEFAULTS.joint_limit_gain,
     ) -> None:
         params: dict[str, Any] = {
             "gain": gain,
@@ -205,9 +208,13 @@ class ServoController:
             "diverge_window": diverge_window,
             "diverge_ratio": diverge_ratio,
             "diverge_margin_px": diverge_margin_px,
+            "damping": damping,
+            "adaptive_gain": adaptive_gain,
+            "joint_limit_gain": joint_limit_gain,
         }
         validate(params, SERVO_CONSTRAINTS)
         self.opts = ServoOptions(**params)
+        self.opts.law()  # the adaptive gain's L0 >= LINF
         s_goal = np.asarray(goal, dtype=np.float64).reshape(-1)
         self.s_goal, self.vis_goal = (a[0] for a in lost_markers(s_goal[None, :]))
         self.estimator = LocalJacobianEstimator() if estimator is None else estimator
