@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # docs/servo-scale.md: the tasks at real scale, the damped law, the arms' limits.
 #  - floors (the default): the large-motion family on every preset (eye-in-hand), clean,
-#    analytic / LLS / IRLS-GM / Broyden / RLS with the default law (--damping auto); and
+#    analytic / LLS / Broyden (panda: and IRLS-GM, RLS) with the default law
+#    (--damping auto), and eye-to-hand on panda and iiwa; and
 #    reach-far on panda, LLS and IRLS-GM, with and without damped least squares;
 #  - FULL=1: every preset and camera, the families large-motion and reach-far, the
 #    estimators analytic, LLS, IRLS-GM, IRLS-GM with the quadratic model, Broyden, RLS,
@@ -43,8 +44,14 @@ if [ "$FULL" = 1 ]; then
     done
 else
     for robot in wam4 panda iiwa xarm6; do
+        est=analytic,lls,broyden  # the exact J, the paper's LLS, the secant update
+        [ "$robot" = panda ] && est=analytic,lls,irls-gm,broyden,rls
         stats "large-motion-$robot-hand-dauto-linear" --scenario large-motion --robot "$robot" \
-            --estimator analytic,lls,irls-gm,broyden,rls --conditions none
+            --estimator "$est" --conditions none
+    done
+    for robot in panda iiwa; do  # and the eye-to-hand camera of the 7-joint arms
+        stats "large-motion-$robot-world-dauto-linear" --scenario large-motion \
+            --robot "$robot" --camera world --estimator analytic,lls,broyden --conditions none
     done
     for damping in auto 0; do
         stats "reach-far-panda-hand-d$damping-linear" --scenario reach-far --robot panda \

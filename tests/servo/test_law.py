@@ -23,6 +23,7 @@ from vmj.servo.control import (
     parse_adaptive_gain,
     parse_damping,
 )
+from vmj.servo.loop import servo
 from vmj.servo.options import ServoOptions
 from vmj.sim.features import exact_jacobian
 from vmj.sim.scene import build_scene
@@ -225,3 +226,20 @@ def test_servo_controller_takes_the_law() -> None:
         ServoController(goal, adaptive_gain="0.1,0.5,1")
     ctl = ServoController(goal, damping="3", adaptive_gain="0.6,0.2,0.01", joint_limit_gain=0.5)
     assert ctl.opts.law() == LawSettings(Damping(mu=3.0), AdaptiveGain(0.6, 0.2, 0.01), 0.5)
+
+
+@pytest.mark.parametrize("control", ["plain", "robust"])
+def test_the_loop_logs_the_law_of_every_command(control: str) -> None:
+    scene = build_scene(robot="panda")
+    fixed = servo(scene, ServoOptions(estimator="broyden", control=control, damping="5", steps=30))
+    cmd = fixed.log["status"] != -1
+    assert cmd.sum() > 5
+    assert np.all(fixed.log["damping"][cmd] == 5.0) and np.all(fixed.log["gain"][cmd] == 0.3)
+    assert np.isnan(fixed.log["damping"][~cmd]).all()
+    adaptive = servo(
+        scene,
+        ServoOptions(estimator="broyden", control=control, adaptive_gain="0.6,0.1,0.005", steps=30),
+    )
+    cmd = adaptive.log["status"] != -1
+    g = adaptive.log["gain"][cmd]
+    assert np.all((g > 0.1) & (g <= 0.6)) and g[-1] > g[0]  # the gain grows as the error falls
