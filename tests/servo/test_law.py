@@ -243,3 +243,13 @@ def test_the_loop_logs_the_law_of_every_command(control: str) -> None:
     cmd = adaptive.log["status"] != -1
     g = adaptive.log["gain"][cmd]
     assert np.all((g > 0.1) & (g <= 0.6)) and g[-1] > g[0]  # the gain grows as the error falls
+
+
+def test_auto_damping_of_a_well_conditioned_small_arm_is_the_old_law_bit_for_bit() -> None:
+    """N <= 6 and sigma_min >= eps: ``auto`` is the pseudo-inverse, to the last bit."""
+    rng = np.random.default_rng(20)
+    for _ in range(20):
+        J = rng.normal(size=(16, 4)) * rng.uniform(50, 500, size=4)
+        e = rng.normal(size=16) * 40
+        dq, _ = ibvs_velocity(J, e, 0.3, damping=Damping(auto=True))
+        assert np.array_equal(dq, _old_pinv_step(J, e, 0.3))

@@ -177,7 +177,8 @@ def _inverse_weights(S: Array, damping: Damping, rcond: float) -> tuple[Array, f
     elif damping.mu > 0.0:
         keep, mu = S > 0.0, damping.mu
     else:
-        keep = rcond * smax < S
+        keep, mu = rcond * smax < S, 0.0
+    if mu == 0.0:  # the pseudo-inverse's weights, bit for bit
         return np.where(keep, 1.0 / np.where(keep, S, 1.0), 0.0), 0.0
     return np.where(keep, S / (S * S + mu * mu), 0.0), mu
 
