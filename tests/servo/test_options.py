@@ -122,6 +122,9 @@ BAD: dict[str, tuple[Any, str]] = {
     "noise_gray": (-1.0, "a finite number in [0, 64]"),
     "lighting": (1.0, "a finite number in [0, 0.9]"),
     "draw_arm": (1, "True or False"),
+    "damping": ("-1", "auto or a number >= 0 (px/rad)"),
+    "adaptive_gain": ("4,0.4", "none or L0,LINF,SLOPE"),
+    "joint_limit_gain": (-0.1, "a finite number >= 0"),
 }
 
 
@@ -219,6 +222,9 @@ def test_to_dict_is_the_provenance_record() -> None:
         "reset_at": 0,
         "weighting": "pair",
         "model": "linear",
+        "damping": "auto",
+        "adaptive_gain": "none",
+        "joint_limit_gain": 0.0,
     }
     d = ServoOptions(outliers=parse_outliers("occlusion:0.3@60,mistracking:0.25@0")).to_dict()
     assert d["outliers"] == ["occlusion:0.3@60", "mistracking:0.25@0"]

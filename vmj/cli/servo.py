@@ -23,11 +23,14 @@ from vmj.cli._common import (
 )
 from vmj.cli._options import (
     ActiveJoints,
+    AdaptiveGainOption,
     BackendOption,
     BaseLink,
     CameraOption,
+    DampingOption,
     EstimatorList,
     Gain,
+    JointLimitGain,
     JsonOption,
     KList,
     Legs,
@@ -194,6 +197,9 @@ def servo_command(
     control_scale_px: ControlScale = _D.control_scale_px,
     gain: Gain = _D.gain,
     max_step: MaxStep = _D.max_step,
+    damping: DampingOption = _D.damping,
+    adaptive_gain: AdaptiveGainOption = _D.adaptive_gain,
+    joint_limit_gain: JointLimitGain = _D.joint_limit_gain,
     threshold_px: ThresholdPx = _D.threshold_px,
     source: SourceOption = _D.source,
     noise_px: NoisePx = _D.noise_px,
@@ -413,6 +419,7 @@ def _json_summary(
     return {
         "status": s["status"],
         "steps": s["steps"],
+        "frames": s["frames"],
         "final_image_error_px": s["final_image_error_px"],
         "final_position_error_m": s["final_position_error_m"],
         "final_seen_error_px": s["final_seen_error_px"],

@@ -24,10 +24,13 @@ from vmj.cli._common import (
 )
 from vmj.cli._options import (
     ActiveJoints,
+    AdaptiveGainOption,
     BaseLink,
     CameraOption,
+    DampingOption,
     EstimatorList,
     Gain,
+    JointLimitGain,
     KList,
     Legs,
     MaxStep,
@@ -64,7 +67,7 @@ _OPTIONS = {
 }
 #: the loop options the command takes as they are (the live tracker's and world's too)
 _BASE = ("steps", "gain", "max_step", "threshold_px", "legs", "weighting", "model", "source",
-         *TRACKING_DEFAULTS)  # fmt: skip
+         "damping", "adaptive_gain", "joint_limit_gain", *TRACKING_DEFAULTS)  # fmt: skip
 #: the one parameter this command adds: how many pairs to babble (0: an empty memory)
 _MEMORY_N = [Interval(int, 0, None)]
 
@@ -126,6 +129,9 @@ def servo_stats_command(
     steps: Steps = _LOOP.steps,
     gain: Gain = _LOOP.gain,
     max_step: MaxStep = _LOOP.max_step,
+    damping: DampingOption = _LOOP.damping,
+    adaptive_gain: AdaptiveGainOption = _LOOP.adaptive_gain,
+    joint_limit_gain: JointLimitGain = _LOOP.joint_limit_gain,
     threshold_px: ThresholdPx = _LOOP.threshold_px,
     legs: Legs = _LOOP.legs,
     seed: Annotated[
@@ -166,7 +172,10 @@ def servo_stats_command(
     from vmj.data import io
 
     opts = _stats_options(dict(locals()))
-    arm = {"robot": scene_robot(robot, base_link, tip_link, active_joints), "camera": camera}
+    arm: dict[str, Any] = {
+        "robot": scene_robot(robot, base_link, tip_link, active_joints),
+        "camera": camera,
+    }
     typed = _typed(ctx)
     opts, scene, sc = _scenario(opts, scenario, arm, typed)
     opts.validate(scene.n_joints)
@@ -323,10 +332,11 @@ def _header(opts: StatsOptions, memory: Path | None, memory_n: int) -> str:
         f"{opts.trials} random start/goal pairs (seed {seed}) per estimator, condition and "
         "control law, "
         f"drawn from the babbling region; {mem_text}; K = {so.k}, gain {so.gain}, "
-        f"clamp {so.max_step} rad/step, "
+        f"clamp {so.max_step} rad/step, damping {so.damping}, "
         f"converged below {so.threshold_px} px, at most {so.steps} steps"
         f"{legs}. The interval is the 95 % Wilson score interval of the success rate; "
-        "median steps over the converged trials. Conditions: memory outliers KIND:F@T "
+        "median frames over the converged trials (every camera frame, the probing frames "
+        "of Broyden, RLS and an empty memory included). Conditions: memory outliers KIND:F@T "
         "corrupt what the estimator stores, live:KIND:F@T what the controller sees.\n\n"
         f"Produced by: `{shlex.join(io.command_line())}`\n\n"
     )

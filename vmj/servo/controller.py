@@ -67,10 +67,13 @@ class ControlLaw:
         opts: ServoOptions,
         lower: Array,
         upper: Array,
+        step_limits: Array | None = None,
     ) -> None:
         self.s_goal, self.vis_goal = s_goal, vis_goal
         self.opts = opts
         self.lower, self.upper = lower, upper
+        #: the per-joint clamp (``v_max * dt`` capped by ``max_step``), or ``max_step``
+        self.max_step: float | Array = opts.max_step if step_limits is None else step_limits
         self.rows_goal = np.repeat(vis_goal, 2)
         self.robust = opts.control == "robust"
         self.norm = NORMS[opts.control_norm]
@@ -79,6 +82,7 @@ class ControlLaw:
         self.monitor = DivergenceMonitor(
             opts.diverge_window, opts.diverge_ratio, opts.diverge_margin_px
         )
+        self.settings = opts.law()
         self.forget()
 
     def forget(self) -> None:
@@ -135,7 +139,9 @@ class ControlLaw:
             rows = self.rows_goal & np.repeat(vis_seen, 2)
             J_used, e_used = J[rows], s_seen[rows] - self.s_goal[rows]
         o = self.opts
-        res = control_step(q, J_used, e_used, o.gain, o.max_step, self.lower, self.upper)
+        res = control_step(
+            q, J_used, e_used, o.gain, self.max_step, self.lower, self.upper, settings=self.settings
+        )
         self.prev = (s_seen, vis_seen)
         self.J_cmd, self.dq_cmd = J, res.q_next - q
         return res, changed
@@ -185,6 +191,9 @@ class ServoController:
         diverge_ratio: float = _DEFAULTS.diverge_ratio,
         diverge_margin_px: float = _DEFAULTS.diverge_margin_px,
         memory: tuple[Array, Array] | None = None,
+        damping: str = _DEFAULTS.damping,
+        adaptive_gain: str = _DEFAULTS.adaptive_gain,
+        joint_limit_gain: float = _DEFAULTS.joint_limit_gain,
     ) -> None:
         params: dict[str, Any] = {
             "gain": gain,
@@ -199,9 +208,13 @@ class ServoController:
             "diverge_window": diverge_window,
             "diverge_ratio": diverge_ratio,
             "diverge_margin_px": diverge_margin_px,
+            "damping": damping,
+            "adaptive_gain": adaptive_gain,
+            "joint_limit_gain": joint_limit_gain,
         }
         validate(params, SERVO_CONSTRAINTS)
         self.opts = ServoOptions(**params)
+        self.opts.law()  # the adaptive gain's L0 >= LINF
         s_goal = np.asarray(goal, dtype=np.float64).reshape(-1)
         self.s_goal, self.vis_goal = (a[0] for a in lost_markers(s_goal[None, :]))
         self.estimator = LocalJacobianEstimator() if estimator is None else estimator

@@ -181,6 +181,18 @@ class Scene:
     region_lower: tuple[float, ...] = ()
     region_upper: tuple[float, ...] = ()
     camera: str = "hand"
+    #: the arm's joint velocity limits (rad/s; empty: none given)
+    velocity_limits: tuple[float, ...] = ()
+
+    def step_limits(self, max_step: float) -> Array | None:
+        """The largest joint step of one frame: ``min(max_step, v_max_j / CAMERA_HZ)``
+        per joint, or None when ``max_step`` alone is the limit (no velocity limits, or
+        none below ``max_step`` a frame: the clamp of earlier versions, bit for bit)."""
+        per_frame = np.asarray(self.velocity_limits, dtype=np.float64) / CAMERA_HZ
+        if not self.velocity_limits or np.all(per_frame >= max_step):
+            return None
+        v: Array = np.minimum(max_step, per_frame)
+        return v
 
     @property
     def T_tool_cam(self) -> Array:
@@ -419,4 +431,5 @@ def build_scene(
         mount_rpy=mount_rpy,
         markers=markers,
         camera=camera,
+        velocity_limits=tuple(preset.velocity_limits or ()),
     ).with_region(np.maximum(lo, model.lower_array), np.minimum(hi, model.upper_array))
