@@ -45,7 +45,9 @@ PACKAGE = Path(__file__).resolve().parents[1] / "vmj"
 MAX_FUNCTION_LINES = 100
 MAX_MODULE_LINES = 450
 
-FOUNDATION = frozenset({"vmj", "vmj.errors", "vmj.params", "vmj._types", "vmj._extras"})
+FOUNDATION = frozenset(
+    {"vmj", "vmj.errors", "vmj.params", "vmj._types", "vmj._extras", "vmj.plugins"}
+)
 
 #: layer -> the layers it may import (itself included)
 ALLOWED: dict[str, frozenset[str]] = {

@@ -105,6 +105,12 @@ BAD: dict[str, tuple[Any, str]] = {
     "reset_at": (-5, "an integer in [0, 1000000]"),
     "weighting": ("row", "one of pair, marker, feature"),
     "model": ("auto", "one of linear, affine, quadratic, cubic"),
+    "process_noise": (-1.0, "a finite number >= 0"),
+    "measurement_noise": (0.0, "a finite number > 0"),
+    "kernel_bw": (0.0, "a finite number > 0"),
+    "fpi_tol": (-0.1, "a finite number > 0"),
+    "fpi_max_iter": (0, "an integer >= 1"),
+    "forget": (1.5, "a finite number in (0, 1]"),
 }
 
 
@@ -146,7 +152,8 @@ def test_edge_values_pass() -> None:
 
 
 def test_estimators() -> None:
-    assert (*METHODS, "broyden", "rls", "analytic") == ESTIMATORS
+    online = ("broyden", "rls", "kf", "mckf", "rmckf", "broyden-forget", "broyden-dynamic")
+    assert (*METHODS, *online, "analytic") == ESTIMATORS
     assert ESTIMATORS[0] == "lls" and "irls-gm" in ESTIMATORS
 
 
@@ -202,6 +209,12 @@ def test_to_dict_is_the_provenance_record() -> None:
         "reset_at": 0,
         "weighting": "pair",
         "model": "linear",
+        "process_noise": 1.0,
+        "measurement_noise": 1.0,
+        "kernel_bw": 20.0,
+        "fpi_tol": 0.01,
+        "fpi_max_iter": 100,
+        "forget": 0.95,
     }
     d = ServoOptions(outliers=parse_outliers("occlusion:0.3@60,mistracking:0.25@0")).to_dict()
     assert d["outliers"] == ["occlusion:0.3@60", "mistracking:0.25@0"]

@@ -123,6 +123,16 @@ ProbeStep = Annotated[
 ]  # fmt: skip
 Alpha = Annotated[float, _opt("Broyden step alpha in (0, 1].")]
 Rho = Annotated[float, _opt("RLS forgetting factor in (0, 1].")]
+Forget = Annotated[float, _opt("broyden-forget's forgetting factor in (0, 1].")]
+ProcessNoise = Annotated[
+    float, _opt("kf/mckf/rmckf: random-walk variance of each J entry a frame ((px/rad)^2).")
+]
+MeasurementNoise = Annotated[
+    float, _opt("kf/mckf/rmckf: feature noise variance (px^2).", "--measurement-noise")
+]
+KernelBw = Annotated[float, _opt("mckf/rmckf: correntropy kernel bandwidth (whitened).")]
+FpiTol = Annotated[float, _opt("mckf/rmckf: fixed point's relative tolerance.")]
+FpiMaxIter = Annotated[int, _opt("mckf/rmckf: most fixed-point passes a step.")]
 WarmStart = Annotated[
     bool, _opt("IRLS starts from the previous step's J.", "--warm-start/--no-warm-start")
 ]
@@ -201,6 +211,12 @@ def servo_command(
     probe_step: ProbeStep = _D.probe_step,
     alpha: Alpha = _D.alpha,
     rho: Rho = _D.rho,
+    forget: Forget = _D.forget,
+    process_noise: ProcessNoise = _D.process_noise,
+    measurement_noise: MeasurementNoise = _D.measurement_noise,
+    kernel_bw: KernelBw = _D.kernel_bw,
+    fpi_tol: FpiTol = _D.fpi_tol,
+    fpi_max_iter: FpiMaxIter = _D.fpi_max_iter,
     warm_start: WarmStart = _D.warm_start,
     diverge_window: DivergeWindow = _D.diverge_window,
     diverge_ratio: DivergeRatio = _D.diverge_ratio,
@@ -235,20 +251,16 @@ def servo_command(
     from vmj.data import io
     from vmj.servo.options import parse_outliers
 
-    explicit = ServoOptions(
-        estimator=one_value(split_list(estimator, "--estimator", unique=True), "--estimator",
-                            "servo", "estimator"),
-        k=one_value(parse_ints(k, "--k"), "--k", "servo", "K"), steps=steps, seed=seed,
-        gain=gain, max_step=max_step, threshold_px=threshold_px, source=source,
-        noise_px=noise_px, outliers=parse_outliers(outliers), shift_px=shift_px, legs=legs,
-        probe_step=probe_step, alpha=alpha, rho=rho, warm_start=warm_start,
-        diverge_window=diverge_window, diverge_ratio=diverge_ratio,
-        diverge_margin_px=diverge_margin_px, detect_divergence=detect_divergence, tol=tol,
-        max_iter=max_iter, backend=backend,
-        measurement_outliers=parse_outliers(measurement_outliers, "measurement_outliers"),
-        control=control, control_norm=control_norm, control_scale_px=control_scale_px,
-        reset_at=reset_at, weighting=weighting, model=model,
-    )  # fmt: skip
+    # the options named as ServoOptions fields, the parsed ones replaced
+    fields = {n: v for n, v in locals().items() if n in _FIELDS}
+    explicit = ServoOptions(**{
+        **fields,
+        "estimator": one_value(split_list(estimator, "--estimator", unique=True),
+                               "--estimator", "servo", "estimator"),
+        "k": one_value(parse_ints(k, "--k"), "--k", "servo", "K"),
+        "outliers": parse_outliers(outliers),
+        "measurement_outliers": parse_outliers(measurement_outliers, "measurement_outliers"),
+    })  # fmt: skip
     if plot is not None:
         io.figure_format(plot)
     sc = _scenario(scenario)

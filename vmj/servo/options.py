@@ -22,6 +22,8 @@ from vmj.estimation.norms import NORMS
 from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, METHODS, check_k
 from vmj.params import SEED, InstanceOf, Interval, OneOf, Table, check, validate
 from vmj.servo.control import DIVERGENCE_CONSTRAINTS
+from vmj.servo.filters import FILTER_CONSTRAINTS
+from vmj.servo.registry import SOURCES, RegisteredSource
 from vmj.servo.secant import SECANT_CONSTRAINTS
 from vmj.sim.scene import SOURCE_CONSTRAINTS
 
@@ -50,8 +52,9 @@ __all__ = [
     "parse_outliers",
 ]
 
-#: Jacobian sources of the loop: the memory estimators, two secant updates, the exact J
-ESTIMATORS: tuple[str, ...] = (*METHODS, "broyden", "rls", "analytic")
+#: Jacobian sources of the loop, the names of :data:`vmj.servo.registry.SOURCES`: the
+#: memory estimators, the online updates and filters, the exact J, the plugins
+ESTIMATORS: tuple[str, ...] = tuple(SOURCES)
 #: the estimators that learn from the visual-motor memory
 MEMORY_ESTIMATORS: tuple[str, ...] = METHODS
 #: the control laws: eq. (4) as the paper, or with per-marker M-estimator weights
@@ -148,7 +151,7 @@ _FLAG = [InstanceOf(bool)]
 #: for K nearest neighbours; ``source``/``noise_px``: the feature source's; ``shift_px``:
 #: the corruption's)
 SERVO_CONSTRAINTS: Table = {
-    "estimator": [OneOf(*ESTIMATORS)],
+    "estimator": [RegisteredSource()],
     "k": [c for c in ESTIMATOR_CONSTRAINTS["k"] if c is not None],
     "steps": [Interval(int, 0, MAX_STEPS)],
     "seed": SEED,
@@ -178,6 +181,8 @@ SERVO_CONSTRAINTS: Table = {
     "reset_at": [Interval(int, 0, MAX_STEPS)],
     "weighting": ESTIMATOR_CONSTRAINTS["weighting"],
     "model": ESTIMATOR_CONSTRAINTS["model"],
+    **FILTER_CONSTRAINTS,
+    "forget": SECANT_CONSTRAINTS["rho"],
 }
 
 
@@ -216,6 +221,16 @@ class ServoOptions:
     weighting: str = "pair"
     #: the memory estimator's local model (:data:`vmj.estimation.models.MODELS`)
     model: str = "linear"
+    #: the online filters (:mod:`vmj.servo.filters`, ``docs/estimators.md``): the random
+    #: walk's variance per entry of J and frame ((px/rad)^2), the feature noise (px^2),
+    #: the correntropy kernel's bandwidth (whitened units), the fixed point's tolerance
+    #: and passes; ``broyden-forget``'s forgetting factor
+    process_noise: float = 1.0
+    measurement_noise: float = 1.0
+    kernel_bw: float = 20.0
+    fpi_tol: float = 0.01
+    fpi_max_iter: int = 100
+    forget: float = 0.95
 
     def validate(self, n_joints: int | None = None) -> None:
         """Check every field (:data:`SERVO_CONSTRAINTS`) and each outlier condition.

@@ -12,11 +12,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
+from vmj import plugins
 from vmj._types import Array, BoolArray, FeatureMap
 from vmj.data.outliers import KINDS, corrupt_fraction, visible_from_features
 from vmj.errors import VmjError
@@ -24,7 +24,15 @@ from vmj.estimation.estimator import LocalJacobianEstimator
 from vmj.estimation.params import check_k, resolve_backend
 from vmj.estimation.result import Fit
 from vmj.params import check
-from vmj.servo.options import MEMORY_ESTIMATORS, SERVO_CONSTRAINTS, OutlierSpec, ServoOptions
+from vmj.servo.online import (
+    FILTER_SOURCES,
+    Estimate,
+    OnlineSource,
+    orthogonal_jacobian,
+    probe_motions,
+)
+from vmj.servo.options import SERVO_CONSTRAINTS, OutlierSpec, ServoOptions
+from vmj.servo.registry import GROUP, SOURCES
 from vmj.servo.secant import broyden_update, rls_update
 from vmj.sim.features import exact_jacobian
 from vmj.sim.scene import Scene
@@ -34,26 +42,15 @@ __all__ = [
     "Estimate",
     "JacobianSource",
     "MemorySource",
+    "OnlineSource",
     "SecantSource",
     "check_memory",
     "clone",
     "make_jacobian_source",
     "memory_estimator",
+    "plugin_source",
     "probe_motions",
 ]
-
-
-@dataclass
-class Estimate:
-    """What a Jacobian source returns each step."""
-
-    J: Array  # (M, N)
-    status: int = 0
-    iterations: int = -1
-    n_inliers: int = -1
-    #: (M,) False where this step's estimate has no value for a row of J (that row of
-    #: ``J`` then holds the last good estimate's); None when every row was estimated
-    rows_ok: BoolArray | None = None
 
 
 class JacobianSource(Protocol):
@@ -81,21 +78,6 @@ class JacobianSource(Protocol):
     def corrupt_memory(
         self, spec: OutlierSpec, rng: np.random.Generator, shift_px: float
     ) -> int: ...
-
-
-def probe_motions(q: Array, h: float, lower: Array, upper: Array) -> tuple[Array, Array]:
-    """Orthogonal motions ``q +- h e_j`` (clipped to the limits): ``(plus, minus)`` ``(N, N)``."""
-    N = q.size
-    plus = np.minimum(q[None, :] + h * np.eye(N), upper)
-    minus = np.maximum(q[None, :] - h * np.eye(N), lower)
-    return plus, minus
-
-
-def _orthogonal_jacobian(s_plus: Array, s_minus: Array, plus: Array, minus: Array) -> Array:
-    """Central differences ``(s(q + h e_j) - s(q - h e_j)) / (q+_j - q-_j)`` ``(M, N)``."""
-    width = np.diag(plus) - np.diag(minus)
-    J: Array = ((s_plus - s_minus) / width[:, None]).T
-    return J
 
 
 def check_memory(memory: tuple[Array, Array] | None, N: int, M: int) -> tuple[Array, Array] | None:
@@ -273,7 +255,7 @@ class SecantSource:
         plus, minus = probe_motions(q, self.probe_step, self.lower, self.upper)
         s_rows = probe(np.concatenate([plus, minus]))
         N = q.size
-        self.J = _orthogonal_jacobian(s_rows[:N], s_rows[N:], plus, minus)
+        self.J = orthogonal_jacobian(s_rows[:N], s_rows[N:], plus, minus)
         self.P = np.eye(N) / self.probe_step**2
         return 2 * N
 
@@ -324,6 +306,22 @@ class AnalyticSource:
         return 0
 
 
+def plugin_source(name: str) -> type[OnlineSource]:
+    """The class plugin ``name`` (entry-point group ``vmj.jacobian_sources``) points to:
+    an :class:`OnlineSource` subclass whose ``name`` is ``name``."""
+    cls = plugins.load(GROUP, name)
+    if not (isinstance(cls, type) and issubclass(cls, OnlineSource)):
+        raise plugins.PluginError(
+            f"plugin {name!r} ({GROUP}) is {cls!r}, not a subclass of "
+            "vmj.servo.sources.OnlineSource"
+        )
+    if cls.name != name:
+        raise plugins.PluginError(
+            f"plugin {name!r} ({GROUP}): its class is named {cls.name!r}; set name = {name!r}"
+        )
+    return cls
+
+
 def make_jacobian_source(
     scene: Scene,
     opts: ServoOptions,
@@ -332,21 +330,29 @@ def make_jacobian_source(
 ) -> JacobianSource:
     """The source ``opts.estimator`` names, set up from ``opts`` (``memory`` is not copied).
 
+    The entry of :data:`vmj.servo.registry.SOURCES` says how: a memory estimator, an
+    online update (secant, filter, or a plugin's :class:`OnlineSource`), the exact J.
     ``estimator`` replaces the memory estimator ``opts`` describes
     (:func:`memory_estimator`); ``opts.estimator`` must then name a memory estimator.
     """
     check("estimator", opts.estimator, SERVO_CONSTRAINTS["estimator"])
     lower, upper = scene.robot.lower_array, scene.robot.upper_array
-    if estimator is not None and opts.estimator not in MEMORY_ESTIMATORS:
+    kind = SOURCES[opts.estimator].kind
+    if estimator is not None and kind != "memory":
+        memory_names = [e.name for e in SOURCES.values() if e.kind == "memory"]
         raise VmjError(
             f"an estimator object is a memory estimator, but the options' estimator is "
-            f"{opts.estimator!r} (one of {', '.join(MEMORY_ESTIMATORS)} takes it)"
+            f"{opts.estimator!r} (one of {', '.join(memory_names)} takes it)"
         )
-    if opts.estimator in MEMORY_ESTIMATORS:
+    if kind == "memory":
         local = memory_estimator(opts) if estimator is None else estimator
         return MemorySource(local, memory, opts.probe_step, lower, upper, opts.warm_start)
     if opts.estimator in ("broyden", "rls"):
         return SecantSource(
             opts.estimator == "rls", opts.alpha, opts.rho, opts.probe_step, lower, upper
         )
+    if kind == "online":
+        return FILTER_SOURCES[opts.estimator](opts, lower, upper)
+    if kind == "plugin":
+        return plugin_source(opts.estimator)(opts, lower, upper)
     return AnalyticSource(scene)

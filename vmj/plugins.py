@@ -1,0 +1,84 @@
+"""Plugins: extensions other packages install, found through entry points.
+
+A package adds to vmj's registries by declaring entry points (``importlib.metadata``)
+in one of the groups of :data:`GROUPS`; its ``pyproject.toml`` needs one line per
+extension, e.g.::
+
+    [project.entry-points."vmj.jacobian_sources"]
+    my-filter = "my_package.module:MyFilter"
+
+The names are read once (:func:`names`, without importing the plugin); each object is
+imported when it is first used (:func:`load`), and a plugin that fails to import, or
+whose name collides with one of vmj's, is one :class:`~vmj.errors.VmjError` naming it.
+
+Foundation: imports nothing of vmj but :mod:`vmj.errors`.
+"""
+
+from __future__ import annotations
+
+import functools
+import re
+from importlib import metadata
+from typing import Any
+
+from vmj.errors import VmjError
+
+__all__ = ["GROUPS", "PluginError", "load", "names"]
+
+#: the entry-point groups vmj reads, and what each adds
+GROUPS: dict[str, str] = {
+    "vmj.jacobian_sources": "a Jacobian source of the servo (a vmj.servo.sources.OnlineSource)",
+    "vmj.norms": "an M-estimator (a vmj.estimation.norms.Norm)",
+    "vmj.models": "a local model (a vmj.estimation.models.Model)",
+    "vmj.outlier_kinds": "an outlier kind (a vmj.data.outliers.OutlierKind subclass)",
+}
+
+_NAME = re.compile(r"[a-z][a-z0-9_-]*")
+
+
+class PluginError(VmjError):
+    """A plugin that cannot be used: its entry point names it."""
+
+
+@functools.cache
+def _entry_points(group: str) -> tuple[metadata.EntryPoint, ...]:
+    if group not in GROUPS:
+        raise VmjError(f"unknown plugin group {group!r}; choose {', '.join(GROUPS)}")
+    seen: dict[str, metadata.EntryPoint] = {}
+    for ep in metadata.entry_points(group=group):
+        seen.setdefault(ep.name, ep)  # a distribution found twice on the path: its first
+    return tuple(sorted(seen.values(), key=lambda ep: ep.name))
+
+
+def names(group: str) -> tuple[str, ...]:
+    """The names the installed plugins declare in ``group``, sorted (nothing imported)."""
+    return tuple(ep.name for ep in _entry_points(group))
+
+
+def _describe(ep: metadata.EntryPoint) -> str:
+    dist = getattr(ep, "dist", None)
+    where = f" of {dist.name}" if dist is not None else ""
+    return f"plugin {ep.name!r} ({ep.group} = {ep.value!r}{where})"
+
+
+def check_name(group: str, name: str, taken: tuple[str, ...]) -> None:
+    """A plugin's name must be a lower-case word and not one vmj has already."""
+    ep = next(e for e in _entry_points(group) if e.name == name)
+    if not _NAME.fullmatch(name):
+        raise PluginError(f"{_describe(ep)}: its name must be lower-case [a-z0-9_-]")
+    if name in taken:
+        raise PluginError(f"{_describe(ep)}: vmj already has {name!r}")
+
+
+@functools.cache
+def load(group: str, name: str) -> Any:
+    """The object plugin ``name`` of ``group`` points to, imported once."""
+    found = [e for e in _entry_points(group) if e.name == name]
+    if not found:
+        raise PluginError(f"no plugin {name!r} in {group}")
+    ep = found[0]
+    try:
+        return ep.load()
+    except Exception as e:  # any failure of foreign code is the plugin's, said in one line
+        first = str(e).splitlines()[0] if str(e) else ""
+        raise PluginError(f"{_describe(ep)} failed to load: {type(e).__name__}: {first}") from None

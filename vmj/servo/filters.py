@@ -1,0 +1,237 @@
+"""Online Jacobian filters: Kalman, maximum-correntropy Kalman, Broyden variants.
+
+Pure functions on arrays, like :mod:`vmj.servo.secant`.  Each takes the last motion
+``dq = q_t - q_{t-1}`` ``(N,)`` and the feature change ``ds = s_t - s_{t-1}`` ``(M,)``.
+
+**The Kalman filters** (Qian and Su, ICRA 2002) keep the state ``x = vec(J)`` (the
+rows of ``J`` stacked, ``M N`` entries) under a random walk ``x_t = x_{t-1} + w``,
+``w ~ N(0, q I)``, measured by ``ds = H x + v``, ``H = I_M (kron) dq^T``,
+``v ~ N(0, diag(r))`` (``r`` per feature row).  With a per-row noise the covariance
+of ``x`` stays block diagonal, one ``N x N`` block a feature row, so every filter
+here holds ``P`` as ``(M, N, N)`` and costs ``O(M N^2)`` a step (a dense
+``MN x MN`` update would cost ``O(M^3 N^3)``).  ``J`` row ``i`` is the state block
+of row ``i``: its innovation covariance is the scalar ``dq^T P_i dq + r_i``.
+
+- :func:`kf_update`: the Kalman filter (predict ``P + q I``, update, Joseph form).
+- :func:`mckf_update`: the maximum-correntropy Kalman filter (Chen, Liu, Zhao and
+  Principe, Automatica 2017; used for UVS by Ren and Li): the prior and the
+  measurement are whitened by Cholesky factors ``B_p``, ``B_r``; each whitened
+  residual ``e`` gets the Gaussian-kernel weight ``G(e) = exp(-e^2 / (2 sigma^2))``;
+  ``P~ = B_p C_x^-1 B_p^T``, ``R~ = B_r C_y^-1 B_r^T`` give the gain, and the state is
+  iterated to a fixed point (relative change ``<= tol``, at most ``max_iter``
+  passes); the covariance then takes the Joseph form with the gain and the true ``R``.
+- :func:`rmckf_update`: its regularised variant (the public uncalibrated-visual-
+  servoing code's ``GMCKF``): only the measurement residuals are weighted,
+  ``R~ = B_r (C_y + eps^2 I)^-1 B_r^T`` (``eps`` = :data:`RMCKF_EPS` keeps ``R~``
+  finite for a rejected row), iterated to a fixed point as MCKF (one pass is the
+  public code's).
+- :func:`dynamic_broyden_update`: Piepmeier's dynamic Broyden update for a moving
+  target, ``J <- J + alpha (ds - J dq - ds_target) dq^T / (dq^T dq)``, where
+  ``ds_target`` is the part of ``ds`` caused by the target's own motion.
+
+Broyden with a forgetting factor is the exponentially weighted RLS of Hosoda and
+Asada, :func:`vmj.servo.secant.rls_update`.
+
+A motion with ``||dq|| <= MIN_STEP`` (or a non-finite one) measures nothing: the
+filters then only predict (``P + q I``).  A feature row with a non-finite ``ds`` (a
+lost marker) is not measured this step: its block is only predicted.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from vmj._types import Array, BoolArray
+from vmj.params import Interval, Table, check
+from vmj.servo.secant import MIN_STEP
+
+__all__ = [
+    "FILTER_CONSTRAINTS",
+    "KERNEL_FLOOR",
+    "RMCKF_EPS",
+    "dynamic_broyden_update",
+    "kf_update",
+    "mckf_update",
+    "prior_blocks",
+    "rmckf_update",
+]
+
+#: the regulariser of RMCKF's measurement weights (the public code's 0.001)
+RMCKF_EPS = 1e-3
+#: the smallest state weight of MCKF (``C_x`` is inverted: a weight of 0 would make
+#: ``P~`` infinite)
+KERNEL_FLOOR = 1e-12
+
+_POSITIVE = [Interval(float, 0, None, closed="neither")]
+
+#: the rules of the filters' parameters
+FILTER_CONSTRAINTS: Table = {
+    "process_noise": [Interval(float, 0, None)],
+    "measurement_noise": _POSITIVE,
+    "kernel_bw": _POSITIVE,
+    "fpi_tol": _POSITIVE,
+    "fpi_max_iter": [Interval(int, 1, None)],
+}
+
+
+def prior_blocks(M: int, N: int, variance: float) -> Array:
+    """The initial covariance ``(M, N, N)``: ``variance * I`` for every row."""
+    return np.broadcast_to(variance * np.eye(N), (M, N, N)).copy()
+
+
+def _measured(dq: Array, ds: Array) -> BoolArray | None:
+    """The feature rows this motion measures; None when it measures nothing."""
+    if not (np.all(np.isfinite(dq)) and np.linalg.norm(dq) > MIN_STEP):
+        return None
+    ok: BoolArray = np.isfinite(ds)
+    return ok if bool(ok.any()) else None
+
+
+def _predict(P: Array, q: float) -> Array:
+    Pp: Array = P + q * np.eye(P.shape[-1])
+    return Pp
+
+
+def _joseph(Pp: Array, K: Array, dq: Array, r: Array) -> Array:
+    """``(I - K dq^T) P (I - K dq^T)^T + K r K^T`` per block."""
+    A = np.eye(Pp.shape[-1])[None] - K[:, :, None] * dq[None, None, :]
+    P: Array = A @ Pp @ A.transpose(0, 2, 1) + r[:, None, None] * (K[:, :, None] * K[:, None, :])
+    return 0.5 * (P + P.transpose(0, 2, 1))
+
+
+def _inputs(J: Array, P: Array, dq: Array, ds: Array, r: float | Array) -> tuple[Array, ...]:
+    J = np.asarray(J, dtype=np.float64)
+    P = np.asarray(P, dtype=np.float64)
+    dq = np.asarray(dq, dtype=np.float64)
+    ds = np.asarray(ds, dtype=np.float64)
+    rr = np.broadcast_to(np.asarray(r, dtype=np.float64), (J.shape[0],))
+    return J, P, dq, ds, rr
+
+
+def kf_update(
+    J: Array, P: Array, dq: Array, ds: Array, q: float, r: float | Array
+) -> tuple[Array, Array]:
+    """One Kalman step of ``(J (M, N), P (M, N, N))``; returns new arrays."""
+    J, P, dq, ds, rr = _inputs(J, P, dq, ds, r)
+    Pp = _predict(P, q)
+    rows = _measured(dq, ds)
+    if rows is None:
+        return J.copy(), Pp
+    Pdq = Pp @ dq  # (M, N)
+    K = Pdq / (Pdq @ dq + rr)[:, None]
+    K[~rows] = 0.0
+    y = np.where(rows, ds - J @ dq, 0.0)
+    return J + K * y[:, None], _joseph(Pp, K, dq, rr)
+
+
+def _kernel(e: Array, bw: float) -> Array:
+    w: Array = np.exp(-(e * e) / (2.0 * bw * bw))
+    return w
+
+
+def _fixed_point(
+    J: Array, y: Array, gain: Callable[[Array], Array], tol: float, max_iter: int
+) -> tuple[Array, Array, int]:
+    """Iterate ``x = x^- + K(x) (z - H x^-)`` from ``x = x^-`` until the relative change
+    is ``<= tol`` (at most ``max_iter`` passes); ``(x, K, passes)``."""
+    x = J
+    K = np.zeros_like(J)
+    for n in range(1, max_iter + 1):
+        K = gain(x)
+        x_new = J + K * y[:, None]
+        change = np.linalg.norm(x_new - x) / max(float(np.linalg.norm(x)), np.finfo(float).tiny)
+        x = x_new
+        if change <= tol:
+            return x, K, n
+    return x, K, max_iter
+
+
+def mckf_update(
+    J: Array,
+    P: Array,
+    dq: Array,
+    ds: Array,
+    q: float,
+    r: float | Array,
+    bw: float,
+    tol: float = 0.01,
+    max_iter: int = 100,
+) -> tuple[Array, Array, int]:
+    """One maximum-correntropy Kalman step; ``(J, P, fixed-point passes)``."""
+    check("kernel_bw", bw, FILTER_CONSTRAINTS["kernel_bw"])
+    J, P, dq, ds, rr = _inputs(J, P, dq, ds, r)
+    Pp = _predict(P, q)
+    rows = _measured(dq, ds)
+    if rows is None:
+        return J.copy(), Pp, 0
+    L = np.linalg.cholesky(Pp)  # B_p, block by block
+    L_inv = np.linalg.inv(L)
+    Ltdq = np.einsum("mji,j->mi", L, dq)  # B_p^T dq per row
+    sr = np.sqrt(rr)
+    z = np.where(rows, ds, 0.0)
+
+    def gain(x: Array) -> Array:
+        e_x = np.einsum("mij,mj->mi", L_inv, J - x)  # B_p^-1 (x^- - x)
+        e_y = (z - x @ dq) / sr  # B_r^-1 (z - H x)
+        c_x = np.maximum(_kernel(e_x, bw), KERNEL_FLOOR)
+        c_y = np.where(rows, _kernel(e_y, bw), 0.0)
+        Pdq = np.einsum("mij,mj->mi", L, Ltdq / c_x)  # P~ dq
+        # K = P~ dq / (dq^T P~ dq + r / c_y), written with c_y as a factor (c_y = 0: K = 0)
+        K: Array = (c_y[:, None] * Pdq) / (c_y * np.einsum("mi,mi->m", Ltdq, Ltdq / c_x) + rr)[
+            :, None
+        ]
+        return K
+
+    y = np.where(rows, ds - J @ dq, 0.0)
+    x, K, n = _fixed_point(J, y, gain, tol, max_iter)
+    return x, _joseph(Pp, K, dq, rr), n
+
+
+def rmckf_update(
+    J: Array,
+    P: Array,
+    dq: Array,
+    ds: Array,
+    q: float,
+    r: float | Array,
+    bw: float,
+    tol: float = 0.01,
+    max_iter: int = 100,
+    eps: float = RMCKF_EPS,
+) -> tuple[Array, Array, int]:
+    """One regularised maximum-correntropy Kalman step; ``(J, P, fixed-point passes)``."""
+    check("kernel_bw", bw, FILTER_CONSTRAINTS["kernel_bw"])
+    J, P, dq, ds, rr = _inputs(J, P, dq, ds, r)
+    Pp = _predict(P, q)
+    rows = _measured(dq, ds)
+    if rows is None:
+        return J.copy(), Pp, 0
+    Pdq = Pp @ dq
+    dPd = Pdq @ dq
+    sr = np.sqrt(rr)
+    z = np.where(rows, ds, 0.0)
+
+    def gain(x: Array) -> Array:
+        c_y = np.where(rows, _kernel((z - x @ dq) / sr, bw) + eps * eps, 0.0)
+        K: Array = (c_y[:, None] * Pdq) / (c_y * dPd + rr)[:, None]
+        return K
+
+    y = np.where(rows, ds - J @ dq, 0.0)
+    x, K, n = _fixed_point(J, y, gain, tol, max_iter)
+    return x, _joseph(Pp, K, dq, rr), n
+
+
+def dynamic_broyden_update(
+    J: Array, dq: Array, ds: Array, ds_target: Array, alpha: float = 1.0
+) -> Array:
+    """Piepmeier's dynamic Broyden step: the secant of ``ds - ds_target`` (``(M,)``,
+    the feature change the target's own motion caused); returns a new array."""
+    J = np.asarray(J, dtype=np.float64)
+    dq = np.asarray(dq, dtype=np.float64)
+    d = np.asarray(ds, dtype=np.float64) - np.asarray(ds_target, dtype=np.float64)
+    nq = float(dq @ dq)
+    if not np.sqrt(nq) > MIN_STEP or not (np.all(np.isfinite(dq)) and np.all(np.isfinite(d))):
+        return J.copy()
+    return J + (alpha / nq) * np.outer(d - J @ dq, dq)
