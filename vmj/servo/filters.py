@@ -40,11 +40,12 @@ lost marker) is not measured this step: its block is only predicted.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
 from vmj._types import Array, BoolArray
-from vmj.params import Interval, Table, check
+from vmj.params import Interval, Table
 from vmj.servo.secant import MIN_STEP
 
 __all__ = [
@@ -81,53 +82,58 @@ def prior_blocks(M: int, N: int, variance: float) -> Array:
     return np.broadcast_to(variance * np.eye(N), (M, N, N)).copy()
 
 
+# the parameters are checked once, by the options (FILTER_CONSTRAINTS), not every step
+
+
 def _measured(dq: Array, ds: Array) -> BoolArray | None:
     """The feature rows this motion measures; None when it measures nothing."""
-    if not (np.all(np.isfinite(dq)) and np.linalg.norm(dq) > MIN_STEP):
+    nq = float(dq @ dq)
+    if not (np.isfinite(nq) and nq > MIN_STEP * MIN_STEP):
         return None
     ok: BoolArray = np.isfinite(ds)
     return ok if bool(ok.any()) else None
 
 
-def _predict(P: Array, q: float) -> Array:
-    Pp: Array = P + q * np.eye(P.shape[-1])
-    return Pp
+def _joseph(Pp: Array, K: Array, u: Array, dq: Array, r: Array) -> Array:
+    """``(I - K dq^T) Pp (I - K dq^T)^T + r K K^T`` per block, expanded with
+    ``u = Pp dq``: ``Pp - K u^T - u K^T + (dq^T u + r) K K^T`` (no matrix products)."""
+    Ku = K[:, :, None] * u[:, None, :]
+    c = u @ dq + r
+    P: Array = Pp - Ku - Ku.transpose(0, 2, 1) + c[:, None, None] * (K[:, :, None] * K[:, None, :])
+    return P
 
 
-def _joseph(Pp: Array, K: Array, dq: Array, r: Array) -> Array:
-    """``(I - K dq^T) P (I - K dq^T)^T + K r K^T`` per block."""
-    A = np.eye(Pp.shape[-1])[None] - K[:, :, None] * dq[None, None, :]
-    P: Array = A @ Pp @ A.transpose(0, 2, 1) + r[:, None, None] * (K[:, :, None] * K[:, None, :])
-    return 0.5 * (P + P.transpose(0, 2, 1))
-
-
-def _inputs(J: Array, P: Array, dq: Array, ds: Array, r: float | Array) -> tuple[Array, ...]:
+def _inputs(
+    J: Array, P: Array, dq: Array, ds: Array, q: float, r: float | Array
+) -> tuple[Array, Array, Array, Array, Array]:
+    """The arrays as float64, ``r`` per row, and the predicted covariance ``P + q I``."""
     J = np.asarray(J, dtype=np.float64)
-    P = np.asarray(P, dtype=np.float64)
+    Pp = np.asarray(P, dtype=np.float64) + q * np.eye(J.shape[1])
     dq = np.asarray(dq, dtype=np.float64)
     ds = np.asarray(ds, dtype=np.float64)
     rr = np.broadcast_to(np.asarray(r, dtype=np.float64), (J.shape[0],))
-    return J, P, dq, ds, rr
+    return J, Pp, dq, ds, rr
 
 
 def kf_update(
     J: Array, P: Array, dq: Array, ds: Array, q: float, r: float | Array
 ) -> tuple[Array, Array]:
     """One Kalman step of ``(J (M, N), P (M, N, N))``; returns new arrays."""
-    J, P, dq, ds, rr = _inputs(J, P, dq, ds, r)
-    Pp = _predict(P, q)
+    J, Pp, dq, ds, rr = _inputs(J, P, dq, ds, q, r)
     rows = _measured(dq, ds)
     if rows is None:
         return J.copy(), Pp
-    Pdq = Pp @ dq  # (M, N)
-    K = Pdq / (Pdq @ dq + rr)[:, None]
-    K[~rows] = 0.0
-    y = np.where(rows, ds - J @ dq, 0.0)
-    return J + K * y[:, None], _joseph(Pp, K, dq, rr)
+    u = Pp @ dq  # (M, N)
+    K = u / (u @ dq + rr)[:, None]
+    y = ds - J @ dq
+    if not rows.all():
+        K[~rows] = 0.0
+        y[~rows] = 0.0
+    return J + K * y[:, None], _joseph(Pp, K, u, dq, rr)
 
 
 def _kernel(e: Array, bw: float) -> Array:
-    w: Array = np.exp(-(e * e) / (2.0 * bw * bw))
+    w: Array = np.exp((e * e) * (-0.5 / (bw * bw)))
     return w
 
 
@@ -138,14 +144,24 @@ def _fixed_point(
     is ``<= tol`` (at most ``max_iter`` passes); ``(x, K, passes)``."""
     x = J
     K = np.zeros_like(J)
+    tiny = np.finfo(float).tiny
     for n in range(1, max_iter + 1):
         K = gain(x)
         x_new = J + K * y[:, None]
-        change = np.linalg.norm(x_new - x) / max(float(np.linalg.norm(x)), np.finfo(float).tiny)
+        d = x_new - x
+        change = np.sqrt(float(np.vdot(d, d)) / max(float(np.vdot(x, x)), tiny))
         x = x_new
         if change <= tol:
             return x, K, n
     return x, K, max_iter
+
+
+def _residual(J: Array, dq: Array, ds: Array, rows: BoolArray) -> tuple[Array, Array]:
+    """``(z, y)``: the measurement with unmeasured rows at 0, and the prior's innovation."""
+    if rows.all():
+        return ds, ds - J @ dq
+    z = np.where(rows, ds, 0.0)
+    return z, np.where(rows, ds - J @ dq, 0.0)
 
 
 def mckf_update(
@@ -160,33 +176,34 @@ def mckf_update(
     max_iter: int = 100,
 ) -> tuple[Array, Array, int]:
     """One maximum-correntropy Kalman step; ``(J, P, fixed-point passes)``."""
-    check("kernel_bw", bw, FILTER_CONSTRAINTS["kernel_bw"])
-    J, P, dq, ds, rr = _inputs(J, P, dq, ds, r)
-    Pp = _predict(P, q)
+    J, Pp, dq, ds, rr = _inputs(J, P, dq, ds, q, r)
     rows = _measured(dq, ds)
     if rows is None:
         return J.copy(), Pp, 0
-    L = np.linalg.cholesky(Pp)  # B_p, block by block
-    L_inv = np.linalg.inv(L)
-    Ltdq = np.einsum("mji,j->mi", L, dq)  # B_p^T dq per row
-    sr = np.sqrt(rr)
-    z = np.where(rows, ds, 0.0)
+    u = Pp @ dq
+    inv_sr = 1.0 / np.sqrt(rr)
+    z, y = _residual(J, dq, ds, rows)
+    on = rows.astype(np.float64)
+    whiten: list[Any] = []  # B_p, B_p^-1, B_p^T dq: made when a pass needs them
 
     def gain(x: Array) -> Array:
-        e_x = np.einsum("mij,mj->mi", L_inv, J - x)  # B_p^-1 (x^- - x)
-        e_y = (z - x @ dq) / sr  # B_r^-1 (z - H x)
-        c_x = np.maximum(_kernel(e_x, bw), KERNEL_FLOOR)
-        c_y = np.where(rows, _kernel(e_y, bw), 0.0)
-        Pdq = np.einsum("mij,mj->mi", L, Ltdq / c_x)  # P~ dq
-        # K = P~ dq / (dq^T P~ dq + r / c_y), written with c_y as a factor (c_y = 0: K = 0)
-        K: Array = (c_y[:, None] * Pdq) / (c_y * np.einsum("mi,mi->m", Ltdq, Ltdq / c_x) + rr)[
-            :, None
-        ]
+        c_y = on * _kernel((z - x @ dq) * inv_sr, bw)  # of B_r^-1 (z - H x)
+        if x is J:  # the first pass: B_p^-1 (x^- - x) = 0, every state weight is 1
+            Pdq, dPd = u, u @ dq
+        else:
+            if not whiten:
+                L = np.linalg.cholesky(Pp)  # B_p, block by block
+                whiten.extend((L, np.linalg.inv(L), (dq @ L)[:, :, None]))
+            L, L_inv, Ltdq = whiten
+            e_x = L_inv @ (J - x)[:, :, None]  # B_p^-1 (x^- - x)
+            w = Ltdq / np.maximum(_kernel(e_x, bw), KERNEL_FLOOR)
+            Pdq, dPd = (L @ w)[:, :, 0], (Ltdq * w).sum(axis=(1, 2))  # P~ dq, dq^T P~ dq
+        # K = P~ dq / (dq^T P~ dq + r / c_y), with c_y as a factor (c_y = 0: K = 0)
+        K: Array = (c_y[:, None] * Pdq) / (c_y * dPd + rr)[:, None]
         return K
 
-    y = np.where(rows, ds - J @ dq, 0.0)
     x, K, n = _fixed_point(J, y, gain, tol, max_iter)
-    return x, _joseph(Pp, K, dq, rr), n
+    return x, _joseph(Pp, K, u, dq, rr), n
 
 
 def rmckf_update(
@@ -202,25 +219,23 @@ def rmckf_update(
     eps: float = RMCKF_EPS,
 ) -> tuple[Array, Array, int]:
     """One regularised maximum-correntropy Kalman step; ``(J, P, fixed-point passes)``."""
-    check("kernel_bw", bw, FILTER_CONSTRAINTS["kernel_bw"])
-    J, P, dq, ds, rr = _inputs(J, P, dq, ds, r)
-    Pp = _predict(P, q)
+    J, Pp, dq, ds, rr = _inputs(J, P, dq, ds, q, r)
     rows = _measured(dq, ds)
     if rows is None:
         return J.copy(), Pp, 0
-    Pdq = Pp @ dq
-    dPd = Pdq @ dq
-    sr = np.sqrt(rr)
-    z = np.where(rows, ds, 0.0)
+    u = Pp @ dq
+    dPd = u @ dq
+    inv_sr = 1.0 / np.sqrt(rr)
+    z, y = _residual(J, dq, ds, rows)
+    on = rows.astype(np.float64)
 
     def gain(x: Array) -> Array:
-        c_y = np.where(rows, _kernel((z - x @ dq) / sr, bw) + eps * eps, 0.0)
-        K: Array = (c_y[:, None] * Pdq) / (c_y * dPd + rr)[:, None]
+        c_y = on * (_kernel((z - x @ dq) * inv_sr, bw) + eps * eps)
+        K: Array = (c_y[:, None] * u) / (c_y * dPd + rr)[:, None]
         return K
 
-    y = np.where(rows, ds - J @ dq, 0.0)
     x, K, n = _fixed_point(J, y, gain, tol, max_iter)
-    return x, _joseph(Pp, K, dq, rr), n
+    return x, _joseph(Pp, K, u, dq, rr), n
 
 
 def dynamic_broyden_update(
