@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import functools
 import re
+from collections.abc import Callable, MutableMapping
 from importlib import metadata
 from typing import Any
 
 from vmj.errors import VmjError
 
-__all__ = ["GROUPS", "PluginError", "load", "names"]
+__all__ = ["GROUPS", "PluginError", "check_name", "extend", "load", "names"]
 
 #: the entry-point groups vmj reads, and what each adds
 GROUPS: dict[str, str] = {
@@ -82,3 +83,35 @@ def load(group: str, name: str) -> Any:
     except Exception as e:  # any failure of foreign code is the plugin's, said in one line
         first = str(e).splitlines()[0] if str(e) else ""
         raise PluginError(f"{_describe(ep)} failed to load: {type(e).__name__}: {first}") from None
+
+
+def extend(
+    group: str,
+    registry: MutableMapping[str, Any],
+    kind: type,
+    add: Callable[[Any], object] | None = None,
+) -> None:
+    """Add every plugin of ``group`` to ``registry``: each points to an instance of
+    ``kind`` or to a subclass (instantiated with no arguments) whose ``name`` is the
+    plugin's; ``add`` (given the instance) registers it instead of ``registry[name] =``."""
+    for name in names(group):
+        check_name(group, name, tuple(registry))
+        obj = load(group, name)
+        ep = next(e for e in _entry_points(group) if e.name == name)
+        try:
+            item = obj() if isinstance(obj, type) and issubclass(obj, kind) else obj
+        except Exception as e:
+            raise PluginError(f"{_describe(ep)}: {type(obj).__name__}() failed: {e}") from None
+        if not isinstance(item, kind):
+            raise PluginError(
+                f"{_describe(ep)} is {obj!r}, not a {kind.__module__}.{kind.__name__}"
+            )
+        if getattr(item, "name", None) != name:
+            raise PluginError(
+                f"{_describe(ep)}: its object is named {getattr(item, 'name', None)!r}; "
+                f"set name = {name!r}"
+            )
+        if add is None:
+            registry[name] = item
+        else:
+            add(item)

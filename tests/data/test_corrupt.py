@@ -204,7 +204,7 @@ def test_foreign_and_missing_inputs(tmp_path: Path, vmj: RunVmj) -> None:
         (
             {"kind": "glare"},
             "kind",
-            "kind must be one of occlusion, mistracking, frame, swap, got 'glare'",
+            "kind must be one of occlusion, mistracking, frame, swap, impulsive, got 'glare'",
         ),
         ({"fraction": 1.5}, "fraction", "fraction must be a finite number in [0, 1], got 1.5"),
         ({"fraction": float("nan")}, "fraction", "got nan"),
@@ -236,6 +236,7 @@ def test_the_rules_table_names_the_parameters_of_the_file() -> None:
         "mistracking": 2,
         "frame": 3,
         "swap": 4,
+        "impulsive": 5,
     }
     for kind in KINDS:  # every kind the kernels know is a type the table admits
         assert any(c is not None and c.is_satisfied_by(kind) for c in CORRUPT_CONSTRAINTS["kind"])

@@ -104,7 +104,7 @@ def _check_corruption(
     n_vis = v0[new].sum(axis=1)
     eligible = np.where(n_vis > 0, n_vis, L)
     markers = min(c["markers"], L)
-    if c["kind"] == "frame":
+    if c["kind"] in ("frame", "impulsive"):
         want = eligible
     elif c["kind"] == "occlusion":  # occluding a marker already lost changes nothing
         want = np.where(n_vis > 0, np.minimum(markers, n_vis), 0)
@@ -207,5 +207,6 @@ def test_the_kernel_changes_only_the_marked_markers_of_its_rows(
         eligible = np.where(n_vis >= 2, n_vis, 0)
     else:
         eligible = np.where(n_vis > 0, n_vis, L)
-    want = eligible if c["kind"] == "frame" else np.minimum(markers, eligible)
+    whole = c["kind"] in ("frame", "impulsive")
+    want = eligible if whole else np.minimum(markers, eligible)
     np.testing.assert_array_equal(out.marker_mask.sum(axis=1), want)

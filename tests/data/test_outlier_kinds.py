@@ -79,8 +79,11 @@ def test_the_registry_holds_the_codes_of_the_files() -> None:
         ("mistracking", 2),
         ("frame", 3),
         ("swap", 4),
+        ("impulsive", 5),
     ]
-    assert code_names() == {0: "none", 1: "occlusion", 2: "mistracking", 3: "frame", 4: "swap"}
+    assert code_names() == {
+        0: "none", 1: "occlusion", 2: "mistracking", 3: "frame", 4: "swap", 5: "impulsive"
+    }  # fmt: skip
     assert kind_label("occlusion") == "Type-1 (occlusion)"
     assert kind_label("occlusion+swap") == "occlusion+swap"  # a file's text, shown as written
 
@@ -187,3 +190,25 @@ def test_the_cli_takes_a_registered_kind(tmp_path: Path, memory: Path) -> None:
     assert r.returncode == 0, r.stderr
     assert '"offset": 100' in r.stdout and "100 of 400 rows corrupted (offset)" in r.stderr
     assert np.count_nonzero(io.read_table(out).columns["outlier"] == 9) == 100
+
+
+def test_impulsive_hits_every_visible_coordinate_by_plus_or_minus_the_shift() -> None:
+    from vmj.data.outliers import corrupt_rows
+
+    rng = np.random.default_rng(3)
+    s = rng.uniform(50, 500, (40, 8))
+    vis = np.ones((40, 4), dtype=bool)
+    vis[0, 1] = False
+    s[0, 2:4] = 0.0
+    c = corrupt_rows(s, vis, np.arange(40), KINDS["impulsive"], np.random.default_rng(7), 20.0)
+    d = (c.s - s).reshape(40, 4, 2)
+    assert np.array_equal(d[0, 1], [0.0, 0.0]) and np.array_equal(c.visible, vis)
+    hit = np.abs(d[vis])
+    assert np.all(np.abs(hit - 20.0) < 5.0)  # 20 px, spread sd 1 px
+    signs = np.sign(d[vis]).ravel()
+    assert 0.4 < np.mean(signs > 0) < 0.6
+    # the draws: the signs, then the spread, from the generator given
+    g = np.random.default_rng(7)
+    g.random((0, 40))  # a kind without per-marker draws draws no markers
+    kick = g.choice(np.array([-1.0, 1.0]), (40, 4, 2)) * 20.0 + g.normal(0, 1.0, (40, 4, 2))
+    np.testing.assert_allclose(d[vis], kick[vis], rtol=0, atol=1e-9)

@@ -8,8 +8,7 @@ code, the reports and the sweeps all read the registry, so a new kind is one sub
 here decorated with :func:`register` (and a row of ``docs/data-format.md``).  The kinds
 act on picked rows of a feature array ``s (P, 2L)`` (``u0, v0, u1, v1, ...``) and its
 visibility ``visible (P, L)``: occlusion (Type-1), mistracking (Type-2), frame (the
-whole frame shifted) and swap (a marker in its neighbour's place).
-
+whole frame shifted), swap (a marker in its neighbour's place) and impulsive noise.
 Pure functions: arrays in, arrays out, randomness from the Generator passed in.
 """
 
@@ -21,6 +20,7 @@ from typing import ClassVar, TypeVar
 
 import numpy as np
 
+from vmj import plugins
 from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
 from vmj.params import SEED, InstanceOf, Interval, OneOf, Table, check
@@ -239,6 +239,22 @@ class Swap(OutlierKind):
             )
 
 
+@register
+class Impulsive(OutlierKind):
+    """Impulses (the RMCKF code's bimodal mixture): each u, v of every eligible marker gets
+    ``+-shift_px`` (``rng.choice``) plus ``N(0, shift_px / 20)`` (``rng.normal``)."""
+
+    name, code, label, shifts, per_marker = "impulsive", 5, "impulsive noise", True, False
+    help = "every marker's u and v hit by +-shift impulses"
+
+    def corrupt(self, rows: Picked, rng: np.random.Generator, shift_px: float) -> None:
+        kick = rng.choice(np.array([-1.0, 1.0]), rows.uv.shape) * shift_px
+        kick += rng.normal(0.0, shift_px / 20.0, rows.uv.shape)
+        np.add(rows.uv, kick, out=rows.uv, where=rows.mask[:, :, None])
+
+
+plugins.extend("vmj.outlier_kinds", KINDS, OutlierKind, lambda k: register(type(k)))  # plugins
+
 #: the kinds of the paper and beyond, by their registered instances
 OCCLUSION, MISTRACKING, FRAME, SWAP = (
     KINDS[n] for n in ("occlusion", "mistracking", "frame", "swap")
@@ -282,11 +298,8 @@ class Corruption:
 
 
 def visible_from_features(s: Array) -> BoolArray:
-    """Markers whose ``(u, v)`` is not exactly ``(0, 0)``: the lost-marker convention.
-
-    ``s`` is ``(..., M)`` with ``M`` even; the result is ``(..., M // 2)``.  A lost
-    (or occluded) marker's features are set to 0 by the sources and by occlusion.
-    """
+    """Markers whose ``(u, v)`` is not exactly ``(0, 0)`` (``s (..., M)`` to ``(..., M // 2)``):
+    the lost-marker convention (the sources and occlusion set a lost marker's to 0)."""
     vis: BoolArray = ~((s[..., 0::2] == 0.0) & (s[..., 1::2] == 0.0))
     return vis
 
@@ -311,11 +324,8 @@ def candidate_rows(
 ) -> IntArray:
     """The rows (among ``candidates``, default all) that an outlier of ``kind`` can change
     (:meth:`OutlierKind.can_change`: every row, for swap those with two visible markers)."""
-    pool = (
-        np.arange(visible.shape[0], dtype=np.int64)
-        if candidates is None
-        else np.asarray(candidates, dtype=np.int64)
-    )
+    pool = np.arange(visible.shape[0]) if candidates is None else np.asarray(candidates)
+    pool = pool.astype(np.int64)
     if kind.min_visible:
         pool = pool[kind.can_change(visible[pool])]
     return pool
@@ -351,9 +361,7 @@ def _check_request(
         raise VmjError(f"cannot corrupt {markers} markers a row: the features make {L} markers")
     if rows.ndim != 1 or (rows.size and (rows.min() < 0 or rows.max() >= P)):
         raise VmjError(f"rows must be indices of the {P} rows")
-    seen = np.zeros(P, dtype=bool)
-    seen[rows] = True
-    if np.count_nonzero(seen) != rows.size:
+    if np.unique(rows).size != rows.size:
         raise VmjError("rows must be distinct")
 
 

@@ -33,6 +33,7 @@ from itertools import combinations_with_replacement
 
 import numpy as np
 
+from vmj import plugins
 from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
 from vmj.estimation.result import F_NON_FINITE, Fit, stack_flags
@@ -121,6 +122,8 @@ MODELS: dict[str, Model] = {
     "quadratic": Model("quadratic", intercept=True, order=2, scale="residual"),
     "cubic": Model("cubic", intercept=True, order=3, scale="residual"),
 }
+# the models installed plugins add (entry-point group ``vmj.models``: a Model)
+plugins.extend("vmj.models", MODELS, Model)
 #: chosen with K from the memory by the held-out criterion (:mod:`vmj.estimation.kselect`)
 AUTO = "auto"
 #: the values of ``--model``

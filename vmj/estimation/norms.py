@@ -23,6 +23,7 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import ArrayLike
 
+from vmj import plugins
 from vmj._types import Array
 
 __all__ = [
@@ -254,6 +255,8 @@ NORMS: dict[str, Norm] = {
     "gm": GemanMcClure(),
     "cauchy": Cauchy(),
 }
+# the norms installed plugins add (entry-point group ``vmj.norms``: a Norm, numpy only)
+plugins.extend("vmj.norms", NORMS, Norm)
 
 
 def report_order() -> tuple[str, ...]:
