@@ -7,9 +7,14 @@ extension, e.g.::
     [project.entry-points."vmj.jacobian_sources"]
     my-filter = "my_package.module:MyFilter"
 
-The names are read once (:func:`names`, without importing the plugin); each object is
-imported when it is first used (:func:`load`), and a plugin that fails to import, or
-whose name collides with one of vmj's, is one :class:`~vmj.errors.VmjError` naming it.
+The names are read once (:func:`names`, without importing the plugin).  A Jacobian
+source is imported when a run first uses it (:func:`load`); a norm, a model or an
+outlier kind is imported while its registry's module is (:func:`extend`: the names
+derived from the registry, such as the methods ``irls-<norm>``, include it), so its
+module imports only the module of its base class (``vmj.estimation.norms``,
+``vmj.estimation.models``, ``vmj.data.outliers``), nothing that imports the registry's
+users.  A plugin that fails to import, or whose name is one of vmj's, is one
+:class:`~vmj.errors.VmjError` naming it.
 
 Foundation: imports nothing of vmj but :mod:`vmj.errors`.
 """
@@ -85,6 +90,33 @@ def load(group: str, name: str) -> Any:
         raise PluginError(f"{_describe(ep)} failed to load: {type(e).__name__}: {first}") from None
 
 
+def _add(
+    group: str,
+    name: str,
+    registry: MutableMapping[str, Any],
+    kind: type,
+    add: Callable[[Any], object] | None,
+) -> None:
+    check_name(group, name, tuple(registry))
+    obj = load(group, name)
+    ep = next(e for e in _entry_points(group) if e.name == name)
+    try:
+        item = obj() if isinstance(obj, type) and issubclass(obj, kind) else obj
+    except Exception as e:
+        raise PluginError(f"{_describe(ep)}: {type(obj).__name__}() failed: {e}") from None
+    if not isinstance(item, kind):
+        raise PluginError(f"{_describe(ep)} is {obj!r}, not a {kind.__module__}.{kind.__name__}")
+    if getattr(item, "name", None) != name:
+        raise PluginError(
+            f"{_describe(ep)}: its object is named {getattr(item, 'name', None)!r}; "
+            f"set name = {name!r}"
+        )
+    if add is None:
+        registry[name] = item
+    else:
+        add(item)
+
+
 def extend(
     group: str,
     registry: MutableMapping[str, Any],
@@ -93,25 +125,8 @@ def extend(
 ) -> None:
     """Add every plugin of ``group`` to ``registry``: each points to an instance of
     ``kind`` or to a subclass (instantiated with no arguments) whose ``name`` is the
-    plugin's; ``add`` (given the instance) registers it instead of ``registry[name] =``."""
-    for name in names(group):
-        check_name(group, name, tuple(registry))
-        obj = load(group, name)
-        ep = next(e for e in _entry_points(group) if e.name == name)
-        try:
-            item = obj() if isinstance(obj, type) and issubclass(obj, kind) else obj
-        except Exception as e:
-            raise PluginError(f"{_describe(ep)}: {type(obj).__name__}() failed: {e}") from None
-        if not isinstance(item, kind):
-            raise PluginError(
-                f"{_describe(ep)} is {obj!r}, not a {kind.__module__}.{kind.__name__}"
-            )
-        if getattr(item, "name", None) != name:
-            raise PluginError(
-                f"{_describe(ep)}: its object is named {getattr(item, 'name', None)!r}; "
-                f"set name = {name!r}"
-            )
-        if add is None:
-            registry[name] = item
-        else:
-            add(item)
+    plugin's; ``add`` (given the instance) registers it instead of ``registry[name] =``.
+
+    """
+    for ep in _entry_points(group):
+        _add(group, ep.name, registry, kind, add)

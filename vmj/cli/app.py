@@ -121,12 +121,16 @@ def main(argv: list[str] | None = None) -> int:
     choices) is one line on stderr naming the command's help, exit code 2.
     """
     from vmj.data._run import run_context
+    from vmj.plugins import PluginError
 
     process = argv is None  # the process's own command: it ends when this returns
     argv = list(sys.argv[1:] if argv is None else argv)
     with run_context(["vmj", *argv]):  # the provenance's command line, for this call only
         try:
             return _run(argv)
+        except PluginError as e:  # a broken plugin met while the commands load
+            print(f"vmj: error: {e}", file=sys.stderr)
+            return 2
         finally:
             if process:
                 # free what reference cycles hold (an error's traceback keeps the frames of
