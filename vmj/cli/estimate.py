@@ -49,16 +49,37 @@ _D = EstimateOptions()
 _OPTIONS = {"method": "--estimator", "methods": "--estimator", "ks": "--k"}
 
 
-@command(app, "estimate", options=_OPTIONS, inputs=("memory", "queries"), outputs=("output",))
+_Output = Annotated[Path, typer.Option("-o", "--output", help="Results file (Parquet, long form).")]
+_Memory = Annotated[
+    Path | None, typer.Argument(help="Visual-motor memory (Parquet).", show_default=False)
+]
+_Queries = Annotated[
+    Path | None,
+    typer.Option("--queries", help="Query points (Parquet); J_i_j columns make them scored."),
+]
+_Online = Annotated[
+    Path | None,
+    typer.Option(
+        "--online",
+        help="Instead of MEMORY and --queries: a trajectory (Parquet rows in time order) the "
+        "online sources of vmj servo (--estimator kf,mckf,...) run along; rows with J_i_j "
+        "columns are scored.",
+    ),
+]
+
+
+@command(
+    app,
+    "estimate",
+    options=_OPTIONS,
+    inputs=("memory", "queries", "online"),
+    outputs=("output",),
+)
 def estimate_command(
-    memory: Annotated[Path, typer.Argument(help="Visual-motor memory (Parquet).")],
-    queries: Annotated[
-        Path,
-        typer.Option("--queries", help="Query points (Parquet); J_i_j columns make them scored."),
-    ],
-    output: Annotated[
-        Path, typer.Option("-o", "--output", help="Results file (Parquet, long form).")
-    ],
+    output: _Output,
+    memory: _Memory = None,
+    queries: _Queries = None,
+    online: _Online = None,
     estimator: MethodList = ",".join(_D.methods),
     k: OptionalKList = None,
     radius: Annotated[
@@ -106,6 +127,9 @@ def estimate_command(
     from vmj.data import io
     from vmj.estimation.batch import memory_corruption, run, summary
 
+    if online is not None or memory is None or queries is None:
+        _online(online, memory, queries, estimator, output, save_jacobians, json_out, quiet)
+        return
     ks, k_auto = _parse_k(k, radius)
     opts = EstimateOptions(
         k_auto=k_auto,
@@ -150,6 +174,47 @@ def estimate_command(
             f"wrote {output}: {len(res.method)} rows ({q_c.shape[0]} queries, "
             f"P={mem_q.shape[0]}, N={mem_q.shape[1]}, M={mem_s.shape[1]}); {dt:.2f} s"
         )
+
+
+def _online(
+    online: Path | None,
+    memory: Path | None,
+    queries: Path | None,
+    estimator: str,
+    output: Path,
+    save_jacobians: bool,
+    json_out: bool,
+    quiet: bool,
+) -> None:
+    """``--online TRAJECTORY``: the online sources along its rows, scored where it has J."""
+    from vmj.data import io
+    from vmj.estimation.batch import summary
+    from vmj.servo.offline import run_online
+
+    if online is None or memory is not None or queries is not None:
+        raise OptionError("give MEMORY and --queries, or --online TRAJECTORY (not both)")
+    io.check_writable(output)
+    traj = io.read_table(online, kind="trajectory")
+    io.check_finite(traj.s, f"{online}: feature columns s_*")
+    J_ref = traj.jacobians() if traj.has_reference else None
+    names = tuple(split_list(estimator, "--estimator", unique=True))
+    t0 = time.perf_counter()
+    res = run_online(names, traj.q, traj.s, J_ref)
+    step = {
+        "step": "estimate",
+        "online": True,
+        "estimators": list(names),
+        "scored": J_ref is not None,
+        "inputs": {"trajectory": {"path": str(online), "hash": io.file_hash(online)}},
+    }
+    io.write_table(output, res.columns(save_jacobians), io.provenance(step, [traj.provenance]))
+    rows = summary(res)
+    if json_out:
+        emit_json({"output": str(output), "trajectory_rows": int(traj.q.shape[0]),
+                   "scored": J_ref is not None, "summary": rows})  # fmt: skip
+    if not quiet:
+        _print_summary(rows, J_ref is not None)
+        info(f"wrote {output}: {len(res.method)} rows; {time.perf_counter() - t0:.2f} s")
 
 
 def _json_doc(

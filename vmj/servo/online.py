@@ -95,6 +95,11 @@ class OnlineSource:
         """Set up the state once the initial J ``(M, N)`` is known (nothing by default)."""
         return None
 
+    def start_from(self, J0: Array) -> None:
+        """Start from a given J ``(M, N)`` instead of probing."""
+        self.J = np.array(J0, dtype=np.float64)
+        self.begin(self.J)
+
     def update(self, dq: Array, ds: Array) -> None:
         """Update ``self.J`` from the motion ``dq`` ``(N,)`` and feature change ``ds``."""
         raise NotImplementedError

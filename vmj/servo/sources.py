@@ -259,6 +259,11 @@ class SecantSource:
         self.P = np.eye(N) / self.probe_step**2
         return 2 * N
 
+    def start_from(self, J0: Array) -> None:
+        """Start from a given J ``(M, N)`` instead of probing."""
+        self.J = np.array(J0, dtype=np.float64)
+        self.P = np.eye(self.J.shape[1]) / self.probe_step**2
+
     @property
     def memory_size(self) -> int:
         return 0
@@ -347,12 +352,17 @@ def make_jacobian_source(
     if kind == "memory":
         local = memory_estimator(opts) if estimator is None else estimator
         return MemorySource(local, memory, opts.probe_step, lower, upper, opts.warm_start)
-    if opts.estimator in ("broyden", "rls"):
-        return SecantSource(
-            opts.estimator == "rls", opts.alpha, opts.rho, opts.probe_step, lower, upper
-        )
-    if kind == "online":
-        return FILTER_SOURCES[opts.estimator](opts, lower, upper)
-    if kind == "plugin":
-        return plugin_source(opts.estimator)(opts, lower, upper)
+    if kind in ("online", "plugin"):
+        return online_source(opts, lower, upper)
     return AnalyticSource(scene)
+
+
+def online_source(opts: ServoOptions, lower: Array, upper: Array) -> SecantSource | OnlineSource:
+    """The online source ``opts.estimator`` names (a secant update, a filter, a plugin's
+    :class:`OnlineSource`), for joints within ``lower``, ``upper`` (its probing motions)."""
+    name = opts.estimator
+    if name in ("broyden", "rls"):
+        return SecantSource(name == "rls", opts.alpha, opts.rho, opts.probe_step, lower, upper)
+    if SOURCES[name].kind == "plugin":
+        return plugin_source(name)(opts, lower, upper)
+    return FILTER_SOURCES[name](opts, lower, upper)

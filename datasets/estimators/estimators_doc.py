@@ -1,0 +1,275 @@
+"""Write docs/estimators.md and its figure from the runs of datasets/estimators/estimators.sh.
+
+Usage: ``python3 estimators_doc.py OUT TRIALS PAGE FIGURE``: OUT holds one
+``vmj servo-stats`` per-trial file per task (``TASK.parquet``) and ``cost.jsonl`` (the
+``vmj servo --json`` lines of the cost runs); TRIALS is the pairs a cell the grid was
+run with (below 100 the page calls itself a reduced grid).  Every number of the page
+comes from those files or from vmj's own defaults; nothing is typed in.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from vmj.servo.filters import RMCKF_EPS
+from vmj.servo.options import ServoOptions
+from vmj.servo.registry import SOURCES
+from vmj.servo.stats import wilson_interval
+
+TASKS = {
+    "default": "default",
+    "reach-far-wam4": "reach-far",
+    "moving-target-wam4": "moving-target",
+    "sparse-memory-wam4": "sparse-memory",
+}
+CONDITIONS = {
+    "none": "clean",
+    "live:mistracking:0.2@0": "20 % mistracked",
+    "live:impulsive:0.2@0": "20 % impulsive",
+}
+FULL = 100
+
+Cell = dict[str, Any]
+
+
+def cells(out: Path) -> dict[tuple[str, str, str], Cell]:
+    """(task, condition, estimator) -> successes, trials, Wilson interval, median steps."""
+    found: dict[tuple[str, str, str], Cell] = {}
+    for task in TASKS:
+        t = pq.read_table(out / f"{task}.parquet").to_pydict()
+        groups: dict[tuple[str, str], list[int]] = {}
+        for i, (est, cond) in enumerate(zip(t["estimator"], t["condition"], strict=True)):
+            groups.setdefault((cond, est), []).append(i)
+        for (cond, est), rows in groups.items():
+            conv = [i for i in rows if t["converged"][i]]
+            low, high = wilson_interval(len(conv), len(rows))
+            steps = [t["steps"][i] for i in conv]
+            found[(task, cond, est)] = {
+                "successes": len(conv),
+                "trials": len(rows),
+                "rate": len(conv) / len(rows),
+                "low": low,
+                "high": high,
+                "steps": float(np.median(steps)) if steps else float("nan"),
+            }
+    return found
+
+
+def costs(out: Path) -> dict[str, float]:
+    """Median estimator time a step (ms) per estimator, over the cost runs."""
+    per: dict[str, list[float]] = {}
+    for line in (out / "cost.jsonl").read_text().splitlines():
+        if line.strip():
+            run = json.loads(line)
+            per.setdefault(run["estimator"], []).append(run["estimator_ms_per_step"])
+    return {e: float(np.median(v)) for e, v in per.items()}
+
+
+def _pct(c: Cell) -> str:
+    return f"{100 * c['rate']:.0f} % ({100 * c['low']:.0f}-{100 * c['high']:.0f})"
+
+
+def table(found: dict[tuple[str, str, str], Cell], ests: list[str], cost: dict[str, float]) -> str:
+    head = "| estimator | kind | cost (ms/step) |"
+    rule = "|---|---|---:|"
+    for task in TASKS.values():
+        for cond in CONDITIONS.values():
+            head += f" {task}, {cond} |"
+            rule += "---:|"
+    lines = [head, rule]
+    for e in ests:
+        row = f"| `{e}` | {SOURCES[e].kind} | {cost.get(e, float('nan')):.3f} |"
+        for task in TASKS:
+            for cond in CONDITIONS:
+                c = found[(task, cond, e)]
+                steps = "-" if np.isnan(c["steps"]) else f"{c['steps']:.0f}"
+                row += f" {_pct(c)}, {steps} |"
+        lines.append(row)
+    return "\n".join(lines)
+
+
+def words(found: dict[tuple[str, str, str], Cell], ests: list[str]) -> list[str]:
+    """Who wins where: the best estimator without the exact J, and those tied with it."""
+    out = []
+    learned = [e for e in ests if e != "analytic"]
+    for task, tname in TASKS.items():
+        parts = []
+        for cond, cname in CONDITIONS.items():
+            best = max(learned, key=lambda e: (found[(task, cond, e)]["rate"], e))
+            b = found[(task, cond, best)]
+            tied = [e for e in learned if e != best and found[(task, cond, e)]["high"] >= b["low"]]
+            tie = (
+                f"; tied within the intervals: {', '.join(f'`{e}`' for e in tied)}" if tied else ""
+            )
+            parts.append(f"{cname}: `{best}` {_pct(b)}{tie}")
+        out.append(f"- **{tname}** — " + ". ".join(parts) + ".")
+    return out
+
+
+def floor(found: dict[tuple[str, str, str], Cell]) -> list[str]:
+    """RMCKF against the plain Kalman filter, with impulsive noise or mistracking."""
+    lines, apart = [], []
+    for task, tname in TASKS.items():
+        for cond, cname in list(CONDITIONS.items())[1:]:
+            r, k = found[(task, cond, "rmckf")], found[(task, cond, "kf")]
+            sep = r["low"] > k["high"]
+            if sep:
+                apart.append(f"{tname}, {cname}")
+            lines.append(
+                f"| {tname} | {cname} | {_pct(r)} | {_pct(k)} | {'yes' if sep else 'no'} |"
+            )
+    head = [
+        "| task | condition | `rmckf` | `kf` | RMCKF above KF, intervals apart |",
+        "|---|---|---:|---:|---|",
+    ]
+    if apart:
+        verdict = (
+            "RMCKF reaches more goals than the plain Kalman filter, the Wilson intervals "
+            "apart, in: " + "; ".join(apart) + "."
+        )
+    else:
+        verdict = (
+            "RMCKF does not reach more goals than the plain Kalman filter with intervals apart "
+            "in any cell of this grid."
+        )
+    return [verdict, "", *head, *lines]
+
+
+def figure(found: dict[tuple[str, str, str], Cell], ests: list[str], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(TASKS), figsize=(16, 4.2), sharey=True)
+    x = np.arange(len(ests))
+    for ax, (task, tname) in zip(axes, TASKS.items(), strict=True):
+        for j, (cond, cname) in enumerate(CONDITIONS.items()):
+            c = [found[(task, cond, e)] for e in ests]
+            rate = np.array([v["rate"] for v in c])
+            err = np.array([[v["rate"] - v["low"] for v in c], [v["high"] - v["rate"] for v in c]])
+            ax.errorbar(x + 0.22 * (j - 1), 100 * rate, yerr=100 * err, fmt="o", ms=4,
+                        capsize=2, label=cname)  # fmt: skip
+        ax.set_title(tname)
+        ax.set_xticks(x, ests, rotation=70, fontsize=8)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].set_ylabel("goals reached (%), Wilson 95 %")
+    axes[-1].legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+
+
+def defaults() -> str:
+    d = ServoOptions()
+    return (
+        f"process noise q = {d.process_noise:g} (px/rad)^2 a frame, measurement noise "
+        f"r = {d.measurement_noise:g} px^2, P0 = 2r/(2h)^2 I per row with the probing step "
+        f"h = {d.probe_step:g} rad; kernel bandwidth {d.kernel_bw:g} (whitened), fixed point "
+        f"to a relative change of {d.fpi_tol:g} in at most {d.fpi_max_iter} passes; RMCKF's "
+        f"regulariser eps = {RMCKF_EPS:g}; `broyden-forget`'s factor {d.forget:g}, `rls`'s "
+        f"rho = {d.rho:g}, Broyden's alpha = {d.alpha:g}"
+    )
+
+
+def main(out: Path, trials: int, page: Path, fig: Path) -> None:
+    found = cells(out)
+    cost = costs(out)
+    ests = sorted({e for (_, _, e) in found}, key=list(SOURCES).index)
+    n = min(c["trials"] for c in found.values())
+    reduced = trials < FULL
+    scope = (
+        f"**A reduced grid: {n} pairs a cell** (the full grid, {FULL} pairs a cell, is "
+        "`datasets/estimators/estimators.sh` without `TRIALS`)."
+        if reduced
+        else f"{n} random start/goal pairs a cell."
+    )
+    figure(found, ests, fig)
+    text = f"""# Jacobian estimators under one protocol
+
+Written by `datasets/estimators/estimators.sh` (`TRIALS={trials}`): every number below
+comes from its runs.  {scope}
+
+Every Jacobian source of `vmj servo --estimator` (memory estimators, online updates and
+filters, the exact J as the ceiling) runs the same trials: `vmj servo-stats` with the
+scenarios `default`, `reach-far-wam4`, `moving-target-wam4` and `sparse-memory-wam4`,
+trial seeds from 1000, the same start/goal pairs for every estimator (a paired
+comparison).  Conditions: clean; `live:mistracking:0.2@0` (20 % of the frames one marker
+moved 100 px, as the controller and the estimator see it); `live:impulsive:0.2@0` (20 %
+of the frames every marker's u and v hit by +-100 px impulses, the bimodal mixture of the
+RMCKF paper's public code).  A cell reads: goals reached, its Wilson 95 % interval, and
+the median frames of servoing of the runs that converged (the online sources first spend
+2N probing frames, as Broyden).  The cost is the median estimator time a servo step
+(`estimator_ms_per_step` of `vmj servo --json`, the default task, clean, 10 seeds, on a
+shared machine); `benchmarks/bench_filters.py` times the filters' updates alone.
+
+![goals reached per estimator, task and condition](figures/{fig.name})
+
+{table(found, ests, cost)}
+
+## Which estimator wins where
+
+The best estimator that does not use the exact J, per task and condition, and those whose
+interval reaches its lower bound:
+
+{chr(10).join(words(found, ests))}
+
+## RMCKF against the plain Kalman filter
+
+{chr(10).join(floor(found))}
+
+The live conditions corrupt what the controller sees as well as what the estimator
+learns: a correntropy filter keeps its J, but eq. (4) still steers on the corrupted frame,
+so every learned estimator loses goals there; the filters can only avoid learning the
+impulse into J.
+
+## The online estimators and their defaults
+
+- `kf`: the Kalman filter on x = vec(J), random walk, z = ds = (I_M kron dq^T) x + v
+  (Qian and Su, ICRA 2002).  The covariance is held as one N x N block a feature row
+  (exact with per-row noise): O(M N^2) a step.
+- `mckf`: the maximum-correntropy Kalman filter (Chen, Liu, Zhao and Principe,
+  Automatica 2017; Ren and Li's UVS): Gaussian-kernel weights of the whitened prior and
+  measurement residuals, iterated to a fixed point each step.
+- `rmckf`: the regularised variant of the public uncalibrated-visual-servoing code: kernel
+  weights on the whitened measurement residuals only, R~ = B_r (C_y + eps^2 I)^-1 B_r^T.
+- `broyden-forget`: Broyden with a forgetting factor, the exponentially weighted RLS of
+  Hosoda and Asada (the recursion of `rls`, its own factor).
+- `broyden-dynamic`: Piepmeier's dynamic Broyden update.  Its target term is the feature
+  change the target's motion causes; vmj's moving target moves the goal s*, not the arm's
+  features, so the term is zero here and the update is Broyden's (the rows of `broyden`
+  and `broyden-dynamic` agree).
+
+Defaults (`vmj servo --help`; the Kalman Q, R = I and the bandwidth 20 are the public
+code's): {defaults()}.
+
+## An estimator of your own
+
+A plugin adds an estimator with one file and one entry-point line, and no file of vmj
+changes: a subclass of `vmj.servo.sources.OnlineSource` with a `name` and an
+`update(dq, ds)` that changes `self.J` (and, if it keeps a state, a `begin(J0)`), and in
+its package's `pyproject.toml`
+
+```toml
+[project.entry-points."vmj.jacobian_sources"]
+my-filter = "my_package.my_module:MyFilter"
+```
+
+After `pip install`, `my-filter` is a choice of `vmj servo --estimator`, of
+`vmj servo-stats`, of scenarios and of sweep plans, and its options are the loop's
+(`self.opts`).  Norms (`vmj.norms`, a `Norm`), local models (`vmj.models`, a `Model`)
+and outlier kinds (`vmj.outlier_kinds`, an `OutlierKind` subclass) are entry points the
+same way (see `docs/architecture.md`).  A plugin that fails to load is one line naming
+it, exit code 2.
+"""
+    page.write_text(text)
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3]), Path(sys.argv[4]))
