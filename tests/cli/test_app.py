@@ -99,7 +99,7 @@ def _complete(
         ("vmj estimate --init l", ["literal"]),
         ("vmj servo --backend n", ["numpy", "numba"]),
         ("vmj estimate --estimator lls,irls-c", ["lls,irls-cauchy"]),
-        ("vmj servo --estimator b", ["broyden"]),
+        ("vmj servo --estimator b", ["broyden", "broyden-forget", "broyden-dynamic"]),
         ("vmj servo-stats --estimator lls,a", ["lls,analytic"]),
     ],
 )
