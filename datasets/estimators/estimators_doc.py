@@ -246,8 +246,12 @@ impulse into J.
   features, so the term is zero here and the update is Broyden's (the rows of `broyden`
   and `broyden-dynamic` agree).
 
-Defaults (`vmj servo --help`; the Kalman Q, R = I and the bandwidth 20 are the public
-code's): {defaults()}.
+Defaults (`vmj servo --help`): {defaults()}.  Sources: Q = R = I, the bandwidth 20, the
+fixed point's tolerance 0.01 and 100 passes, and eps are those of the public
+uncalibrated-visual-servoing code (its `config.json` and `experiment.py`); P0 is vmj's, the
+variance of a J0 entry measured by central differences with noise r (the public code
+starts from P = I with its own J0); the forgetting factor 0.95 of `broyden-forget` is
+vmj's choice, not taken from a source.
 
 ## An estimator of your own
 

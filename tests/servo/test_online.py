@@ -33,7 +33,7 @@ def test_every_registered_name_builds_its_source(scene: Scene) -> None:
     assert tuple(SOURCES) == SERVO_CONSTRAINTS["estimator"][0].values
 
 
-def test_an_unknown_filter_parameter_is_one_rule(scene: Scene) -> None:
+def test_a_filter_parameter_has_one_rule(scene: Scene) -> None:
     with pytest.raises(ParameterError, match=r"^kernel_bw must be a finite number > 0"):
         ServoOptions(estimator="mckf", kernel_bw=-1.0).validate(4)
 
