@@ -125,6 +125,12 @@ BAD: dict[str, tuple[Any, str]] = {
     "damping": ("-1", "auto or a number >= 0 (px/rad)"),
     "adaptive_gain": ("4,0.4", "none or L0,LINF,SLOPE"),
     "joint_limit_gain": (-0.1, "a finite number >= 0"),
+    "process_noise": (-1.0, "a finite number >= 0"),
+    "measurement_noise": (0.0, "a finite number > 0"),
+    "kernel_bw": (0.0, "a finite number > 0"),
+    "fpi_tol": (-0.1, "a finite number > 0"),
+    "fpi_max_iter": (0, "an integer >= 1"),
+    "forget": (1.5, "a finite number in (0, 1]"),
 }
 
 
@@ -166,7 +172,8 @@ def test_edge_values_pass() -> None:
 
 
 def test_estimators() -> None:
-    assert (*METHODS, "broyden", "rls", "analytic") == ESTIMATORS
+    online = ("broyden", "rls", "kf", "mckf", "rmckf", "broyden-forget", "broyden-dynamic")
+    assert (*METHODS, *online, "analytic") == ESTIMATORS
     assert ESTIMATORS[0] == "lls" and "irls-gm" in ESTIMATORS
 
 
@@ -225,6 +232,12 @@ def test_to_dict_is_the_provenance_record() -> None:
         "damping": "auto",
         "adaptive_gain": "none",
         "joint_limit_gain": 0.0,
+        "process_noise": 1.0,
+        "measurement_noise": 1.0,
+        "kernel_bw": 20.0,
+        "fpi_tol": 0.01,
+        "fpi_max_iter": 100,
+        "forget": 0.95,
     }
     d = ServoOptions(outliers=parse_outliers("occlusion:0.3@60,mistracking:0.25@0")).to_dict()
     assert d["outliers"] == ["occlusion:0.3@60", "mistracking:0.25@0"]

@@ -127,6 +127,16 @@ ProbeStep = Annotated[
 ]  # fmt: skip
 Alpha = Annotated[float, _opt("Broyden step alpha in (0, 1].")]
 Rho = Annotated[float, _opt("RLS forgetting factor in (0, 1].")]
+Forget = Annotated[float, _opt("broyden-forget's forgetting factor in (0, 1].")]
+ProcessNoise = Annotated[
+    float, _opt("kf/mckf/rmckf: random-walk variance of each J entry a frame ((px/rad)^2).")
+]
+MeasurementNoise = Annotated[
+    float, _opt("kf/mckf/rmckf: feature noise variance (px^2).", "--measurement-noise")
+]
+KernelBw = Annotated[float, _opt("mckf/rmckf: correntropy kernel bandwidth (whitened).")]
+FpiTol = Annotated[float, _opt("mckf/rmckf: fixed point's relative tolerance.")]
+FpiMaxIter = Annotated[int, _opt("mckf/rmckf: most fixed-point passes a step.")]
 WarmStart = Annotated[
     bool, _opt("IRLS starts from the previous step's J.", "--warm-start/--no-warm-start")
 ]
@@ -208,6 +218,12 @@ def servo_command(
     probe_step: ProbeStep = _D.probe_step,
     alpha: Alpha = _D.alpha,
     rho: Rho = _D.rho,
+    forget: Forget = _D.forget,
+    process_noise: ProcessNoise = _D.process_noise,
+    measurement_noise: MeasurementNoise = _D.measurement_noise,
+    kernel_bw: KernelBw = _D.kernel_bw,
+    fpi_tol: FpiTol = _D.fpi_tol,
+    fpi_max_iter: FpiMaxIter = _D.fpi_max_iter,
     warm_start: WarmStart = _D.warm_start,
     diverge_window: DivergeWindow = _D.diverge_window,
     diverge_ratio: DivergeRatio = _D.diverge_ratio,

@@ -28,6 +28,8 @@ from vmj.servo.control import (
     parse_adaptive_gain,
     parse_damping,
 )
+from vmj.servo.filters import FILTER_CONSTRAINTS
+from vmj.servo.registry import SOURCES, RegisteredSource
 from vmj.servo.secant import SECANT_CONSTRAINTS
 from vmj.sim.follow import TRACKING_DEFAULTS, check_following, follows, tracking_of, world_of
 from vmj.sim.labels import LABEL_CONSTRAINTS
@@ -60,8 +62,9 @@ __all__ = [
     "parse_outliers",
 ]
 
-#: Jacobian sources of the loop: the memory estimators, two secant updates, the exact J
-ESTIMATORS: tuple[str, ...] = (*METHODS, "broyden", "rls", "analytic")
+#: Jacobian sources of the loop, the names of :data:`vmj.servo.registry.SOURCES`: the
+#: memory estimators, the online updates and filters, the exact J, the plugins
+ESTIMATORS: tuple[str, ...] = tuple(SOURCES)
 #: the estimators that learn from the visual-motor memory
 MEMORY_ESTIMATORS: tuple[str, ...] = METHODS
 #: the control laws: eq. (4) as the paper, or with per-marker M-estimator weights
@@ -158,7 +161,7 @@ _FLAG = [InstanceOf(bool)]
 #: for K nearest neighbours; ``source``/``noise_px``: the feature source's; ``shift_px``:
 #: the corruption's)
 SERVO_CONSTRAINTS: Table = {
-    "estimator": [OneOf(*ESTIMATORS)],
+    "estimator": [RegisteredSource()],
     "k": [c for c in ESTIMATOR_CONSTRAINTS["k"] if c is not None],
     "steps": [Interval(int, 0, MAX_STEPS)],
     "seed": SEED,
@@ -189,6 +192,8 @@ SERVO_CONSTRAINTS: Table = {
     "weighting": ESTIMATOR_CONSTRAINTS["weighting"],
     "model": ESTIMATOR_CONSTRAINTS["model"],
     **LAW_CONSTRAINTS,
+    **FILTER_CONSTRAINTS,
+    "forget": SECANT_CONSTRAINTS["rho"],
     # the live tracker and the rendered world it looks at (the image source)
     **TRACKER_CONSTRAINTS,
     **LABEL_CONSTRAINTS,
@@ -239,6 +244,16 @@ class ServoOptions:
     adaptive_gain: str = "none"
     #: the null-space joint-limit avoidance task's gain (0: off)
     joint_limit_gain: float = 0.0
+    #: the online filters (:mod:`vmj.servo.filters`, ``docs/estimators.md``): the random
+    #: walk's variance per entry of J and frame ((px/rad)^2), the feature noise (px^2),
+    #: the correntropy kernel's bandwidth (whitened units), the fixed point's tolerance
+    #: and passes; ``broyden-forget``'s forgetting factor
+    process_noise: float = 1.0
+    measurement_noise: float = 1.0
+    kernel_bw: float = 20.0
+    fpi_tol: float = 0.01
+    fpi_max_iter: int = 100
+    forget: float = 0.95
     #: the live tracker (:mod:`vmj.sim.trackers`), the labels' threshold, the rendered
     #: world (:class:`vmj.sim.world.World`, at the loop's 60 frames/s, the run's seed);
     #: recorded by :meth:`to_dict` only when set
