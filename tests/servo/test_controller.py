@@ -59,7 +59,7 @@ def _user_loop(
             s = corrupt_rows(s, vis, np.zeros(1, np.int64), KINDS["mistracking"], rng, 100.0).s
         seen = np.where(np.repeat(vis, 2, axis=1), s, np.nan)[0]
         dq = ctl.step(q, seen)
-        statuses.append(ctl.status)
+        statuses.append(str(ctl.status))
         if ctl.status in ("converged", "diverged"):
             break
         q = q + dq
@@ -118,11 +118,11 @@ def test_lost_markers_hold_the_arm_and_errors_are_one_line(scene: Scene) -> None
         ServoController(goal=goal, gain=-1.0)
     with pytest.raises(ParameterError, match="control"):
         ServoController(goal=goal, control="fancy")
-    with pytest.raises(VmjError, match="joint_limits must be two arrays of 4"):
+    with pytest.raises(VmjError, match="q has 4 joints but joint_limits have 1"):
         ServoController(goal=goal, joint_limits=([0.0], [1.0])).step(q0, goal)
     few = np.full(goal.size, np.nan)
     few[:2] = 1.0
-    with pytest.raises(VmjError, match="the goal has only 1 markers"):
+    with pytest.raises(VmjError, match="the goal has only 1 marker; at least 2 are needed"):
         ServoController(goal=few).step(q0, goal)
 
 
@@ -150,14 +150,19 @@ def test_the_control_loop_example_of_the_docs_runs_and_prints_what_the_page_show
     assert shown.startswith("converged: ")
 
 
-def test_converged_holds_until_a_reset_starts_a_new_leg(scene: Scene) -> None:
+def test_converged_holds_within_the_band_and_reengages_outside_it(scene: Scene) -> None:
     q0, q_goal = draw_start_goal(scene, np.random.default_rng(3))
     goal = _goal(scene, q_goal)
     ctl = ServoController(goal=goal, memory=_memory(scene, 200, 2))
     np.testing.assert_array_equal(ctl.step(q_goal, goal), np.zeros(4))  # at the goal
     assert ctl.status == "converged"
-    s0 = _goal(scene, q0)
-    np.testing.assert_array_equal(ctl.step(q0, s0), np.zeros(4))  # held once converged
+    assert ctl.status.reason == "control error 0.00 px below threshold_px 1"
+    near = goal.copy()
+    near[0] += 1.5  # 1.5 px: inside the 2 px band
+    np.testing.assert_array_equal(ctl.step(q_goal, near), np.zeros(4))
+    assert ctl.status == "converged" and "within 2 px" in ctl.status.reason
+    s0 = _goal(scene, q0)  # the arm pushed back to the start
+    assert np.any(ctl.step(q0, s0) != 0)
+    assert ctl.status == "running" and ctl.status.reason.startswith("re-engaged: control error")
     ctl.reset()
-    assert ctl.status == "running"
-    assert np.any(ctl.step(q0, s0) != 0) and ctl.status == "running"
+    assert ctl.status == "running" and ctl.status.reason == "reset: a new leg"

@@ -1,179 +1,115 @@
-"""The servo controller: the control law of ``vmj servo`` for a loop of one's own.
+"""The servo controller: ``vmj servo``'s loop, frame by frame, for a loop of one's own.
 
-:class:`ControlLaw` is the per-frame judgement and command that every loop shares
-(:class:`vmj.servo.stepper.Stepper`, the loop of ``vmj servo``, and
-:class:`ServoController`): the markers' weights (``plain``: 1 for each marker seen
-now and at the goal, eq. 4; ``robust``: :func:`vmj.servo.robust.marker_weights` from
-the last command's prediction residuals), the control error, the convergence test,
-the divergence test, and the command (eq. 4 on the used rows, the per-step clamp,
-the joint limits: :func:`vmj.servo.control.control_step`).
+:class:`ServoController` is the one frame loop of vmj: :class:`vmj.servo.stepper.Stepper`
+(``vmj servo``, ``vmj servo-stats``) drives it through :meth:`~ServoController.see`
+(judge a frame, log it) and :meth:`~ServoController.act` (estimate J, command, log),
+and a user's loop through :meth:`~ServoController.step`, which adds what a real arm
+needs (a period ``dt``, velocities, velocity and acceleration limits, an adaptive
+gain, goals that change, states that tell the truth)::
 
-:class:`ServoController` runs it on a real arm::
-
-    ctl = ServoController(goal=s_star, estimator=LocalJacobianEstimator("irls-gm", k=50),
-                          joint_limits=(lo, hi), control="robust")
-    while ctl.status not in ("converged", "diverged"):
+    ctl = ServoController(goal=s_star, estimator="irls-gm", joint_limits=(lo, hi),
+                          control="robust", dt=1 / 30, output="velocity")
+    while True:
         q, s = robot.joints(), tracker.features()  # NaN for a lost marker
-        robot.move(q + ctl.step(q, s))
+        robot.send_velocity(ctl.step(q, s))        # rad/s for one period
+        if ctl.status == "diverged":
+            break
 
-Each :meth:`ServoController.step` records the pair ``(q, s)`` in the online memory
+Each :meth:`~ServoController.step` records the pair ``(q, s)`` in the online memory
 (:class:`vmj.servo.sources.MemorySource`: ``k`` capped to the memory as it grows, the
 last good Jacobian rows held, warm starts); from an empty memory (fewer than
 ``N + 1`` pairs) it first makes ``2N`` small exploratory moves (``q0 +- probe_step``
-along each joint, clamped and limited like a command) and stores what it sees.
+along each joint) and stores what it sees.  :attr:`~ServoController.status` (a
+:class:`ControllerStatus`: a string with a ``reason``) is one of
+:data:`CONTROLLER_STATUSES`, see :mod:`vmj.servo._states`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import os
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from vmj._types import Array, BoolArray
+from vmj.data import io
 from vmj.data.align import lost_markers
 from vmj.errors import VmjError
 from vmj.estimation.estimator import LocalJacobianEstimator
-from vmj.estimation.norms import NORMS
 from vmj.estimation.params import check_k
 from vmj.params import validate
-from vmj.servo.control import DivergenceMonitor, StepResult, clamp_step, control_step
-from vmj.servo.options import SERVO_CONSTRAINTS, ServoOptions
-from vmj.servo.robust import marker_weights, prediction_residuals, weighted_rows
+from vmj.servo._states import (
+    CONTROLLER_CONSTRAINTS,
+    CONTROLLER_STATUSES,
+    AdaptiveGain,
+    ControllerStatus,
+    States,
+    as_estimator,
+    as_goal,
+    as_limits,
+    as_vector,
+    per_joint,
+)
+from vmj.servo.control import clamp_step
+from vmj.servo.frame import FrameLoop, goal_row
+from vmj.servo.law import CONVERGED_WEIGHT, ControlLaw
+from vmj.servo.log import RunLog
+from vmj.servo.motion import limit_motion
+from vmj.servo.options import NO_ESTIMATE, SERVO_CONSTRAINTS, ServoOptions
 from vmj.servo.sources import MemorySource, probe_motions
+from vmj.sim.scene import CAMERA_HZ
 
-__all__ = ["CONTROLLER_STATUSES", "CONVERGED_WEIGHT", "ControlLaw", "ServoController"]
-
-#: weight from which a marker counts towards the robust convergence test
-CONVERGED_WEIGHT = 0.5
-#: what :attr:`ServoController.status` can be
-CONTROLLER_STATUSES = ("exploring", "running", "converged", "diverged", "lost")
+__all__ = [
+    "CONTROLLER_CONSTRAINTS",
+    "CONTROLLER_STATUSES",
+    "CONVERGED_WEIGHT",
+    "AdaptiveGain",
+    "ControlLaw",
+    "ControllerStatus",
+    "ServoController",
+]
 
 _DEFAULTS = ServoOptions()
 
 
-class ControlLaw:
-    """The judgement of a frame and the command, with the state they keep between frames.
-
-    ``s_goal`` ``(M,)`` and ``vis_goal`` ``(M // 2,)`` are the goal; ``n_joints`` sets the
-    robust convergence count (at least half the goal's markers and ``ceil(N / 2)``).
-    """
-
-    def __init__(
-        self,
-        s_goal: Array,
-        vis_goal: BoolArray,
-        n_joints: int,
-        opts: ServoOptions,
-        lower: Array,
-        upper: Array,
-    ) -> None:
-        self.s_goal, self.vis_goal = s_goal, vis_goal
-        self.opts = opts
-        self.lower, self.upper = lower, upper
-        self.rows_goal = np.repeat(vis_goal, 2)
-        self.robust = opts.control == "robust"
-        self.norm = NORMS[opts.control_norm]
-        n_goal = int(vis_goal.sum())
-        self.converge_markers = max(-(-n_goal // 2), -(-n_joints // 2))
-        self.monitor = DivergenceMonitor(
-            opts.diverge_window, opts.diverge_ratio, opts.diverge_margin_px
-        )
-        self.forget()
-
-    def forget(self) -> None:
-        """No previous frame to predict from (the start of a leg)."""
-        self.prev: tuple[Array, BoolArray] | None = None
-        self.J_cmd: Array | None = None
-        self.dq_cmd: Array | None = None
-
-    def judge(self, s_seen: Array, vis_seen: BoolArray) -> tuple[Array, float]:
-        """The markers' weights ``(L,)`` (0 for markers not used) and the control error."""
-        if self.robust:
-            residual = None
-            if self.prev is not None and self.J_cmd is not None and self.dq_cmd is not None:
-                residual = prediction_residuals(s_seen, self.prev[0], self.J_cmd, self.dq_cmd)
-            seen_prev = None if self.prev is None else self.prev[1]
-            w = marker_weights(residual, vis_seen, seen_prev, self.norm, self.opts.control_scale_px)
-            w = np.where(self.vis_goal, w, 0.0)
-            e = np.repeat(w, 2) * (s_seen - self.s_goal)
-            return w, float(np.sqrt(e @ e))
-        w = (vis_seen & self.vis_goal).astype(np.float64)
-        rows = self.rows_goal & np.repeat(vis_seen, 2)
-        e = s_seen[rows] - self.s_goal[rows]
-        return w, float(np.sqrt(e @ e))
-
-    def converged(self, weights: Array, control_error: float, vis_seen: BoolArray) -> bool:
-        """Below the threshold with every goal marker seen (``plain``), or with enough
-        markers of weight ``CONVERGED_WEIGHT`` or more (``robust``)."""
-        if control_error >= self.opts.threshold_px:
-            return False
-        if self.robust:
-            strong = int(np.count_nonzero(weights >= CONVERGED_WEIGHT))
-            return strong >= self.converge_markers
-        return bool(np.all(vis_seen[self.vis_goal]))
-
-    def command(
-        self,
-        q: Array,
-        J: Array,
-        rows_ok: BoolArray | None,
-        s_seen: Array,
-        vis_seen: BoolArray,
-        weights: Array,
-    ) -> tuple[StepResult, Array | None]:
-        """The command at ``q`` with the Jacobian ``J``; the weights used if ``rows_ok``
-        changed them (robust: a marker whose rows were not estimated weighs 0), else None."""
-        changed = None
-        if self.robust:
-            w = weights
-            if rows_ok is not None:
-                w = np.where(rows_ok.reshape(-1, 2).all(axis=1), w, 0.0)
-                changed = w
-            J_used, e_used = weighted_rows(J, s_seen - self.s_goal, w)
-        else:
-            rows = self.rows_goal & np.repeat(vis_seen, 2)
-            J_used, e_used = J[rows], s_seen[rows] - self.s_goal[rows]
-        o = self.opts
-        res = control_step(q, J_used, e_used, o.gain, o.max_step, self.lower, self.upper)
-        self.prev = (s_seen, vis_seen)
-        self.J_cmd, self.dq_cmd = J, res.q_next - q
-        return res, changed
-
-
-def _limits(joint_limits: tuple[Any, Any] | None, n: int) -> tuple[Array, Array]:
-    if joint_limits is None:
-        return np.full(n, -np.inf), np.full(n, np.inf)
-    lo, hi = (np.asarray(x, dtype=np.float64).reshape(-1) for x in joint_limits)
-    if lo.shape != (n,) or hi.shape != (n,) or np.isnan(lo).any() or np.isnan(hi).any():
-        raise VmjError(f"joint_limits must be two arrays of {n} numbers (lower, upper)")
-    if np.any(lo >= hi):
-        raise VmjError("joint_limits: each lower limit must be below its upper limit")
-    return lo, hi
-
-
-class ServoController:
+class ServoController(FrameLoop):
     """Uncalibrated visual servoing in a loop of one's own (see the module docstring).
 
-    ``goal`` ``(M,)`` is ``s*`` (NaN for a marker not used); ``estimator`` the memory
-    estimator (copied, never fitted itself; default ``LocalJacobianEstimator()``);
-    ``memory`` optional pairs ``(Q, S)`` to start from.  The other parameters are those
-    of ``vmj servo`` (:class:`~vmj.servo.options.ServoOptions`, same defaults and rules).
+    ``goal`` ``(M,)`` is ``s*`` (NaN for a marker not used), or ``(T, M)`` a goal
+    trajectory (one row a frame, then the last; :meth:`set_goal` changes it at any
+    time); ``estimator`` the memory estimator, an object (copied, never fitted itself)
+    or a method's name (``"irls-gm"``; default ``LocalJacobianEstimator()``);
+    ``memory`` optional pairs ``(Q, S)`` to start from.  ``gain`` ... ``diverge_margin_px``
+    are those of ``vmj servo`` (:class:`~vmj.servo.options.ServoOptions`, same defaults
+    and rules); the others are the controller's (:data:`CONTROLLER_CONSTRAINTS`):
 
-    The robust weights judge each marker by what it did against what the *commanded*
-    step predicted (as in ``vmj servo``), so send the returned increment unchanged.
-    :meth:`reset` starts a new leg (the arm moved without servoing); ``J``,
-    ``control_error`` and ``weights`` are the last frame's.
+    - ``dt``: the period of a frame (s; default that of ``vmj servo``'s camera),
+      ``output``: ``"increment"`` (rad a frame, the default) or ``"velocity"`` (rad/s);
+    - ``max_velocity``, ``max_acceleration``: per-joint limits (rad/s, rad/s^2; one
+      number or ``N``), applied after the per-step clamp (:func:`~vmj.servo.motion.limit_motion`);
+    - ``adaptive_gain``: ``(at_zero, at_infinity, slope_at_zero)``, ViSP's
+      ``vpAdaptiveGain`` on the error's infinity norm (px), replaces ``gain``;
+    - ``reengage_px``: once converged the arm is held while the control error stays
+      below it (default ``2 * threshold_px``); above it the loop servoes again;
+    - ``stall_frames``, ``stall_px``: ``stalled`` (or ``at_limit``) once the control
+      error has not dropped by ``stall_px`` in ``stall_frames`` frames.
+
+    The robust weights judge each marker by what it did against what the *sent*
+    command predicted, so send the returned command unchanged.  :meth:`reset` starts a
+    new leg (the arm moved without servoing); ``J``, ``control_error`` and ``weights``
+    are the last frame's; :meth:`history` the log of every frame, :attr:`memory` the
+    estimator learned.
     """
 
     def __init__(
         self,
-        goal: Array,
-        estimator: LocalJacobianEstimator | None = None,
+        goal: Any,
+        estimator: LocalJacobianEstimator | str | None = None,
         *,
         gain: float = _DEFAULTS.gain,
         max_step: float = _DEFAULTS.max_step,
-        joint_limits: tuple[Any, Any] | None = None,
+        joint_limits: Any = None,
         control: str = _DEFAULTS.control,
         control_norm: str = _DEFAULTS.control_norm,
         control_scale_px: float = _DEFAULTS.control_scale_px,
@@ -184,7 +120,15 @@ class ServoController:
         diverge_window: int = _DEFAULTS.diverge_window,
         diverge_ratio: float = _DEFAULTS.diverge_ratio,
         diverge_margin_px: float = _DEFAULTS.diverge_margin_px,
-        memory: tuple[Array, Array] | None = None,
+        memory: tuple[Any, Any] | None = None,
+        dt: float = 1.0 / CAMERA_HZ,
+        output: str = "increment",
+        max_velocity: Any = None,
+        max_acceleration: Any = None,
+        adaptive_gain: Any = None,
+        reengage_px: float | None = None,
+        stall_frames: int = 20,
+        stall_px: float = 0.1,
     ) -> None:
         params: dict[str, Any] = {
             "gain": gain,
@@ -201,20 +145,53 @@ class ServoController:
             "diverge_margin_px": diverge_margin_px,
         }
         validate(params, SERVO_CONSTRAINTS)
-        self.opts = ServoOptions(**params)
-        s_goal = np.asarray(goal, dtype=np.float64).reshape(-1)
-        self.s_goal, self.vis_goal = (a[0] for a in lost_markers(s_goal[None, :]))
-        self.estimator = LocalJacobianEstimator() if estimator is None else estimator
-        self.joint_limits = joint_limits
-        self.memory = memory
-        self.status = "exploring"
-        self.J: Array | None = None
-        self.control_error = float("nan")
-        self.weights: Array | None = None
-        self._law: ControlLaw | None = None
-        self._source: MemorySource | None = None
-        self._pairs: tuple[list[Array], list[Array]] = ([], [])
-        self._probes: Sequence[Array] = ()
+        own = {"dt": dt, "output": output, "reengage_px": reengage_px}
+        own |= {"stall_frames": stall_frames, "stall_px": stall_px}
+        validate(own, CONTROLLER_CONSTRAINTS, strict=False)
+        opts = ServoOptions(**params)
+        self.estimator = as_estimator(estimator)
+        lim = as_limits(joint_limits)
+        start = None if memory is None else _start_memory(memory)
+        n = lim[0].size if lim is not None else None
+        if start is not None:
+            if n is not None and start[0].shape[1] != n:
+                raise VmjError(f"the memory has {start[0].shape[1]} joints but joint_limits {n}")
+            n = start[0].shape[1]
+        path = as_goal(goal, n)
+        band = 2.0 * threshold_px if reengage_px is None else float(reengage_px)
+        if band < threshold_px:
+            raise VmjError(
+                f"reengage_px ({band:g}) must be at least threshold_px ({threshold_px:g})"
+            )
+        self._init(opts, path, lim, start)
+        self.dt, self.output = float(dt), str(output)
+        self._vmax = per_joint("max_velocity", max_velocity, n)
+        self._amax = per_joint("max_acceleration", max_acceleration, n)
+        self._gain = None if adaptive_gain is None else AdaptiveGain.of(adaptive_gain)
+        self._states = States(band, int(stall_frames), float(stall_px))
+
+    # ----------------------------------------------------------------- what it knows
+
+    @property
+    def memory(self) -> LocalJacobianEstimator | None:
+        """The estimator the controller has learned (a fitted copy of ``estimator``:
+        ``memory_q_``, ``memory_s_``), or None while the memory is not built yet."""
+        src = self._source
+        if isinstance(src, MemorySource) and src.memory_size:
+            return src.est
+        return None
+
+    def save_memory(self, path: str | os.PathLike[str]) -> None:
+        """Write the memory learned as a memory file (``vmj estimate --memory``,
+        ``vmj servo --memory``; lost markers as NaN-free zeros with ``visible_*`` False)."""
+        est = self.memory
+        if est is None:
+            raise VmjError("the controller has no memory yet: step it first")
+        Q, S = np.asarray(est.memory_q_), np.asarray(est.memory_s_)
+        vis = np.any(S.reshape(S.shape[0], -1, 2) != 0.0, axis=2)
+        step = {"step": "servo-controller", "options": {"estimator": est.get_params()}}
+        cols = io.visual_motor_columns(Q, S, visible=vis, sample=np.arange(Q.shape[0]))
+        io.write_table(path, cols, io.provenance(step))
 
     @property
     def memory_size(self) -> int:
@@ -223,99 +200,177 @@ class ServoController:
             return self._source.memory_size
         return len(self._pairs[0])
 
+    @property
+    def goal(self) -> Array:
+        """The goal features of this frame ``(M,)`` (NaN for a marker not used)."""
+        row: Array = self._path[min(self._path_at, len(self._path) - 1)].copy()
+        return row
+
+    def history(self) -> dict[str, NDArray[Any]]:
+        """Every frame stepped, as the columns of a ``vmj servo`` run log
+        (:func:`vmj.data.io.write_table` writes them; ``t`` in steps of ``dt``; the
+        tool's position error, unknown here, is NaN)."""
+        log = self._log if self._log is not None else RunLog(0, self._path.shape[1])
+        name = self._source.name if self._source is not None else str(self.estimator.method)
+        cols = log.columns(name, np.full(len(log), np.nan))
+        cols["t"] = np.arange(len(log), dtype=np.float64) * self.dt
+        return cols
+
+    # ----------------------------------------------------------------- goals, legs
+
+    def set_goal(self, goal: Any) -> None:
+        """Servo to ``goal`` from the next frame on: ``(M,)``, or ``(T, M)`` a trajectory
+        (row ``t`` at the ``t``-th frame from now, then the last).  The memory is kept;
+        a converged or diverged loop servoes again."""
+        n = None if self._law is None else self._law.lower.size
+        path = as_goal(goal, n, self._path.shape[1])
+        self._path, self._path_at = path, 0
+        if self._law is not None:
+            self._law.set_goal(*goal_row(path[0]))
+            self._law.monitor.reset()
+            self._states.reset()
+            if self.status != "exploring":
+                self.status = ControllerStatus("running", "a new goal was set")
+
     def reset(self) -> None:
         """A new leg: the arm was moved without servoing; the memory keeps what it learned."""
         if self._law is not None:
             self._law.forget()
             self._law.monitor.reset()
+        self._states.reset()
+        self._leg += 1
+        self._v_prev = None
         if self.status != "exploring":
-            self.status = "running"
+            self.status = ControllerStatus("running", "reset: a new leg")
+
+    # ----------------------------------------------------------------- the shared frame
+
+    # ----------------------------------------------------------------- a user's loop
+
+    def step(self, q: Any, s: Any) -> Array:
+        """The command at ``q`` ``(N,)`` seeing ``s`` ``(M,)`` (NaN: a lost marker): an
+        increment (rad) or a velocity (rad/s, ``output="velocity"``) for one period.
+
+        Zero while the arm is held: converged (until the error leaves the
+        ``reengage_px`` band), diverged (until :meth:`reset` or :meth:`set_goal`), or
+        too few goal markers seen to control (``lost``).
+        """
+        q, s_seen, vis = self._check(q, s)
+        if self._law is None:
+            self._setup(q)
+        if self._probes or self.status == "exploring":
+            probe = self._explore(q, s_seen, vis)
+            if probe is not None:
+                return self._out(probe)
+        moving = self._path_at < len(self._path) - 1
+        self.law.set_goal(*goal_row(self._path[min(self._path_at, len(self._path) - 1)]))
+        self._path_at += 1
+        f = self.see(q, s_seen, vis)
+        verdict = self._states.judge(self.law, self.status, f, moving, lambda: self.diverging(f))
+        if verdict is not None:
+            self.status = verdict
+            self.law.hold(f.s_seen, f.vis_seen)
+            self._log_hold(q)
+            self._v_prev = np.zeros(q.size)
+            return np.zeros(q.size)
+        res, _ = self.act(q, f)
+        dq: Array = res.q_next - q
+        self.status = self._states.after_command(self.law, f, res, moving)
+        self._v_prev = dq / self.dt
+        return self._out(dq)
+
+    def _out(self, dq: Array) -> Array:
+        if self.output == "velocity":
+            v: Array = dq / self.dt
+            return v
+        return dq
+
+    def _log_hold(self, q: Array) -> None:
+        assert self._log is not None
+        flags = {"outlier": False, "clamped": False, "limited": False}
+        self._log.command(np.zeros(q.size), float("nan"), -1, -1, NO_ESTIMATE, **flags)
 
     def _setup(self, q: Array) -> None:
         N = q.size
-        lower, upper = _limits(self.joint_limits, N)
-        if 2 * int(self.vis_goal.sum()) < N:
-            raise VmjError(
-                f"the goal has only {int(self.vis_goal.sum())} markers; at least "
-                f"{-(-N // 2)} are needed to servo {N} joints"
-            )
+        if self._limits is None:
+            lower, upper = np.full(N, -np.inf), np.full(N, np.inf)
+        else:
+            lower, upper = self._limits
+            if lower.size != N:
+                raise VmjError(f"q has {N} joints but joint_limits have {lower.size}")
+        self._path = as_goal(self._path, N)  # the markers' count against N
+        if self._vmax is not None and self._vmax.size not in (1, N):
+            raise VmjError(f"max_velocity has {self._vmax.size} values for {N} joints")
+        if self._amax is not None and self._amax.size not in (1, N):
+            raise VmjError(f"max_acceleration has {self._amax.size} values for {N} joints")
         if np.any(q < lower) or np.any(q > upper):
             raise VmjError("q is outside joint_limits")
-        self._law = ControlLaw(self.s_goal, self.vis_goal, N, self.opts, lower, upper)
+        s_goal, vis_goal = goal_row(self._path[0])
+        self._law = ControlLaw(s_goal, vis_goal, N, self.opts, lower, upper)
         o = self.opts
         self._source = MemorySource(self.estimator, None, o.probe_step, lower, upper, o.warm_start)
+        self._log = RunLog(N, s_goal.size)
         check_k(self._source.k, N)
-        if self.memory is not None:
-            Q, S = (np.asarray(a, dtype=np.float64) for a in self.memory)
-            self._pairs = (list(Q), list(lost_markers(S)[0]))
+        if self._start is not None:
+            self._pairs = (list(self._start[0]), list(self._start[1]))
         if len(self._pairs[0]) < N + 1:
             plus, minus = probe_motions(q, o.probe_step, lower, upper)
             self._probes = list(np.concatenate([plus, minus]))
 
     def _check(self, q: Any, s: Any) -> tuple[Array, Array, BoolArray]:
-        q = np.asarray(q, dtype=np.float64).reshape(-1)
-        s = np.asarray(s, dtype=np.float64).reshape(-1)
-        if s.size != self.s_goal.size:
-            raise VmjError(f"s has {s.size} features but the goal has {self.s_goal.size}")
+        q = as_vector("q", q, "the joint values (rad)")
+        s = as_vector("s", s, "the features (u, v of each marker, NaN when lost)")
+        M = self._path.shape[1]
+        if s.size != M:
+            raise VmjError(f"s has {s.size} features but the goal has {M}")
         if not np.all(np.isfinite(q)):
             raise VmjError("q contains NaN or infinite values")
+        if np.any(np.isinf(s)):
+            raise VmjError("s contains infinite values (NaN marks a lost marker)")
         if self._law is not None and q.size != self._law.lower.size:
             raise VmjError(f"q has {q.size} joints, the controller {self._law.lower.size}")
         s_seen, vis = (a[0] for a in lost_markers(s[None, :]))
         return q, s_seen, vis
 
-    def step(self, q: Any, s: Any) -> Array:
-        """The joint increment to send at ``q`` ``(N,)`` seeing ``s`` ``(M,)`` (NaN: lost).
-
-        Zero once converged or diverged (:meth:`reset` starts a new leg), and while no
-        marker of the goal is seen (``status`` ``"lost"``: the arm is held).
-        """
-        q, s_seen, vis = self._check(q, s)
-        if self._law is None:
-            self._setup(q)
-        law, source = self._law, self._source
-        assert law is not None and source is not None
-        if self.status in ("converged", "diverged"):
-            return np.zeros(q.size)
-        if self._probes or self.status == "exploring":
-            probe = self._explore(q, s_seen)
-            if probe is not None:
-                return probe
-        w, err = law.judge(s_seen, vis)
-        self.weights, self.control_error = w, err
-        if not np.any(vis & self.vis_goal):
-            self.status = "lost"
-            return np.zeros(q.size)
-        if law.converged(w, err, vis):
-            self.status = "converged"
-            return np.zeros(q.size)
-        if self.opts.detect_divergence and law.monitor.push(err):
-            self.status = "diverged"
-            return np.zeros(q.size)
-        est = source.step(q, s_seen, s_seen)
-        res, changed = law.command(q, est.J, est.rows_ok, s_seen, vis, w)
-        if changed is not None:
-            self.weights = changed
-        self.J = est.J
-        self.status = "running"
-        dq: Array = res.q_next - q
-        return dq
-
-    def _explore(self, q: Array, s_seen: Array) -> Array | None:
+    def _explore(self, q: Array, s_seen: Array, vis: BoolArray) -> Array | None:
         """Record the pair; the next exploratory move, or None when the memory is ready."""
-        assert self._source is not None and self._law is not None
+        assert self._source is not None and self._law is not None and self._log is not None
         if self._probes:
             self._pairs[0].append(q.copy())
             self._pairs[1].append(s_seen.copy())
-            self.status = "exploring"
-            target = self._probes[0]
-            self._probes = self._probes[1:]
+            n = len(self._probes)
+            self.status = ControllerStatus("exploring", f"{n} exploratory moves left")
+            target = self._probes.pop(0)
             dq, _ = clamp_step(target - q, self.opts.max_step)
+            if self._vmax is not None or self._amax is not None:
+                v0 = np.zeros(q.size) if self._v_prev is None else self._v_prev
+                dq, _ = limit_motion(dq, self.dt, v0, self._vmax, self._amax)
             q_next: Array = np.minimum(np.maximum(q + dq, self._law.lower), self._law.upper)
+            err = self._law.error(s_seen, vis)
+            self._log.append(q, s_seen, vis, self._leg, 0, err, control_error=np.nan)
+            flags = {"outlier": False, "clamped": False, "limited": False}
+            self._log.command(q_next - q, float("nan"), -1, -1, NO_ESTIMATE, **flags)
+            self._v_prev = (q_next - q) / self.dt
             return q_next - q
         # this frame's pair enters the memory after its estimate, as every running frame's
         Q, S = np.vstack(self._pairs[0]), np.vstack(self._pairs[1])
+        assert isinstance(self._source, MemorySource)
         self._source.load(Q, S)
         self._pairs = ([], [])
-        self.status = "running"
+        self.status = ControllerStatus("running", "the memory is built")
         return None
+
+
+def _start_memory(memory: tuple[Any, Any]) -> tuple[Array, Array]:
+    try:
+        Q, S = (np.asarray(a, dtype=np.float64) for a in memory)
+    except (TypeError, ValueError) as exc:
+        raise VmjError("memory must be a pair (Q, S) of arrays of numbers") from exc
+    if Q.ndim != 2 or S.ndim != 2 or Q.shape[0] != S.shape[0] or Q.shape[1] == 0:
+        raise VmjError(
+            f"memory must be a pair (Q (P, N), S (P, M)) of as many rows, got shapes "
+            f"{Q.shape} and {S.shape}"
+        )
+    if not np.all(np.isfinite(Q)):
+        raise VmjError("the memory's joint values contain NaN or infinite values")
+    return Q, lost_markers(S)[0]

@@ -11,8 +11,8 @@
    goal marker seen (``plain``), or with at least half of the goal's markers (and
    no fewer than ``ceil(N / 2)``) of weight 0.5 or more (``robust``: a marker lost
    for good is left out);
-   (steps 2 and 3 and the command are :class:`vmj.servo.controller.ControlLaw`, the
-   law :class:`~vmj.servo.controller.ServoController` applies in a user's loop);
+   (steps 2, 3 and 5 are :class:`vmj.servo.controller.ServoController`'s ``see`` and
+   ``act``, the frame of a user's loop: the loop drives the controller);
 4. a reset (``reset_at``), the divergence test, the step budget;
 5. the estimator's view of the pair (memory outliers on top of what was seen), the
    Jacobian, the command, the arm's motion.
@@ -28,24 +28,14 @@ import numpy as np
 
 from vmj._types import Array, BoolArray, FeatureSource
 from vmj.data.outliers import KINDS, corrupt_rows
-from vmj.servo.controller import ControlLaw
+from vmj.servo._states import Judgement
+from vmj.servo.controller import ServoController
 from vmj.servo.log import RunLog
 from vmj.servo.observe import Measurement
 from vmj.servo.options import OutlierSpec, ServoOptions
 from vmj.servo.sources import JacobianSource
 
 __all__ = ["Stepper"]
-
-
-@dataclass
-class _Frame:
-    """What one frame shows: the seen features and the markers' weights."""
-
-    s_seen: Array
-    vis_seen: BoolArray
-    measured_outlier: bool
-    weights: Array  # (L,), 0 for markers not used
-    control_error: float
 
 
 @dataclass
@@ -70,19 +60,25 @@ class Stepper:
     leg_start_step: int = 0
     leg_steps: list[int] = field(default_factory=list)
     n_corrupted_memory: int = 0
-    est_time: float = 0.0
-    control_time: float = 0.0
     loop_time: float = 0.0
 
     def __post_init__(self) -> None:
         o = self.opts
-        self.law = ControlLaw(self.s_goal, self.vis_goal, self.q0.size, o, self.lower, self.upper)
-        self.monitor = self.law.monitor
+        self.ctl = ServoController.in_loop(
+            o, self.source, self.s_goal, self.vis_goal, self.lower, self.upper, self.log
+        )
+        self.law = self.ctl.law
         self.pending = sorted(o.outliers, key=lambda spec: spec.start)
         self.active: list[OutlierSpec] = []
-        self.rows_goal = self.law.rows_goal
-        self.robust = self.law.robust
         self._put(self.q0.copy())
+
+    @property
+    def est_time(self) -> float:
+        return self.ctl.timing.estimator_s
+
+    @property
+    def control_time(self) -> float:
+        return self.ctl.timing.control_s
 
     def _put(self, q: Array) -> None:
         """The arm is at ``q``: what the camera sees there."""
@@ -104,42 +100,23 @@ class Stepper:
 
     # ----------------------------------------------------------------- one frame
 
-    def _frame(self, step: int) -> _Frame:
-        """What the controller sees at ``step`` and how it weighs the markers."""
+    def _frame(self, step: int) -> Judgement:
+        """What the controller sees at ``step`` (maybe a measurement outlier), judged and
+        logged beside the truth."""
         s_seen, vis_seen, measured = self.measurement.see(step, self.s, self.vis)
-        t0 = time.perf_counter()
-        w, control_error = self.law.judge(s_seen, vis_seen)
-        if self.robust:
-            self.control_time += time.perf_counter() - t0
-        return _Frame(s_seen, vis_seen, measured, w, control_error)
+        return self.ctl.see(
+            self.q, s_seen, vis_seen, truth=(self.s, self.vis), leg=self.leg, measured=measured
+        )
 
-    def _error(self, s: Array, vis: BoolArray) -> float:
-        rows = self.rows_goal & np.repeat(vis, 2)
-        e = s[rows] - self.s_goal[rows]
-        return float(np.sqrt(e @ e))
-
-    def _converged(self, f: _Frame) -> bool:
-        return self.law.converged(f.weights, f.control_error, f.vis_seen)
+    def _converged(self, f: Judgement) -> bool:
+        return f.converged
 
     def _step(self, step: int, progress: Callable[[int], None] | None) -> str | None:
         """One camera frame: log it, end the run, or send one command."""
         f = self._frame(step)
-        seen_error = self._error(f.s_seen, f.vis_seen)
-        self.log.append(
-            self.q,
-            self.s,
-            self.vis,
-            self.leg,
-            self.source.memory_size,
-            self._error(self.s, self.vis),
-            (f.s_seen, f.vis_seen, seen_error),
-            control_error=f.control_error,
-            weights=f.weights,
-            measurement_outlier=f.measured_outlier,
-        )
         if progress is not None:
             progress(1)
-        if not np.any(f.vis_seen & self.vis_goal):
+        if f.lost:
             return "lost"
         resetting = self.opts.reset_at > 0 and self.leg == 0
         if self._converged(f):
@@ -152,7 +129,7 @@ class Stepper:
                 self.leg_steps.append(-1)  # the first leg did not reach the goal
             self._new_leg(step)
             return None
-        if self.opts.detect_divergence and self.monitor.push(f.control_error):
+        if self.ctl.diverging(f):
             return "diverged"
         if step == self.opts.steps:
             return "max_steps"
@@ -176,10 +153,10 @@ class Stepper:
         self.leg_start_step = step + 1
         self._put(self.q0.copy())
         self.source.jump(self.q, self.s)
-        self.monitor.reset()
+        self.law.monitor.reset()
         self.law.forget()
 
-    def _estimator_view(self, step: int, f: _Frame) -> tuple[Array, bool]:
+    def _estimator_view(self, step: int, f: Judgement) -> tuple[Array, bool]:
         """The pair as the estimator stores it (memory outliers on what was seen)."""
         while self.pending and self.pending[0].start <= step:
             spec = self.pending.pop(0)
@@ -201,28 +178,9 @@ class Stepper:
                 s_mem, outlier = c.s[0], True
         return s_mem, outlier
 
-    def _command(self, f: _Frame, s_mem: Array, outlier: bool) -> None:
-        """Estimate J, send the command, log it and see where the arm went."""
-        q = self.q
-        t0 = time.perf_counter()
-        est = self.source.step(q, f.s_seen, s_mem)
-        self.est_time += time.perf_counter() - t0
-        J = np.asarray(est.J, dtype=np.float64)
-        t0 = time.perf_counter()
-        res, changed = self.law.command(q, J, est.rows_ok, f.s_seen, f.vis_seen, f.weights)
-        if changed is not None:
-            self.log.set_weights(changed)
-        self.control_time += time.perf_counter() - t0
+    def _command(self, f: Judgement, s_mem: Array, outlier: bool) -> None:
+        """Estimate J, send the command (the controller logs it), see where the arm went."""
+        res, _ = self.ctl.act(self.q, f, s_mem, outlier)
         if not (np.all(res.q_next >= self.lower) and np.all(res.q_next <= self.upper)):
             raise AssertionError("internal error: a command outside the joint limits")
-        self.log.command(
-            res.q_next - q,
-            res.cond,
-            est.n_inliers,
-            est.iterations,
-            est.status,
-            outlier=outlier,
-            clamped=res.clamped,
-            limited=res.limited,
-        )
         self._put(res.q_next)

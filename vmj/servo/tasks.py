@@ -133,11 +133,12 @@ class MovingGoalStepper(Stepper):
         self.s_goal = self.goal_path[min(step, last)]
         self.law.s_goal = self.s_goal  # the control law servoes to the goal of this frame
         self._moving = step < last
-        if self._moving and not isinstance(self.monitor, _Paused):
-            self._monitor, self.monitor = self.monitor, _Paused()  # type: ignore[assignment]
-        elif not self._moving and isinstance(self.monitor, _Paused):
-            self.monitor = self._monitor
-            self.monitor.reset()
+        law = self.law
+        if self._moving and not isinstance(law.monitor, _Paused):
+            self._monitor, law.monitor = law.monitor, _Paused()  # type: ignore[assignment]
+        elif not self._moving and isinstance(law.monitor, _Paused):
+            law.monitor = self._monitor
+            law.monitor.reset()
         return super()._step(step, progress)
 
     def _converged(self, f: Any) -> bool:

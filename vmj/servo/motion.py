@@ -1,0 +1,95 @@
+"""What a real arm takes from the controller: time, velocities, their limits, the gain.
+
+Pure functions on arrays (no I/O), used by :class:`vmj.servo.controller.ServoController`:
+
+- :func:`adaptive_gain`: ViSP's ``vpAdaptiveGain``,
+  ``lambda(x) = (l0 - linf) exp(-l0' x / (l0 - linf)) + linf`` of the infinity norm
+  ``x`` of the error (px): ``l0`` near the goal, ``linf`` far from it, ``l0'`` the
+  slope at ``x = 0``; a constant ``l0`` when ``l0 == linf``.
+- :func:`limit_motion`: an increment ``dq`` over one period ``dt`` scaled down so that
+  every joint's velocity ``|dq_j| / dt`` stays within ``max_velocity_j`` and its change
+  from the last velocity within ``max_acceleration_j * dt``.
+- :class:`Progress`: the best control error over a sliding window of frames, to tell a
+  loop that stopped making progress (stalled, or held by a joint limit).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from vmj._types import Array
+
+__all__ = ["Progress", "adaptive_gain", "limit_motion"]
+
+
+def adaptive_gain(x: float, at_zero: float, at_infinity: float, slope_at_zero: float) -> float:
+    """ViSP's adaptive gain at the error's infinity norm ``x`` (see the module docstring)."""
+    span = at_zero - at_infinity
+    if span == 0.0:
+        return at_zero
+    return span * math.exp(-slope_at_zero * x / span) + at_infinity
+
+
+def limit_motion(
+    dq: Array,
+    dt: float,
+    v_prev: Array,
+    max_velocity: Array | None,
+    max_acceleration: Array | None,
+) -> tuple[Array, bool]:
+    """``(dq', limited)`` with the velocity ``v = dq' / dt`` inside the limits.
+
+    First ``v`` is scaled by one factor so that ``|v_j| <= max_velocity_j`` (its
+    direction kept), then the change ``v - v_prev`` by one factor so that
+    ``|v_j - v_prev_j| <= max_acceleration_j dt`` (``v_prev`` is the last velocity sent,
+    inside the velocity limits, so the result stays inside them too)."""
+    v = np.asarray(dq, dtype=np.float64) / dt
+    limited = False
+    if max_velocity is not None:
+        peak = float(np.max(np.abs(v) / max_velocity)) if v.size else 0.0
+        if peak > 1.0:
+            v = v / peak
+            limited = True
+    if max_acceleration is not None:
+        # v_prev and v both within the velocity box, so is every point between them
+        dv = v - v_prev
+        peak = float(np.max(np.abs(dv) / (max_acceleration * dt))) if dv.size else 0.0
+        if peak > 1.0:
+            v = v_prev + dv / peak
+            limited = True
+    out: Array = v * dt
+    return out, limited
+
+
+class Progress:
+    """Has the control error improved by ``min_px`` over the last ``frames`` frames?
+
+    ``push(e)`` each frame; :meth:`stuck` is True once ``frames`` frames have passed
+    whose smallest error is not at least ``min_px`` below the smallest error before
+    them (since the last :meth:`reset`).
+    """
+
+    def __init__(self, frames: int, min_px: float) -> None:
+        self.frames = int(frames)
+        self.min_px = float(min_px)
+        self.reset()
+
+    def reset(self) -> None:
+        self._window: deque[float] = deque(maxlen=self.frames)
+        self._best_before = math.inf
+        self._seen = 0
+
+    def push(self, error: float) -> None:
+        if len(self._window) == self.frames:
+            self._best_before = min(self._best_before, self._window[0])
+        self._window.append(float(error))
+        self._seen += 1
+
+    @property
+    def stuck(self) -> bool:
+        if self._seen <= self.frames:
+            return False
+        return min(self._window) > self._best_before - self.min_px
