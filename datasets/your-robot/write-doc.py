@@ -117,6 +117,22 @@ rates and clocks, and the camera shows the arm some milliseconds before its fram
   and `--features` (and `--visible`) picked from each, and a time column (s) in both
   (`--time-column`, default `time`).
 
+Which clock times each message, and the latency to give (the one-line report and `--json`
+say which clock each topic used and the latency applied):
+
+| message type | time | unit | `--latency` |
+|---|---|---|---|
+| `sensor_msgs/JointState` | header stamps, else receipt | rad (REP 103; no `--degrees`) | - |
+| `std_msgs/Float64MultiArray`, `Float32MultiArray` | receipt (no header) | px | the delay, >= 0 |
+| `geometry_msgs/PoseArray`, `PolygonStamped` | header stamps: capture time | px | 0 |
+| `--visible-topic` (`*MultiArray`) | paired in order with the features | 0 / non-zero | - |
+| two tables | the `--time-column` of each | rad, or `--degrees` | the delay, >= 0 |
+
+(Header stamps are used when every message of the topic has one.)  A latency on a
+header-stamped features topic is refused: it would be subtracted from the capture time
+twice.  A negative `--latency` is refused: a frame shows the arm as it was before its
+time, never after.
+
 Then, for both: each frame's time is its stamp minus `--latency SECONDS`; the joints are
 interpolated linearly to that time between the joint samples on either side; a frame
 without a joint sample within `--max-gap SECONDS` (default 0.1) on *both* sides (before

@@ -13,6 +13,7 @@ from tests.data.recording import DRIVER_NAMES, JOINTS, Recording, simulate, writ
 from vmj.data import io
 from vmj.data.align import align
 from vmj.data.timed import import_bag, import_tables
+from vmj.errors import VmjError
 from vmj.estimation.estimator import LocalJacobianEstimator
 from vmj.sim.features import exact_jacobian, geometric_features
 from vmj.sim.scene import Scene
@@ -108,6 +109,9 @@ def test_cli_imports_a_bag_and_two_tables_the_same(
     )  # fmt: skip
     assert r.code == 0, r.err
     assert "0 of 1198 frames without joint samples within 0.1 s dropped" in r.err
+    assert r.err.rstrip().endswith(
+        "clocks: joints header stamps, features receive times, latency 0.012 s applied"
+    )
     joints = tmp_path / "joints.csv"
     names = ",".join(DRIVER_NAMES)
     lines = [f"time,{names}"] + [
@@ -150,6 +154,10 @@ def test_cli_imports_a_bag_and_two_tables_the_same(
         (["--joints-topic", "/joint_states", "--features-topic", "/markers", "--max-gap", "0"],
          "--max-gap must be"),
         (["--features-topic", "/markers"], "--joints-topic is required to import a bag"),
+        (["--joints-topic", "/joint_states", "--features-topic", "/markers", "--latency",
+          "-0.012"], "--latency must be a finite number >= 0"),
+        (["--joints-topic", "/joint_states", "--features-topic", "/markers", "--degrees"],
+         "sensor_msgs/JointState positions are in radians (ROS REP 103)"),
     ],
 )  # fmt: skip
 def test_bag_errors_are_one_line(
@@ -265,6 +273,13 @@ def test_pose_array_features_and_a_visibility_topic(tmp_path: Path) -> None:
             w.write(cv, round(t * 1e9) + 99, store.serialize_cdr(seen, U8.__msgtype__))
     cols, step = import_bag(path, "/js", ["a", "b"], "/poses", "/seen", max_gap=1.0)
     assert step["time_source"] == {"joints": "header", "features": "header"}
+    assert step["latency_applied"] == 0.0
+    with pytest.raises(VmjError) as info:  # the stamps are capture times: no latency twice
+        import_bag(path, "/js", ["a", "b"], "/poses", "/seen", max_gap=1.0, latency=0.012)
+    assert str(info.value) == (
+        f"{path}: latency 0.012 s: topic '/poses' (geometry_msgs/msg/PoseArray) is "
+        "header-stamped, and its stamps are the capture times; no latency applies (give latency 0)"
+    )
     np.testing.assert_allclose(cols["t"], [10.5, 12.25])
     np.testing.assert_allclose(cols["q_0"], [10.5, 12.25])
     np.testing.assert_allclose(cols["q_1"], [-10.5, -12.25])

@@ -323,11 +323,15 @@ def _import_timed(
     io.write_table(output, cols, io.provenance(step))
     n_joints = len(step["joint_names"])
     n_features = sum(1 for c in cols if c.startswith("s_"))
+    clocks = step["time_source"]
+    names = {"header": "header stamps", "receive": "receive times"}
+    said = {role: names.get(c, c) for role, c in clocks.items()}
     info(
         f"wrote {output}: {step['rows']} frames, {n_joints} joints, {n_features} features from "
         f"{source} ({step['format']}); {step['rows_dropped']} of {step['frames_read']} frames "
         f"without joint samples within {max_gap:g} s dropped; {step['markers_lost']} lost "
-        "markers",
+        f"markers; clocks: joints {said['joints']}, features {said['features']}, "
+        f"latency {step['latency_applied']:g} s applied",
         quiet,
     )
     if json_out:
@@ -344,6 +348,8 @@ def _import_timed(
                 "features": n_features,
                 "joint_names": step["joint_names"],
                 "latency": latency,
+                "latency_applied": step["latency_applied"],
+                "time_source": clocks,
                 "max_gap": max_gap,
             }
         )

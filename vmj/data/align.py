@@ -42,7 +42,8 @@ __all__ = [
 DEFAULT_MAX_GAP = 0.1
 
 ALIGN_CONSTRAINTS: Table = {
-    "latency": [Interval(float, None, None)],
+    # a frame shows the arm as it was before the frame's time, never after it
+    "latency": [Interval(float, 0, None)],
     "max_gap": [Interval(float, 0, None, closed="neither")],
 }
 

@@ -34,6 +34,17 @@ __all__ = ["DEFAULT_TIME_COLUMN", "import_bag", "import_tables"]
 DEFAULT_TIME_COLUMN = "time"
 
 
+def _bag_latency(latency: float, st: Any, topic: str, where: str) -> None:
+    """The latency applies to frames timed by their receipt; the header stamp of a feature
+    message (PoseArray, PolygonStamped) is already the capture time."""
+    if st.time_source["features"] == "header" and latency != 0:
+        kind = st.message_types.get("features", "the features")
+        raise VmjError(
+            f"{where}: latency {latency:g} s: topic {topic!r} ({kind}) is header-stamped, and "
+            "its stamps are the capture times; no latency applies (give latency 0)"
+        )
+
+
 def _check(latency: float, max_gap: float, degrees: bool) -> None:
     validate({"latency": latency, "max_gap": max_gap}, ALIGN_CONSTRAINTS)  # before reading
     validate({"degrees": degrees}, IMPORT_CONSTRAINTS, strict=False)
@@ -76,9 +87,15 @@ def import_bag(
     from vmj.data.bag import bag_hash, read_bag
 
     _check(latency, max_gap, degrees)
+    if degrees:
+        raise VmjError(
+            "degrees: sensor_msgs/JointState positions are in radians (ROS REP 103); "
+            "degrees is for tables"
+        )
     if not joints:
         raise ParameterError("joints", list(joints), "a non-empty list of joint names or globs")
     st = read_bag(path, joints_topic, joints, features_topic, visible_topic)
+    _bag_latency(latency, st, features_topic, os.fspath(path))
     a = align(st.t_joint, st.q, st.t_frame, st.s, st.visible, latency=latency, max_gap=max_gap)
     cols = _columns(a, degrees, os.fspath(path))
     step = {
@@ -92,6 +109,7 @@ def import_bag(
         "message_types": st.message_types,
         "time_source": st.time_source,
         "latency": float(latency),
+        "latency_applied": float(latency),
         "max_gap": float(max_gap),
         "degrees": degrees,
         **_summary(a, st.t_frame.size, st.t_joint.size),
@@ -174,7 +192,9 @@ def import_tables(
         "step": "import",
         "format": f"{jlog.format}+{flog.format}",
         "time_column": time_column,
+        "time_source": {"joints": f"column {time_column}", "features": f"column {time_column}"},
         "latency": float(latency),
+        "latency_applied": float(latency),
         "max_gap": float(max_gap),
         "degrees": degrees,
         **_summary(a, t_frame.values.shape[0], q.shape[0]),
