@@ -324,8 +324,8 @@ def _import_timed(
     n_joints = len(step["joint_names"])
     n_features = sum(1 for c in cols if c.startswith("s_"))
     clocks = step["time_source"]
-    names = {"header": "header stamps", "receive": "receive times"}
-    said = {role: names.get(c, c) for role, c in clocks.items()}
+    clock_words = {"header": "header stamps", "receive": "receive times"}
+    said = {role: clock_words.get(c, c) for role, c in clocks.items()}
     info(
         f"wrote {output}: {step['rows']} frames, {n_joints} joints, {n_features} features from "
         f"{source} ({step['format']}); {step['rows_dropped']} of {step['frames_read']} frames "
