@@ -9,7 +9,12 @@ import numpy as np
 import pytest
 
 from vmj.errors import ParameterError, VmjError
-from vmj.estimation.estimator import METHODS, LocalJacobianEstimator, method_norm
+from vmj.estimation.estimator import (
+    METHODS,
+    KCappedWarning,
+    LocalJacobianEstimator,
+    method_norm,
+)
 from vmj.estimation.result import Status
 from vmj.sim.features import exact_jacobian, geometric_features
 from vmj.sim.scene import default_scene
@@ -148,7 +153,6 @@ def test_validation_errors() -> None:
     cases = [
         (LocalJacobianEstimator(method="irls-tukey"), "method must be one of lls"),
         (LocalJacobianEstimator(k=3), "k must be at least 4, the number of joints"),
-        (LocalJacobianEstimator(k=101), "k must be at most 100"),
         (LocalJacobianEstimator(k=0), "k must be an integer >= 1"),
         (LocalJacobianEstimator(k=None, radius=-1.0), "radius must be a finite number > 0"),
         (LocalJacobianEstimator(k=None, radius=0.0), "radius must be a finite number > 0"),
@@ -164,9 +168,8 @@ def test_validation_errors() -> None:
     for est, match in cases:
         with pytest.raises(VmjError, match=match):
             est.fit(Q, S)
-        if "at most" not in match:  # a growing memory has no upper bound for k yet
-            with pytest.raises(VmjError, match=match):
-                LocalJacobianEstimator(**est.get_params()).partial_fit(Q, S)
+        with pytest.raises(VmjError, match=match):
+            LocalJacobianEstimator(**est.get_params()).partial_fit(Q, S)
     est = LocalJacobianEstimator(k=10)
     with pytest.raises(VmjError, match="fit"):
         est.predict(Q[:2], S[:2])
@@ -197,8 +200,9 @@ def test_a_growing_memory_is_checked_against_k_when_it_predicts() -> None:
     rng = np.random.default_rng(7)
     Q, S, _, _ = linear_memory(rng, P=40, N=4, M=6)
     est = LocalJacobianEstimator(k=30).partial_fit(Q[:20], S[:20])  # may grow to k
-    with pytest.raises(ParameterError, match="k must be at most 20"):
-        est.predict(Q[:1], S[:1])
+    with pytest.warns(KCappedWarning, match="k=30 is more than the 20 pairs"):
+        fit = est.predict(Q[:1], S[:1])  # the whole memory, while it is smaller than k
+    assert fit.neighbours.shape == (1, 20)  # type: ignore[union-attr]
     est.partial_fit(Q[20:], S[20:])
     assert est.predict(Q[:1], S[:1]).neighbours.shape == (1, 30)  # type: ignore[union-attr]
 

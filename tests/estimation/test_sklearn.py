@@ -11,7 +11,7 @@ import pytest
 
 from vmj.errors import NotFittedError, VmjError
 from vmj.estimation._sklearn import held_out_loss
-from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.estimation.estimator import KCappedWarning, LocalJacobianEstimator
 from vmj.sim.features import geometric_features
 from vmj.sim.scene import Scene
 
@@ -32,14 +32,30 @@ def test_check_estimator_fails_only_the_listed_checks() -> None:
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # not a BaseEstimator subclass; skipped checks
-        results = check_estimator(
-            LocalJacobianEstimator(k=10), expected_failed_checks=EXPECTED_FAILURES, on_fail=None
+        results = check_estimator(  # the defaults, as they are (k capped to small memories)
+            LocalJacobianEstimator(), expected_failed_checks=EXPECTED_FAILURES, on_fail=None
         )
     failed = {r["check_name"] for r in results if r["status"] == "failed"}
     xfailed = {r["check_name"] for r in results if r["status"] == "xfail"}
     assert failed == set()
     assert xfailed == set(EXPECTED_FAILURES)  # each still fails: none listed for nothing
     assert len(results) > 40 and len(EXPECTED_FAILURES) <= 5
+
+
+def test_a_memory_smaller_than_k_is_used_whole_with_one_warning(scene: Scene) -> None:
+    Q, S = _memory(scene, 30, 8)
+    q, s = _memory(scene, 5, 9)
+    est = LocalJacobianEstimator()  # k = 200
+    with pytest.warns(KCappedWarning, match=r"^k=200 is more than the 30 pairs of the memory"):
+        est.fit(Q, S)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # said once, not at every predict
+        J = est.predict(q, s).J
+        est.partial_fit(q[:1], s[:1])
+        est.predict(q, s)
+    assert est.k == 200  # the parameter is never changed
+    ref = LocalJacobianEstimator(k=30).fit(Q, S).predict(q, s).J
+    np.testing.assert_array_equal(J, ref)
 
 
 def test_the_expected_failures_are_documented() -> None:
