@@ -58,6 +58,22 @@ def test_a_memory_smaller_than_k_is_used_whole_with_one_warning(scene: Scene) ->
     np.testing.assert_array_equal(J, ref)
 
 
+def test_a_standard_scaler_in_a_pipeline_gives_j_per_standardised_unit() -> None:
+    """The documented rule: J_rad = J_z / scaler.scale_ (exact on affine data)."""
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    rng = np.random.default_rng(12)
+    A, b = rng.normal(size=(6, 3)), rng.normal(size=6)
+    Q = rng.uniform(-1.0, 1.0, size=(80, 3)) * np.array([0.1, 1.0, 3.0])
+    S = Q @ A.T + b
+    pipe = make_pipeline(StandardScaler(), LocalJacobianEstimator("lls", k=20)).fit(Q, S)
+    scaler, est = pipe[0], pipe[-1]
+    J_z = est.predict(scaler.transform(Q[:5]), S[:5]).J
+    np.testing.assert_allclose(J_z / scaler.scale_, np.broadcast_to(A, J_z.shape), atol=1e-9)
+    np.testing.assert_allclose(pipe.predict(Q[:5]), S[:5], atol=1e-9)  # predict(X): features
+
+
 def test_the_expected_failures_are_documented() -> None:
     text = DOC.read_text()
     listed = set(re.findall(r"^\| `(check_\w+)` \|", text, flags=re.MULTILINE))
