@@ -9,12 +9,8 @@ import numpy as np
 import pytest
 
 from vmj.errors import ParameterError, VmjError
-from vmj.estimation.estimator import (
-    METHODS,
-    KCappedWarning,
-    LocalJacobianEstimator,
-    method_norm,
-)
+from vmj.estimation.estimator import METHODS, LocalJacobianEstimator, method_norm
+from vmj.estimation.params import KCappedWarning
 from vmj.estimation.result import Status
 from vmj.sim.features import exact_jacobian, geometric_features
 from vmj.sim.scene import default_scene

@@ -11,7 +11,8 @@ import pytest
 
 from vmj.errors import NotFittedError, VmjError
 from vmj.estimation._sklearn import held_out_loss
-from vmj.estimation.estimator import KCappedWarning, LocalJacobianEstimator
+from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.estimation.params import KCappedWarning
 from vmj.sim.features import geometric_features
 from vmj.sim.scene import Scene
 

@@ -6,6 +6,8 @@ with scikit-learn optional (imported only when it is already loaded, or asked fo
   :class:`vmj.errors.NotFittedError` (a ``VmjError`` and an ``AttributeError``, as
   scikit-learn's), and also scikit-learn's own ``NotFittedError`` when scikit-learn is
   loaded (so its checks, ``check_is_fitted`` and user code catching either see it).
+- :func:`capped_k`: a memory smaller than ``k`` is used whole (``min(k, P)``
+  neighbours, ``k`` itself unchanged), with one :class:`KCappedWarning` per estimator.
 - :func:`tags`: ``__sklearn_tags__`` (a multi-output regressor: ``X = Q``, ``y = S``).
 - :func:`predict_features`: ``predict(X)``, the features the local linear model predicts.
 - :func:`score` and :func:`held_out_loss`: the score, the held-out feature-difference
@@ -18,6 +20,7 @@ with scikit-learn optional (imported only when it is already loaded, or asked fo
 from __future__ import annotations
 
 import sys
+import warnings
 from typing import Any
 
 import numpy as np
@@ -25,11 +28,14 @@ import numpy as np
 from vmj._types import Array, IntArray
 from vmj.errors import NotFittedError, VmjError
 from vmj.estimation.neighbours import GrowingIndex
+from vmj.estimation.params import KCappedWarning
 
 __all__ = [
     "HELD_OUT",
     "InputTypeError",
+    "KCappedWarning",
     "as_rows",
+    "capped_k",
     "check_queries",
     "check_width",
     "held_out_loss",
@@ -42,6 +48,23 @@ __all__ = [
 
 #: nearest other held-out pairs whose differences a held-out pair's Jacobian predicts
 HELD_OUT = 8
+
+
+def capped_k(est: Any, n_rows: int | None) -> int:
+    """The ``k`` of ``est`` against a memory of ``n_rows`` pairs: ``min(k, n_rows)`` (an
+    empty or still unknown memory keeps ``k``), warned once per estimator."""
+    k = int(est.k)
+    if not n_rows or k <= n_rows:
+        return k
+    if getattr(est, "_k_capped", None) is None:
+        warnings.warn(
+            f"k={k} is more than the {n_rows} pairs of the memory: every pair is a neighbour "
+            "(k is min(k, memory size) while the memory is smaller)",
+            KCappedWarning,
+            stacklevel=4,
+        )
+        est._k_capped = n_rows
+    return n_rows
 
 
 class InputTypeError(VmjError, TypeError):

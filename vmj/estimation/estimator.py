@@ -20,7 +20,6 @@ An estimator name (``"irls-gm"``) has one form from the CLI to the kernel:
 from __future__ import annotations
 
 import inspect
-import warnings
 from typing import Any, Self, overload
 
 import numpy as np
@@ -28,7 +27,7 @@ import numpy as np
 from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
 from vmj.estimation._sklearn import as_rows as _as_rows
-from vmj.estimation._sklearn import check_width, not_fitted, predict_features, score, tags
+from vmj.estimation._sklearn import capped_k, check_width, not_fitted, predict_features, score, tags
 from vmj.estimation.config import IrlsConfig
 from vmj.estimation.irls import differences, lls, resolve, run, run_by_reference
 from vmj.estimation.neighbours import GrowingIndex
@@ -43,17 +42,7 @@ from vmj.estimation.params import (
 from vmj.estimation.result import Fit
 from vmj.params import check
 
-__all__ = [
-    "METHODS",
-    "KCappedWarning",
-    "LocalJacobianEstimator",
-    "check_neighbourhoods",
-    "method_norm",
-]
-
-
-class KCappedWarning(UserWarning):
-    """``k`` is more than the memory holds: every pair of the memory is a neighbour."""
+__all__ = ["METHODS", "LocalJacobianEstimator", "check_neighbourhoods", "method_norm"]
 
 
 def method_norm(method: str) -> Norm | None:
@@ -194,23 +183,7 @@ class LocalJacobianEstimator:
                 check_weighting(self.weighting, n_features)
             self._checked = key
         if self.k is not None:  # the memory's size changes between calls
-            k = int(self.k)
-            if n_rows and k > n_rows:  # a memory smaller than k: all of it, said once
-                k = n_rows
-                if getattr(self, "_k_capped", None) is None:
-                    warnings.warn(
-                        f"k={self.k} is more than the {n_rows} pairs of the memory: every pair "
-                        "is a neighbour (k is min(k, memory size) while the memory is smaller)",
-                        KCappedWarning,
-                        stacklevel=3,
-                    )
-                    self._k_capped = n_rows
-            check_k(k, n_joints, n_rows)
-
-    def _k_used(self) -> int:
-        """The neighbours a query gets: ``min(k, memory size)``."""
-        assert self.k is not None
-        return min(int(self.k), max(self.index_.size, 1))
+            check_k(capped_k(self, n_rows), n_joints, n_rows)
 
     def _check_fitted(self) -> None:
         if "index_" not in vars(self):
@@ -323,14 +296,14 @@ class LocalJacobianEstimator:
     def _knn_config(self, n_queries: int) -> IrlsConfig | None:
         """The config of a k-nearest batch of ``n_queries`` (its width is ``k``); None for
         lls or a radius ball."""
-        return None if self.k is None else self.config(n_queries * self._k_used())
+        return None if self.k is None else self.config(n_queries * capped_k(self, self.index_.size))
 
     def _neighbours(self, q_c: Array, cfg: IrlsConfig | None) -> tuple[IntArray, BoolArray]:
         """Step A.2; an exhaustive search finds its candidates compiled when ``cfg`` runs
         compiled (the same neighbours)."""
         P = self.index_.size
         if self.k is not None:
-            k = self._k_used()
+            k = capped_k(self, P)
             compiled = cfg is not None and cfg.backend == "numba"
             if self.exclude_self and k < P:
                 idx, dist = self.index_.knn(q_c, k + 1, compiled)

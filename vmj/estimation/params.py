@@ -32,6 +32,7 @@ __all__ = [
     "NUMBA_MIN_WORK",
     "SCALES",
     "WEIGHTINGS",
+    "KCappedWarning",
     "check_estimator_params",
     "check_k",
     "check_weighting",
@@ -90,6 +91,11 @@ def check_estimator_params(params: Mapping[str, Any]) -> None:
                 "give exactly one of k (nearest neighbours) and radius (open ball), "
                 f"got k={k!r}, radius={radius!r}"
             )
+
+
+class KCappedWarning(UserWarning):
+    """``k`` is more than the memory holds: every pair of the memory is a neighbour
+    (:class:`~vmj.estimation.estimator.LocalJacobianEstimator` uses ``min(k, P)``)."""
 
 
 def check_k(k: int, n_joints: int, n_rows: int | None = None) -> None:
