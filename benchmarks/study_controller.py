@@ -1,0 +1,148 @@
+"""ServoController as a real loop uses it: many start/goal pairs, a goal changed mid-run, a push.
+
+    python benchmarks/study_controller.py [--robots wam4,panda] [--trials 100] [--first 1000]
+
+Per robot (a preset of :mod:`vmj.sim.robots`) and trial (seeds from ``--first``: not the
+seeds the tests use): a start and a goal drawn from the babbling region
+(``draw_start_goal``), an empty memory, 20 % of the frames the controller sees mistracked
+(one marker moved 100 px), IRLS-GM with marker weighting (k = 50), robust control, at most
+``--frames`` frames a leg, the divergence test of ``vmj servo`` on (the default) or off
+(``--divergence off``).  Three tasks, counted separately:
+
+- *reach*: the goal is reached when the controller says ``converged`` and the true image
+  error (without the mistracking) is below ``threshold_px`` (1 px);
+- *new goal*: a second goal is set (``set_goal``) at frame 10, before the first is reached;
+  reached as above, for the second goal;
+- *push*: after convergence the arm is moved by 0.05 rad on joint 1 (>= 100 px of image
+  error, checked), and must converge again below 1 px.
+
+Prints the counts, the median frames and the median final true error of each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from vmj.data.outliers import KINDS, corrupt_rows
+from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.servo.controller import ServoController
+from vmj.servo.poses import draw_start_goal
+from vmj.sim.features import geometric_features
+from vmj.sim.scene import Scene, build_scene
+
+MISTRACKED = 0.2
+SHIFT_PX = 100.0
+NEW_GOAL_AT = 10
+PUSH = 0.05
+
+
+def _see(scene: Scene, q: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+    s, vis = geometric_features(scene, q[None, :])
+    if rng is not None and rng.random() < MISTRACKED:
+        s = corrupt_rows(s, vis, np.zeros(1, np.int64), KINDS["mistracking"], rng, SHIFT_PX).s
+    seen: np.ndarray = np.where(np.repeat(vis, 2, axis=1), s, np.nan)[0]
+    return seen
+
+
+def _true_error(scene: Scene, q: np.ndarray, goal: np.ndarray) -> float:
+    e = _see(scene, q, None) - goal
+    return float(np.linalg.norm(e)) if np.all(np.isfinite(e)) else float("inf")
+
+
+def _leg(
+    scene: Scene,
+    ctl: ServoController,
+    q: np.ndarray,
+    rng: np.random.Generator,
+    frames: int,
+    switch: tuple[int, np.ndarray] | None = None,
+) -> tuple[np.ndarray, int]:
+    """Step until converged or diverged (or ``frames``); the pose and the frames used."""
+    lo, hi = scene.robot.lower_array, scene.robot.upper_array
+    n = 0
+    for n in range(1, frames + 1):
+        if switch is not None and n == switch[0]:
+            ctl.set_goal(switch[1])
+        dq = ctl.step(q, _see(scene, q, rng))
+        if ctl.status in ("converged", "diverged"):
+            break
+        q = np.clip(q + dq, lo, hi)
+    return q, n
+
+
+def trial(
+    scene: Scene, seed: int, frames: int, divergence: bool
+) -> dict[str, tuple[bool, int, float]]:
+    rng = np.random.default_rng(seed)
+    q0, q_a = draw_start_goal(scene, rng)
+    _, q_b = draw_start_goal(scene, rng)
+    lo, hi = scene.robot.lower_array, scene.robot.upper_array
+    out: dict[str, tuple[bool, int, float]] = {}
+    goal_a, goal_b = _see(scene, q_a, None), _see(scene, q_b, None)
+
+    def new() -> ServoController:
+        est = LocalJacobianEstimator("irls-gm", k=50, weighting="marker")
+        return ServoController(
+            goal=goal_a,
+            estimator=est,
+            joint_limits=(lo, hi),
+            control="robust",
+            detect_divergence=divergence,
+        )
+
+    ctl = new()
+    q, n = _leg(scene, ctl, q0.copy(), rng, frames)
+    err = _true_error(scene, q, goal_a)
+    out["reach"] = (ctl.status == "converged" and err < 1.0, n, err)
+    if ctl.status == "converged":
+        pushed = np.clip(q + PUSH * np.eye(q.size)[1], lo, hi)
+        e_push = _true_error(scene, pushed, goal_a)
+        if np.isfinite(e_push) and e_push >= 100.0:
+            q2, n2 = _leg(scene, ctl, pushed, rng, frames)
+            e2 = _true_error(scene, q2, goal_a)
+            out["push"] = (ctl.status == "converged" and e2 < 1.0, n2, e2)
+    ctl = new()
+    q, n = _leg(scene, ctl, q0.copy(), rng, frames, switch=(NEW_GOAL_AT, goal_b))
+    err = _true_error(scene, q, goal_b)
+    out["new goal"] = (ctl.status == "converged" and err < 1.0 and n > NEW_GOAL_AT, n, err)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0] if __doc__ else None)
+    ap.add_argument("--robots", default="wam4,panda")
+    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--first", type=int, default=1000)
+    ap.add_argument("--frames", type=int, default=400)
+    ap.add_argument("--divergence", choices=("on", "off"), default="on")
+    args = ap.parse_args()
+    divergence = args.divergence == "on"
+    seeds = range(args.first, args.first + args.trials)
+    print(
+        f"ServoController, empty memory, {MISTRACKED:.0%} mistracked frames ({SHIFT_PX:g} px), "
+        f"robust control, IRLS-GM marker weighting k=50, divergence test {args.divergence}, "
+        f"seeds {seeds.start}..{seeds.stop - 1}:"
+    )
+    for robot in args.robots.split(","):
+        scene = build_scene(robot=robot)
+        t0 = time.perf_counter()
+        runs = [trial(scene, seed, args.frames, divergence) for seed in seeds]
+        took = time.perf_counter() - t0
+        print(f"  {robot} (N={scene.n_joints}, M={scene.n_features}), {took:.0f} s:")
+        for task in ("reach", "new goal", "push"):
+            got = [r[task] for r in runs if task in r]
+            if not got:
+                continue
+            ok = sum(g[0] for g in got)
+            print(
+                f"    {task:8s}: {ok}/{len(got)} ({100 * ok / len(got):.1f} %), median "
+                f"{np.median([g[1] for g in got]):.0f} frames, median final true error "
+                f"{np.median([g[2] for g in got]):.2f} px"
+            )
+
+
+if __name__ == "__main__":
+    main()
