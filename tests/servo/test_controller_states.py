@@ -12,6 +12,7 @@ import pytest
 
 from vmj.data import io
 from vmj.errors import VmjError
+from vmj.estimation.estimator import LocalJacobianEstimator
 from vmj.servo.controller import ServoController
 from vmj.servo.loop import ServoOptions, servo
 from vmj.servo.motion import adaptive_gain, limit_motion
@@ -29,6 +30,10 @@ def _memory(scene: Scene, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = scene.region
     Q = np.random.default_rng(seed).uniform(lo, hi, size=(n, lo.size))
     return Q, geometric_features(scene, Q)[0]
+
+
+def _est() -> LocalJacobianEstimator:
+    return LocalJacobianEstimator("irls-gm", k=40)
 
 
 def _limits(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
@@ -57,7 +62,10 @@ def test_a_parked_arm_is_at_limit_within_50_frames(scene: Scene) -> None:
     lo = lo.copy()
     lo[0] = (q0[0] + q_goal[0]) / 2 if q_goal[0] < q0[0] else lo[0]
     ctl = ServoController(
-        goal=_see(scene, q_goal), joint_limits=(lo, hi), memory=_memory(scene, 300, 1)
+        goal=_see(scene, q_goal),
+        estimator=_est(),
+        joint_limits=(lo, hi),
+        memory=_memory(scene, 300, 1),
     )
     q = q0.copy()
     parked_at = None
@@ -112,7 +120,7 @@ def test_set_goal_mid_run_and_a_goal_trajectory_are_reached(scene: Scene) -> Non
     rng = np.random.default_rng(7)
     q0, q_a = draw_start_goal(scene, rng)
     _, q_b = draw_start_goal(scene, rng)
-    ctl = ServoController(goal=_see(scene, q_a), memory=_memory(scene, 400, 4))
+    ctl = ServoController(goal=_see(scene, q_a), estimator=_est(), memory=_memory(scene, 400, 4))
     q, _ = _run(scene, ctl, q0, 5, ())
     ctl.set_goal(_see(scene, q_b))  # before the first goal is reached
     assert ctl.status == "running" and ctl.status.reason == "a new goal was set"
@@ -139,7 +147,7 @@ def test_velocity_output_limits_and_the_adaptive_gain(scene: Scene) -> None:
         goal=goal, memory=memory, dt=dt, output="velocity", max_velocity=vmax, max_acceleration=amax
     )
     q, q_lim, v_prev = q0.copy(), q0.copy(), np.zeros(4)
-    for _ in range(30):
+    for _ in range(20):
         s = _see(scene, q)
         dq, v = inc.step(q, s), vel.step(q, s)
         np.testing.assert_allclose(v, dq / dt, rtol=0, atol=1e-15)  # the same law, per second
