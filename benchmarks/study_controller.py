@@ -10,7 +10,8 @@ seeds the tests use): a start and a goal drawn from the babbling region
 (``--divergence off``).  Three tasks, counted separately:
 
 - *reach*: the goal is reached when the controller says ``converged`` and the true image
-  error (without the mistracking) is below ``threshold_px`` (1 px);
+  error (without the mistracking) is below ``threshold_px`` (1 px); the runs converged
+  within 1.5 px of true error are counted too (the robust test judges the weighted error);
 - *new goal*: a second goal is set (``set_goal``) at frame 10, before the first is reached;
   reached as above, for the second goal;
 - *push*: after convergence the arm is moved by 0.05 rad on joint 1 (>= 100 px of image
@@ -37,6 +38,9 @@ MISTRACKED = 0.2
 SHIFT_PX = 100.0
 NEW_GOAL_AT = 10
 PUSH = 0.05
+#: the robust convergence test judges the *weighted* error (< 1 px): the true error of a
+#: converged run may be a little above it; counted apart within this bound
+LOOSE_PX = 1.5
 
 
 def _see(scene: Scene, q: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
@@ -73,14 +77,20 @@ def _leg(
     return q, n
 
 
+def _verdict(ctl: ServoController, n: int, err: float) -> tuple[bool, int, float, bool]:
+    """(reached: converged below 1 px of true error, frames, error, within LOOSE_PX)."""
+    converged = ctl.status == "converged"
+    return converged and err < 1.0, n, err, converged and err < LOOSE_PX
+
+
 def trial(
     scene: Scene, seed: int, frames: int, divergence: bool
-) -> dict[str, tuple[bool, int, float]]:
+) -> dict[str, tuple[bool, int, float, bool]]:
     rng = np.random.default_rng(seed)
     q0, q_a = draw_start_goal(scene, rng)
     _, q_b = draw_start_goal(scene, rng)
     lo, hi = scene.robot.lower_array, scene.robot.upper_array
-    out: dict[str, tuple[bool, int, float]] = {}
+    out: dict[str, tuple[bool, int, float, bool]] = {}
     goal_a, goal_b = _see(scene, q_a, None), _see(scene, q_b, None)
 
     def new() -> ServoController:
@@ -96,18 +106,19 @@ def trial(
     ctl = new()
     q, n = _leg(scene, ctl, q0.copy(), rng, frames)
     err = _true_error(scene, q, goal_a)
-    out["reach"] = (ctl.status == "converged" and err < 1.0, n, err)
+    out["reach"] = _verdict(ctl, n, err)
     if ctl.status == "converged":
         pushed = np.clip(q + PUSH * np.eye(q.size)[1], lo, hi)
         e_push = _true_error(scene, pushed, goal_a)
         if np.isfinite(e_push) and e_push >= 100.0:
             q2, n2 = _leg(scene, ctl, pushed, rng, frames)
             e2 = _true_error(scene, q2, goal_a)
-            out["push"] = (ctl.status == "converged" and e2 < 1.0, n2, e2)
+            out["push"] = _verdict(ctl, n2, e2)
     ctl = new()
     q, n = _leg(scene, ctl, q0.copy(), rng, frames, switch=(NEW_GOAL_AT, goal_b))
     err = _true_error(scene, q, goal_b)
-    out["new goal"] = (ctl.status == "converged" and err < 1.0 and n > NEW_GOAL_AT, n, err)
+    ok, _, _, loose = _verdict(ctl, n, err)
+    out["new goal"] = (ok and n > NEW_GOAL_AT, n, err, loose and n > NEW_GOAL_AT)
     return out
 
 
@@ -118,6 +129,7 @@ def main() -> None:
     ap.add_argument("--first", type=int, default=1000)
     ap.add_argument("--frames", type=int, default=400)
     ap.add_argument("--divergence", choices=("on", "off"), default="on")
+    ap.add_argument("--verbose", action="store_true", help="one line a trial")
     args = ap.parse_args()
     divergence = args.divergence == "on"
     seeds = range(args.first, args.first + args.trials)
@@ -129,7 +141,11 @@ def main() -> None:
     for robot in args.robots.split(","):
         scene = build_scene(robot=robot)
         t0 = time.perf_counter()
-        runs = [trial(scene, seed, args.frames, divergence) for seed in seeds]
+        runs = []
+        for seed in seeds:
+            runs.append(trial(scene, seed, args.frames, divergence))
+            if args.verbose:
+                print(f"    seed {seed}: {runs[-1]}", flush=True)
         took = time.perf_counter() - t0
         print(f"  {robot} (N={scene.n_joints}, M={scene.n_features}), {took:.0f} s:")
         for task in ("reach", "new goal", "push"):
@@ -137,8 +153,10 @@ def main() -> None:
             if not got:
                 continue
             ok = sum(g[0] for g in got)
+            loose = sum(g[3] for g in got)
             print(
-                f"    {task:8s}: {ok}/{len(got)} ({100 * ok / len(got):.1f} %), median "
+                f"    {task:8s}: {ok}/{len(got)} ({100 * ok / len(got):.1f} %; converged within "
+                f"{LOOSE_PX:g} px of true error: {loose}), median "
                 f"{np.median([g[1] for g in got]):.0f} frames, median final true error "
                 f"{np.median([g[2] for g in got]):.2f} px"
             )
