@@ -171,8 +171,12 @@ law as `vmj servo` (eq. 4, the per-step clamp `max_step`, the joint limits, the 
 marker weights of `control="robust"`, the divergence test; `vmj servo` runs on the same
 code).  A NaN in `s` is a lost marker.  From an empty memory it first makes 2N small
 exploratory moves (`probe_step` along each joint, there and back); `ctl.status` is
-`exploring`, `running`, `converged`, `diverged`, or `lost` (no goal marker seen: the arm is
-held).  Here the simulator stands in for the arm and its tracker:
+`exploring`, `running`, `converged` (held while the error stays within `reengage_px`),
+`diverged`, `lost` (too few goal markers seen), `stalled` or `at_limit`, and
+`ctl.status.reason` says why.  `dt`, `output="velocity"`, `max_velocity`,
+`max_acceleration`, `adaptive_gain`, `set_goal`, `history()` and `save_memory` are in
+[docs/servo.md](servo.md#in-your-own-loop-vmjservocontroller).  Here the simulator
+stands in for the arm and its tracker:
 
 """
 
