@@ -27,7 +27,7 @@ import numpy as np
 from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import VmjError
 from vmj.estimation._sklearn import as_rows as _as_rows
-from vmj.estimation._sklearn import check_width, not_fitted, predict_features, score, tags
+from vmj.estimation._sklearn import capped_k, check_width, not_fitted, predict_features, score, tags
 from vmj.estimation.config import IrlsConfig
 from vmj.estimation.irls import differences, lls, resolve, run, run_by_reference
 from vmj.estimation.neighbours import GrowingIndex
@@ -183,7 +183,7 @@ class LocalJacobianEstimator:
                 check_weighting(self.weighting, n_features)
             self._checked = key
         if self.k is not None:  # the memory's size changes between calls
-            check_k(self.k, n_joints, n_rows)
+            check_k(capped_k(self, n_rows), n_joints, n_rows)
 
     def _check_fitted(self) -> None:
         if "index_" not in vars(self):
@@ -296,14 +296,14 @@ class LocalJacobianEstimator:
     def _knn_config(self, n_queries: int) -> IrlsConfig | None:
         """The config of a k-nearest batch of ``n_queries`` (its width is ``k``); None for
         lls or a radius ball."""
-        return None if self.k is None else self.config(n_queries * int(self.k))
+        return None if self.k is None else self.config(n_queries * capped_k(self, self.index_.size))
 
     def _neighbours(self, q_c: Array, cfg: IrlsConfig | None) -> tuple[IntArray, BoolArray]:
         """Step A.2; an exhaustive search finds its candidates compiled when ``cfg`` runs
         compiled (the same neighbours)."""
         P = self.index_.size
         if self.k is not None:
-            k = int(self.k)
+            k = capped_k(self, P)
             compiled = cfg is not None and cfg.backend == "numba"
             if self.exclude_self and k < P:
                 idx, dist = self.index_.knn(q_c, k + 1, compiled)

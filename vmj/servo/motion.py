@@ -1,0 +1,83 @@
+"""What a real arm takes from the controller: time, velocities, their limits, the gain.
+
+Pure functions on arrays (no I/O), used by :class:`vmj.servo.controller.ServoController`:
+
+- :func:`limit_motion`: an increment ``dq`` over one period ``dt`` scaled down so that
+  every joint's velocity ``|dq_j| / dt`` stays within ``max_velocity_j`` and its change
+  from the last velocity within ``max_acceleration_j * dt``.
+- :class:`Progress`: the best control error over a sliding window of frames, to tell a
+  loop that stopped making progress (stalled, or held by a joint limit).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from vmj._types import Array
+
+__all__ = ["Progress", "limit_motion"]
+
+
+def limit_motion(
+    dq: Array,
+    dt: float,
+    v_prev: Array,
+    max_velocity: Array | None,
+    max_acceleration: Array | None,
+) -> tuple[Array, bool]:
+    """``(dq', limited)`` with the velocity ``v = dq' / dt`` inside the limits.
+
+    First ``v`` is scaled by one factor so that ``|v_j| <= max_velocity_j`` (its
+    direction kept), then the change ``v - v_prev`` by one factor so that
+    ``|v_j - v_prev_j| <= max_acceleration_j dt`` (``v_prev`` is the last velocity sent,
+    inside the velocity limits, so the result stays inside them too)."""
+    v = np.asarray(dq, dtype=np.float64) / dt
+    limited = False
+    if max_velocity is not None:
+        peak = float(np.max(np.abs(v) / max_velocity)) if v.size else 0.0
+        if peak > 1.0:
+            v = v / peak
+            limited = True
+    if max_acceleration is not None:
+        # v_prev and v both within the velocity box, so is every point between them
+        dv = v - v_prev
+        peak = float(np.max(np.abs(dv) / (max_acceleration * dt))) if dv.size else 0.0
+        if peak > 1.0:
+            v = v_prev + dv / peak
+            limited = True
+    out: Array = v * dt
+    return out, limited
+
+
+class Progress:
+    """Has the control error improved by ``min_px`` over the last ``frames`` frames?
+
+    ``push(e)`` each frame; :meth:`stuck` is True once ``frames`` frames have passed
+    whose smallest error is not at least ``min_px`` below the smallest error before
+    them (since the last :meth:`reset`).
+    """
+
+    def __init__(self, frames: int, min_px: float) -> None:
+        self.frames = int(frames)
+        self.min_px = float(min_px)
+        self.reset()
+
+    def reset(self) -> None:
+        self._window: deque[float] = deque(maxlen=self.frames)
+        self._best_before = math.inf
+        self._seen = 0
+
+    def push(self, error: float) -> None:
+        if len(self._window) == self.frames:
+            self._best_before = min(self._best_before, self._window[0])
+        self._window.append(float(error))
+        self._seen += 1
+
+    @property
+    def stuck(self) -> bool:
+        if self._seen <= self.frames:
+            return False
+        return min(self._window) > self._best_before - self.min_px
