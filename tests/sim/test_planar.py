@@ -46,7 +46,9 @@ def test_the_dots_sit_on_the_geometric_features(camera: str, k1: float) -> None:
         img = r.render(q[None], 0)
         s, vis = r.truth(q, 0)
         assert vis.all()
-        np.testing.assert_array_equal(s, geometric_features(scene, q[None])[0][0])
+        s_geo, vis_geo = geometric_features(scene, q[None])
+        np.testing.assert_allclose(s, s_geo[0], rtol=0, atol=1e-9)  # one GEMM: round-off
+        np.testing.assert_array_equal(vis, vis_geo[0])
         c, darkest = _dot_centroids(img, s, 0.85 * RING_RADIUS_MODULES * module_px)
         assert np.all(darkest < 80)  # a dark dot is there, not flat paper
         worst = max(worst, float(np.max(np.abs(c - s.reshape(-1, 2)))))
@@ -199,3 +201,24 @@ def test_markers_off_the_texture_grid_are_drawn_where_they_are(scene: Scene) -> 
         c, darkest = _dot_centroids(r.render(q[None], 0), s, 0.85 * RING_RADIUS_MODULES * module_px)
         assert vis.all() and np.all(darkest < 80)
         assert np.max(np.abs(c - s.reshape(-1, 2))) < 0.3
+
+
+@pytest.mark.parametrize(
+    ("camera", "k1", "wider"), [("hand", 0.0, 0.1), ("world", 0.0, 0.5), ("hand", -0.25, 0.1)]
+)
+def test_truth_is_the_geometric_source_where_markers_leave_the_view(
+    camera: str, k1: float, wider: float
+) -> None:
+    scene = build_scene(camera=camera, k1=k1)
+    r = PlanarRenderer(scene, World(distractors=2))
+    lo, hi = scene.region
+    q = scene.robot.clip(np.random.default_rng(41).uniform(lo - wider, hi + wider, (60, lo.size)))
+    s_geo, vis_geo = geometric_features(scene, q)
+    seen = 0
+    for k, row in enumerate(q):
+        s, vis = r.truth(row, k)
+        np.testing.assert_array_equal(vis, vis_geo[k])
+        np.testing.assert_allclose(s, s_geo[k], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(r.targets(row, k)[:8][vis], s.reshape(-1, 2)[vis], atol=1e-9)
+        seen += int(vis.sum())
+    assert 0.2 * 60 * 8 < seen < 0.95 * 60 * 8  # markers do leave the view

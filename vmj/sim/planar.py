@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from vmj._types import Array, BoolArray
 from vmj.errors import VmjError
 from vmj.sim.arm_shapes import ArmShapes, Pieces
-from vmj.sim.features import camera_points, geometric_features, lens_map, lens_pixels
+from vmj.sim.features import camera_points, lens_map, lens_pixels
 from vmj.sim.robot import check_joint_rows
 from vmj.sim.scene import ARUCO_DICTIONARY, Scene
 from vmj.sim.world import (
@@ -143,6 +143,14 @@ class PlanarRenderer:
         self._pad, self._maps = self._distortion_maps()
         self._bank: NDArray[np.float32] | None = None
         self._arm: ArmShapes | None = None
+        L = self._n_markers
+        # the truth's points: L centres, 4 L corners, the distractors, frame (3), corners (4)
+        self._truth_points = np.vstack(
+            [self._targets[:L], m.corners().reshape(-1, 3), self._targets[L:], self._frame,
+             self._corners]
+        )  # fmt: skip
+        self._seen_key = b""
+        self._seen_at: tuple[Array, Array, Array] = (np.zeros(0), np.zeros(0), np.zeros(0))
 
     # -- geometry ------------------------------------------------------------------------
     def _distortion_maps(self) -> tuple[int, Any]:
@@ -165,6 +173,10 @@ class PlanarRenderer:
         board's plane and its normal in the camera frame."""
         qa = np.atleast_2d(np.asarray(rows, dtype=np.float64))
         x, y, z = camera_points(self.scene, qa, np.vstack([self._frame, self._corners]))
+        return [self._view(x[k], y[k], z[k]) for k in range(qa.shape[0])]
+
+    def _view(self, x: Array, y: Array, z: Array) -> tuple[Array | None, Array, Array]:
+        """One row's view from the camera-frame board frame points (3) then corners (4)."""
         intr = self.scene.intrinsics
         K = np.array(
             [
@@ -173,13 +185,22 @@ class PlanarRenderer:
                 [0.0, 0.0, 1.0],
             ]
         )
-        out: list[tuple[Array | None, Array, Array]] = []
-        for k in range(qa.shape[0]):
-            p = np.stack([x[k, :3], y[k, :3], z[k, :3]])  # columns: origin, + i, + j
-            M = np.column_stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 0]])
-            H = None if np.min(z[k, 3:]) <= NEAR_M else K @ M
-            out.append((H, p[:, 0], np.cross(M[:, 0], M[:, 1])))
-        return out
+        p = np.stack([x[:3], y[:3], z[:3]])  # columns: origin, + i, + j
+        M = np.column_stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 0]])
+        H = None if np.min(z[3:7]) <= NEAR_M else K @ M
+        return H, p[:, 0], np.cross(M[:, 0], M[:, 1])
+
+    def _seen(self, q: Array) -> tuple[Array, Array, Array]:
+        """Camera-frame ``x, y, z`` of every point the truth needs at row ``q`` (marker
+        centres, their corners, distractors, the board's frame and corners: one forward
+        kinematics for them all), kept for the last row asked."""
+        qa = np.asarray(q, dtype=np.float64).reshape(1, -1)
+        key = qa.tobytes()
+        if self._seen_key != key:
+            x, y, z = camera_points(self.scene, qa, self._truth_points)
+            self._seen_at = (x[0], y[0], z[0])
+            self._seen_key = key
+        return self._seen_at
 
     def _pieces(self, q: Array, point: Array, normal: Array) -> Pieces | None:
         """The arm's pieces at ``q`` in canvas pixels, ``None`` unless the arm is drawn."""
@@ -316,15 +337,32 @@ class PlanarRenderer:
     # -- truth ---------------------------------------------------------------------------
     def truth(self, q: Array, frame: int) -> tuple[Array, BoolArray]:
         """The true features ``(2L,)`` of the geometric model at ``q`` (distortion
-        included) and the true visibility ``(L,)``: in view (every corner in the image)
-        and the centre neither under the occluder at the frame's instant nor under the
-        arm (:meth:`hidden`)."""
-        qa = np.asarray(q, dtype=np.float64).reshape(1, -1)
-        s, vis = geometric_features(self.scene, qa)
-        visible = vis[0] & ~self.hidden(qa[0], frame)
-        s = s[0].copy()
-        s[~np.repeat(visible, 2)] = 0.0
+        included) and the true visibility ``(L,)``: in view (every corner in the image,
+        the rule of :func:`vmj.sim.features.visibility`) and the centre neither under the
+        occluder at the frame's instant nor under the arm (:meth:`hidden`)."""
+        intr = self.scene.intrinsics
+        L = self._n_markers
+        x, y, z = self._seen(q)
+        u, v = self._pixels(x[:L], y[:L], z[:L])
+        cu, cv = self._pixels(x[L : 5 * L], y[L : 5 * L], z[L : 5 * L])
+        W, H = intr.width - 1, intr.height - 1
+        cz = z[L : 5 * L]
+        with np.errstate(invalid="ignore"):
+            inside = (cz > 0) & (cu >= 0) & (cu <= W) & (cv >= 0) & (cv <= H)
+        visible = inside.reshape(L, 4).all(axis=1) & (z[:L] > 0) & ~self.hidden(q, frame)
+        s = np.zeros(2 * L)
+        s[0::2] = np.where(visible, u, 0.0)
+        s[1::2] = np.where(visible, v, 0.0)
         return s, visible
+
+    def _pixels(self, x: Array, y: Array, z: Array) -> tuple[Array, Array]:
+        """Pixels as the geometric source computes them (pinhole, or through the lens)."""
+        intr = self.scene.intrinsics
+        if intr.distorted:
+            return lens_pixels(intr, x, y, z)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv_z = 1.0 / z
+            return intr.fx * x * inv_z + intr.cx, intr.fy * y * inv_z + intr.cy
 
     def hidden(self, q: Array, frame: int) -> BoolArray:
         """``(L,)``: markers whose centre the occluder (at frame ``frame``'s instant) or
@@ -332,28 +370,32 @@ class PlanarRenderer:
         both are drawn."""
         intr = self.scene.intrinsics
         L = self._n_markers
-        qa = np.asarray(q, dtype=np.float64).reshape(1, -1)
-        x, y, z = camera_points(self.scene, qa, self._targets[:L])
+        x, y, z = self._seen(q)
         with np.errstate(divide="ignore", invalid="ignore"):
-            uv = np.column_stack([intr.fx * x[0] / z[0] + intr.cx, intr.fy * y[0] / z[0] + intr.cy])
+            uv = np.column_stack(
+                [intr.fx * x[:L] / z[:L] + intr.cx, intr.fy * y[:L] / z[:L] + intr.cy]
+            )
         out = np.zeros(L, dtype=bool)
         poly = occluder_polygon(self.world, intr.width, intr.height, float(frame))
         if poly is not None:
             out |= inside_polygon(uv, poly)
         if self.world.draw_arm:
-            _, point, normal = self._views(qa)[0]
-            pieces = self._pieces(qa[0], point, normal)
+            k = 5 * L + self._xy.shape[0] - L  # the board's frame and corners
+            _, point, normal = self._view(x[k:], y[k:], z[k:])
+            pieces = self._pieces(np.asarray(q, dtype=np.float64).ravel(), point, normal)
             assert pieces is not None
             for quad in pieces.quads[pieces.front]:
                 out |= inside_polygon(uv, quad - self._pad)
-        return np.asarray(out & (z[0] > 0))
+        return np.asarray(out & (z[:L] > 0))
 
     def targets(self, q: Array, frame: int) -> Array:
         """``(T, 2)`` image positions (distortion included) of everything a tracker could
         lock onto: the ``L`` markers, then the distractors (``nan`` behind the camera)."""
-        qa = np.asarray(q, dtype=np.float64).reshape(1, -1)
-        x, y, z = camera_points(self.scene, qa, self._targets)
-        u, v = lens_pixels(self.scene.intrinsics, x[0], y[0], np.where(z[0] > 0, z[0], np.nan))
+        L, T = self._n_markers, self._xy.shape[0]
+        x, y, z = self._seen(q)
+        keep = np.r_[0:L, 5 * L : 4 * L + T]
+        xs, ys, zs = x[keep], y[keep], z[keep]
+        u, v = lens_pixels(self.scene.intrinsics, xs, ys, np.where(zs > 0, zs, np.nan))
         return np.column_stack([u, v])
 
 
