@@ -29,6 +29,7 @@ __all__ = [
     "ARUCO_DICTIONARY",
     "CAMERAS",
     "CAMERA_HZ",
+    "LENS_CONSTRAINTS",
     "SCENE_CONSTRAINTS",
     "SOURCES",
     "SOURCE_CONSTRAINTS",
@@ -69,6 +70,10 @@ SCENE_CONSTRAINTS: Table = {
     "cx": [Interval(float, None, None), None],
     "cy": [Interval(float, None, None), None],
     "camera": [OneOf(*CAMERAS)],
+}
+#: rules of the lens's radial distortion ``k1, k2`` (:func:`vmj.sim.camera.distort`;
+#: apart from the camera's table, whose names are the commands' camera options)
+LENS_CONSTRAINTS: Table = {
     "k1": [Interval(float, -1, 1)],
     "k2": [Interval(float, -1, 1)],
 }
@@ -365,7 +370,8 @@ def build_scene(
     """
     preset = robot_preset(robot)
     lens = {"width": width, "height": height, "fx": fx, "fy": fy, "cx": cx, "cy": cy}
-    validate(lens | {"camera": camera, "k1": k1, "k2": k2}, SCENE_CONSTRAINTS)
+    validate(lens | {"camera": camera}, SCENE_CONSTRAINTS)
+    validate({"k1": k1, "k2": k2}, LENS_CONSTRAINTS)
     intr = Intrinsics(
         width=width,
         height=height,
