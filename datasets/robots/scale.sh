@@ -26,7 +26,7 @@ stats() {  # file name, then the options of vmj servo-stats
     fi
 }
 if [ "$FULL" = 1 ]; then
-    for robot in wam4 panda iiwa xarm6; do
+    for robot in panda iiwa xarm6 wam4; do
         for camera in hand world; do
             for task in large-motion reach-far; do
                 for damping in auto 0; do
@@ -43,7 +43,7 @@ if [ "$FULL" = 1 ]; then
         done
     done
 else
-    for robot in wam4 panda iiwa xarm6; do
+    for robot in panda iiwa xarm6 wam4; do
         est=analytic,lls,broyden  # the exact J, the paper's LLS, the secant update
         [ "$robot" = panda ] && est=analytic,lls,irls-gm,broyden,rls
         stats "large-motion-$robot-hand-dauto-linear" --scenario large-motion --robot "$robot" \

@@ -74,6 +74,8 @@ MAX_JOINT_RAD = 1.2
 IK_RESIDUAL = 1e-4
 _IK_ITER = 60
 _IK_TOL = 1e-10
+#: an arm of fewer than 6 joints stops when an iteration improves the pose by less
+_IK_STALL = 1e-3
 
 
 def _board_frame(centres: Array, board_x: Array, board_y: Array) -> Array:
@@ -131,9 +133,9 @@ def solve_pose(scene: Scene, target: Array, q0: Array) -> tuple[Array, float]:
         rows = np.vstack([q, q + h * np.eye(n)])
         P = relative_pose(scene, rows)
         e0 = _pose_error(P[0], target, scale)
-        err = float(np.linalg.norm(e0))
-        if err < _IK_TOL:
-            break
+        last, err = err, float(np.linalg.norm(e0))
+        if err < _IK_TOL or (n < 6 and err > (1.0 - _IK_STALL) * last):
+            break  # reached, or (an arm short of 6 joints) no longer improving
         J = np.column_stack([(_pose_error(P[j + 1], target, scale) - e0) / h for j in range(n)])
         mu2 = 1e-6 * float(np.max(np.sum(J * J, axis=0)))
         dq = -np.linalg.solve(J.T @ J + mu2 * np.eye(n), J.T @ e0)
