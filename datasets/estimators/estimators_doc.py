@@ -75,40 +75,74 @@ def _pct(c: Cell) -> str:
     return f"{100 * c['rate']:.0f} % ({100 * c['low']:.0f}-{100 * c['high']:.0f})"
 
 
-def table(found: dict[tuple[str, str, str], Cell], ests: list[str], cost: dict[str, float]) -> str:
-    head = "| estimator | kind | cost (ms/step) |"
-    rule = "|---|---|---:|"
-    for task in TASKS.values():
-        for cond in CONDITIONS.values():
-            head += f" {task}, {cond} |"
-            rule += "---:|"
-    lines = [head, rule]
+def table(
+    found: dict[tuple[str, str, str], Cell], ests: list[str], cost: dict[str, float], task: str
+) -> str:
+    """One task: a row per estimator, a column per condition."""
+    head = "| estimator | kind | cost (ms/step) |" + "".join(f" {c} |" for c in CONDITIONS.values())
+    lines = [head, "|---|---|---:|" + "---:|" * len(CONDITIONS)]
     for e in ests:
         row = f"| `{e}` | {SOURCES[e].kind} | {cost.get(e, float('nan')):.3f} |"
-        for task in TASKS:
-            for cond in CONDITIONS:
-                c = found[(task, cond, e)]
-                steps = "-" if np.isnan(c["steps"]) else f"{c['steps']:.0f}"
-                row += f" {_pct(c)}, {steps} |"
+        for cond in CONDITIONS:
+            c = found[(task, cond, e)]
+            steps = "-" if np.isnan(c["steps"]) else f"{c['steps']:.0f}"
+            row += f" {_pct(c)}, {steps} |"
         lines.append(row)
     return "\n".join(lines)
 
 
+def tables(found: dict[tuple[str, str, str], Cell], ests: list[str], cost: dict[str, float]) -> str:
+    return "\n\n".join(
+        f"### {name}\n\n{table(found, ests, cost, task)}" for task, name in TASKS.items()
+    )
+
+
+def _best(found: dict[tuple[str, str, str], Cell], task: str, cond: str, among: list[str]) -> str:
+    """The most goals reached; among equals, the fewest median frames."""
+
+    def key(e: str) -> tuple[float, float]:
+        c = found[(task, cond, e)]
+        return (c["rate"], -c["steps"] if not np.isnan(c["steps"]) else -np.inf)
+
+    return max(among, key=key)
+
+
 def words(found: dict[tuple[str, str, str], Cell], ests: list[str]) -> list[str]:
-    """Who wins where: the best estimator without the exact J, and those tied with it."""
+    """Who wins where: the best estimator without the exact J (ties: fewer frames), those
+    whose interval reaches its lower bound, and the best online source."""
     out = []
     learned = [e for e in ests if e != "analytic"]
+    online = [e for e in learned if SOURCES[e].kind != "memory"]
     for task, tname in TASKS.items():
         parts = []
         for cond, cname in CONDITIONS.items():
-            best = max(learned, key=lambda e: (found[(task, cond, e)]["rate"], e))
+            best = _best(found, task, cond, learned)
             b = found[(task, cond, best)]
             tied = [e for e in learned if e != best and found[(task, cond, e)]["high"] >= b["low"]]
-            tie = (
-                f"; tied within the intervals: {', '.join(f'`{e}`' for e in tied)}" if tied else ""
+            if len(tied) > len(learned) // 2:
+                tie = f"; {len(tied)} of the other {len(learned) - 1} within its interval"
+            elif tied:
+                tie = f"; within its interval: {', '.join(f'`{e}`' for e in tied)}"
+            else:
+                tie = "; no other within its interval"
+            ob = _best(found, task, cond, online)
+            steps = f", {b['steps']:.0f} frames" if not np.isnan(b["steps"]) else ""
+            parts.append(
+                f"{cname}: `{best}` {_pct(b)}{steps}{tie}; best online source "
+                f"`{ob}` {_pct(found[(task, cond, ob)])}"
             )
-            parts.append(f"{cname}: `{best}` {_pct(b)}{tie}")
         out.append(f"- **{tname}** — " + ". ".join(parts) + ".")
+    noisy = [(task, cond) for task in TASKS for cond in list(CONDITIONS)[1:]]
+    memory = sum(SOURCES[_best(found, *tc, learned)].kind == "memory" for tc in noisy)
+    corr = sum(_best(found, *tc, online) in ("mckf", "rmckf") for tc in noisy)
+    lowest = min(found[(task, "none", e)]["rate"] for task in TASKS for e in ests)
+    out.append("")
+    out.append(
+        f"With live outliers a memory estimator reaches the most goals in {memory} of the "
+        f"{len(noisy)} cells; among the online sources a correntropy filter (`mckf` or "
+        f"`rmckf`) does in {corr} of them.  Clean, the fewest goals any estimator reaches in a "
+        f"task is {100 * lowest:.0f} %."
+    )
     return out
 
 
@@ -154,6 +188,7 @@ def figure(found: dict[tuple[str, str, str], Cell], ests: list[str], path: Path)
             c = [found[(task, cond, e)] for e in ests]
             rate = np.array([v["rate"] for v in c])
             err = np.array([[v["rate"] - v["low"] for v in c], [v["high"] - v["rate"] for v in c]])
+            err = np.maximum(err, 0.0)  # round-off of an interval at 0 or 1
             ax.errorbar(x + 0.22 * (j - 1), 100 * rate, yerr=100 * err, fmt="o", ms=4,
                         capsize=2, label=cname)  # fmt: skip
         ax.set_title(tname)
@@ -211,12 +246,13 @@ shared machine); `benchmarks/bench_filters.py` times the filters' updates alone.
 
 ![goals reached per estimator, task and condition](figures/{fig.name})
 
-{table(found, ests, cost)}
+{tables(found, ests, cost)}
 
 ## Which estimator wins where
 
-The best estimator that does not use the exact J, per task and condition, and those whose
-interval reaches its lower bound:
+Per task and condition: the estimator (the exact J aside) that reaches the most goals
+(among equals, in the fewest median frames), how many others reach its lower bound, and
+the best online source:
 
 {chr(10).join(words(found, ests))}
 
@@ -225,9 +261,9 @@ interval reaches its lower bound:
 {chr(10).join(floor(found))}
 
 The live conditions corrupt what the controller sees as well as what the estimator
-learns: a correntropy filter keeps its J, but eq. (4) still steers on the corrupted frame,
-so every learned estimator loses goals there; the filters can only avoid learning the
-impulse into J.
+learns: the row of the exact J (`analytic`) shows what the corrupted frames cost the
+control law of eq. (4) alone; a filter can only keep the corrupted change out of its J
+(a memory estimator also keeps it out of the neighbourhoods of later queries).
 
 ## The online estimators and their defaults
 
