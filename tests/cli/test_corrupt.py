@@ -104,7 +104,14 @@ def test_json_summary_is_one_document_on_stdout(tmp_path: Path, vmj: RunVmj, mem
         "shift_px": 100.0,
         "seed": 0,
         "again": False,
-        "outlier_counts": {"none": 150, "occlusion": 0, "mistracking": 0, "frame": 50, "swap": 0},
+        "outlier_counts": {
+            "none": 150,
+            "occlusion": 0,
+            "mistracking": 0,
+            "frame": 50,
+            "swap": 0,
+            "impulsive": 0,
+        },
     }
     r = vmj("corrupt", once, "-o", twice, "--type", "swap", "--fraction", 0.5, "--markers", 2,
             "--again", "--seed", 3, "--json")  # fmt: skip
@@ -117,7 +124,7 @@ def test_json_summary_is_one_document_on_stdout(tmp_path: Path, vmj: RunVmj, mem
         100,
     )
     assert doc["outlier_counts"] == {
-        "none": 50, "occlusion": 0, "mistracking": 0, "frame": 50, "swap": 100
+        "none": 50, "occlusion": 0, "mistracking": 0, "frame": 50, "swap": 100, "impulsive": 0
     }  # fmt: skip
     r = vmj("corrupt", twice, "-o", tmp_path / "x.parquet", "--type", "occlusion",
             "--fraction", 0.5, "--again", "--json")  # fmt: skip
