@@ -40,6 +40,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+import pytest
+
 PACKAGE = Path(__file__).resolve().parents[1] / "vmj"
 
 MAX_FUNCTION_LINES = 100
@@ -307,9 +309,14 @@ def _relative(path: Path) -> str:
     return path.relative_to(PACKAGE.parent).as_posix()
 
 
-def test_the_walk_sees_the_whole_package() -> None:
+@pytest.fixture(scope="module")
+def imports() -> list[Import]:
+    """The package's imports, walked once for the tests that check them."""
+    return package_imports()
+
+
+def test_the_walk_sees_the_whole_package(imports: list[Import]) -> None:
     sources = package_sources()
-    imports = package_imports()
     assert len(sources) >= 30
     assert {layer_of(m) for m in sources} >= set(ALLOWED)
     assert len({(i.source, i.target) for i in imports}) >= 50
@@ -320,19 +327,19 @@ def test_every_module_is_in_a_layer() -> None:
     assert unplaced_modules(package_sources()) == [], "add the module to ALLOWED and the docs"
 
 
-def test_imports_point_down() -> None:
-    violations = layer_violations(package_imports())
+def test_imports_point_down(imports: list[Import]) -> None:
+    violations = layer_violations(imports)
     assert violations == [], "imports against the layers:\n" + "\n".join(violations)
 
 
-def test_no_import_cycle() -> None:
-    cycles = find_cycles(import_graph(package_imports()))
+def test_no_import_cycle(imports: list[Import]) -> None:
+    cycles = find_cycles(import_graph(imports))
     assert cycles == [], "import cycles:\n" + "\n".join(" <-> ".join(c) for c in cycles)
 
 
-def test_no_dependency_cycle_through_deferred_imports() -> None:
+def test_no_dependency_cycle_through_deferred_imports(imports: list[Import]) -> None:
     """A function-level import back into a module that imports you is a cycle too."""
-    cycles = find_cycles(import_graph(package_imports(), import_time=False))
+    cycles = find_cycles(import_graph(imports, import_time=False))
     assert cycles == [], "dependency cycles:\n" + "\n".join(" <-> ".join(c) for c in cycles)
 
 

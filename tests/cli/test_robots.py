@@ -111,7 +111,11 @@ def test_a_urdf_path_with_its_chain(tmp_path: Path, vmj: RunVmj) -> None:
     assert r.code == 2 and "active joints must be distinct joints of the chain" in r.err
 
 
-@pytest.mark.parametrize(("robot", "camera"), [("xarm6", "hand"), ("panda", "world")])
+#: the eye-to-hand camera on seven joints fast; six joints and the hand camera: ``-m slow``
+@pytest.mark.parametrize(
+    ("robot", "camera"),
+    [pytest.param("xarm6", "hand", marks=pytest.mark.slow), ("panda", "world")],
+)
 def test_every_stage_for_six_and_seven_joints(
     tmp_path: Path, vmj: RunVmj, robot: str, camera: str
 ) -> None:

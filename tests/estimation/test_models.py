@@ -91,9 +91,20 @@ def test_a_polynomial_map_is_recovered_exactly_by_its_model(
         assert np.abs(lin.J - J).max() > 100 * tol
 
 
-@pytest.mark.parametrize("model", ["affine", "quadratic", "cubic"])
-@pytest.mark.parametrize("weighting", LAYOUTS)
-@pytest.mark.parametrize("init", STARTS)
+#: every (start, layout, model); the cubic model's feature and marker layouts with the
+#: starts other than the centred one (the numpy path: 35 unknowns a block) run with
+#: ``-m slow`` (the quadratic model keeps every start and layout fast)
+EXACT = [
+    pytest.param(
+        i, w, m, marks=[pytest.mark.slow] if m == "cubic" and w != "pair" and i != "centred" else []
+    )
+    for i in STARTS
+    for w in LAYOUTS
+    for m in ("affine", "quadratic", "cubic")
+]
+
+
+@pytest.mark.parametrize(("init", "weighting", "model"), EXACT)
 def test_every_layout_and_start_runs_every_model_exactly(
     model: str, weighting: str, init: str
 ) -> None:
@@ -104,12 +115,19 @@ def test_every_layout_and_start_runs_every_model_exactly(
     assert fit.J.shape == (B, M, N)
 
 
-#: every model with every layout, every start with the richer models
-AGREE = [(m, w, "centred") for m in MODELS for w in LAYOUTS] + [
-    (m, w, i)
+#: every model with every layout, every start with the richer models; the numpy feature
+#: layout of the quadratic and cubic models (16 solves of 15 or 35 unknowns an iteration, to
+#: the iteration cap) is slow: ``-m slow`` (linear and affine keep that layout's fast case)
+_SLOW_AGREE = {("quadratic", "feature"), ("cubic", "feature")}
+AGREE = [
+    pytest.param(m, w, "centred", marks=[pytest.mark.slow] if (m, w) in _SLOW_AGREE else [])
+    for m in MODELS
+    for w in LAYOUTS
+] + [
+    pytest.param(m, w, i, marks=[pytest.mark.slow] if m == "cubic" else [])
     for m, w in (("affine", "marker"), ("quadratic", "pair"), ("cubic", "pair"))
     for i in ("literal", "ones", "ransac", "warm")
-]
+]  # the cubic model's other starts: -m slow (quadratic keeps every start fast)
 
 
 @pytest.mark.parametrize(("model", "weighting", "init"), AGREE)
@@ -192,6 +210,7 @@ def test_the_estimator_takes_the_model_and_refuses_an_unknown_one() -> None:
         model_of("spline")
 
 
+@pytest.mark.slow  # a K grid to 800 for four models (the fast case: tests/cli/test_estimate.py)
 def test_model_auto_chooses_the_model_with_k_and_keeps_every_loss() -> None:
     rng = np.random.default_rng(6)
     f = Poly(rng, 2)

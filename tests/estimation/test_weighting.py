@@ -63,7 +63,7 @@ def test_each_block_equals_the_reference_loop_on_its_columns(
     weighting: str, d: int, norm: str, scale: str, backend: str
 ) -> None:
     rng = np.random.default_rng(11)
-    dQ, dS, _ = linear_stack(rng, b=8, k=60, noise=1.0)
+    dQ, dS, _ = linear_stack(rng, b=3, k=60, noise=1.0)  # 3 queries: each its own check
     dS, _ = add_outliers(rng, dS, 0.4)
     fit = irls(dQ, dS, norm, weighting=weighting, scale=scale, backend=backend)  # type: ignore[arg-type]
     J, its, n_in = block_reference(dQ, dS, norm, d, scale=scale)

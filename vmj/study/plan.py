@@ -161,9 +161,11 @@ def _value(value: Any, key: Key, where: str) -> Scalar | tuple[Scalar, ...]:
     if not value:
         raise VmjError(f"{where}: empty axis (a list needs at least one value)")
     items = tuple(_scalar(v, key, f"{where}[{i}]") for i, v in enumerate(value))
-    for i, item in enumerate(items):
-        if item in items[:i]:
+    seen: set[Scalar] = set()  # scalars hash as they compare (1 == 1.0), once each: linear
+    for item in items:
+        if item in seen:
             raise VmjError(f"{where}: {item!r} given twice in the axis")
+        seen.add(item)
     return items
 
 
