@@ -435,3 +435,29 @@ def test_summaries_keep_their_width_when_stderr_is_not_a_terminal(
     assert header.split() == ["estimator", "K", "mean", "error", "median", "rel", "worst",
                               "conv.", "iter", "not", "ok"]  # fmt: skip
     assert "…" not in r.err
+
+
+def test_a_command_removes_what_killed_writers_left_in_its_folders(
+    tmp_path: Path, vmj: RunVmj
+) -> None:
+    """At the start of any command writing into a folder: the temporary files of vmj
+    writers that are gone (SIGKILL) go, whatever file they were for; a running writer's
+    stay, and so do files vmj did not name, and other folders."""
+    from tests.data.test_files import _dead_pid
+
+    dead, alive = _dead_pid(), os.getppid()
+    out, other = tmp_path / "out", tmp_path / "other"
+    out.mkdir()
+    other.mkdir()
+    stale = [out / f".results.parquet.vmj-{dead}-k1ll3d.tmp", out / f".m.md.vmj-{dead}-x.tmp"]
+    kept = [
+        out / f".results.parquet.vmj-{alive}-running.tmp",
+        out / ".results.parquet.k1ll3d.tmp",  # not vmj's name
+        other / f".results.parquet.vmj-{dead}-k1ll3d.tmp",  # not written into
+    ]
+    for p in stale + kept:
+        p.write_bytes(b"partial")
+    r = vmj("collect", "--n", 5, "--seed", 1, "-o", out / "memory.parquet", "-q")
+    assert r.code == 0, r.err
+    assert [p.exists() for p in stale] == [False, False]
+    assert all(p.exists() for p in kept)

@@ -307,5 +307,40 @@ def test_model_auto_records_every_loss(tmp_path: Path, vmj: RunVmj) -> None:
     provenance = json.loads(pq.read_schema(out).metadata[b"vmj"])
     choice = provenance["steps"][-1]["k_auto"]["irls-gm"]
     assert {"linear:100", "affine:800", "quadratic:800"} <= set(choice["model_losses"])
+    losses = choice["model_losses"]
+    assert losses[f"{choice['model']}:{choice['k']}"] == min(losses.values())  # the least loss
     t = pq.read_table(out).to_pydict()
     assert set(t["model"]) == {choice["model"]} and set(t["k"]) == {choice["k"]}
+
+
+#: runs of the interrupt test (the issue's floor: 20 of 20 without a crash)
+INTERRUPT_RUNS = 20
+
+
+@pytest.mark.slow  # 20 processes estimating 200,000 queries (about 2 minutes on 2 cores)
+def test_ctrl_c_during_a_long_estimate_exits_130_without_a_crash(
+    tmp_path: Path, vmj: RunVmj
+) -> None:
+    """SIGINT at times spread over the neighbour search and the fits: every run prints
+    the one interrupt line and exits 130 (no segmentation fault of the search's threads at
+    shutdown: exit -11 in 5 of 8 runs before), and leaves no output or temporary file."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    assert vmj("collect", "--n", 300, "--seed", 1, "-o", tmp_path / "m.parquet", "-q").code == 0
+    assert vmj("collect", "--n", 200_000, "--seed", 2, "-o", tmp_path / "q.parquet", "-q").code == 0
+    argv = [sys.executable, "-m", "vmj", "estimate", "m.parquet", "--queries", "q.parquet",
+            "--k", "50", "-o", "r.parquet"]  # fmt: skip
+    codes = []
+    for run in range(INTERRUPT_RUNS):
+        proc = subprocess.Popen(argv, cwd=tmp_path, stderr=subprocess.PIPE, text=True)
+        time.sleep(1.5 + 0.3 * run)  # from start-up through the search into the fits
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        codes.append(proc.returncode)
+        assert proc.returncode == 130, (run, proc.returncode, err[-2000:])
+        assert err.strip().splitlines()[-1] == "vmj: interrupted; no output written", err
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["m.parquet", "q.parquet"]
+    assert codes == [130] * INTERRUPT_RUNS

@@ -26,6 +26,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -1005,6 +1006,185 @@ def _size_cases() -> list[Case]:
     return out
 
 
+# -- URDFs, bags, local models (issue 28) ------------------------------------------------
+
+#: a good three-joint URDF; the spoilers below break it one way each
+GOOD_URDF = """<?xml version="1.0"?>
+<robot name="three">
+  <link name="base"/><link name="a"/><link name="b"/><link name="c"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="a"/>
+    <origin xyz="0 0 0.3"/><axis xyz="0 0 1"/><limit lower="-1" upper="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="a"/><child link="b"/>
+    <origin xyz="0.3 0 0"/><axis xyz="0 1 0"/><limit lower="-1" upper="1"/></joint>
+  <joint name="j3" type="revolute"><parent link="b"/><child link="c"/>
+    <origin xyz="0.3 0 0"/><axis xyz="0 1 0"/><limit lower="-1" upper="1"/></joint>
+</robot>
+"""
+_J1 = '<parent link="base"/><child link="a"/>'
+_LIM1 = '<axis xyz="0 0 1"/><limit lower="-1" upper="1"/>'
+_MESH = (
+    '<link name="c"><visual><geometry><mesh filename="meshes/c.stl"/></geometry></visual></link>'
+)
+
+#: URDF spoilers: name -> the file's text
+URDFS: dict[str, str] = {
+    "cycle": GOOD_URDF.replace(_J1, '<parent link="c"/><child link="a"/>'),
+    "self-parent": GOOD_URDF.replace(_J1, '<parent link="a"/><child link="a"/>'),
+    "two-parents": GOOD_URDF.replace(
+        "</robot>",
+        '<joint name="j4" type="fixed"><parent link="base"/><child link="b"/></joint></robot>',
+    ),
+    "undeclared-child": GOOD_URDF.replace(
+        "</robot>",
+        '<joint name="j4" type="fixed"><parent link="c"/><child link="ghost"/></joint></robot>',
+    ),
+    "undeclared-parent": GOOD_URDF.replace(_J1, '<parent link="world"/><child link="a"/>'),
+    "limits-1e308": GOOD_URDF.replace(
+        _LIM1, '<axis xyz="0 0 1"/><limit lower="-1e308" upper="1e308"/>'
+    ),
+    "limits-reversed": GOOD_URDF.replace(_LIM1, '<axis xyz="0 0 1"/><limit lower="1" upper="-1"/>'),
+    "limit-inf": GOOD_URDF.replace(_LIM1, '<axis xyz="0 0 1"/><limit lower="-1" upper="inf"/>'),
+    "limit-nan": GOOD_URDF.replace(_LIM1, '<axis xyz="0 0 1"/><limit lower="nan" upper="1"/>'),
+    "not-xml": GOOD_URDF[:120],
+    "prismatic": GOOD_URDF.replace('name="j2" type="revolute"', 'name="j2" type="prismatic"'),
+    "zero-axis": GOOD_URDF.replace(_LIM1, '<axis xyz="0 0 0"/><limit lower="-1" upper="1"/>'),
+}
+
+
+def _write_urdfs(d: Path) -> None:
+    for name, text in URDFS.items():
+        (d / f"{name}.urdf").write_text(text)
+    (d / "meshes.urdf").write_text(GOOD_URDF.replace('<link name="c"/>', _MESH))
+    (d / "loop-a.urdf").symlink_to("loop-b.urdf")
+    (d / "loop-b.urdf").symlink_to("loop-a.urdf")
+
+
+def _urdf_cases() -> list[Case]:
+    """A URDF is checked as a tree, with finite limits, before any kinematics."""
+    commands = {
+        "collect": ("collect", "--n", "10", "-o", "o.parquet"),
+        "servo": ("servo", "--steps", "5", "-o", "o.parquet"),
+        "servo-stats": ("servo-stats", "--trials", "1", "-o", "o.parquet"),
+    }
+    out = []
+    for command, argv in commands.items():
+        for name in [*URDFS, "loop-a", "missing"]:
+            robot = ("--robot", f"{name}.urdf")
+            out.append(Case(f"{command}:urdf-{name}", (*argv, *robot), prepare=_write_urdfs))
+        for name in ("cycle", "two-parents"):  # a cycle grew without bound with --tip-link
+            tip = ("--robot", f"{name}.urdf", "--tip-link", "c")
+            out.append(Case(f"{command}:urdf-{name}-tip", (*argv, *tip), prepare=_write_urdfs))
+    for command in ("collect", "servo"):  # meshes: checked before PyBullet loads the file
+        image = (*commands[command], "--robot", "meshes.urdf", "--source", "image")
+        out.append(Case(f"{command}:urdf-missing-mesh-image", image, prepare=_write_urdfs))
+    return out
+
+
+def _bag(d: Path, name: str, **spoil: object) -> None:
+    from tests.data.recording import write_small_bag
+
+    t = 100.0 + np.arange(20) * 0.01
+    streams: dict[str, object] = {
+        "t_joint": t,
+        "q": np.column_stack([np.sin(t), np.cos(t)]),
+        "t_frame": 100.005 + np.arange(5) * 0.03,
+        "s": np.arange(20.0).reshape(5, 4),
+    }
+    write_small_bag(d / name, names=["a", "b"], **(streams | spoil))  # type: ignore[arg-type]
+
+
+def _write_bags(d: Path) -> None:
+    nan_q = np.where(np.arange(40).reshape(20, 2) == 13, np.nan, 0.5)
+    _bag(d, "nan-joint", q=nan_q)
+    _bag(d, "inf-joint", q=np.where(nan_q == 0.5, 0.5, np.inf))
+    _bag(d, "empty-features", s=np.empty((5, 0)))
+    _bag(d, "nan-features", s=np.full((5, 4), np.nan))
+    _bag(d, "same-time", t_joint=np.r_[100.0, 100.0 + np.arange(19) * 0.01])
+    _bag(d, "odd-features", s=np.arange(15.0).reshape(5, 3))
+    (d / "plain").mkdir()
+    (d / "folder.bag").mkdir()
+    (d / "out.parquet").write_bytes(b"an earlier output: must not be replaced")
+    lines = ["time,a,b", *(f"{100 + i * 0.01:.2f},{i},{-i}" for i in range(20))]
+    (d / "joints.csv").write_text("\n".join(lines) + "\n")
+    frames = ["time,u0,v0", *(f"{100.005 + i * 0.03:.3f},NaN,NaN" for i in range(5))]
+    (d / "nan-features.csv").write_text("\n".join(frames) + "\n")
+    twice = ["time,a,b", "100.0,0,0", "100.0,1,1", "100.1,2,2"]
+    (d / "same-time.csv").write_text("\n".join(twice) + "\n")
+
+
+def _bag_cases() -> list[Case]:
+    """Bags and timed tables: non-finite joints, empty or blind frames, folders."""
+    topics = ("--joints-topic", "/joint_states", "--joints", "a,b", "--features-topic", "/markers")
+    bags = ["nan-joint", "inf-joint", "empty-features", "nan-features", "same-time",
+            "odd-features", "plain", "folder.bag", "missing-bag"]  # fmt: skip
+    out = [
+        Case(
+            f"import:bag-{name}",
+            ("import", name, "-o", "out.parquet", *topics),
+            prepare=_write_bags,
+        )
+        for name in bags
+    ]
+    tables = {
+        "joints-file-folder": ("plain", "nan-features.csv"),
+        "features-file-folder": ("joints.csv", "plain"),
+        "features-file-bag": ("joints.csv", "nan-joint"),
+        "features-all-nan": ("joints.csv", "nan-features.csv"),
+        "joints-same-time": ("same-time.csv", "nan-features.csv"),
+    }
+    for name, (joints, features) in tables.items():
+        argv = ("import", "--joints-file", joints, "--features-file", features,
+                "--joints", "a,b", "--features", "u0,v0", "-o", "out.parquet")  # fmt: skip
+        out.append(Case(f"import:tables-{name}", argv, prepare=_write_bags))
+    return out
+
+
+#: (model, K one below its unknowns for the WAM's four joints)
+_TOO_FEW = (("affine", "4"), ("quadratic", "14"), ("cubic", "34"))
+
+
+def _write_model_plans(d: Path) -> None:
+    for model, k in _TOO_FEW:
+        (d / f"k-{model}.toml").write_text(
+            GOOD_PLAN.replace("k = 50", f"k = [{k}, 50]\nmodel = {model!r}")
+        )
+        (d / f"servo-k-{model}.toml").write_text(f'[servo]\nk = "{k}"\nmodel = {model!r}\n')
+    (d / "auto-radius.toml").write_text(GOOD_PLAN.replace("k = 50", 'radius = 0.1\nmodel = "auto"'))
+
+
+def _model_cases() -> list[Case]:
+    """One rule for too few neighbours: K below the model's unknowns, everywhere."""
+    out = []
+    for model, k in _TOO_FEW:
+        m = ("--model", model, "--k", k)
+        out += [
+            Case(f"estimate-memory:k-below-{model}", (*ESTIMATE_MEM[:4], *m, "-o", "o.parquet")),
+            Case(f"estimate-irls:k-below-{model}",
+                 (*ESTIMATE_MEM[:4], *m, "--estimator", "irls-gm", "-o", "o.parquet")),
+            Case(f"servo:k-below-{model}", ("servo", "--steps", "5", *m, "-o", "o.parquet")),
+            Case(f"servo-memory:k-below-{model}",
+                 ("servo", "--memory", "memory.parquet", "--steps", "5", *m, "-o", "o.parquet")),
+            Case(f"servo-stats:k-below-{model}",
+                 ("servo-stats", "--trials", "1", *m, "-o", "o.parquet")),
+            Case(f"sweep:k-below-{model}", ("sweep", f"k-{model}.toml", "-o", "outdir"),
+                 prepare=_write_model_plans),
+            Case(f"sweep:k-below-{model}:dry-run",
+                 ("sweep", f"k-{model}.toml", "-o", "outdir", "--dry-run"),
+                 prepare=_write_model_plans),
+            Case(f"sweep:servo-k-below-{model}", ("sweep", f"servo-k-{model}.toml", "-o", "sd"),
+                 prepare=_write_model_plans),
+        ]  # fmt: skip
+    out += [
+        Case("estimate:model-auto-radius",
+             (*ESTIMATE_MEM[:4], "--model", "auto", "--radius", "0.05", "-o", "o.parquet")),
+        Case("estimate:model-auto-k-below-joints",
+             (*ESTIMATE_MEM[:4], "--model", "auto", "--k", "3", "-o", "o.parquet")),
+        Case("sweep:model-auto-radius", ("sweep", "auto-radius.toml", "-o", "outdir"),
+             prepare=_write_model_plans),
+    ]  # fmt: skip
+    return out
+
+
 CASES = (
     _input_cases()
     + _same_path_cases()
@@ -1017,11 +1197,14 @@ CASES = (
     + _more_value_cases()
     + _more_import_cases()
     + _size_cases()
+    + _urdf_cases()
+    + _bag_cases()
+    + _model_cases()
 )
 
 
 def test_the_matrix_is_large() -> None:
-    assert len(CASES) + len(INFORMATIONAL) >= 400
+    assert len(CASES) + len(INFORMATIONAL) >= 500
     assert len({c.id for c in CASES}) == len(CASES)
 
 
@@ -1091,9 +1274,22 @@ INFORMATIONAL = [
     for spoiler in sorted(PROVENANCE_SPOILERS)
 ]
 
+#: servo-plot draws a figure a case: one fast case of each way to spoil provenance (absent,
+#: not JSON, a wrong shape, a tampered field); the others run with ``-m slow``
+_FAST_PLOT_SPOILERS = frozenset({"no-metadata", "metadata-not-json", "metadata-array"}) | {
+    "tampered-steps-string"
+}
+
+
+def _informational_param(reader: str, spoiler: str) -> Any:
+    slow = reader == "servo-plot" and spoiler not in _FAST_PLOT_SPOILERS
+    return pytest.param(
+        reader, spoiler, id=f"{reader}:{spoiler}", marks=[pytest.mark.slow] if slow else []
+    )
+
 
 @pytest.mark.parametrize(
-    ("reader", "spoiler"), INFORMATIONAL, ids=[f"{r}:{s}" for r, s in INFORMATIONAL]
+    ("reader", "spoiler"), [_informational_param(r, s) for r, s in INFORMATIONAL]
 )
 def test_informational_provenance(
     reader: str,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -139,3 +140,42 @@ def _write(writer: object, store: object, rec: Recording, *, ros1: bool) -> None
     events.sort(key=lambda e: e[0])
     for ns, conn, raw in events:
         w.write(conn, ns, raw)  # type: ignore[attr-defined]
+
+
+def write_small_bag(
+    path: Path, t_joint: Array, q: Array, t_frame: Array, s: Array, names: list[str]
+) -> Path:
+    """A ROS 2 bag of the given streams as they are (NaN, inf, empty rows and all):
+    ``/joint_states`` (``names``, positions ``q`` at ``t_joint``) and ``/markers`` (rows of
+    ``s`` at ``t_frame``), received at those times (no header stamps)."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    types = store.types
+    JointState, Header = types["sensor_msgs/msg/JointState"], types["std_msgs/msg/Header"]
+    Time = types["builtin_interfaces/msg/Time"]
+    Array64 = types["std_msgs/msg/Float64MultiArray"]
+    Layout = types["std_msgs/msg/MultiArrayLayout"]
+    with Writer(path, version=9) as w:
+        cj = w.add_connection("/joint_states", JointState.__msgtype__, typestore=store)
+        cf = w.add_connection("/markers", Array64.__msgtype__, typestore=store)
+        events: list[tuple[int, Any, Any]] = []
+        for t, row in zip(t_joint, q, strict=True):
+            msg = JointState(
+                header=Header(stamp=Time(sec=0, nanosec=0), frame_id=""),
+                name=list(names),
+                position=np.asarray(row, dtype=np.float64),
+                velocity=np.zeros(0),
+                effort=np.zeros(0),
+            )
+            events.append((_ns(float(t)), cj, store.serialize_cdr(msg, JointState.__msgtype__)))
+        for t, row in zip(t_frame, s, strict=True):
+            msg = Array64(
+                layout=Layout(dim=[], data_offset=0), data=np.asarray(row, dtype=np.float64)
+            )
+            events.append((_ns(float(t)), cf, store.serialize_cdr(msg, Array64.__msgtype__)))
+        events.sort(key=lambda e: e[0])
+        for ns, conn, raw in events:
+            w.write(conn, ns, raw)
+    return path

@@ -9,10 +9,18 @@ import numpy as np
 import pytest
 
 from tests.conftest import RunVmj
-from tests.data.recording import DRIVER_NAMES, JOINTS, Recording, simulate, write_bag
+from tests.data.recording import (
+    DRIVER_NAMES,
+    JOINTS,
+    Recording,
+    simulate,
+    write_bag,
+    write_small_bag,
+)
 from vmj.data import io
 from vmj.data.align import align
 from vmj.data.timed import import_bag, import_tables
+from vmj.errors import VmjError
 from vmj.estimation.estimator import LocalJacobianEstimator
 from vmj.sim.features import exact_jacobian, geometric_features
 from vmj.sim.scene import Scene
@@ -271,3 +279,79 @@ def test_pose_array_features_and_a_visibility_topic(tmp_path: Path) -> None:
     np.testing.assert_array_equal(cols["s_0"], [0.0, 100.0])
     np.testing.assert_array_equal(cols["s_3"], [11.0, 0.0])  # marker 1 unseen in frame 1
     np.testing.assert_array_equal(cols["visible_1"], [True, False])
+
+
+def _small(tmp_path: Path, name: str = "small", **spoil: Any) -> Path:
+    """A 20-sample, 5-frame bag of two joints and two markers; ``spoil`` replaces a stream."""
+    t = 100.0 + np.arange(20) * 0.01
+    streams: dict[str, Any] = {
+        "t_joint": t,
+        "q": np.column_stack([np.sin(t), np.cos(t)]),
+        "t_frame": 100.005 + np.arange(5) * 0.03,
+        "s": np.arange(20.0).reshape(5, 4),
+    }
+    streams |= spoil
+    return write_small_bag(tmp_path / name, names=["a", "b"], **streams)
+
+
+@pytest.mark.parametrize(
+    ("spoil", "message"),
+    [
+        ({"q": np.where(np.arange(40).reshape(20, 2) == 13, np.nan, 0.5)},
+         "message 6 on '/joint_states': joint 'b' is nan (joint positions must be finite)"),
+        ({"q": np.where(np.arange(40).reshape(20, 2) == 0, np.inf, 0.5)},
+         "message 0 on '/joint_states': joint 'a' is inf"),
+        ({"s": np.empty((5, 0))}, "the messages on '/markers' are empty (no features)"),
+        ({"s": np.full((5, 4), np.nan)}, "no marker is seen in any of the 5 frames"),
+        ({"t_joint": np.r_[100.0, 100.0 + np.arange(19) * 0.01]},
+         "two joint samples have the same time (100.0 s)"),
+        ({"s": np.arange(15.0).reshape(5, 3)}, "must be (u, v) pairs per frame, got 3 values"),
+    ],
+)  # fmt: skip
+def test_a_bad_bag_is_refused_naming_it(
+    tmp_path: Path, vmj: RunVmj, spoil: dict[str, Any], message: str
+) -> None:
+    bag = _small(tmp_path, **spoil)
+    with pytest.raises(VmjError) as exc:
+        import_bag(bag, "/joint_states", ["a", "b"], "/markers")
+    assert str(exc.value).startswith(f"{bag}: ") and message in str(exc.value), exc.value
+    assert "np." not in str(exc.value)
+    out = tmp_path / "out.parquet"
+    out.write_bytes(b"an earlier output")
+    r = vmj("import", bag, "-o", out, "--joints-topic", "/joint_states", "--joints", "a,b",
+            "--features-topic", "/markers")  # fmt: skip
+    assert r.code == 2 and r.err == f"vmj: error: {exc.value}\n"
+    assert out.read_bytes() == b"an earlier output"  # not replaced
+
+
+def test_the_small_bag_imports(tmp_path: Path) -> None:
+    cols, step = import_bag(_small(tmp_path), "/joint_states", ["a", "b"], "/markers")
+    np.testing.assert_allclose(cols["q_0"], np.sin(100.005 + np.arange(5) * 0.03), atol=1e-4)
+    np.testing.assert_array_equal(cols["s_3"], [3.0, 7.0, 11.0, 15.0, 19.0])
+    assert (step["rows"], step["rows_dropped"], step["markers_lost"]) == (5, 0, 0)
+
+
+def test_a_folder_as_a_bag_or_a_table_is_named_a_folder(tmp_path: Path, vmj: RunVmj) -> None:
+    folder = tmp_path / "plain"
+    folder.mkdir()
+    bagdir = tmp_path / "rec.bag"
+    bagdir.mkdir()
+    table = tmp_path / "j.csv"
+    table.write_text("time,a\n0,1\n1,2\n")
+    topics = ["--joints-topic", "/j", "--joints", "a", "--features-topic", "/m"]
+    for path in (folder, bagdir):
+        r = vmj("import", path, "-o", tmp_path / "o.parquet", *topics)
+        assert r.err == (
+            f"vmj: error: {path}: is a folder without metadata.yaml, so not a ROS 2 bag (a ROS 1 "
+            "bag or an MCAP file is a .bag or .mcap file)\n"
+        )
+    ros2 = _small(tmp_path)
+    for args in (["--joints-file", folder, "--features-file", table],
+                 ["--joints-file", table, "--features-file", ros2]):  # fmt: skip
+        r = vmj("import", *args, "-o", tmp_path / "o.parquet", "--joints", "a", "--features", "u")
+        bad = args[1] if args[1] != table else args[3]
+        kind = "a ROS bag, not a table" if bad == ros2 else "not a file"
+        assert r.code == 2 and r.err == (
+            f"vmj: error: {bad}: is a folder ({kind}); a table is a CSV, TSV, NPZ or Parquet file\n"
+        )
+    assert not (tmp_path / "o.parquet").exists()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -241,3 +243,58 @@ def test_growing_index_small_searches_equal_the_tree(monkeypatch: pytest.MonkeyP
     np.testing.assert_array_equal(idx_b, idx_t)
     np.testing.assert_array_equal(dist_b, dist_t)
     np.testing.assert_array_equal(idx_b, brute_knn(q, q_c, 80)[0])
+
+
+class _Tree:
+    """A k-d tree that counts its queries and may signal the process during one."""
+
+    def __init__(self, tree: object, signal_during: bool) -> None:
+        self.tree, self.signal_during = tree, signal_during
+        self.calls: list[int] = []
+
+    def _call(self, name: str, x: Array, *args: object, **kwargs: object) -> object:
+        import os
+        import signal
+
+        self.calls.append(len(x))
+        if self.signal_during:
+            os.kill(os.getpid(), signal.SIGINT)  # arrives while the block's threads run
+        return getattr(self.tree, name)(x, *args, **kwargs)
+
+    def query(self, x: Array, *args: object, **kwargs: object) -> object:
+        return self._call("query", x, *args, **kwargs)
+
+    def query_ball_point(self, x: Array, *args: object, **kwargs: object) -> object:
+        return self._call("query_ball_point", x, *args, **kwargs)
+
+
+@pytest.mark.parametrize("search", ["knn", "radius"])
+def test_a_signal_waits_for_the_query_threads_then_interrupts(
+    search: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Ctrl-C during a threaded tree search: the block in progress finishes (its threads
+    are not left running into the shutdown), no further block starts, and the interrupt
+    is then raised as before; without a signal the blocks give the one-call answer."""
+    import signal
+
+    rng = np.random.default_rng(4)
+    Q, q = rng.normal(size=(300, 3)), rng.normal(size=(10, 3))
+    index = static_index(Q)
+    real = neighbours._tree(Q)
+
+    def run() -> tuple[Any, ...]:
+        return tuple(index.knn(q, 5) if search == "knn" else index.radius(q, 0.8))
+
+    index._tree_ = real
+    want = run()
+    monkeypatch.setattr(neighbours, "QUERY_BLOCK", 3)
+    index._tree_ = counted = _Tree(real, signal_during=False)
+    got = run()
+    assert counted.calls == [3, 3, 3, 1]  # in blocks, with the same answer
+    for a, b in zip(got, want, strict=True):
+        np.testing.assert_array_equal(a, b)
+    index._tree_ = interrupting = _Tree(real, signal_during=True)
+    with pytest.raises(KeyboardInterrupt):
+        run()
+    assert interrupting.calls == [3]  # the block finished; none after it
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored

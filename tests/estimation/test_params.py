@@ -114,6 +114,21 @@ def test_check_k_needs_n_differences_and_at_most_the_memory() -> None:
             check_k(bad, 1)  # type: ignore[arg-type]
 
 
+@pytest.mark.parametrize(("model", "unknowns"), [("affine", 5), ("quadratic", 15), ("cubic", 35)])
+def test_check_k_needs_the_models_unknowns(model: str, unknowns: int) -> None:
+    """One rule: K below what the model needs (its unknowns a feature; N for linear)."""
+    from vmj.estimation.models import MODELS
+
+    assert MODELS[model].n_unknowns(4) == unknowns and MODELS["linear"].n_unknowns(4) == 4
+    check_k(unknowns, 4, 100, model)
+    with pytest.raises(ParameterError, match=rf"^k must be at least {unknowns}, the unknowns of "
+                       rf"the {model} model for 4 joints") as lo:  # fmt: skip
+        check_k(unknowns - 1, 4, 100, model)
+    assert lo.value.message_for("--k").startswith(f"--k must be at least {unknowns}")
+    with pytest.raises(ParameterError, match=r"^k must be at least 4, the number of joints"):
+        check_k(3, 4, 100, model)  # below N: the joints' rule, named first
+
+
 def test_resolve_backend_numpy_and_numba_pass_through() -> None:
     assert resolve_backend("numpy", 10**9) == "numpy"
     assert resolve_backend("numpy", 0, online=True) == "numpy"

@@ -245,6 +245,22 @@ def test_a_urdf_path_is_a_preset_with_defaults() -> None:
         (_URDF.replace('lower="-1" ', ""), "d", None, "joint 'j1' needs lower and upper limits"),
         (_URDF.replace('<axis xyz="0 1 0"/>\n    <limit', '<axis xyz="0 x 0"/>\n    <limit'),
          "d", None, "axis xyz must be 3 numbers"),
+        # checked as a tree before any kinematics (a cycle used to hang the chain's walk)
+        (_URDF.replace('<parent link="base"/><child link="a"/>',
+                       '<parent link="d"/><child link="a"/>'), "d", None,
+         r"the joints form a cycle \(a -> b -> c -> d -> a\); a URDF is a tree"),
+        (_URDF.replace("</robot>", '<joint name="x" type="fixed"><parent link="base"/>'
+                       '<child link="c"/></joint></robot>'), "d", None,
+         r"link 'c' has two parent joints \('fix' and 'x'\); a URDF is a tree"),
+        (_URDF.replace('<child link="finger"/>', '<child link="thumb"/>'), "d", None,
+         "joint 'grip' names link 'thumb', which no <link> declares"),
+        (_URDF.replace('lower="-1" upper="1"', 'lower="-1e308" upper="1e308"'), "d", None,
+         r"joint 'j1' has limits \[-1e\+308, 1e\+308\]; they must be lower <= upper, each "
+         r"at most 1e\+06 rad"),
+        (_URDF.replace('lower="-1" upper="1"', 'lower="1" upper="-1"'), "d", None,
+         r"joint 'j1' has limits \[1, -1\]"),
+        (_URDF.replace('lower="-1" upper="1"', 'lower="-1" upper="inf"'), "d", None,
+         "limit upper must be 1 numbers, got 'inf'"),
     ],
 )  # fmt: skip
 def test_a_broken_urdf_is_one_sentence(
@@ -252,7 +268,8 @@ def test_a_broken_urdf_is_one_sentence(
 ) -> None:
     path = tmp_path / "arm.urdf"
     path.write_text(text)
-    with pytest.raises(VmjError, match=message.replace("(", r"\(")):
+    pattern = message if "\\" in message else message.replace("(", r"\(")
+    with pytest.raises(VmjError, match=pattern):
         read_urdf(path, tip_link=tip, active_joints=active)
     with pytest.raises(VmjError, match="cannot read URDF"):
         read_urdf(tmp_path / "missing.urdf")
@@ -271,3 +288,21 @@ def test_the_rendered_arm_is_tracked_where_the_geometry_says(robot: str, camera:
         s_img, vis_img = source.features(q)
     assert vis.all() and vis_img.all()
     assert np.abs(s_img - s).max() < 2.0
+
+
+def test_a_symlink_loop_and_missing_meshes_are_one_sentence(tmp_path: Path) -> None:
+    from vmj.sim.urdf_meshes import check_meshes
+
+    (tmp_path / "a.urdf").symlink_to(tmp_path / "b.urdf")
+    (tmp_path / "b.urdf").symlink_to(tmp_path / "a.urdf")
+    with pytest.raises(VmjError, match=r"^cannot read URDF .*a\.urdf: Symlink loop"):
+        urdf_preset(tmp_path / "a.urdf")
+    # the iiwa's file without its meshes folder: kinematics read, rendering refused
+    (tmp_path / "model.urdf").write_bytes((DATA / "kuka_iiwa/model.urdf").read_bytes())
+    arm = read_urdf(tmp_path / "model.urdf")
+    assert arm.n_joints == 7
+    with pytest.raises(VmjError, match=r"16 of its 16 meshes are missing \(the first: "
+                       r"'meshes/link_0.obj', looked for beside the file\)"):  # fmt: skip
+        check_meshes(arm)
+    check_meshes(read_urdf(DATA / "kuka_iiwa/model.urdf"))  # the real one has them all
+    check_meshes(robot_preset("wam4").model)  # not a URDF arm: nothing to check

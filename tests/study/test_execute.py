@@ -79,10 +79,14 @@ def test_resume_force_and_another_plan(tmp_path: Path, schema: Schema, small_pla
     again = sweep(loaded, out)
     assert (again.computed, again.skipped) == (0, 8)
     assert [f.stat().st_mtime_ns for f in files] == stamps  # nothing rewritten
-    # a lost cell is computed again, and only it
+    # a lost cell is computed again, and only it; so is a part file cut short (a copy or a
+    # disk that failed) or one without its provenance: checked when the sweep resumes
     files[3].unlink()
-    assert sweep(loaded, out).computed == 1
+    files[5].write_bytes(files[5].read_bytes()[: files[5].stat().st_size // 2])
+    pq.write_table(pq.read_table(files[6]).replace_schema_metadata({}), files[6])
+    assert sweep(loaded, out).computed == 3
     assert dataset(out).equals(first)
+    assert [f.stat().st_mtime_ns for f in files[:3]] == stamps[:3]  # the others untouched
     forced = sweep(loaded, out, force=True)
     assert forced.computed == 8 and dataset(out).equals(first)
     other = tmp_path / "other.toml"

@@ -34,6 +34,7 @@ from vmj.cli._guard import (
     missing_module,
     os_error,
     print_notes,
+    remove_killed_temporaries,
     signals_end_the_command,
     silence_stdout,
 )
@@ -207,6 +208,7 @@ def command(
                         raise OptionError(
                             f"--json and {stdout} - both write to stdout: give {stdout} a file name"
                         )
+                    remove_killed_temporaries(bound, outputs)
                     result = func(*args, **kwargs)
                 done = True
                 return result

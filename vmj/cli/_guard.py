@@ -23,6 +23,7 @@ __all__ = [
     "missing_module",
     "os_error",
     "print_notes",
+    "remove_killed_temporaries",
     "signals_end_the_command",
     "silence_stdout",
 ]
@@ -169,6 +170,23 @@ def _json_requested(func: Any, bound: Mapping[str, Any]) -> bool:
         if isinstance(default, OptionInfo) and "--json" in (default.param_decls or ()):
             return bool(bound.get(name, False))
     return False
+
+
+def remove_killed_temporaries(bound: Mapping[str, Any], outputs: Sequence[str]) -> None:
+    """The temporary files a killed vmj writer left in the folders this command writes
+    into (``.NAME.vmj-PID-*.tmp`` whose process is gone), removed as the command starts."""
+    from pathlib import Path
+
+    from vmj.data._files import STDIO, remove_stale_temporaries
+
+    folders = set()
+    for param in outputs:
+        for path in _path_items(bound.get(param)):
+            if path != STDIO:
+                target = Path(path)
+                folders.add(target if target.is_dir() else target.parent)
+    for folder in sorted(folders):
+        remove_stale_temporaries(folder)
 
 
 def missing_module(exc: ModuleNotFoundError) -> str:

@@ -150,8 +150,8 @@ def _run(argv: list[str]) -> int:
         rc = root(args=_fill_optional_values(argv), prog_name="vmj", standalone_mode=False)
     except typer.Exit as exc:
         return int(exc.exit_code or 0)
-    except typer.Abort:
-        print("vmj: interrupted", file=sys.stderr)
+    except (typer.Abort, KeyboardInterrupt):  # before a command's own guard (start-up)
+        print("vmj: interrupted; no output written", file=sys.stderr)
         return 130
     except typer.TyperException as exc:  # click's usage errors (vendored by typer)
         ctx = getattr(exc, "ctx", None)

@@ -141,11 +141,12 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def remove_stale_temporaries(directory: Path, name: str) -> list[Path]:
-    """Remove the temporary files of earlier writes to ``directory/name`` whose writer is
-    gone (killed by SIGKILL or a power cut, which no program can clean up after); the
-    temporary files of a writer still running stay.  Returns the files removed."""
-    prefix = f".{name[:_TMP_NAME_KEEP]}.vmj-"
+def remove_stale_temporaries(directory: Path, name: str | None = None) -> list[Path]:
+    """Remove the temporary files of earlier writes to ``directory/name`` (``None``: to any
+    file of ``directory``) whose writer is gone (killed by SIGKILL or a power cut, which no
+    program can clean up after); the temporary files of a writer still running stay.
+    Returns the files removed."""
+    prefix = "." if name is None else f".{name[:_TMP_NAME_KEEP]}.vmj-"
     removed = []
     try:
         entries = [e for e in os.scandir(directory) if e.name.startswith(prefix)]
@@ -153,7 +154,7 @@ def remove_stale_temporaries(directory: Path, name: str) -> list[Path]:
         return []
     for entry in entries:
         match = _TMP_PATTERN.fullmatch(entry.name)
-        if match is None or match["name"] != name[:_TMP_NAME_KEEP]:
+        if match is None or (name is not None and match["name"] != name[:_TMP_NAME_KEEP]):
             continue
         if not _pid_alive(int(match["pid"])) and entry.is_file(follow_symlinks=False):
             with contextlib.suppress(OSError):

@@ -79,11 +79,14 @@ def read_log(path: str | os.PathLike[str], format: str | None = None) -> Log:
             raise ParameterError("format", None, f"given to read a log from stdin ({STDIO})")
         fmt, data = log_format(path, format), read_stdin()
     else:
+        if p.is_dir():  # before the suffix rule: a folder has no format to give
+            kinds = "a ROS bag, not a table" if (p / "metadata.yaml").exists() else "not a file"
+            raise VmjError(
+                f"{p}: is a folder ({kinds}); a table is a CSV, TSV, NPZ or Parquet file"
+            )
         fmt = log_format(path, format)
         if not p.exists():
             raise VmjError(f"{p}: no such file")
-        if p.is_dir():
-            raise VmjError(f"{p}: is a directory, expected a {fmt} file")
         data = p.read_bytes()
     digest = "sha256:" + hashlib.sha256(data).hexdigest()
     if fmt in ("csv", "tsv"):

@@ -93,7 +93,7 @@ def interpolate(t_joint: Array, q: Array, t: Array, max_gap: float) -> tuple[Arr
     tj, qj = t_joint[order], q[order]
     if np.any(np.diff(tj) <= 0):
         i = int(np.flatnonzero(np.diff(tj) <= 0)[0])
-        raise VmjError(f"two joint samples have the same time ({tj[i]!r} s)")
+        raise VmjError(f"two joint samples have the same time ({float(tj[i])!r} s)")
     hi = np.searchsorted(tj, t, side="left")  # first sample at or after t
     exact = (hi < tj.size) & (tj[np.minimum(hi, tj.size - 1)] == t)
     lo = np.where(exact, hi, hi - 1)

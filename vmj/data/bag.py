@@ -188,7 +188,14 @@ def _joints(bag: _Bag, topic: str, items: Sequence[str]) -> tuple[Array, Array, 
                 f"{bag.path}: message {i} on {topic!r} has {len(key)} names but "
                 f"{pos.size} positions"
             )
-        rows.append(pos[index[key]])
+        row = pos[index[key]]
+        if not np.isfinite(row).all():
+            j = int(np.flatnonzero(~np.isfinite(row))[0])
+            raise VmjError(
+                f"{bag.path}: message {i} on {topic!r}: joint {names[j]!r} is {float(row[j])} "
+                "(joint positions must be finite)"
+            )
+        rows.append(row)
         received.append(t)
         stamps.append(_stamp(msg))
     assert names is not None  # messages() raised on an empty topic
@@ -225,6 +232,11 @@ def _open(path: str | os.PathLike[str]) -> Any:
     p = Path(path)
     if not p.exists():
         raise VmjError(f"{p}: no such file or folder")
+    if p.is_dir() and not (p / "metadata.yaml").exists():
+        raise VmjError(
+            f"{p}: is a folder without metadata.yaml, so not a ROS 2 bag (a ROS 1 bag or an "
+            "MCAP file is a .bag or .mcap file)"
+        )
     return AnyReader([p])
 
 
@@ -246,6 +258,8 @@ def read_bag(
         bag = _Bag(reader, where)
         t_joint, q, names, src_j = _joints(bag, joints_topic, joints)
         t_frame, s, src_f, ftype = _rows(bag, features_topic, FEATURE_TYPES, "features_topic")
+        if s.shape[1] == 0:
+            raise VmjError(f"{where}: the messages on {features_topic!r} are empty (no features)")
         visible = None
         if visible_topic is not None:
             _, v, _, _ = _rows(bag, visible_topic, _VISIBLE_TYPES, "visible_topic")

@@ -40,6 +40,7 @@ from vmj.data._files import (
 from vmj.data._provenance import check_provenance, parse_provenance
 from vmj.data._run import RunContext, current_run, run_context
 from vmj.errors import VmjError
+from vmj.sim.robot import JOINT_BOUND  # the one bound: URDF limits and files
 
 __all__ = [
     "JOINT_BOUND",
@@ -58,10 +59,12 @@ __all__ = [
     "clean_columns",
     "command_line",
     "current_run",
+    "damaged",
     "figure_format",
     "file_hash",
     "find_step",
     "j_columns",
+    "note",
     "numpy_column",
     "provenance",
     "q_columns",
@@ -203,6 +206,18 @@ class Table:
         return J
 
 
+def damaged(path: str | os.PathLike[str]) -> str | None:
+    """Why the vmj Parquet file at ``path`` cannot be read back whole (a copy cut short, a
+    disk error: its footer, schema or vmj provenance unreadable), or None when it can."""
+    try:
+        schema = read_schema(Path(path))
+    except VmjError as exc:
+        return str(exc).removeprefix(f"{path}: ")
+    if b"vmj" not in (schema.metadata or {}):
+        return "it has no vmj provenance (not a finished vmj write)"
+    return None
+
+
 def read_table(path: str | os.PathLike[str], *, kind: str = "visual-motor") -> Table:
     """Read a vmj Parquet file and check the core contract (q_*, s_* float, finite q).
 
@@ -288,11 +303,6 @@ def check_finite(a: Array, what: str) -> None:
         raise VmjError(
             f"{what} contain NaN or inf ({int(bad.any(axis=-1).sum())} rows, first at row {row})"
         )
-
-
-#: the largest joint value (rad, or m for a prismatic joint) a file may hold: beyond it a
-#: value is no joint reading, and squaring its differences overflows float64
-JOINT_BOUND = 1e6
 
 
 def check_joints(q: Array, what: str) -> None:

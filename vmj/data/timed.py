@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -45,8 +46,22 @@ def _columns(a: Aligned, degrees: bool, where: str) -> dict[str, np.ndarray]:
             f"{where}: no frame has joint samples close on both sides ({a.dropped} frames "
             "dropped): check the topics' times, latency and max_gap"
         )
+    if not a.visible.any():  # collect refuses such a memory too
+        raise VmjError(
+            f"{where}: no marker is seen in any of the {a.q.shape[0]} frames (every feature "
+            "is NaN or not visible): check the features topic or columns"
+        )
     q = a.q * (math.pi / 180.0) if degrees else a.q
     return io.visual_motor_columns(q, a.s, visible=a.visible, sample=a.frame, t=a.time)
+
+
+@contextmanager
+def _naming(where: str) -> Iterator[None]:
+    """An error of the pairing names the recording it came from."""
+    try:
+        yield
+    except VmjError as exc:
+        raise VmjError(f"{where}: {exc}") from None
 
 
 def _summary(a: Aligned, n_frames: int, n_joint: int) -> dict[str, Any]:
@@ -79,8 +94,10 @@ def import_bag(
     if not joints:
         raise ParameterError("joints", list(joints), "a non-empty list of joint names or globs")
     st = read_bag(path, joints_topic, joints, features_topic, visible_topic)
-    a = align(st.t_joint, st.q, st.t_frame, st.s, st.visible, latency=latency, max_gap=max_gap)
-    cols = _columns(a, degrees, os.fspath(path))
+    where = os.fspath(path)
+    with _naming(where):
+        a = align(st.t_joint, st.q, st.t_frame, st.s, st.visible, latency=latency, max_gap=max_gap)
+    cols = _columns(a, degrees, where)
     step = {
         "step": "import",
         "format": "rosbag",
@@ -158,15 +175,16 @@ def import_tables(
     if s_block.values.shape[0] == 0 or q.shape[0] == 0:
         empty = flog.path if s_block.values.shape[0] == 0 else jlog.path
         raise VmjError(f"{empty}: has no rows")
-    a = align(
-        t_joint[:, 0],
-        q,
-        t_frame.values[:, 0],
-        s_block.values,
-        vis,
-        latency=latency,
-        max_gap=max_gap,
-    )
+    with _naming(f"{jlog.path} and {flog.path}"):
+        a = align(
+            t_joint[:, 0],
+            q,
+            t_frame.values[:, 0],
+            s_block.values,
+            vis,
+            latency=latency,
+            max_gap=max_gap,
+        )
     cols = _columns(a, degrees, os.fspath(features_file))
     mapping = dict(zip(io.q_columns(len(q_labels)), q_labels, strict=True))
     mapping.update(zip(io.s_columns(len(s_block.labels)), s_block.labels, strict=True))

@@ -24,7 +24,15 @@ from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import ParameterError, VmjError
 from vmj.estimation.batch_results import CLEAN, Corruption, Results, memory_corruption, summary
 from vmj.estimation.estimator import LocalJacobianEstimator, check_neighbourhoods
-from vmj.estimation.kselect import CANDIDATES, VALIDATION, KChoice, candidates, check_auto, select_k
+from vmj.estimation.kselect import (
+    CANDIDATES,
+    VALIDATION,
+    KChoice,
+    candidates,
+    check_auto,
+    check_model_auto,
+    select_k,
+)
 from vmj.estimation.metrics import frobenius_error, rel_error, worst_direction_error
 from vmj.estimation.models import AUTO
 from vmj.estimation.options import EstimateOptions
@@ -60,7 +68,8 @@ def check_options(opts: EstimateOptions, n_joints: int, n_rows: int) -> None:
     """Every (method, k) pair against the estimator's table, and :func:`check_k`."""
     if not opts.methods:
         raise VmjError("give at least one estimator (method)")
-    if opts.model == AUTO:  # chosen on the memory: every model's rules are the same
+    if opts.model == AUTO:  # chosen on the memory, among the models the K given fit
+        check_model_auto(opts.radius)
         opts = replace(opts, model="linear")
     if opts.k_auto:
         if opts.ks or opts.radius is not None:
@@ -76,7 +85,7 @@ def check_options(opts: EstimateOptions, n_joints: int, n_rows: int) -> None:
         for k in settings:
             check_estimator_params(opts.estimator_params(method, k))
             if k is not None:
-                check_k(k, n_joints, n_rows)
+                check_k(k, n_joints, n_rows, opts.model)
 
 
 def _check_data(

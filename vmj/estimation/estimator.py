@@ -183,7 +183,7 @@ class LocalJacobianEstimator:
                 check_weighting(self.weighting, n_features)
             self._checked = key
         if self.k is not None:  # the memory's size changes between calls
-            check_k(self.k, n_joints, n_rows)
+            check_k(self.k, n_joints, n_rows, self.model)
 
     def _check_fitted(self) -> None:
         if "index_" not in vars(self):

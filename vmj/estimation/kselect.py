@@ -45,6 +45,7 @@ __all__ = [
     "KChoice",
     "candidates",
     "check_auto",
+    "check_model_auto",
     "select_k",
 ]
 
@@ -96,6 +97,17 @@ def check_auto(n_joints: int, n_rows: int) -> None:
         )
 
 
+def check_model_auto(radius: float | None) -> None:
+    """``model="auto"`` chooses the model with K, so not with a radius (the size of a ball
+    is not known up front).  With K given, :func:`select_k` chooses among the models whose
+    unknowns K covers (linear's ``N`` is :func:`vmj.estimation.params.check_k`'s rule)."""
+    if radius is not None:
+        raise VmjError(
+            "model=auto chooses the model with k (k=auto or a number of neighbours), not with "
+            f"a radius: give the model ({', '.join(AUTO_MODELS)}) with the radius"
+        )
+
+
 def _exclude_self(idx: IntArray, v: IntArray) -> IntArray:
     """Drop ``v`` from each row of ``idx`` (or, if absent, the farthest): one column fewer."""
     is_self = idx == v[:, None]
@@ -104,6 +116,12 @@ def _exclude_self(idx: IntArray, v: IntArray) -> IntArray:
     keep[np.arange(idx.shape[0]), drop] = False
     out: IntArray = idx[keep].reshape(idx.shape[0], idx.shape[1] - 1)
     return out
+
+
+def _fitting(ks: tuple[int, ...], n_joints: int, model: str) -> tuple[int, ...]:
+    """The K of ``ks`` that determine ``model`` (at least its unknowns)."""
+    p = MODELS[model].n_unknowns(n_joints)
+    return tuple(k for k in ks if p <= k)
 
 
 def select_k(
@@ -126,12 +144,17 @@ def select_k(
     check_auto(N, P)
     auto = params.get("model", "linear") == AUTO
     models = AUTO_MODELS if auto else (str(params.get("model", "linear")),)
-    grid = {m: ks if ks is not None else candidates(N, P, m) for m in models}
+    grid = {m: _fitting(ks, N, m) if ks is not None else candidates(N, P, m) for m in models}
     grid = {m: g for m, g in grid.items() if g}
+    if not grid:
+        raise VmjError(
+            f"no k of {list(ks or ())} fits the {models[0]} model: it has "
+            f"{MODELS[models[0]].n_unknowns(N)} unknowns for N={N} joints"
+        )
     rng = np.random.default_rng(seed)
     v = np.sort(rng.choice(P, size=min(VALIDATION, P), replace=False))
     width = max(max(g) for g in grid.values()) + HELD_OUT + 1
-    base = params | {"k": width, "radius": None, "model": models[0]}
+    base: dict[str, Any] = params | {"k": width, "radius": None, "model": models[0]}
     est = LocalJacobianEstimator(**base).fit(mem_q, mem_s)
     idx, _ = est.neighbours(mem_q[v])
     idx = _exclude_self(idx, v)

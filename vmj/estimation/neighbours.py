@@ -14,6 +14,10 @@ index, so the index returns exactly what a brute-force search returns.
 
 from __future__ import annotations
 
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -28,6 +32,51 @@ if TYPE_CHECKING:
     from scipy.spatial import cKDTree
 
 __all__ = ["GrowingIndex"]
+
+
+#: queries one threaded tree search takes at a time: a held signal waits one block at most
+QUERY_BLOCK = 1 << 14
+_HELD = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+@contextmanager
+def _threads_finish() -> Iterator[Callable[[], bool]]:
+    """Signals that end a command are held while scipy's query threads run, then delivered.
+
+    ``tree.query(..., workers=-1)`` waits for its threads in the main thread; an interrupt
+    there leaves them running into the interpreter's shutdown, which crashes the process
+    (a segmentation fault after "vmj: interrupted").  Here a signal only notes itself; the
+    block in progress finishes, and the signal is raised again once the handlers in force
+    before are back (so Ctrl-C is still a ``KeyboardInterrupt``).  Yields ``held()``:
+    whether a signal is waiting (the caller stops between blocks).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: False
+        return
+    caught: list[int] = []
+    previous = {s: signal.getsignal(s) for s in _HELD}
+    held = [s for s, h in previous.items() if h not in (signal.SIG_IGN, None)]
+    for s in held:
+        signal.signal(s, lambda signum, frame: caught.append(signum))
+    try:
+        yield lambda: bool(caught)
+    finally:
+        for s in held:
+            signal.signal(s, previous[s])
+        if caught:
+            signal.raise_signal(caught[0])
+
+
+def _in_blocks(n: int, query: Callable[[slice], None]) -> None:
+    """``query(rows)`` over ``range(n)`` in blocks of :data:`QUERY_BLOCK`, signals held
+    (:func:`_threads_finish`); the rest after a handler that returned (did not raise)."""
+    done = 0
+    with _threads_finish() as held:
+        while done < n and not held():
+            query(slice(done, min(done + QUERY_BLOCK, n)))
+            done = min(done + QUERY_BLOCK, n)
+    if done < n:
+        query(slice(done, n))
 
 
 def _tree(points: Array) -> Any:
@@ -223,8 +272,14 @@ class GrowingIndex:
             else:
                 tree = self._tree
                 assert tree is not None
-                _, it = tree.query(q_c, k=kk, workers=-1)
-                parts.append(np.asarray(it, dtype=np.int64).reshape(B, kk))
+                it = np.empty((B, kk), dtype=np.int64)
+
+                def knn_rows(rows: slice) -> None:
+                    _, found = tree.query(q_c[rows], k=kk, workers=-1)
+                    it[rows] = np.asarray(found, dtype=np.int64).reshape(-1, kk)
+
+                _in_blocks(B, knn_rows)
+                parts.append(it)
         if self._size > self._n_tree:
             buf = np.arange(self._n_tree, self._size, dtype=np.int64)
             parts.append(np.broadcast_to(buf, (B, buf.size)))
@@ -258,7 +313,12 @@ class GrowingIndex:
         cand: list[list[int]] = [[] for _ in range(len(q_c))]
         tree = self._tree
         if self._n_tree > 0 and tree is not None:
-            cand = [list(c) for c in tree.query_ball_point(q_c, r, workers=-1)]
+            cand = []
+
+            def ball_rows(rows: slice) -> None:
+                cand.extend(list(c) for c in tree.query_ball_point(q_c[rows], r, workers=-1))
+
+            _in_blocks(len(q_c), ball_rows)
         buf = np.arange(self._n_tree, self._size, dtype=np.int64)
         out = []
         for b in range(len(q_c)):

@@ -92,12 +92,15 @@ def check_estimator_params(params: Mapping[str, Any]) -> None:
             )
 
 
-def check_k(k: int, n_joints: int, n_rows: int | None = None) -> None:
-    """The data-dependent rule for ``k``: ``n_joints <= k`` and ``k <= n_rows`` (when given).
+def check_k(k: int, n_joints: int, n_rows: int | None = None, model: str = "linear") -> None:
+    """The data-dependent rule for ``k``: at least the ``model``'s unknowns, at most ``n_rows``.
 
-    A fit of an ``(M, N)`` Jacobian needs at least ``N`` differences; a memory of
-    ``n_rows`` pairs has no more than ``n_rows`` neighbours.  Raises
-    :class:`~vmj.errors.ParameterError` naming ``k``.
+    A fit of an ``(M, N)`` Jacobian with the local ``model`` needs at least as many
+    differences as the model has unknowns a feature (``N`` for the paper's linear model,
+    ``N + 1`` affine, more for the curvature models: fewer would leave every estimate
+    NaN, ``too_few_neighbours``); a memory of ``n_rows`` pairs has no more than ``n_rows``
+    neighbours.  ``model="auto"`` is checked by :func:`vmj.estimation.kselect.check_auto`.
+    Raises :class:`~vmj.errors.ParameterError` naming ``k``.
     """
     check("k", k, [Interval(int, 1, None)])
     if k < n_joints:
@@ -106,6 +109,14 @@ def check_k(k: int, n_joints: int, n_rows: int | None = None) -> None:
             k,
             f"at least {n_joints}, the number of joints "
             "(fewer neighbours cannot determine the Jacobian)",
+        )
+    p = MODELS[model].n_unknowns(n_joints) if model in MODELS else n_joints
+    if k < p:
+        raise ParameterError(
+            "k",
+            k,
+            f"at least {p}, the unknowns of the {model} model for {n_joints} joints "
+            "(fewer neighbours cannot determine it; a simpler model needs fewer)",
         )
     if n_rows is not None and k > n_rows:
         raise ParameterError("k", k, f"at most {n_rows}, the number of pairs in the memory")

@@ -48,6 +48,9 @@ def single_threaded_kernels() -> Iterator[None]:
 
 
 def _image_source_features(scene: Scene, stack: contextlib.ExitStack) -> FeatureSource:
+    from vmj.sim.urdf_meshes import check_meshes
+
+    check_meshes(scene.robot)  # before PyBullet is imported (it prints a line)
     from vmj.sim.image_source import ImageSource
 
     src = stack.enter_context(ImageSource(scene))

@@ -236,7 +236,7 @@ class ServoOptions:
                 "reset_at", self.reset_at, "0 when legs > 1 (a reset makes the second leg)"
             )
         if n_joints is not None:
-            check_k(self.k, n_joints)
+            check_k(self.k, n_joints, model=self.model)
 
     @classmethod
     def plan_keys(cls) -> dict[str, tuple[Any, Any]]:

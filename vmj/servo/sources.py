@@ -183,7 +183,7 @@ class MemorySource:
 
     def start(self, q: Array, s: Array, probe: FeatureMap) -> int:
         N = q.size
-        check_k(self.k, N)
+        check_k(self.k, N, model=str(self.est.model))
         if self.memory is not None:
             Q, S = self.memory
         else:

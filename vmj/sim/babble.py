@@ -27,6 +27,7 @@ from vmj.sim.budget import check_in_memory
 from vmj.sim.features import exact_jacobian, geometric_features, orthogonal_motion_jacobian
 from vmj.sim.robot import check_joint_rows
 from vmj.sim.scene import CAMERA_HZ, SOURCE_CONSTRAINTS, Scene
+from vmj.sim.urdf_meshes import check_meshes
 
 __all__ = [
     "CHUNK_ROWS",
@@ -250,6 +251,7 @@ def _features(
 
         yield geometric
         return
+    check_meshes(scene.robot)  # before PyBullet is imported (it prints a line)
     from vmj.sim.image_source import ImagePool, ImageSource
 
     renderer: ImagePool | ImageSource

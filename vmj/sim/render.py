@@ -40,6 +40,7 @@ from vmj.sim.render_arm import load_urdf_arm, pose_to_pybullet
 from vmj.sim.robot import RobotModel, check_joint_rows, urdf
 from vmj.sim.scene import ARUCO_DICTIONARY, Intrinsics, Scene
 from vmj.sim.urdf import UrdfArm
+from vmj.sim.urdf_meshes import check_meshes
 
 with stdout_to_stderr():  # pybullet prints its build time on C-level stdout at import
     import pybullet as pb
@@ -156,6 +157,7 @@ class Simulation:
         if scene.markers is None:
             raise VmjError("the scene has no markers")
         check("supersample", supersample, SUPERSAMPLE)
+        check_meshes(scene.robot)  # before PyBullet's own "Cannot load URDF file."
         self.scene = scene
         self.supersample = int(supersample)
         self._cid = -1

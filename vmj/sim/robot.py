@@ -22,6 +22,7 @@ from vmj.errors import VmjError
 from vmj.sim.kinematics import chain, dh_pose_soa, dh_transforms, matrix_to_rpy
 
 __all__ = [
+    "JOINT_BOUND",
     "WAM4",
     "WAM4_BASE_HEIGHT",
     "WAM4_TOOL_D",
@@ -72,6 +73,11 @@ class _Limited(Protocol):
     def lower(self) -> tuple[float, ...]: ...
     @property
     def upper(self) -> tuple[float, ...]: ...
+
+
+#: the largest joint value (rad, or m for a prismatic joint) a file may hold: beyond it a
+#: value is no joint reading, and squaring its differences overflows float64
+JOINT_BOUND = 1e6
 
 
 class JointLimits:

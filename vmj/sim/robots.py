@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vmj.errors import ParameterError
+from vmj.errors import ParameterError, VmjError
 from vmj.params import OneOf, check
 from vmj.sim.robot import WAM4, Arm, RobotModel
 from vmj.sim.urdf import UrdfArm, read_urdf
@@ -230,7 +230,10 @@ def urdf_preset(
     +- 0.05 rad; the eye-in-hand camera on the tip link looking along its z axis; the
     WAM's board layout 0.5 m in front of it.
     """
-    p = os.fspath(Path(path).resolve())
+    try:
+        p = os.fspath(Path(path).resolve())
+    except (OSError, RuntimeError) as exc:  # RuntimeError: a symlink loop (Python < 3.13)
+        raise VmjError(f"cannot read URDF {os.fspath(path)}: {_first_line(exc)}") from None
     first = read_urdf(p, base_link, tip_link, active_joints)
     mid = {j.name: 0.5 * (j.lower + j.upper) for j in first.movable}
     held = tuple((n, v) for n, v in mid.items() if n not in first.joint_names)
@@ -272,3 +275,10 @@ def resolve_robot(
             given[0], value[given[0]], f"left out unless the robot is a .urdf file (not {robot!r})"
         )
     return robot
+
+
+def _first_line(exc: BaseException) -> str:
+    """``Symlink loop from '...'`` or the OS's reason."""
+    if isinstance(exc, OSError) and exc.errno:
+        return os.strerror(exc.errno)
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__

@@ -30,7 +30,7 @@ import numpy as np
 from vmj._types import Array
 from vmj.errors import VmjError
 from vmj.sim.kinematics import rpy_matrix
-from vmj.sim.robot import JointLimits
+from vmj.sim.robot import JOINT_BOUND, JointLimits
 
 __all__ = ["UrdfArm", "UrdfJoint", "read_urdf"]
 
@@ -292,6 +292,11 @@ def _parse_joint(el: ET.Element) -> tuple[str, str, UrdfJoint]:
             raise VmjError(f"URDF: revolute joint {name!r} needs lower and upper limits")
         lo = _floats(lim.get("lower"), 1, "limit lower", ())[0]
         hi = _floats(lim.get("upper"), 1, "limit upper", ())[0]
+        if not -JOINT_BOUND <= lo <= hi <= JOINT_BOUND:
+            raise VmjError(
+                f"URDF: revolute joint {name!r} has limits [{lo:g}, {hi:g}]; they must be "
+                f"lower <= upper, each at most {JOINT_BOUND:g} rad in magnitude"
+            )
     if kind in _MOVABLE and np.linalg.norm(axis) == 0:
         raise VmjError(f"URDF: joint {name!r} has a zero axis")
     joint = UrdfJoint(name, kind, xyz, rpy, axis, float(lo), float(hi))  # type: ignore[arg-type]
@@ -310,6 +315,45 @@ def _chain(
         out.append(joint)
         link = parent
     return out[::-1]
+
+
+def _tree(root: ET.Element, links: list[str], path: str) -> dict[str, tuple[str, UrdfJoint]]:
+    """``child -> (parent, joint)`` of the file's joints, checked to be a tree first: each
+    joint between declared links, one parent a link, no cycle (named)."""
+    declared = set(links)
+    edges: dict[str, tuple[str, UrdfJoint]] = {}
+    for el in root.findall("joint"):
+        try:
+            parent, child, joint = _parse_joint(el)
+        except VmjError as exc:
+            raise VmjError(f"URDF {path}: {str(exc).removeprefix('URDF: ')}") from None
+        for link in (parent, child):
+            if link not in declared:
+                raise VmjError(
+                    f"URDF {path}: joint {joint.name!r} names link {link!r}, which no <link> "
+                    "declares"
+                )
+        if child in edges:
+            raise VmjError(
+                f"URDF {path}: link {child!r} has two parent joints ({edges[child][1].name!r} "
+                f"and {joint.name!r}); a URDF is a tree, one parent a link"
+            )
+        edges[child] = (parent, joint)
+    for start in edges:
+        seen = [start]
+        link = edges[start][0]
+        while link in edges and link not in seen:
+            seen.append(link)
+            link = edges[link][0]
+        if link in seen:
+            loop = seen[seen.index(link) :][::-1]  # parent -> child, from the first declared
+            first = min(range(len(loop)), key=lambda i: links.index(loop[i]))
+            loop = loop[first:] + loop[:first]
+            raise VmjError(
+                f"URDF {path}: the joints form a cycle ({' -> '.join([*loop, loop[0]])}); "
+                "a URDF is a tree"
+            )
+    return edges
 
 
 def read_urdf(
@@ -337,11 +381,8 @@ def read_urdf(
         raise VmjError(f"URDF {p} is not valid XML: {exc}") from None
     if root.tag != "robot":
         raise VmjError(f"URDF {p}: the root element must be <robot>, not <{root.tag}>")
-    edges: dict[str, tuple[str, UrdfJoint]] = {}
-    for el in root.findall("joint"):
-        parent, child, joint = _parse_joint(el)
-        edges[child] = (parent, joint)
     links = [el.get("name", "") for el in root.findall("link")]
+    edges = _tree(root, links, str(p))
     base = base_link or next((k for k in links if k not in edges), "")
     if base not in links:
         raise VmjError(f"URDF {p}: no link {base!r}; links: {', '.join(links)}")

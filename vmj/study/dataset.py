@@ -174,7 +174,16 @@ class SweepDir:
         return self.results / path / f"part-{key}.parquet"
 
     def done(self, path: str, key: str) -> bool:
-        return self.cell_file(path, key).is_file()
+        """Whether the cell's part file is there, readable and complete (its footer and
+        provenance read back); a damaged one (a copy cut short, a disk error) is noted and
+        the cell runs again, which replaces it."""
+        part = self.cell_file(path, key)
+        if not part.is_file():
+            return False
+        why = io.damaged(part)
+        if why is not None:
+            io.note(f"{part}: {why}; its cell runs again")
+        return why is None
 
     def write_cell(
         self, path: str, key: str, columns: Mapping[str, np.ndarray], prov: dict[str, Any]
