@@ -145,3 +145,31 @@ def test_the_consensus_refit_keeps_the_ransac_breakdown(monkeypatch: pytest.Monk
     no_refit = err("ransac")
     assert refit < 0.95 * no_refit
     assert refit < 0.5 * centred
+
+
+@pytest.mark.parametrize(
+    ("noise", "n", "m"), [(0.5, 4, 16), (1.0, 3, 10), (2.0, 3, 6), (0.5, 7, 16), (1.0, 5, 12)]
+)
+def test_on_clean_data_the_ransac_start_is_as_good_and_as_quick_as_the_centred(
+    noise: float, n: int, m: int
+) -> None:
+    """No outliers: IRLS from the ransac start is within 1.1x of the centred start's error
+    and takes about its iterations (its scale is eq. 7 on the start's consensus set, not
+    the minimal subset's tight one: that cost 1.17x and 14 iterations instead of 3)."""
+    rng = np.random.default_rng(40 + n + m)
+    dQ, dS, J = linear_stack(rng, b=20, k=200, n=n, m=m, noise=noise)
+    centred, ransac = irls(dQ, dS, "gm"), irls(dQ, dS, "gm", init="ransac")
+
+    def err(fit_J: np.ndarray) -> float:
+        return float(np.mean(np.linalg.norm(fit_J - J, axis=(1, 2))))
+
+    assert err(ransac.J) <= 1.1 * err(centred.J)
+    assert np.median(ransac.iterations) <= np.median(centred.iterations) + 2
+
+
+def test_on_noise_free_data_the_ransac_start_recovers_j_exactly() -> None:
+    rng = np.random.default_rng(47)
+    dQ, dS, J = linear_stack(rng, b=10, k=100, n=3, m=10, noise=0.0)
+    fit = irls(dQ, dS, "gm", init="ransac")
+    np.testing.assert_allclose(fit.J, J, rtol=0, atol=1e-8 * np.abs(J).max())
+    assert fit.iterations.max() <= 3

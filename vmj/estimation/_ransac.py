@@ -13,8 +13,13 @@ subsets.
 
 The best trial's residual norms ``e_k`` give the start: the scale
 ``sigma_r = 1.4826 * e_(h)`` and the binary weights ``w_k = [e_k <= 2.5 sigma_r]`` (the
-eq. 8 cut on the residuals of the best subset).  A zero ``sigma_r`` (noise-free data)
-falls back to the eq. (7) scale (flag ZERO_SCALE), a start keeping fewer than N
+eq. 8 cut on the residuals of the best subset), then the same cut again on the residuals
+of a least-squares refit on those weights.  The scale IRLS runs with is the larger of
+``sigma_r`` and eq. (7) on the neighbours the start keeps: the centred start's scale rule,
+on the consensus set instead of every neighbour.  (``sigma_r`` alone, a low order
+statistic of the noise, made IRLS-GM discount good neighbours: 1.17x the centred start's
+error on clean data and 14 iterations instead of 3.)  A zero ``sigma_r`` (noise-free
+data) falls back to the eq. (7) scale (flag ZERO_SCALE), a start keeping fewer than N
 neighbours to all-ones weights (INIT_DEGENERATE), as for the other inits.
 
 Deterministic: query ``b``'s subsets come from ``np.random.default_rng((seed, crc))``
@@ -277,6 +282,13 @@ def start(
         J1, _, _ = wls(bQ, bS, w0, rcond)
     e1 = _block_residuals(dQ, dS, J1.reshape(B, M, N), d)
     w0, sigma, zero = _cut(e1, v, hh, floor, sig7)
+    # the scale IRLS runs with: eq. (7) on the consensus set (the centred start's rule on
+    # the neighbours the start keeps), never below the subset's own
+    inliers = v & (w0 > 0)
+    kept = ~zero & (inliers.sum(axis=1) >= N)
+    if kept.any():
+        sig_in, _, _ = mad_scale(x[kept], inliers[kept])
+        sigma[kept] = np.maximum(sigma[kept], sig_in)
     flags = np.where(zero, F_ZERO_SCALE, 0).astype(np.int64)
     degenerate = (w0 > 0).sum(axis=1) < N
     w0[degenerate] = v[degenerate]
