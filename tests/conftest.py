@@ -12,6 +12,15 @@ from vmj.cli import main
 from vmj.sim.scene import Scene, default_scene
 
 
+def default_sigint() -> None:
+    """``preexec_fn`` of a child a test interrupts: Ctrl-C at its default, whatever this
+    process inherited (a shell starts background jobs with SIGINT ignored, and a Python
+    started with it ignored never raises KeyboardInterrupt)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.fixture(scope="session")
 def scene() -> Scene:
     return default_scene()

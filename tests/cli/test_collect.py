@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.conftest import RunVmj
+from tests.conftest import RunVmj, default_sigint
 from vmj.data import io
 from vmj.sim.babble import CollectOptions, collect
 from vmj.sim.scene import Scene
@@ -178,7 +178,7 @@ def test_a_signal_ends_image_collection_and_its_workers(tmp_path: Path, sig: int
     with subprocess.Popen(
         [sys.executable, "-m", "vmj", "collect", "--n", "4000", "--source", "image",
          "--jobs", "2", "-o", str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint,
     ) as proc:  # fmt: skip
         workers: set[int] = set()
         t0 = time.monotonic()

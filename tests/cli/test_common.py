@@ -18,7 +18,7 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from tests.conftest import RunVmj
+from tests.conftest import RunVmj, default_sigint
 from vmj.cli import _common
 from vmj.cli._common import command, emit_json, progress_bar
 from vmj.cli._options import JsonOption
@@ -248,6 +248,7 @@ def test_a_signal_mid_write_leaves_no_file(tmp_path: Path, sig: int, line: str) 
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=default_sigint,
     )
     assert proc.stdout is not None and proc.stdout.readline() == "writing\n"
     assert next(p.name for p in tmp_path.iterdir()).endswith(".tmp")  # the write is under way

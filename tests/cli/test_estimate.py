@@ -9,7 +9,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from tests.conftest import RunVmj
+from tests.conftest import RunVmj, default_sigint
 from vmj._types import Array
 from vmj.data import io
 
@@ -331,12 +331,22 @@ def test_ctrl_c_during_a_long_estimate_exits_130_without_a_crash(
 
     assert vmj("collect", "--n", 300, "--seed", 1, "-o", tmp_path / "m.parquet", "-q").code == 0
     assert vmj("collect", "--n", 200_000, "--seed", 2, "-o", tmp_path / "q.parquet", "-q").code == 0
-    argv = [sys.executable, "-m", "vmj", "estimate", "m.parquet", "--queries", "q.parquet",
-            "--k", "50", "-o", "r.parquet"]  # fmt: skip
+    # the command line's own process, saying when its imports are done (an interrupt
+    # inside a third-party import is that library's to handle)
+    script = (
+        "import signal, sys; from vmj.cli import main; "
+        "print('ready', signal.getsignal(signal.SIGINT) is signal.default_int_handler, "
+        "file=sys.stderr, flush=True)"
+    )
+    argv = [sys.executable, "-c", f"{script}; sys.exit(main())", "estimate", "m.parquet",
+            "--queries", "q.parquet", "--k", "50", "-o", "r.parquet"]  # fmt: skip
     codes = []
     for run in range(INTERRUPT_RUNS):
-        proc = subprocess.Popen(argv, cwd=tmp_path, stderr=subprocess.PIPE, text=True)
-        time.sleep(1.5 + 0.3 * run)  # from start-up through the search into the fits
+        proc = subprocess.Popen(
+            argv, cwd=tmp_path, stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint
+        )
+        assert proc.stderr is not None and proc.stderr.readline() == "ready True\n"
+        time.sleep(0.25 * run)  # from reading the files through the search into the fits
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)
         codes.append(proc.returncode)

@@ -33,7 +33,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from tests.conftest import RunVmj
+from tests.conftest import RunVmj, default_sigint
 
 # -- the good files ----------------------------------------------------------------------
 
@@ -1391,6 +1391,7 @@ def test_signal_while_working(sig: signal.Signals, tmp_path: Path) -> None:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=default_sigint,
     )
     # signal once the temporary output exists (the command is writing), not after a fixed
     # sleep: on a loaded machine the interpreter may still be importing then

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.conftest import default_sigint
 from vmj.errors import VmjError
 from vmj.sim.camera import points_in_camera, project
 from vmj.sim.features import geometric_features
@@ -228,6 +229,7 @@ def _start_pool(rows: int) -> tuple[subprocess.Popen[str], set[int]]:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=default_sigint,
     )
     assert proc.stdout is not None
     assert proc.stdout.readline() == "ready\n"

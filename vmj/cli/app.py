@@ -120,8 +120,11 @@ def main(argv: list[str] | None = None) -> int:
     A usage error (an unknown option, a value of the wrong type or not among the
     choices) is one line on stderr naming the command's help, exit code 2.
     """
-    from vmj.data._run import run_context
-
+    try:
+        from vmj.data._run import run_context
+    except KeyboardInterrupt:  # Ctrl-C as the process starts: the same one line
+        print("vmj: interrupted; no output written", file=sys.stderr)
+        return 130
     process = argv is None  # the process's own command: it ends when this returns
     argv = list(sys.argv[1:] if argv is None else argv)
     with run_context(["vmj", *argv]):  # the provenance's command line, for this call only
