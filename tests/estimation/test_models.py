@@ -91,13 +91,11 @@ def test_a_polynomial_map_is_recovered_exactly_by_its_model(
         assert np.abs(lin.J - J).max() > 100 * tol
 
 
-#: every (start, layout, model); the cubic model's feature and marker layouts with the
-#: starts other than the centred one (the numpy path: 35 unknowns a block) run with
-#: ``-m slow`` (the quadratic model keeps every start and layout fast)
+#: every (start, layout, model); the cubic model's feature and marker layouts (the numpy
+#: path: 35 unknowns a block) run with ``-m slow`` (the quadratic model keeps every start
+#: and layout fast, the cubic model every start with pair weighting)
 EXACT = [
-    pytest.param(
-        i, w, m, marks=[pytest.mark.slow] if m == "cubic" and w != "pair" and i != "centred" else []
-    )
+    pytest.param(i, w, m, marks=[pytest.mark.slow] if m == "cubic" and w != "pair" else [])
     for i in STARTS
     for w in LAYOUTS
     for m in ("affine", "quadratic", "cubic")
@@ -117,8 +115,9 @@ def test_every_layout_and_start_runs_every_model_exactly(
 
 #: every model with every layout, every start with the richer models; the numpy feature
 #: layout of the quadratic and cubic models (16 solves of 15 or 35 unknowns an iteration, to
-#: the iteration cap) is slow: ``-m slow`` (linear and affine keep that layout's fast case)
-_SLOW_AGREE = {("quadratic", "feature"), ("cubic", "feature")}
+#: the iteration cap) and the cubic marker layout are slow: ``-m slow`` (linear and affine
+#: keep those layouts' fast cases, quadratic the marker layout)
+_SLOW_AGREE = {("quadratic", "feature"), ("cubic", "feature"), ("cubic", "marker")}
 AGREE = [
     pytest.param(m, w, "centred", marks=[pytest.mark.slow] if (m, w) in _SLOW_AGREE else [])
     for m in MODELS

@@ -287,18 +287,34 @@ def _collect_at_once(scene: Scene, opts: CollectOptions) -> dict[str, np.ndarray
     return out
 
 
+_PIECES = {
+    "uniform-noise": CollectOptions(n=1000, seed=4, noise_px=0.7),
+    "walk-short": CollectOptions(n=1000, seed=5, mode="walk", episode_length=30, noise_px=0.2),
+    "walk-long-exact": CollectOptions(
+        n=333, seed=6, mode="walk", episode_length=250, reference="exact"
+    ),
+    "orthogonal-noise": CollectOptions(n=301, seed=7, reference="orthogonal", noise_px=0.5),
+    "walk-orthogonal": CollectOptions(
+        n=200, seed=8, mode="walk", episode_length=7, reference="orthogonal"
+    ),
+}
+
+
+#: pieces of one row are hundreds of pieces: one fast case (walk, orthogonal reference, the
+#: smallest n), the others with ``-m slow``; pieces of 64 and of 100,000 rows all fast
 @pytest.mark.parametrize(
-    "opts",
+    ("chunk", "opts"),
     [
-        CollectOptions(n=1000, seed=4, noise_px=0.7),
-        CollectOptions(n=1000, seed=5, mode="walk", episode_length=30, noise_px=0.2),
-        CollectOptions(n=333, seed=6, mode="walk", episode_length=250, reference="exact"),
-        CollectOptions(n=301, seed=7, reference="orthogonal", noise_px=0.5),
-        CollectOptions(n=200, seed=8, mode="walk", episode_length=7, reference="orthogonal"),
+        pytest.param(
+            chunk,
+            opts,
+            id=f"{chunk}-{name}",
+            marks=[pytest.mark.slow] if chunk == 1 and name != "walk-orthogonal" else [],
+        )
+        for chunk in (1, 64, 100_000)
+        for name, opts in _PIECES.items()
     ],
-    ids=["uniform-noise", "walk-short", "walk-long-exact", "orthogonal-noise", "walk-orthogonal"],
 )
-@pytest.mark.parametrize("chunk", [1, 64, 100_000])
 def test_pieces_are_the_collection_drawn_at_once(
     scene: Scene, opts: CollectOptions, chunk: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
