@@ -294,7 +294,12 @@ def test_a_signal_waits_for_the_query_threads_then_interrupts(
     for a, b in zip(got, want, strict=True):
         np.testing.assert_array_equal(a, b)
     index._tree_ = interrupting = _Tree(real, signal_during=True)
-    with pytest.raises(KeyboardInterrupt):
-        run()
-    assert interrupting.calls == [3]  # the block finished; none after it
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    # Ctrl-C as Python sets it up (a run in a background job inherits it ignored)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run()
+        assert interrupting.calls == [3]  # the block finished; none after it
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    finally:
+        signal.signal(signal.SIGINT, previous)
