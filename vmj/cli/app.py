@@ -120,7 +120,11 @@ def main(argv: list[str] | None = None) -> int:
     A usage error (an unknown option, a value of the wrong type or not among the
     choices) is one line on stderr naming the command's help, exit code 2.
     """
-    from vmj.data._run import run_context
+    try:
+        from vmj.data._run import run_context
+    except KeyboardInterrupt:  # Ctrl-C as the process starts: the same one line
+        print("vmj: interrupted; no output written", file=sys.stderr)
+        return 130
     from vmj.plugins import PluginError
 
     process = argv is None  # the process's own command: it ends when this returns
@@ -154,8 +158,8 @@ def _run(argv: list[str]) -> int:
         rc = root(args=_fill_optional_values(argv), prog_name="vmj", standalone_mode=False)
     except typer.Exit as exc:
         return int(exc.exit_code or 0)
-    except typer.Abort:
-        print("vmj: interrupted", file=sys.stderr)
+    except (typer.Abort, KeyboardInterrupt):  # before a command's own guard (start-up)
+        print("vmj: interrupted; no output written", file=sys.stderr)
         return 130
     except typer.TyperException as exc:  # click's usage errors (vendored by typer)
         ctx = getattr(exc, "ctx", None)

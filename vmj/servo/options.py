@@ -295,7 +295,7 @@ class ServoOptions:
                 "reset_at", self.reset_at, "0 when legs > 1 (a reset makes the second leg)"
             )
         if n_joints is not None:
-            check_k(self.k, n_joints)
+            check_k(self.k, n_joints, model=self.model)
         self.tracking.validate()
         _ = self.world  # the world's own rule (an exposure within a frame)
         check_following(self.source, self.tracking, None, "uniform", 1, given_poses=True)

@@ -18,6 +18,7 @@ from vmj._types import Array, BoolArray
 from vmj.sim.features import geometric_features
 from vmj.sim.scene import Scene
 from vmj.sim.trackers import TrackerOptions
+from vmj.sim.urdf_meshes import check_meshes
 from vmj.sim.world import World
 
 __all__ = ["GEOMETRIC_CHUNK", "Features", "collection_features"]
@@ -100,6 +101,7 @@ def collection_features(
 
             yield followed
         return
+    check_meshes(scene.robot)  # before PyBullet is imported (it prints a line)
     from vmj.sim.image_source import ImagePool, ImageSource
 
     renderer: ImagePool | ImageSource
