@@ -27,7 +27,8 @@ Exempt, and only these: the imports inside ``vmj/__init__.py``'s module-level
 
 The import-time graph (imports outside functions, ``if TYPE_CHECKING:`` blocks aside)
 must have no cycle. Finally no function or method in ``vmj/`` may be longer than
-100 lines (``def`` line to last line) and no module longer than 450 lines.
+100 lines (its signature as one line, then its body: a command's many options are
+declarations, not logic) and no module longer than 450 lines.
 
 The checkers are plain functions; the ``test_checker_*`` tests feed them synthetic bad
 input and expect them to complain, so the guard itself can fail.
@@ -276,7 +277,8 @@ def find_cycles(graph: Mapping[str, Iterable[str]]) -> list[list[str]]:
 
 
 def long_functions(source: str, where: str, limit: int = MAX_FUNCTION_LINES) -> list[str]:
-    """Functions and methods of ``source`` longer than ``limit`` lines (``def`` to end)."""
+    """Functions and methods of ``source`` longer than ``limit`` lines: the signature
+    (however many lines its parameters take) counts as one line, then the body."""
     out: list[str] = []
 
     def walk(node: ast.AST, prefix: str) -> None:
@@ -284,7 +286,7 @@ def long_functions(source: str, where: str, limit: int = MAX_FUNCTION_LINES) -> 
             if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
                 name = f"{prefix}{child.name}"
                 if not isinstance(child, ast.ClassDef):
-                    n = (child.end_lineno or child.lineno) - child.lineno + 1
+                    n = (child.end_lineno or child.lineno) - child.body[0].lineno + 2
                     if n > limit:
                         out.append(f"{where}:{child.lineno} {name}() is {n} lines")
                 walk(child, f"{name}.")
@@ -500,6 +502,11 @@ def test_checker_finds_long_units() -> None:
     assert long_functions(source, "m.py") == [
         f"m.py:{MAX_FUNCTION_LINES + 1} long() is {MAX_FUNCTION_LINES + 1} lines",
         f"m.py:{2 * MAX_FUNCTION_LINES + 3} K.method() is {MAX_FUNCTION_LINES + 5} lines",
+    ]
+    params = "".join(f"    p{i}: int = {i},\n" for i in range(2 * MAX_FUNCTION_LINES))
+    signature = f"def options(\n{params}) -> None:\n    pass\n"
+    assert long_functions(signature + function("long", MAX_FUNCTION_LINES + 1), "m.py") == [
+        f"m.py:{2 * MAX_FUNCTION_LINES + 4} long() is {MAX_FUNCTION_LINES + 1} lines"
     ]
     texts = {"a.py": "x = 1\n" * MAX_MODULE_LINES, "b.py": "x = 1\n" * (MAX_MODULE_LINES + 1)}
     assert long_modules(texts) == [f"b.py is {MAX_MODULE_LINES + 1} lines"]

@@ -204,7 +204,8 @@ def test_a_bad_choice_names_the_option_and_the_choices(vmj: RunVmj) -> None:
 
 def test_the_old_estimators_option_is_gone(vmj: RunVmj) -> None:
     line = _one_line(vmj("servo-stats", "-o", "x.parquet", "--estimators", "lls").err)
-    assert "No such option: --estimators (Possible options: --estimator)" in line
+    assert "No such option: --estimators (Possible options: " in line
+    assert "--estimator)" in line  # click's suggestions, the nearest last
 
 
 # -------------------------------------------------------------- one-line errors

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from vmj.servo.loop import servo
-from vmj.servo.options import Condition, ServoOptions, StatsOptions
+from vmj.servo.options import ServoOptions
 from vmj.servo.stats import run_stats, summarise
+from vmj.servo.stats_options import Condition, StatsOptions
 from vmj.sim.scene import Scene
 
 

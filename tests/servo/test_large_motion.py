@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from vmj.servo.large_motion import DEPTH, ROLL_DEG, START_ERROR_PX, draw_large_motion, motion_of
-from vmj.servo.options import Condition, ServoOptions, StatsOptions
+from vmj.servo.options import ServoOptions
 from vmj.servo.scenarios import find_scenario
 from vmj.servo.stats import run_stats
+from vmj.servo.stats_options import Condition, StatsOptions
 from vmj.sim.features import geometric_features
 from vmj.sim.scene import build_scene
 

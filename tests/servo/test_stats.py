@@ -11,7 +11,7 @@ import pytest
 
 from vmj._types import Array
 from vmj.errors import ParameterError
-from vmj.servo.options import ESTIMATORS, Condition, InputError, ServoOptions, parse_outliers
+from vmj.servo.options import ESTIMATORS, InputError, ServoOptions, parse_outliers
 from vmj.servo.stats import (
     STATS_CONSTRAINTS,
     StatsOptions,
@@ -22,6 +22,7 @@ from vmj.servo.stats import (
     trial_seed,
     wilson_interval,
 )
+from vmj.servo.stats_options import Condition
 from vmj.sim.babble import CollectOptions, collect
 from vmj.sim.scene import Scene
 

@@ -44,7 +44,8 @@ from vmj.cli._options import (
 )
 from vmj.cli._robot import scene_robot
 from vmj.params import Interval, check
-from vmj.servo.options import DEFAULT_CONDITIONS, ServoOptions, StatsOptions, parse_conditions
+from vmj.servo.options import ServoOptions
+from vmj.servo.stats_options import DEFAULT_CONDITIONS, StatsOptions, parse_conditions
 from vmj.sim.babble import CollectOptions, collect
 from vmj.sim.follow import TRACKING_DEFAULTS
 from vmj.sim.robots import DEFAULT_ROBOT

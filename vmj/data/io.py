@@ -61,7 +61,6 @@ __all__ = [
     "clean_columns",
     "command_line",
     "current_run",
-    "damaged",
     "figure_format",
     "file_hash",
     "find_step",
@@ -235,18 +234,6 @@ class Table:
         if not np.all(np.isfinite(J)):
             raise VmjError(f"{self.path}: reference Jacobian contains NaN or inf")
         return J
-
-
-def damaged(path: str | os.PathLike[str]) -> str | None:
-    """Why the vmj Parquet file at ``path`` cannot be read back whole (a copy cut short, a
-    disk error: its footer, schema or vmj provenance unreadable), or None when it can."""
-    try:
-        schema = read_schema(Path(path))
-    except VmjError as exc:
-        return str(exc).removeprefix(f"{path}: ")
-    if b"vmj" not in (schema.metadata or {}):
-        return "it has no vmj provenance (not a finished vmj write)"
-    return None
 
 
 def read_table(path: str | os.PathLike[str], *, kind: str = "visual-motor") -> Table:

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from vmj.data._files import read_schema
 from vmj.data.io import arrow_array, atomic_path, schema_metadata
 from vmj.errors import ParameterError, VmjError
 
@@ -40,6 +41,7 @@ __all__ = [
     "ROW_GROUP_ROWS",
     "TableStream",
     "check_size",
+    "damaged",
     "human_bytes",
     "stream_table",
 ]
@@ -225,3 +227,15 @@ def stream_table(
             out.close()
         finally:
             out.abort()
+
+
+def damaged(path: str | os.PathLike[str]) -> str | None:
+    """Why the vmj Parquet file at ``path`` cannot be read back whole (a copy cut short, a
+    disk error: its footer, schema or vmj provenance unreadable), or None when it can."""
+    try:
+        schema = read_schema(Path(path))
+    except VmjError as exc:
+        return str(exc).removeprefix(f"{path}: ")
+    if b"vmj" not in (schema.metadata or {}):
+        return "it has no vmj provenance (not a finished vmj write)"
+    return None

@@ -29,11 +29,11 @@ from numpy.typing import NDArray
 from vmj._types import Array
 from vmj.params import OneOf, check
 from vmj.servo.loop import servo
-from vmj.servo.options import (
+from vmj.servo.options import STATUSES
+from vmj.servo.stats_options import (
     DEFAULT_CONDITIONS,
     DEFAULT_ESTIMATORS,
     STATS_CONSTRAINTS,
-    STATUSES,
     StatsOptions,
     condition_name,
     parse_conditions,

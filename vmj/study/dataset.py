@@ -32,6 +32,7 @@ import numpy as np
 
 from vmj import SCHEMA_VERSION, __version__
 from vmj.data import io
+from vmj.data.stream import damaged
 from vmj.errors import VmjError
 
 __all__ = ["SweepDir", "digest", "partition_path"]
@@ -180,7 +181,7 @@ class SweepDir:
         part = self.cell_file(path, key)
         if not part.is_file():
             return False
-        why = io.damaged(part)
+        why = damaged(part)
         if why is not None:
             io.note(f"{part}: {why}; its cell runs again")
         return why is None
