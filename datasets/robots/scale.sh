@@ -3,18 +3,19 @@
 #  - floors (the default): the large-motion family on every preset (eye-in-hand), clean,
 #    analytic / LLS / Broyden (panda: and IRLS-GM, RLS) with the default law
 #    (--damping auto), and eye-to-hand on panda and iiwa; and
-#    reach-far on panda, LLS and IRLS-GM, with and without damped least squares;
+#    reach-far on panda, LLS and IRLS-GM, with and without damped least squares; and
+#    large-motion on panda, clean and with 20 % live mistracking, with and without it;
 #  - FULL=1: every preset and camera, the families large-motion and reach-far, the
 #    estimators analytic, LLS, IRLS-GM, IRLS-GM with the quadratic model, Broyden, RLS,
 #    clean and with 20 % live mistracking, with (--damping auto) and without (--damping 0)
 #    damped least squares.  CPU-heavy: about 1 s a large-motion run on one core.
 # Run from the repository root: bash datasets/robots/scale.sh   (TRIALS=100 JOBS=2 FULL=0)
-# Work files go to ${OUT:-out/scale}.  It prints how long it took.
+# Work files go to ${OUT:-out/scale} (FULL=1: out/scale-full).  It prints how long it took.
 set -euo pipefail
-OUT=${OUT:-out/scale}
 TRIALS=${TRIALS:-100}
 JOBS=${JOBS:-2}
 FULL=${FULL:-0}
+OUT=${OUT:-out/scale$([ "$FULL" = 1 ] && echo -full)}
 mkdir -p "$OUT"
 start=$(date +%s)
 stats() {  # file name, then the options of vmj servo-stats
@@ -56,6 +57,9 @@ else
     for damping in auto 0; do
         stats "reach-far-panda-hand-d$damping-linear" --scenario reach-far --robot panda \
             --damping "$damping" --estimator lls,irls-gm,analytic --conditions none
+        stats "large-motion-panda-hand-d$damping-linear-mistracking" --scenario large-motion \
+            --robot panda --damping "$damping" --estimator analytic,lls,irls-gm \
+            --conditions "none;live:mistracking:0.2@0"
     done
 fi
 python datasets/robots/scale_doc.py --runs "$OUT" --seconds "$(($(date +%s) - start))" \

@@ -2,7 +2,7 @@
 
 Usage: ``python datasets/robots/scale_doc.py --runs out/scale --seconds S --trials T
 -o docs/servo-scale.md``.  Every number of the page is computed here from the runs
-(one servo-stats file a cell, named ``TASK-ROBOT-CAMERA-dDAMPING-MODEL.parquet``): the
+(one servo-stats file a cell, named ``TASK-ROBOT-CAMERA-dDAMPING-MODEL[-TAG].parquet``): the
 success rates with their Wilson 95 % intervals, the median frames (probing frames
 counted), the start errors, the starts with a marker out of view, the image turns and
 depth changes of the starts, and the checks of issue 25's floors.
@@ -28,7 +28,7 @@ def _cell(path: Path) -> dict[str, str]:
     stem = path.stem
     for task in ("large-motion", "reach-far"):
         if stem.startswith(task + "-"):
-            robot, camera, damping, model = stem[len(task) + 1 :].split("-")
+            robot, camera, damping, model = stem[len(task) + 1 :].split("-")[:4]
             return {
                 "task": task,
                 "robot": robot,
@@ -110,11 +110,13 @@ def _floors(rows: list[dict[str, Any]]) -> list[str]:
             ex = exact[0]
             est = [r for r in cell if r["estimator"] != "analytic"]
             best = max(est, key=lambda r: r["rate"])
-            apart = [
-                r["estimator"]
-                for r in est
-                if r["rate"] <= ex["rate"] - 0.2 or r["frames"] >= 1.3 * ex["frames"]
-            ]
+            apart = list(
+                dict.fromkeys(
+                    r["estimator"]
+                    for r in est
+                    if r["rate"] <= ex["rate"] - 0.2 or r["frames"] >= 1.3 * ex["frames"]
+                )
+            )
             checks = [
                 ("median start error >= 200 px", ex["start_error"] >= 200,
                  f"{ex['start_error']:.0f} px"),
@@ -129,20 +131,23 @@ def _floors(rows: list[dict[str, Any]]) -> list[str]:
                     f"- large-motion on {robot} ({camera}): {what}: {value}: "
                     f"{'met' if ok else 'NOT met'}."
                 )
-    for est in ("lls", "irls-gm"):
-        by = {
-            r["damping"]: r
-            for r in rows
-            if r["task"] == "reach-far" and r["robot"] == "panda" and r["estimator"] == est
-            and r["condition"] == "none" and r["camera"] == "hand"
-        }  # fmt: skip
-        if "auto" in by and "0" in by:
-            a, z = by["auto"], by["0"]
-            lines.append(
-                f"- reach-far on panda, {est}: {100 * z['rate']:.0f} % with the pseudo-inverse "
-                f"(--damping 0), {100 * a['rate']:.0f} % with --damping auto (floor 90 %): "
-                f"{'met' if a['rate'] >= 0.9 else 'NOT met'}."
-            )
+    for task, cond in (("reach-far", "none"), ("large-motion", "live:mistracking:0.2@0")):
+        for est in ("lls", "irls-gm"):
+            by = {
+                r["damping"]: r
+                for r in rows
+                if r["task"] == task and r["robot"] == "panda" and r["estimator"] == est
+                and r["condition"] == cond and r["camera"] == "hand"
+            }  # fmt: skip
+            if "auto" in by and "0" in by:
+                a, z = by["auto"], by["0"]
+                floor = " (floor 90 %)" if task == "reach-far" else ""
+                verdict = (": met" if a["rate"] >= 0.9 else ": NOT met") if floor else ""
+                lines.append(
+                    f"- {task} on panda, {est}, condition {cond}: {100 * z['rate']:.0f} % with "
+                    f"the pseudo-inverse (--damping 0), {100 * a['rate']:.0f} % with --damping "
+                    f"auto{floor}{verdict}."
+                )
     return lines
 
 
@@ -158,7 +163,8 @@ def main() -> None:
         "# Servoing at real scale",
         "",
         "Written by `datasets/robots/scale.sh` (`scale_doc.py`): "
-        f"{a.trials} trials (seed 0) a cell, in {a.seconds} s.  Families: `large-motion` "
+        f"{a.trials} trials (seed 0) a cell (its last invocation ran {a.seconds} s; about "
+        "40 min of 2 busy cores for the whole default recipe).  Families: `large-motion` "
         "(`vmj servo-stats --scenario large-motion --robot R --camera C`; starts 200-400 px "
         "from the goal, turned 20-45 degrees, 20-35 % nearer or farther, half with markers "
         "out of view) and `reach-far`.  Frames count every camera frame, the probing frames "
