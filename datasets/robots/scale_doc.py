@@ -132,11 +132,11 @@ def _floors(rows: list[dict[str, Any]]) -> list[str]:
                     f"{'met' if ok else 'NOT met'}."
                 )
     for task, cond in (("reach-far", "none"), ("large-motion", "live:mistracking:0.2@0")):
-        for est in ("lls", "irls-gm"):
+        for name in ("lls", "irls-gm"):
             by = {
                 r["damping"]: r
                 for r in rows
-                if r["task"] == task and r["robot"] == "panda" and r["estimator"] == est
+                if r["task"] == task and r["robot"] == "panda" and r["estimator"] == name
                 and r["condition"] == cond and r["camera"] == "hand"
             }  # fmt: skip
             if "auto" in by and "0" in by:
@@ -144,7 +144,7 @@ def _floors(rows: list[dict[str, Any]]) -> list[str]:
                 floor = " (floor 90 %)" if task == "reach-far" else ""
                 verdict = (": met" if a["rate"] >= 0.9 else ": NOT met") if floor else ""
                 lines.append(
-                    f"- {task} on panda, {est}, condition {cond}: {100 * z['rate']:.0f} % with "
+                    f"- {task} on panda, {name}, condition {cond}: {100 * z['rate']:.0f} % with "
                     f"the pseudo-inverse (--damping 0), {100 * a['rate']:.0f} % with --damping "
                     f"auto{floor}{verdict}."
                 )
