@@ -15,7 +15,7 @@ set -euo pipefail
 TRIALS=${TRIALS:-100}
 JOBS=${JOBS:-2}
 FULL=${FULL:-0}
-OUT=${OUT:-out/scale$([ "$FULL" = 1 ] && echo -full)}
+OUT=${OUT:-out/scale$([ "$FULL" = 1 ] && echo -full || true)}
 mkdir -p "$OUT"
 start=$(date +%s)
 stats() {  # file name, then the options of vmj servo-stats
