@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -62,3 +64,22 @@ def test_stats_rows_carry_the_start_error_and_markers_out() -> None:
         assert r["start_error_px"] == pytest.approx(np.linalg.norm(s[0][both] - s[1][both]))
         assert r["start_error_px"] >= 200
         assert r["start_markers_out"] == int((~vis[0]).sum())
+
+
+def test_a_scenario_memory_box_widened_by_scale(tmp_path: Path) -> None:
+    from vmj.errors import VmjError
+    from vmj.servo.scenarios import load_scenario
+
+    path = tmp_path / "wide.toml"
+    path.write_text('[scene]\nrobot = "panda"\n[memory]\nn = 200\nseed = 1\nscale = 3\n')
+    sc = load_scenario(path)
+    pairs, _ = sc.memory_pairs()
+    assert pairs is not None
+    Q = pairs[0]
+    lo, hi = sc.scene().region
+    c, h = (lo + hi) / 2, (hi - lo) / 2
+    assert np.all(np.abs(Q - c) <= 3 * h + 1e-12)
+    assert np.any(np.abs(Q - c) > 1.5 * h)  # outside the region itself: the box is wider
+    path.write_text("[memory]\nn = 10\nscale = 0\n")
+    with pytest.raises(VmjError, match=r"memory.scale must be a number > 0"):
+        load_scenario(path)
