@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # docs/servo-scale.md: the tasks at real scale, the damped law, the arms' limits.
 #  - floors (the default): the large-motion family on every preset (eye-in-hand), clean,
-#    analytic / LLS / Broyden (panda: and IRLS-GM, RLS) with the default law
+#    analytic / LLS / Broyden (panda: and IRLS-GM, RLS; wam4: and IRLS-GM) with the default law
 #    (--damping auto), and eye-to-hand on panda and iiwa; and
 #    reach-far on panda, LLS and IRLS-GM, with and without damped least squares; and
 #    large-motion on panda, clean and with 20 % live mistracking, with and without it;
@@ -47,6 +47,7 @@ else
     for robot in panda iiwa xarm6 wam4; do
         est=analytic,lls,broyden  # the exact J, the paper's LLS, the secant update
         [ "$robot" = panda ] && est=analytic,lls,irls-gm,broyden,rls
+        [ "$robot" = wam4 ] && est=analytic,lls,irls-gm,broyden
         stats "large-motion-$robot-hand-dauto-linear" --scenario large-motion --robot "$robot" \
             --estimator "$est" --conditions none
     done
