@@ -36,6 +36,7 @@ from vmj.params import Interval, OneOf, Table
 from vmj.servo.control import StepResult
 from vmj.servo.law import ControlLaw
 from vmj.servo.motion import Progress
+from vmj.servo.registry import SOURCES
 
 __all__ = [
     "CONTROLLER_CONSTRAINTS",
@@ -147,8 +148,10 @@ def as_vector(name: str, x: Any, what: str) -> Array:
     return a
 
 
-def as_estimator(estimator: Any) -> LocalJacobianEstimator:
-    """The memory estimator: an object, a method's name, or the default."""
+def as_estimator(estimator: Any) -> LocalJacobianEstimator | str:
+    """The Jacobian source: a memory estimator (an object, a method's name, or the default),
+    or the name of an online source of :data:`vmj.servo.registry.SOURCES` (a secant update,
+    a filter, a plugin's), returned as given."""
     if estimator is None:
         return LocalJacobianEstimator()
     if isinstance(estimator, LocalJacobianEstimator):
@@ -156,9 +159,15 @@ def as_estimator(estimator: Any) -> LocalJacobianEstimator:
     if isinstance(estimator, str):
         if estimator in METHODS:
             return LocalJacobianEstimator(estimator)
+        entry = SOURCES.get(estimator)
+        if entry is not None and entry.kind in ("online", "plugin"):
+            return estimator
+        online = [e.name for e in SOURCES.values() if e.kind in ("online", "plugin")]
         raise VmjError(
             f"estimator {estimator!r} is not a memory method; give one of "
-            f"{', '.join(METHODS)} or a LocalJacobianEstimator"
+            f"{', '.join(METHODS)}, an online source ({', '.join(online)}) "
+            "or a LocalJacobianEstimator"
+            + (" (the exact J needs the simulator's scene)" if estimator == "analytic" else "")
         )
     raise VmjError(
         f"estimator must be a LocalJacobianEstimator or a method's name, "

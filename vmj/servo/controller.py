@@ -19,7 +19,10 @@ Each :meth:`~ServoController.step` records the pair ``(q, s)`` in the online mem
 (:class:`vmj.servo.sources.MemorySource`: ``k`` capped to the memory as it grows, the
 last good Jacobian rows held, warm starts); from an empty memory (fewer than
 ``N + 1`` pairs) it first makes ``2N`` small exploratory moves (``q0 +- probe_step``
-along each joint) and stores what it sees.  :attr:`~ServoController.status` (a
+along each joint) and stores what it sees.  An online source (``estimator="kf"``,
+``"broyden"``, ...) makes the same moves and starts from the J they measure (Broyden's
+start in ``vmj servo``), then updates J from each frame's motion.
+:attr:`~ServoController.status` (a
 :class:`ControllerStatus`: a string with a ``reason``) is one of
 :data:`CONTROLLER_STATUSES`, see :mod:`vmj.servo._states`.
 """
@@ -27,6 +30,7 @@ along each joint) and stores what it sees.  :attr:`~ServoController.status` (a
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -57,7 +61,14 @@ from vmj.servo.law import CONVERGED_WEIGHT, ControlLaw
 from vmj.servo.log import RunLog
 from vmj.servo.motion import limit_motion
 from vmj.servo.options import NO_ESTIMATE, SERVO_CONSTRAINTS, ServoOptions
-from vmj.servo.sources import MemorySource, probe_motions
+from vmj.servo.registry import ONLINE_PARAMS
+from vmj.servo.sources import (
+    MemorySource,
+    OnlineSource,
+    SecantSource,
+    online_source,
+    probe_motions,
+)
 from vmj.sim.scene import CAMERA_HZ
 
 __all__ = [
@@ -78,7 +89,11 @@ class ServoController(FrameLoop):
     ``goal`` ``(M,)`` is ``s*`` (NaN for a marker not used), or ``(T, M)`` a goal
     trajectory (one row a frame, then the last; :meth:`set_goal` changes it at any
     time); ``estimator`` the memory estimator, an object (copied, never fitted itself)
-    or a method's name (``"irls-gm"``; default ``LocalJacobianEstimator()``);
+    or a method's name (``"irls-gm"``; default ``LocalJacobianEstimator()``), or the
+    name of an online source of :data:`vmj.servo.registry.SOURCES` (``"broyden"``,
+    ``"kf"``, a plugin's: J0 from the ``2N`` exploratory moves, :func:`probed_jacobian`;
+    ``online_params`` its options of :data:`~vmj.servo.registry.ONLINE_PARAMS`, e.g.
+    ``{"process_noise": 0.5}``, defaults and rules those of ``vmj servo``);
     ``memory`` optional pairs ``(Q, S)`` to start from.  ``gain`` ... ``diverge_margin_px``
     are those of ``vmj servo`` (:class:`~vmj.servo.options.ServoOptions`, same defaults
     and rules); the others are the controller's (:data:`CONTROLLER_CONSTRAINTS`):
@@ -133,6 +148,7 @@ class ServoController(FrameLoop):
         reengage_px: float | None = None,
         stall_frames: int = 20,
         stall_px: float = 0.1,
+        online_params: Mapping[str, Any] | None = None,
     ) -> None:
         params: dict[str, Any] = {
             "gain": gain,
@@ -151,13 +167,14 @@ class ServoController(FrameLoop):
             "adaptive_gain": adaptive_text(adaptive_gain),
             "joint_limit_gain": joint_limit_gain,
         }
+        self.estimator = as_estimator(estimator)
+        params |= _online_params(self.estimator, online_params, memory)
         validate(params, SERVO_CONSTRAINTS)
         own = {"dt": dt, "output": output, "reengage_px": reengage_px}
         own |= {"stall_frames": stall_frames, "stall_px": stall_px}
         validate(own, CONTROLLER_CONSTRAINTS, strict=False)
         opts = ServoOptions(**params)
         opts.law()  # the adaptive gain's L0 >= LINF
-        self.estimator = as_estimator(estimator)
         lim = as_limits(joint_limits)
         start = None if memory is None else _start_memory(memory)
         n = lim[0].size if lim is not None else None
@@ -218,7 +235,9 @@ class ServoController(FrameLoop):
         (:func:`vmj.data.io.write_table` writes them; ``t`` in steps of ``dt``; the
         tool's position error, unknown here, is NaN)."""
         log = self._log if self._log is not None else RunLog(0, self._path.shape[1])
-        name = self._source.name if self._source is not None else str(self.estimator.method)
+        est = self.estimator
+        name = est if isinstance(est, str) else str(est.method)
+        name = self._source.name if self._source is not None else name
         cols = log.columns(name, np.full(len(log), np.nan))
         cols["t"] = np.arange(len(log), dtype=np.float64) * self.dt
         return cols
@@ -315,9 +334,13 @@ class ServoController(FrameLoop):
         s_goal, vis_goal = goal_row(self._path[0])
         self._law = ControlLaw(s_goal, vis_goal, N, self.opts, lower, upper)
         o = self.opts
-        self._source = MemorySource(self.estimator, None, o.probe_step, lower, upper, o.warm_start)
+        if isinstance(self.estimator, str):  # an online source: J0 from the exploration
+            self._source = online_source(o, lower, upper)
+        else:
+            est = self.estimator
+            self._source = MemorySource(est, None, o.probe_step, lower, upper, o.warm_start)
+            check_k(self._source.k, N)
         self._log = RunLog(N, s_goal.size)
-        check_k(self._source.k, N)
         if self._start is not None:
             self._pairs = (list(self._start[0]), list(self._start[1]))
         if len(self._pairs[0]) < N + 1:
@@ -361,11 +384,48 @@ class ServoController(FrameLoop):
             return q_next - q
         # this frame's pair enters the memory after its estimate, as every running frame's
         Q, S = np.vstack(self._pairs[0]), np.vstack(self._pairs[1])
-        assert isinstance(self._source, MemorySource)
-        self._source.load(Q, S)
         self._pairs = ([], [])
-        self.status = ControllerStatus("running", "the memory is built")
+        if isinstance(self._source, MemorySource):
+            self._source.load(Q, S)
+            self.status = ControllerStatus("running", "the memory is built")
+            return None
+        assert isinstance(self._source, SecantSource | OnlineSource)
+        self._source.start_from(probed_jacobian(np.vstack([Q, q]), np.vstack([S, s_seen])))
+        self.status = ControllerStatus("running", "J0 is measured")
         return None
+
+
+def _online_params(
+    estimator: LocalJacobianEstimator | str,
+    given: Mapping[str, Any] | None,
+    memory: tuple[Any, Any] | None,
+) -> dict[str, Any]:
+    """The options of an online source (its name, ``online_params``), checked by the caller."""
+    if not isinstance(estimator, str):
+        if given:
+            raise VmjError("online_params are for an online source; the estimator is a memory's")
+        return {}
+    if memory is not None:
+        raise VmjError(f"memory starts a memory estimator, not the online source {estimator!r}")
+    unknown = sorted(set(given or {}) - set(ONLINE_PARAMS))
+    if unknown:
+        raise VmjError(
+            f"unknown online_params {', '.join(unknown)}; choose among {', '.join(ONLINE_PARAMS)}"
+        )
+    return {"estimator": estimator, **(given or {})}
+
+
+def probed_jacobian(Q: Array, S: Array) -> Array:
+    """J0 ``(M, N)`` from the ``2N + 1`` frames of the exploration (the start, then the
+    ``N`` moves ``+h e_j`` and the ``N`` moves ``-h e_j``): ``J (q+_j - q-_j) = s+_j - s-_j``
+    for each ``j``, Broyden's central differences when the arm went where it was sent."""
+    N = Q.shape[1]
+    dQ, dS = Q[1 : N + 1] - Q[N + 1 :], S[1 : N + 1] - S[N + 1 :]
+    try:
+        J: Array = np.asarray(np.linalg.solve(dQ, dS).T, dtype=np.float64)
+    except np.linalg.LinAlgError:
+        raise VmjError("the exploratory moves did not move every joint: no J0") from None
+    return J
 
 
 def _start_memory(memory: tuple[Any, Any]) -> tuple[Array, Array]:

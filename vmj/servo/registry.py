@@ -24,6 +24,7 @@ __all__ = [
     "FILTERS",
     "GROUP",
     "KINDS",
+    "ONLINE_PARAMS",
     "SECANTS",
     "SOURCES",
     "RegisteredSource",
@@ -39,6 +40,19 @@ KINDS = ("memory", "online", "exact", "plugin")
 SECANTS: tuple[str, ...] = ("broyden", "rls")
 #: the online filters of :mod:`vmj.servo.filters`
 FILTERS: tuple[str, ...] = ("kf", "mckf", "rmckf", "broyden-forget", "broyden-dynamic")
+
+#: the options of :class:`~vmj.servo.options.ServoOptions` the online updates and filters
+#: read (Broyden's step, RLS's forgetting, the filters' noises, kernel and fixed point)
+ONLINE_PARAMS: tuple[str, ...] = (
+    "alpha",
+    "rho",
+    "process_noise",
+    "measurement_noise",
+    "kernel_bw",
+    "fpi_tol",
+    "fpi_max_iter",
+    "forget",
+)
 
 
 @dataclass(frozen=True)
