@@ -188,7 +188,7 @@ def test_an_installed_plugin_runs_through_the_cli(tmp_path: Path) -> None:
     result = json.loads(run.stdout)
     assert result["estimator"] == "damped-broyden" and result["status"] == "converged"
     glare = vmj(
-        "servo", "--estimator", "irls-welsch", "--backend", "numpy", "--k", "40", "--seed", "3",
+        "servo", "--estimator", "irls-welsch", "--k", "40", "--seed", "3",
         "--measurement-outliers", "glare:0.2@0", "--json", "-q", "-o", str(out),
     )  # fmt: skip
     assert glare.returncode == 0, glare.stderr

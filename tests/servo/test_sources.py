@@ -206,3 +206,31 @@ def test_make_jacobian_source(scene: Scene) -> None:
     )
     with pytest.raises(ParameterError, match=r"^estimator must be one of"):
         make_jacobian_source(scene, ServoOptions(estimator="magic"), None)
+
+
+def test_auto_is_numpy_online_for_a_norm_without_a_kernel_code(
+    scene: Scene, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # a plugin's norm has no kernel code: the servo's memory must run it on numpy, not
+    # pick numba (whose kernel refuses the norm) because the loop is online
+    from vmj.estimation import params
+    from vmj.estimation.norms import NORMS
+
+    monkeypatch.setattr(params, "numba_available", lambda: True)
+    bw = NORMS["bw"]
+    assert _memory_source(scene, "irls-bw", 50, None).est.get_params()["backend"] == "numba"
+    monkeypatch.setattr(type(bw), "KERNEL_CODE", -1)  # bw as a plugin's numpy-only norm
+    mem, r = _memory(scene, 80), scene.robot
+    src = _memory_source(scene, "irls-bw", 50, mem)
+    assert src.est.get_params()["backend"] == "numpy"
+    given = LocalJacobianEstimator("irls-bw", k=50, backend="numpy")
+    numpy_src = MemorySource(given, mem, 0.01, r.lower_array, r.upper_array)
+    q = np.array(scene.nominal)
+    s = geometric_features(scene, q[None])[0][0]
+    for a in (src, numpy_src):
+        a.start(q, s, _probe(scene))
+    np.testing.assert_array_equal(src.step(q, s, s).J, numpy_src.step(q, s, s).J)
+    assert resolve_backend("auto", 0, online=True, norm=bw) == "numpy"
+    assert resolve_backend("auto", 10**9, norm=bw) == "numpy"
+    with pytest.raises(VmjError, match=r"^the numba backend does not know the norm TukeyBiweight$"):
+        resolve_backend("numba", 0, norm=bw)

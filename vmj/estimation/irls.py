@@ -190,12 +190,7 @@ def resolve(
             | ({"model": model} if isinstance(model, str) else {}),
             ESTIMATOR_CONSTRAINTS,
         )
-    if norm.KERNEL_CODE < 0:
-        if backend == "numba":
-            raise VmjError(f"the numba backend does not know the norm {type(norm).__name__}")
-        kernel = "numpy"
-    else:
-        kernel = resolve_backend(backend, work, online=online)
+    kernel = resolve_backend(backend, work, online=online, norm=norm)
     return IrlsConfig(
         norm=norm,
         start=init,

@@ -18,7 +18,7 @@ from typing import Any, Literal
 from vmj.errors import ParameterError, VmjError
 from vmj.estimation.layouts import LAYOUTS
 from vmj.estimation.models import MODELS
-from vmj.estimation.norms import NORMS
+from vmj.estimation.norms import NORMS, Norm
 from vmj.estimation.scale import SCALES
 from vmj.estimation.starts import STARTS
 from vmj.params import SEED, InstanceOf, Interval, OneOf, Table, check, validate
@@ -181,7 +181,9 @@ def numba_available() -> bool:
     return True
 
 
-def resolve_backend(backend: str, work: int, *, online: bool = False) -> Literal["numpy", "numba"]:
+def resolve_backend(
+    backend: str, work: int, *, online: bool = False, norm: Norm | None = None
+) -> Literal["numpy", "numba"]:
     """The IRLS kernel for ``backend``: ``"numpy"`` or ``"numba"``, the one rule.
 
     ``"numpy"`` and ``"numba"`` are returned as given (``"numba"`` without numba is a
@@ -191,15 +193,21 @@ def resolve_backend(backend: str, work: int, *, online: bool = False) -> Literal
     compiled code costs about 0.5 s per process; a one-shot batch below the threshold
     finishes sooner in numpy, while an online estimator (the servo: hundreds of calls
     in one process) repays the load.  Numba is imported only when it would be used.
-    Every start, layout and norm with a kernel code runs on both.
+    Every start, layout and norm with a kernel code runs on both; ``norm``, the IRLS
+    norm to run (None: one with a kernel code, or ``lls``), without one
+    (``KERNEL_CODE < 0``, a plugin's) runs on numpy: ``"auto"`` is ``"numpy"`` and
+    ``"numba"`` an error.
     """
     check("backend", backend, ESTIMATOR_CONSTRAINTS["backend"])
+    compiled = norm is None or type(norm).KERNEL_CODE >= 0
     if backend == "numpy":
         return "numpy"
     if backend == "numba":
+        if not compiled:
+            raise VmjError(f"the numba backend does not know the norm {type(norm).__name__}")
         if not numba_available():
             raise VmjError("backend 'numba' needs the numba package, which is not importable")
         return "numba"
-    if (online or work >= NUMBA_MIN_WORK) and numba_available():
+    if compiled and (online or work >= NUMBA_MIN_WORK) and numba_available():
         return "numba"
     return "numpy"

@@ -20,7 +20,7 @@ from vmj import plugins
 from vmj._types import Array, BoolArray, FeatureMap
 from vmj.data.outliers import KINDS, corrupt_fraction, visible_from_features
 from vmj.errors import VmjError
-from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.estimation.estimator import LocalJacobianEstimator, method_norm
 from vmj.estimation.params import check_k, resolve_backend
 from vmj.estimation.result import Fit
 from vmj.params import check
@@ -137,7 +137,8 @@ class MemorySource:
     parameters holds, but it must ask for ``k`` nearest neighbours (the loop uses
     ``min(k, P)`` of a memory of ``P`` pairs).  ``backend`` is resolved once
     (:func:`vmj.estimation.params.resolve_backend`, online: the loop calls the estimator
-    every step) and the copy gets the concrete kernel.  Its ``k`` follows the memory
+    every step; numpy for a norm without a kernel code) and the copy gets the concrete
+    kernel.  Its ``k`` follows the memory
     through ``set_params``; it is never changed from outside otherwise.
     """
 
@@ -158,7 +159,8 @@ class MemorySource:
         self.probe_step = probe_step
         self.lower, self.upper = lower, upper
         self.warm_start = warm_start and self.name != "lls"
-        online = resolve_backend(str(self.est.backend), 0, online=True)
+        norm = method_norm(str(self.est.method))  # a plugin's norm runs on numpy
+        online = resolve_backend(str(self.est.backend), 0, online=True, norm=norm)
         self.est.set_params(backend=online)
         self.J_prev: Array | None = None
         self._fitted = False
