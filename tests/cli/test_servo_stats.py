@@ -89,3 +89,31 @@ def test_the_trials_can_see_through_a_live_tracker(tmp_path: Path, vmj: RunVmj) 
     options = prov["steps"][-1]["options"]["servo_options"]
     assert options["tracker"] == "template" and options["distractors"] == 2
     assert options["source"] == "image"
+
+
+def test_the_online_filters_take_their_options(tmp_path: Path, vmj: RunVmj) -> None:
+    base = ("servo-stats", "--trials", 2, "--estimator", "kf,broyden-forget", "--conditions",
+            "none", "--memory-n", 0, "--steps", 40, "--jobs", 1, "-q")  # fmt: skip
+    given = {"--process-noise": 4.0, "--measurement-noise": 0.5, "--kernel-bw": 3.0,
+             "--fpi-tol": 0.001, "--fpi-max-iter": 7, "--forget": 0.5, "--alpha": 0.8,
+             "--rho": 0.9}  # fmt: skip
+    out, ref = tmp_path / "stats.parquet", tmp_path / "ref.parquet"
+    args = [x for kv in given.items() for x in kv]
+    assert vmj(*base, *args, "-o", out).code == 0 and vmj(*base, "-o", ref).code == 0
+    step = json.loads(pq.read_schema(out).metadata[b"vmj"])["steps"][-1]
+    loop = step["options"]["servo_options"]
+    assert {k: loop[k[2:].replace("-", "_")] for k in given} == given
+    got, default = pq.read_table(out).to_pydict(), pq.read_table(ref).to_pydict()
+    assert got["estimator"] == default["estimator"] == ["kf"] * 2 + ["broyden-forget"] * 2
+    assert got["start_error_px"] == default["start_error_px"]  # the same trials
+    for rows in ([0, 1], [2, 3]):  # each filter's runs changed with its options
+        errors = [
+            (got["final_image_error_px"][i], default["final_image_error_px"][i]) for i in rows
+        ]
+        assert all(a != b for a, b in errors)
+    bad = vmj(*base, "--forget", 1.5, "-o", tmp_path / "bad.parquet")
+    assert (
+        bad.code == 2
+        and bad.err.startswith("vmj: error: --forget must be")
+        and not (tmp_path / "bad.parquet").exists()
+    )

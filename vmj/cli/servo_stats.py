@@ -43,8 +43,19 @@ from vmj.cli._options import (
     TipLink,
 )
 from vmj.cli._robot import scene_robot
+from vmj.cli.servo import (
+    Alpha,
+    Forget,
+    FpiMaxIter,
+    FpiTol,
+    KernelBw,
+    MeasurementNoise,
+    ProcessNoise,
+    Rho,
+)
 from vmj.params import Interval, check
 from vmj.servo.options import DEFAULT_CONDITIONS, ServoOptions, StatsOptions, parse_conditions
+from vmj.servo.registry import ONLINE_PARAMS
 from vmj.sim.babble import CollectOptions, collect
 from vmj.sim.follow import TRACKING_DEFAULTS
 from vmj.sim.robots import DEFAULT_ROBOT
@@ -65,9 +76,11 @@ _OPTIONS = {
     "controls": "--control",
     "half_width": "--memory-half-width",
 }
-#: the loop options the command takes as they are (the live tracker's and world's too)
+#: the loop options the command takes as they are (the online sources', the live
+#: tracker's and world's too)
 _BASE = ("steps", "gain", "max_step", "threshold_px", "legs", "weighting", "model", "source",
-         "damping", "adaptive_gain", "joint_limit_gain", *TRACKING_DEFAULTS)  # fmt: skip
+         "damping", "adaptive_gain", "joint_limit_gain", *ONLINE_PARAMS,
+         *TRACKING_DEFAULTS)  # fmt: skip
 #: the one parameter this command adds: how many pairs to babble (0: an empty memory)
 _MEMORY_N = [Interval(int, 0, None)]
 
@@ -134,6 +147,14 @@ def servo_stats_command(
     joint_limit_gain: JointLimitGain = _LOOP.joint_limit_gain,
     threshold_px: ThresholdPx = _LOOP.threshold_px,
     legs: Legs = _LOOP.legs,
+    alpha: Alpha = _LOOP.alpha,
+    rho: Rho = _LOOP.rho,
+    forget: Forget = _LOOP.forget,
+    process_noise: ProcessNoise = _LOOP.process_noise,
+    measurement_noise: MeasurementNoise = _LOOP.measurement_noise,
+    kernel_bw: KernelBw = _LOOP.kernel_bw,
+    fpi_tol: FpiTol = _LOOP.fpi_tol,
+    fpi_max_iter: FpiMaxIter = _LOOP.fpi_max_iter,
     seed: Annotated[
         int, typer.Option(help="Seed of the trials (and of the babbled memory).")
     ] = _STATS.seed,
