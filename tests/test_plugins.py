@@ -147,6 +147,28 @@ glare = "vmj_demo_kind:Glare"
 py-modules = ["vmj_demo_source", "vmj_demo_norm", "vmj_demo_kind"]
 """
 
+# the plugin's source in a user's loop (ServoController by its name)
+CONTROLLER = """
+import numpy as np
+from vmj import ServoController
+from vmj.servo.poses import draw_start_goal
+from vmj.sim.features import geometric_features
+from vmj.sim.scene import default_scene
+
+scene = default_scene()
+q, q_goal = draw_start_goal(scene, np.random.default_rng(0))
+def seen(q):
+    s, vis = geometric_features(scene, q[None])
+    return np.where(np.repeat(vis[0], 2), s[0], np.nan)
+ctl = ServoController(seen(q_goal), "damped-broyden")
+for _ in range(300):
+    dq = ctl.step(q, seen(q))
+    if ctl.status == "converged":
+        break
+    q = q + dq
+print(ctl.status, ctl.history()["estimator"][-1])
+"""
+
 
 @pytest.mark.slow
 def test_an_installed_plugin_runs_through_the_cli(tmp_path: Path) -> None:
@@ -197,6 +219,8 @@ def test_an_installed_plugin_runs_through_the_cli(tmp_path: Path) -> None:
         "--conditions", "none", "-o", str(tmp_path / "stats.parquet"), "-q",
     )  # fmt: skip
     assert stats.returncode == 0, stats.stderr
+    in_loop = subprocess.run([str(python), "-c", CONTROLLER], capture_output=True, text=True)
+    assert in_loop.returncode == 0 and in_loop.stdout.split() == ["converged", "damped-broyden"]
     broken = vmj("servo", "--estimator", "broken", "-q", "-o", str(tmp_path / "b.parquet"))
     assert broken.returncode == 2
     assert broken.stderr.strip().splitlines() == [
