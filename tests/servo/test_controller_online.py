@@ -87,3 +87,20 @@ def test_bad_online_choices_are_one_line_each() -> None:
         ServoController(goal, "irls-gm", online_params={"alpha": 0.5})
     with pytest.raises(ParameterError, match="process_noise"):
         ServoController(goal, "kf", online_params={"process_noise": -1.0})
+
+
+def test_a_new_leg_is_no_secant_update(scene: Scene) -> None:
+    # reset(): the arm was moved without servoing; as vmj servo's new leg, J is not
+    # updated from that jump (the first frame after it only records the pair)
+    q, q_goal = draw_start_goal(scene, np.random.default_rng(2))
+    ctl = ServoController(goal=_seen(scene, q_goal), estimator="broyden")
+    for _ in range(2 * scene.n_joints + 3):
+        q = q + ctl.step(q, _seen(scene, q))
+    J = np.array(ctl.J)
+    ctl.reset()
+    q_far = q + 0.05
+    ctl.step(q_far, _seen(scene, q_far))
+    np.testing.assert_array_equal(ctl.J, J)
+    moved = q_far + ctl.step(q_far, _seen(scene, q_far))
+    ctl.step(moved, _seen(scene, moved))
+    assert ctl.J is not None and not np.array_equal(ctl.J, J)  # the next motion updates it

@@ -193,6 +193,7 @@ class ServoController(FrameLoop):
         self._vmax = per_joint("max_velocity", max_velocity, n)
         self._amax = per_joint("max_acceleration", max_acceleration, n)
         self._states = States(band, int(stall_frames), float(stall_px))
+        self._moved = False  # reset(): the source hears of the jump at the next frame
 
     # ----------------------------------------------------------------- what it knows
 
@@ -265,6 +266,7 @@ class ServoController(FrameLoop):
             self._law.monitor.reset()
         self._states.reset()
         self._leg += 1
+        self._moved = True
         self._v_prev = None
         if self.status != "exploring":
             self.status = ControllerStatus("running", "reset: a new leg")
@@ -282,6 +284,9 @@ class ServoController(FrameLoop):
         too few goal markers seen to control (``lost``).
         """
         q, s_seen, vis = self._check(q, s)
+        if self._moved and self._source is not None:
+            self._source.jump(q, s_seen)  # an online source: no update across the jump
+        self._moved = False
         if self._law is None:
             self._setup(q)
         if self._probes or self.status == "exploring":
