@@ -122,11 +122,10 @@ def main(argv: list[str] | None = None) -> int:
     """
     try:
         from vmj.data._run import run_context
+        from vmj.plugins import PluginError
     except KeyboardInterrupt:  # Ctrl-C as the process starts: the same one line
         print("vmj: interrupted; no output written", file=sys.stderr)
         return 130
-    from vmj.plugins import PluginError
-
     process = argv is None  # the process's own command: it ends when this returns
     argv = list(sys.argv[1:] if argv is None else argv)
     with run_context(["vmj", *argv]):  # the provenance's command line, for this call only

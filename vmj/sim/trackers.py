@@ -32,7 +32,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -60,7 +59,7 @@ MATCHES = ("ncc", "ssd")
 #: the smallest area (px^2) of a blob the dot tracker takes for a dot
 MIN_DOT_AREA = 9.0
 #: LK's stopping rule: at most this many iterations, or a step under this (px)
-_LK_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)
+_LK_ITERATIONS, _LK_EPS = 30, 0.01
 
 
 @dataclass(frozen=True)
@@ -183,6 +182,8 @@ def _window(centre: Array, half: int, shape: tuple[int, ...]) -> tuple[int, int,
 # -- dot ------------------------------------------------------------------------------
 def _find_dot(opts: TrackerOptions, gray: Gray, centre: Array) -> Array | None:
     """The centroid of the dark blob nearest ``centre`` wholly inside the window."""
+    import cv2  # the sim extra, imported where a frame is tracked
+
     x0, y0, x1, y1 = _window(centre, opts.window // 2, gray.shape)
     if x1 - x0 < 3 or y1 - y0 < 3:
         return None
@@ -258,6 +259,8 @@ def _match(
     opts: TrackerOptions, gray: Gray, patch: Gray, corner: Array
 ) -> tuple[Array, float] | None:
     """The best template position (its corner, sub-pixel) near ``corner`` and its score."""
+    import cv2  # the sim extra, imported where a frame is tracked
+
     size = patch.shape[0]
     half = (opts.window - size) // 2
     x0, y0, x1, y1 = _window(corner + size // 2, half + size // 2, gray.shape)
@@ -300,6 +303,8 @@ def _klt_start(
 def _klt_step(
     opts: TrackerOptions, state: TrackState, gray: Gray
 ) -> tuple[TrackState, Array, BoolArray]:
+    import cv2  # the sim extra, imported where a frame is tracked
+
     L = state.last.shape[0]
     uv = np.zeros((L, 2))
     found = np.zeros(L, dtype=bool)
@@ -315,7 +320,7 @@ def _klt_step(
             None,
             winSize=(w, w),
             maxLevel=opts.track_levels,
-            criteria=_LK_CRITERIA,
+            criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, _LK_ITERATIONS, _LK_EPS),
         )
         p = nxt.reshape(-1, 2).astype(np.float64)
         H, W = gray.shape
