@@ -39,7 +39,6 @@ from vmj._types import Array, BoolArray
 from vmj.errors import VmjError
 from vmj.params import Interval, OneOf, Table, validate
 from vmj.sim.scene import ARUCO_DICTIONARY
-from vmj.sim.tracking import detect_markers
 
 __all__ = [
     "MATCHES",
@@ -166,6 +165,8 @@ def _plain_start(
 def _detect_step(
     opts: TrackerOptions, state: TrackState, gray: Gray
 ) -> tuple[TrackState, Array, BoolArray]:
+    from vmj.sim.tracking import detect_markers  # OpenCV: the sim extra
+
     uv, found = detect_markers(gray, state.ids, ARUCO_DICTIONARY)
     return state, uv, found
 
