@@ -42,7 +42,7 @@ FIRST_SEED = 3000
 TRACKERS = ("detect", "dot", "template", "klt")
 SPEEDS = (0.05, 0.5, 1.0)
 #: the closed loop's cells: trackers x distractors x control laws
-LOOP_CELLS = (("detect", "template"), (4,), ("plain", "robust"))
+LOOP_CELLS = (("detect", "template"), (0, 4), ("plain", "robust"))
 KINDS = [k for k in LABELS if k != "ok"]
 ESTIMATORS = ("lls", "irls-bw", "irls-gm")
 MEMORY_SPEED = 0.45
@@ -135,9 +135,7 @@ def closed_loop(scene: Scene, seeds: list[int], pairs: int) -> list[str]:
         "| tracker | distractors | control | success % (Wilson 95 %) | median steps |",
         "|---|---|---|---|---|",
     ]
-    for tracker, distractors, control in product(
-        ("detect", "template"), (0, 4), ("plain", "robust")
-    ):
+    for tracker, distractors, control in product(*LOOP_CELLS):
         ok, steps = 0, []
         for i in range(pairs):
             opts = ServoOptions(
