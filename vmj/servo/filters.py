@@ -39,6 +39,8 @@ lost marker) is not measured this step: its block is only predicted.
 
 from __future__ import annotations
 
+import functools
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -88,7 +90,7 @@ def prior_blocks(M: int, N: int, variance: float) -> Array:
 def _measured(dq: Array, ds: Array) -> BoolArray | None:
     """The feature rows this motion measures; None when it measures nothing."""
     nq = float(dq @ dq)
-    if not (np.isfinite(nq) and nq > MIN_STEP * MIN_STEP):
+    if not (math.isfinite(nq) and nq > MIN_STEP * MIN_STEP):
         return None
     ok: BoolArray = np.isfinite(ds)
     return ok if bool(ok.any()) else None
@@ -96,11 +98,22 @@ def _measured(dq: Array, ds: Array) -> BoolArray | None:
 
 def _joseph(Pp: Array, K: Array, u: Array, dq: Array, r: Array) -> Array:
     """``(I - K dq^T) Pp (I - K dq^T)^T + r K K^T`` per block, expanded with
-    ``u = Pp dq``: ``Pp - K u^T - u K^T + (dq^T u + r) K K^T`` (no matrix products)."""
-    Ku = K[:, :, None] * u[:, None, :]
-    c = u @ dq + r
-    P: Array = Pp - Ku - Ku.transpose(0, 2, 1) + c[:, None, None] * (K[:, :, None] * K[:, None, :])
+    ``u = Pp dq``: ``Pp - K u^T - u K^T + (dq^T u + r) K K^T = Pp + [K g] [g K]^T`` with
+    ``g = (dq^T u + r) K / 2 - u`` (one small product a block, no N x N products)."""
+    M, N = K.shape
+    left, right = np.empty((M, N, 2)), np.empty((M, 2, N))
+    left[:, :, 0] = right[:, 1] = K
+    left[:, :, 1] = right[:, 0] = (0.5 * (u @ dq + r))[:, None] * K - u
+    P: Array = np.matmul(left, right)
+    P += Pp
     return P
+
+
+@functools.cache
+def _eye(n: int) -> Array:
+    eye = np.eye(n)
+    eye.flags.writeable = False
+    return eye
 
 
 def _inputs(
@@ -108,10 +121,13 @@ def _inputs(
 ) -> tuple[Array, Array, Array, Array, Array]:
     """The arrays as float64, ``r`` per row, and the predicted covariance ``P + q I``."""
     J = np.asarray(J, dtype=np.float64)
-    Pp = np.asarray(P, dtype=np.float64) + q * np.eye(J.shape[1])
+    Pp = np.asarray(P, dtype=np.float64) + q * _eye(J.shape[1])
     dq = np.asarray(dq, dtype=np.float64)
     ds = np.asarray(ds, dtype=np.float64)
-    rr = np.broadcast_to(np.asarray(r, dtype=np.float64), (J.shape[0],))
+    if np.ndim(r) == 0:
+        rr = np.full(J.shape[0], float(r))
+    else:
+        rr = np.asarray(r, dtype=np.float64).reshape(J.shape[0])
     return J, Pp, dq, ds, rr
 
 
@@ -142,17 +158,18 @@ def _fixed_point(
 ) -> tuple[Array, Array, int]:
     """Iterate ``x = x^- + K(x) (z - H x^-)`` from ``x = x^-`` until the relative change
     is ``<= tol`` (at most ``max_iter`` passes); ``(x, K, passes)``."""
-    x = J
-    K = np.zeros_like(J)
+    x = K = J  # K: set by the first pass
     tiny = np.finfo(float).tiny
+    norm_x = float(np.vdot(J, J))
     for n in range(1, max_iter + 1):
         K = gain(x)
         x_new = J + K * y[:, None]
         d = x_new - x
-        change = np.sqrt(float(np.vdot(d, d)) / max(float(np.vdot(x, x)), tiny))
+        change = math.sqrt(float(np.vdot(d, d)) / max(norm_x, tiny))
         x = x_new
         if change <= tol:
             return x, K, n
+        norm_x = float(np.vdot(x, x))
     return x, K, max_iter
 
 
@@ -183,7 +200,7 @@ def mckf_update(
     u = Pp @ dq
     inv_sr = 1.0 / np.sqrt(rr)
     z, y = _residual(J, dq, ds, rows)
-    on = rows.astype(np.float64)
+    on = 1.0 if z is ds else rows.astype(np.float64)  # z is ds: every row measured
     whiten: list[Any] = []  # B_p, B_p^-1, B_p^T dq: made when a pass needs them
 
     def gain(x: Array) -> Array:
@@ -227,7 +244,7 @@ def rmckf_update(
     dPd = u @ dq
     inv_sr = 1.0 / np.sqrt(rr)
     z, y = _residual(J, dq, ds, rows)
-    on = rows.astype(np.float64)
+    on = 1.0 if z is ds else rows.astype(np.float64)  # z is ds: every row measured
 
     def gain(x: Array) -> Array:
         c_y = on * (_kernel((z - x @ dq) * inv_sr, bw) + eps * eps)
