@@ -30,7 +30,7 @@ def fake_group(monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]
     def entry_points(group: str) -> list[metadata.EntryPoint]:
         return [e for e in given if e.group == group]
 
-    monkeypatch.setattr(plugins.metadata, "entry_points", entry_points)
+    monkeypatch.setattr(metadata, "entry_points", entry_points)
     plugins._entry_points.cache_clear()
     plugins.load.cache_clear()
     yield given

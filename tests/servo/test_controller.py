@@ -75,6 +75,7 @@ def test_reaches_the_goal_from_an_empty_memory_with_mistracked_frames(scene: Sce
         assert statuses[: 2 * N] == ["exploring"] * (2 * N)  # orthogonal moves first
         assert statuses[2 * N] == "running"
         assert ctl.memory_size == len(statuses) - 1  # every frame seen is in the memory
+        assert isinstance(ctl.estimator, LocalJacobianEstimator)
         assert ctl.estimator.k == 50  # the estimator given is never changed
         reached += ctl.status == "converged" and err < 1.0
     assert reached >= 4

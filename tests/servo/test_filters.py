@@ -25,11 +25,13 @@ from vmj.servo.secant import rls_update
 M, N = 16, 7
 
 
-def _sequence(seed: int, steps: int = 30, impulses: bool = True) -> list[tuple[np.ndarray, ...]]:
+def _sequence(
+    seed: int, steps: int = 30, impulses: bool = True
+) -> list[tuple[np.ndarray, np.ndarray]]:
     """Motions and feature changes of a slowly drifting J, with impulsive outliers."""
     rng = np.random.default_rng(seed)
     J = rng.normal(0, 300, (M, N))
-    out = []
+    out: list[tuple[np.ndarray, np.ndarray]] = []
     for t in range(steps):
         J = J + rng.normal(0, 1.0, (M, N))
         dq = rng.normal(0, 0.02, N)
@@ -91,7 +93,8 @@ def test_kf_without_motion_only_predicts_and_a_lost_row_keeps_its_value() -> Non
 
 
 def _gauss(e: np.ndarray, bw: float) -> np.ndarray:
-    return np.exp(-(e**2) / (2 * bw**2))
+    w: np.ndarray = np.exp(-(e**2) / (2 * bw**2))
+    return w
 
 
 def _mckf_dense(x, P, dq, z, q, r, bw, tol, max_iter):  # type: ignore[no-untyped-def]

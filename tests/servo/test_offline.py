@@ -8,6 +8,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from tests.conftest import RunVmj
 from vmj.data import io
 from vmj.errors import VmjError
 from vmj.servo.filters import kf_update, prior_blocks
@@ -40,7 +41,11 @@ def test_each_row_holds_the_update_chain_from_the_initial_j(scene: Scene) -> Non
     np.testing.assert_array_equal(res.query[:n], np.arange(2 * N + 1, P))
     J0 = initial_jacobian(Q, S)
     o = ServoOptions()
-    Jb, Jk, Pk = J0, J0, prior_blocks(*J0.shape, 2 * o.measurement_noise / (2 * o.probe_step) ** 2)
+    Jb, Jk, Pk = (
+        J0,
+        J0,
+        prior_blocks(J0.shape[0], J0.shape[1], 2 * o.measurement_noise / (2 * o.probe_step) ** 2),
+    )
     for i, t in enumerate(range(2 * N + 1, P)):
         dq, ds = Q[t] - Q[t - 1], S[t] - S[t - 1]
         Jb = broyden_update(Jb, dq, ds)
@@ -73,7 +78,7 @@ def test_memory_estimators_and_short_trajectories_are_refused(scene: Scene) -> N
 def test_the_cli_writes_one_scored_row_per_row_and_estimator(
     scene: Scene,
     tmp_path: Path,
-    vmj,  # type: ignore[no-untyped-def]
+    vmj: RunVmj,
 ) -> None:
     Q, S, J_ref = _trajectory(scene, n=30)
     traj = tmp_path / "traj.parquet"

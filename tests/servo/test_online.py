@@ -12,7 +12,7 @@ from vmj.servo.filters import kf_update, mckf_update, prior_blocks
 from vmj.servo.loop import servo
 from vmj.servo.online import FILTER_SOURCES, OnlineSource, orthogonal_jacobian, probe_motions
 from vmj.servo.options import SERVO_CONSTRAINTS, ServoOptions
-from vmj.servo.registry import FILTERS, SOURCES
+from vmj.servo.registry import FILTERS, SOURCES, RegisteredSource
 from vmj.servo.secant import broyden_update
 from vmj.servo.sources import AnalyticSource, MemorySource, SecantSource, make_jacobian_source
 from vmj.sim.features import geometric_features
@@ -30,7 +30,9 @@ def test_every_registered_name_builds_its_source(scene: Scene) -> None:
             assert isinstance(src, KINDS[entry.kind])
         else:
             assert isinstance(src, SecantSource | OnlineSource)
-    assert tuple(SOURCES) == SERVO_CONSTRAINTS["estimator"][0].values
+    rule = SERVO_CONSTRAINTS["estimator"][0]
+    assert isinstance(rule, RegisteredSource)
+    assert tuple(SOURCES) == rule.values
 
 
 def test_a_filter_parameter_has_one_rule(scene: Scene) -> None:
