@@ -373,3 +373,30 @@ def test_the_version_loads_no_command() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout == f"vmj {__version__}\nFalse\n"
+
+
+def test_ctrl_c_while_typer_parses_is_the_one_line(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """typer turns a Ctrl-C during its own parsing (before a command's guard) into a silent
+    exit code 130; vmj says it in the same one line (seen under load: an interrupt while
+    typer imports its parameter adapters)."""
+    import importlib
+
+    app_module = importlib.import_module("vmj.cli.app")  # the module, not its `app`
+    toy = typer.Typer()
+
+    def interrupted(value: int) -> int:
+        raise KeyboardInterrupt
+
+    @toy.command("estimate")
+    def estimate(x: int = typer.Option(0, callback=interrupted)) -> None:
+        raise AssertionError("never reached")
+
+    @toy.command("other")
+    def other() -> None:
+        raise AssertionError("never reached")
+
+    monkeypatch.setattr(app_module, "build_app", lambda names=None: toy)
+    assert app_module.main(["estimate", "--x", "1"]) == 130
+    assert capsys.readouterr().err.strip().splitlines() == ["vmj: interrupted; no output written"]

@@ -24,6 +24,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
+from contextvars import ContextVar
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import typer
@@ -49,6 +50,7 @@ if TYPE_CHECKING:
     from vmj.sim.scene import Scene
 
 __all__ = [
+    "INTERRUPT_TOLD",
     "OptionError",
     "command",
     "complete_names",
@@ -66,6 +68,9 @@ __all__ = [
     "split_list",
     "stderr",
 ]
+
+#: set when a command's guard has told of a Ctrl-C (``vmj.cli.app`` says it otherwise)
+INTERRUPT_TOLD: ContextVar[bool] = ContextVar("vmj_interrupt_told", default=False)
 
 F = TypeVar("F", bound=Callable[..., Any])
 T = TypeVar("T")
@@ -229,6 +234,7 @@ def command(
                 fail(f"vmj {name} ran out of memory; no output written")
             except KeyboardInterrupt:
                 print(f"vmj: interrupted; {_kept()}", file=sys.stderr)
+                INTERRUPT_TOLD.set(True)
                 raise typer.Exit(130) from None
             except Signalled as exc:
                 print(f"vmj: terminated by {exc.name}; {_kept()}", file=sys.stderr)

@@ -25,7 +25,7 @@ import typer
 from typer.models import TyperInfo
 
 from vmj import __version__
-from vmj.cli._common import help_hint
+from vmj.cli._common import INTERRUPT_TOLD, help_hint
 
 __all__ = ["COMMANDS", "app", "build_app", "main"]
 
@@ -153,8 +153,13 @@ def _run(argv: list[str]) -> int:
         root = build_app([argv[0]])
     else:
         root = app
+    told = INTERRUPT_TOLD.set(False)
     try:
         rc = root(args=_fill_optional_values(argv), prog_name="vmj", standalone_mode=False)
+        if rc == 130 and not INTERRUPT_TOLD.get():
+            # typer turns a Ctrl-C while it parses (before the command's guard) into a
+            # silent exit code 130: the same one line as everywhere else
+            print("vmj: interrupted; no output written", file=sys.stderr)
     except typer.Exit as exc:
         return int(exc.exit_code or 0)
     except (typer.Abort, KeyboardInterrupt):  # before a command's own guard (start-up)
@@ -166,6 +171,8 @@ def _run(argv: list[str]) -> int:
         message = " ".join(exc.format_message().split())
         print(f"vmj: error: {message} {help_hint(path)}", file=sys.stderr)
         return 2
+    finally:
+        INTERRUPT_TOLD.reset(told)
     return rc if isinstance(rc, int) else 0
 
 
