@@ -400,3 +400,32 @@ def test_ctrl_c_while_typer_parses_is_the_one_line(
     monkeypatch.setattr(app_module, "build_app", lambda names=None: toy)
     assert app_module.main(["estimate", "--x", "1"]) == 130
     assert capsys.readouterr().err.strip().splitlines() == ["vmj: interrupted; no output written"]
+
+
+def test_an_error_a_ctrl_c_caused_is_the_one_line(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A Ctrl-C inside an import typer makes while it parses can reach vmj wrapped (Python
+    turns an exception in ``__set_name__`` into a RuntimeError): still the one line."""
+    import importlib
+
+    app_module = importlib.import_module("vmj.cli.app")
+    toy = typer.Typer()
+
+    def wrapped(value: int) -> int:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise RuntimeError("Error calling __set_name__") from exc
+
+    @toy.command("estimate")
+    def estimate(x: int = typer.Option(0, callback=wrapped)) -> None:
+        raise AssertionError("never reached")
+
+    @toy.command("other")
+    def other() -> None:
+        raise AssertionError("never reached")
+
+    monkeypatch.setattr(app_module, "build_app", lambda names=None: toy)
+    assert app_module.main(["estimate", "--x", "1"]) == 130
+    assert capsys.readouterr().err.strip().splitlines() == ["vmj: interrupted; no output written"]

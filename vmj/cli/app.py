@@ -171,9 +171,26 @@ def _run(argv: list[str]) -> int:
         message = " ".join(exc.format_message().split())
         print(f"vmj: error: {message} {help_hint(path)}", file=sys.stderr)
         return 2
+    except Exception as exc:  # a Ctrl-C wrapped by the import it hit (RuntimeError of
+        if not _from_interrupt(exc):  # __set_name__, typer's lazy imports at start-up)
+            raise
+        print("vmj: interrupted; no output written", file=sys.stderr)
+        return 130
     finally:
         INTERRUPT_TOLD.reset(told)
     return rc if isinstance(rc, int) else 0
+
+
+def _from_interrupt(exc: BaseException) -> bool:
+    """Whether ``exc`` was caused by a Ctrl-C (a ``KeyboardInterrupt`` in its chain)."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
 
 
 #: the whole application (every command): for tests, completion and the usage
