@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from typing import get_args
+from typing import Any, get_args
 
 import pytest
 import typer
@@ -375,22 +375,15 @@ def test_the_version_loads_no_command() -> None:
     assert out.stdout == f"vmj {__version__}\nFalse\n"
 
 
-def test_ctrl_c_while_typer_parses_is_the_one_line(
-    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
-) -> None:
-    """typer turns a Ctrl-C during its own parsing (before a command's guard) into a silent
-    exit code 130; vmj says it in the same one line (seen under load: an interrupt while
-    typer imports its parameter adapters)."""
+def _interrupted_at_parse(monkeypatch: pytest.MonkeyPatch, callback: Any) -> int:
+    """``vmj estimate --x 1`` on a toy app whose option's ``callback`` runs as typer parses."""
     import importlib
 
     app_module = importlib.import_module("vmj.cli.app")  # the module, not its `app`
     toy = typer.Typer()
 
-    def interrupted(value: int) -> int:
-        raise KeyboardInterrupt
-
     @toy.command("estimate")
-    def estimate(x: int = typer.Option(0, callback=interrupted)) -> None:
+    def estimate(x: int = typer.Option(0, callback=callback)) -> None:
         raise AssertionError("never reached")
 
     @toy.command("other")
@@ -398,7 +391,21 @@ def test_ctrl_c_while_typer_parses_is_the_one_line(
         raise AssertionError("never reached")
 
     monkeypatch.setattr(app_module, "build_app", lambda names=None: toy)
-    assert app_module.main(["estimate", "--x", "1"]) == 130
+    code: int = app_module.main(["estimate", "--x", "1"])
+    return code
+
+
+def test_ctrl_c_while_typer_parses_is_the_one_line(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """typer turns a Ctrl-C during its own parsing (before a command's guard) into a silent
+    exit code 130; vmj says it in the same one line (seen under load: an interrupt while
+    typer imports its parameter adapters)."""
+
+    def interrupted(value: int) -> int:
+        raise KeyboardInterrupt
+
+    assert _interrupted_at_parse(monkeypatch, interrupted) == 130
     assert capsys.readouterr().err.strip().splitlines() == ["vmj: interrupted; no output written"]
 
 
@@ -407,10 +414,6 @@ def test_an_error_a_ctrl_c_caused_is_the_one_line(
 ) -> None:
     """A Ctrl-C inside an import typer makes while it parses can reach vmj wrapped (Python
     turns an exception in ``__set_name__`` into a RuntimeError): still the one line."""
-    import importlib
-
-    app_module = importlib.import_module("vmj.cli.app")
-    toy = typer.Typer()
 
     def wrapped(value: int) -> int:
         try:
@@ -418,14 +421,5 @@ def test_an_error_a_ctrl_c_caused_is_the_one_line(
         except KeyboardInterrupt as exc:
             raise RuntimeError("Error calling __set_name__") from exc
 
-    @toy.command("estimate")
-    def estimate(x: int = typer.Option(0, callback=wrapped)) -> None:
-        raise AssertionError("never reached")
-
-    @toy.command("other")
-    def other() -> None:
-        raise AssertionError("never reached")
-
-    monkeypatch.setattr(app_module, "build_app", lambda names=None: toy)
-    assert app_module.main(["estimate", "--x", "1"]) == 130
+    assert _interrupted_at_parse(monkeypatch, wrapped) == 130
     assert capsys.readouterr().err.strip().splitlines() == ["vmj: interrupted; no output written"]
