@@ -207,18 +207,26 @@ def _find_dot(opts: TrackerOptions, gray: Gray, centre: Array) -> Array | None:
     return best
 
 
-def _dot_step(
-    opts: TrackerOptions, state: TrackState, gray: Gray
+def _each_alive(
+    state: TrackState, find: Callable[[int], Array | None]
 ) -> tuple[TrackState, Array, BoolArray]:
+    """``find(j)`` for each followed marker ``j`` (None: not found this frame); the found
+    ones become the next prediction, the others keep their last position."""
     L = state.last.shape[0]
     uv = np.zeros((L, 2))
     found = np.zeros(L, dtype=bool)
     for j in np.flatnonzero(state.alive):
-        p = _find_dot(opts, gray, state.last[j])
+        p = find(int(j))
         if p is not None:
             uv[j], found[j] = p, True
     last = np.where(found[:, None], uv, state.last)
     return replace(state, last=last), uv, found
+
+
+def _dot_step(
+    opts: TrackerOptions, state: TrackState, gray: Gray
+) -> tuple[TrackState, Array, BoolArray]:
+    return _each_alive(state, lambda j: _find_dot(opts, gray, state.last[j]))
 
 
 # -- template -------------------------------------------------------------------------
@@ -281,17 +289,16 @@ def _match(
 def _template_step(
     opts: TrackerOptions, state: TrackState, gray: Gray
 ) -> tuple[TrackState, Array, BoolArray]:
-    L = state.last.shape[0]
-    uv = np.zeros((L, 2))
-    found = np.zeros(L, dtype=bool)
-    for j in np.flatnonzero(state.alive):
+    def find(j: int) -> Array | None:
         patch = state.patches[j]
         assert patch is not None
         hit = _match(opts, gray, patch, state.last[j] - state.offsets[j])
-        if hit is not None and hit[1] >= opts.track_score:
-            uv[j], found[j] = hit[0] + state.offsets[j], True
-    last = np.where(found[:, None], uv, state.last)
-    return replace(state, last=last), uv, found
+        if hit is None or hit[1] < opts.track_score:
+            return None
+        at: Array = hit[0] + state.offsets[j]
+        return at
+
+    return _each_alive(state, find)
 
 
 # -- klt ------------------------------------------------------------------------------
