@@ -2,14 +2,25 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
 
 from vmj.cli import main
 from vmj.sim.scene import Scene, default_scene
+
+# One BLAS/OpenMP/numba thread a process: the suite runs as two pytest-xdist workers on a
+# 2-core machine, and a thread pool in each worker spins against the other's (the filter
+# tests' dense 112 x 112 oracles took 8.7 s with the default pools, 1.4 s with one thread).
+# The workers inherit the variables (they start after this module is imported); this
+# process, whose BLAS a plugin has loaded already, takes the limit from threadpoolctl.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+threadpool_limits(1)
 
 
 def default_sigint() -> None:
