@@ -6,9 +6,9 @@
 #    reach-far on panda, LLS and IRLS-GM, with and without damped least squares; and
 #    large-motion on panda, clean and with 20 % live mistracking, with and without it; and
 #    large-motion on panda with --acceleration-limits (analytic, LLS, Broyden);
-#  - the WAM's large-motion eye-in-hand cells use the scenario large-motion-wam4 (a memory
-#    babbled along the family's trials, datasets/servo/scenarios/large-motion-wam4.toml), the
-#    others --scenario FAMILY --robot R;
+#  - every cell is --scenario FAMILY --robot R: with wam4 that is the arm's own scenario
+#    large-motion-wam4 (a memory babbled along the family's trials,
+#    datasets/servo/scenarios/large-motion-wam4.toml) and reach-far-wam4;
 #  - FULL=1: every preset and camera, the families large-motion and reach-far, the
 #    estimators analytic, LLS, IRLS-GM, IRLS-GM with the quadratic model, Broyden, RLS,
 #    clean and with 20 % live mistracking, with (--damping auto) and without (--damping 0)
@@ -30,10 +30,6 @@ stats() {  # file name, then the options of vmj servo-stats
             -o "$OUT/$name.parquet" "$@"
     fi
 }
-family() {  # the scenario of a family on an arm: the WAM's large-motion babbles its
-    # memory along the family's trials (its 4 joints turn the image with shoulder and elbow)
-    if [ "$1" = large-motion ] && [ "$2" = wam4 ]; then echo large-motion-wam4; else echo "$1"; fi
-}
 if [ "$FULL" = 1 ]; then
     for robot in panda iiwa xarm6 wam4 ur5e; do
         for camera in hand world; do
@@ -43,7 +39,7 @@ if [ "$FULL" = 1 ]; then
                         est=analytic,lls,irls-gm,broyden,rls
                         [ "$model" = quadratic ] && est=irls-gm
                         stats "$task-$robot-$camera-d$damping-$model" \
-                            --scenario "$(family "$task" "$robot")" \
+                            --scenario "$task" \
                             --robot "$robot" --camera "$camera" --damping "$damping" \
                             --model "$model" --estimator "$est" \
                             --conditions "none;live:mistracking:0.2@0"
@@ -57,7 +53,7 @@ else
         est=analytic,lls,broyden  # the exact J, the paper's LLS, the secant update
         [ "$robot" = panda ] && est=analytic,lls,irls-gm,broyden,rls
         [ "$robot" = wam4 ] && est=analytic,lls,irls-gm,broyden
-        stats "large-motion-$robot-hand-dauto-linear" --scenario "$(family large-motion "$robot")" \
+        stats "large-motion-$robot-hand-dauto-linear" --scenario large-motion \
             --robot "$robot" --estimator "$est" --conditions none
     done
     for robot in panda iiwa xarm6 wam4 ur5e; do  # and the eye-to-hand camera

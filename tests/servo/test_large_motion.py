@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from vmj._types import Array
+from vmj.errors import VmjError
 from vmj.servo.large_motion import DEPTH, ROLL_DEG, START_ERROR_PX, draw_large_motion, motion_of
 from vmj.servo.options import ServoOptions
-from vmj.servo.scenarios import find_scenario
+from vmj.servo.scenarios import compose_scenario, find_scenario
 from vmj.servo.stats import run_stats
 from vmj.servo.stats_options import Condition, StatsOptions
 from vmj.sim.features import geometric_features
@@ -50,6 +51,26 @@ def test_family_scenarios_compose_with_robot_and_camera() -> None:
     # the old names stay: the same family on the named arm
     old = find_scenario("reach-far-panda")
     assert old.task == "reach-far" and old.arm["robot"] == "panda"
+
+
+def test_a_family_composed_with_an_arm_is_the_arms_own_scenario(tmp_path: Path) -> None:
+    """``large-motion`` with ``wam4`` reads large-motion-wam4.toml (its memory babbled along
+    the family's trials), ``reach-far`` with ``wam4`` its wider region; an arm without a
+    file of its own, or a path, composes the family file with the arm."""
+    own = compose_scenario("large-motion", robot="wam4", camera="world")
+    assert own.name == "large-motion-wam4" and own.memory["task_draws"] == 100
+    assert own.arm == {"robot": "wam4", "camera": "world"}
+    assert own.path == find_scenario("large-motion-wam4").path
+    far = compose_scenario("reach-far", robot="wam4").region["half_width"]
+    assert np.array_equal(far, [0.12, 0.09, 0.12, 0.09])
+    assert "half_width" not in find_scenario("reach-far").region
+    plain = compose_scenario("large-motion", camera="world")
+    assert plain.name == "large-motion" and "task_draws" not in plain.memory
+    path = tmp_path / "large-motion.toml"
+    path.write_text('task = "large-motion"\n')
+    assert compose_scenario(str(path), robot="wam4").name == "large-motion"
+    with pytest.raises(VmjError, match="unknown scenario 'large-motio'"):
+        compose_scenario("large-motio", robot="wam4")
 
 
 def test_stats_rows_carry_the_start_error_and_markers_out() -> None:

@@ -201,18 +201,16 @@ def servo_command(
     explicit = _explicit(dict(locals()))
     if plot is not None:
         io.figure_format(plot)
-    sc = _scenario(scenario)
-    # with a scenario, its file gives what the command line does not
-    given = {n: getattr(explicit, n) for n in _given(ctx, _FIELDS)}
-    opts = sc.servo_options(given) if sc else explicit
     lens = lens_distortion(parse_floats(distortion, "--distortion"))
     arm: dict[str, Any] = {
         "robot": scene_robot(robot, base_link, tip_link, active_joints),
         "camera": camera,
         **lens,
     }
-    if sc is not None:
-        sc = sc.with_scene(**{n: arm[n] for n in _given(ctx, {"robot", "camera"})}, **lens)
+    sc = _scenario(scenario, {n: arm[n] for n in _given(ctx, {"robot", "camera"})} | lens)
+    # with a scenario, its file gives what the command line does not
+    given = {n: getattr(explicit, n) for n in _given(ctx, _FIELDS)}
+    opts = sc.servo_options(given) if sc else explicit
     scene = _scene(sc, nominal, half_width, arm)
     opts.validate(scene.n_joints)
     io.check_writable(output)
@@ -257,12 +255,12 @@ def _given(ctx: typer.Context, names: set[str]) -> set[str]:
     return {n for n in names if getattr(ctx.get_parameter_source(n), "name", "") == "COMMANDLINE"}
 
 
-def _scenario(name: str | None) -> Scenario | None:
+def _scenario(name: str | None, arm: dict[str, Any]) -> Scenario | None:
     if name is None:
         return None
-    from vmj.servo.scenarios import find_scenario
+    from vmj.servo.scenarios import compose_scenario
 
-    return find_scenario(name)
+    return compose_scenario(name, **arm)
 
 
 def _task_poses(

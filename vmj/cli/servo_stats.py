@@ -93,7 +93,8 @@ _ScenarioOption = Annotated[
     typer.Option(
         "--scenario",
         help="A named scenario or .toml file: its task family, scene, region, memory "
-        "recipe and servo options (options given here override it).",
+        "recipe and servo options (options given here override it). A name with --robot R "
+        "is the arm's own scenario NAME-R when there is one.",
     ),
 ]
 
@@ -239,10 +240,10 @@ def _scenario(
     options typed here (``typed``), or the scene of ``arm`` (robot and camera)."""
     if name is None:
         return opts, build_scene(**arm), None
-    from vmj.servo.scenarios import find_scenario
+    from vmj.servo.scenarios import compose_scenario
 
     lens = {k: arm[k] for k in ("k1", "k2") if k in arm}
-    sc = find_scenario(name).with_scene(**{n: arm[n] for n in typed & set(arm)}, **lens)
+    sc = compose_scenario(name, **{n: arm[n] for n in typed & set(arm)}, **lens)
     base = {n: getattr(opts.base, n) for n in typed & set(ServoOptions.__dataclass_fields__)}
     return replace(opts, base=sc.servo_options(base)), sc.scene(), sc
 

@@ -59,6 +59,7 @@ __all__ = [
     "MEMORY_TASK_STREAM",
     "SCENARIO_SUFFIX",
     "Scenario",
+    "compose_scenario",
     "find_scenario",
     "list_scenarios",
     "load_scenario",
@@ -259,14 +260,45 @@ def list_scenarios() -> list[Scenario]:
     return [load_scenario(p, name) for name, p in sorted(found.items())]
 
 
+def _is_path(name_or_path: str) -> bool:
+    return name_or_path.endswith(SCENARIO_SUFFIX) or "/" in name_or_path
+
+
+def _named_file(name: str) -> Path | None:
+    """The first file of scenario ``name`` in :func:`scenario_dirs` (None: no such name)."""
+    for d in scenario_dirs():
+        p = d / (name + SCENARIO_SUFFIX)
+        if p.is_file():
+            return p
+    return None
+
+
+def compose_scenario(name_or_path: str, **arm: Any) -> Scenario:
+    """``--scenario`` under the ``[scene]`` values given beside it (``robot``, ``camera``,
+    the lens ``k1``, ``k2``).
+
+    A named scenario given with a preset's name ``robot=R`` is the arm's own scenario
+    ``NAME-R`` when one is found (``large-motion`` with ``wam4`` is
+    ``large-motion-wam4``, whose memory is babbled along the family's trials): a family
+    composed with an arm and its alias are one task, and the run records the name of the
+    file it read.  Otherwise the scenario ``NAME`` with ``arm`` over its ``[scene]``.
+    """
+    robot = arm.get("robot")
+    if isinstance(robot, str) and not _is_path(name_or_path):
+        own = f"{name_or_path}-{robot}"
+        path = _named_file(own)
+        if path is not None:
+            return load_scenario(path, own).with_scene(**arm)
+    return find_scenario(name_or_path).with_scene(**arm)
+
+
 def find_scenario(name_or_path: str) -> Scenario:
     """A scenario by name, or the file at a path (anything ending in ``.toml``)."""
-    if name_or_path.endswith(SCENARIO_SUFFIX) or "/" in name_or_path:
+    if _is_path(name_or_path):
         return load_scenario(name_or_path)
-    for d in scenario_dirs():
-        p = d / (name_or_path + SCENARIO_SUFFIX)
-        if p.is_file():
-            return load_scenario(p, name_or_path)
+    path = _named_file(name_or_path)
+    if path is not None:
+        return load_scenario(path, name_or_path)
     names = [s.name for s in list_scenarios()]
     raise VmjError(
         f"unknown scenario {name_or_path!r}; choose {', '.join(names) or '(none found)'}, "

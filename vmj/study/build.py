@@ -230,11 +230,13 @@ def servo_spec(kw: Mapping[str, Any], given: Collection[str] = ()) -> ServoSpec:
             values[name] = parse_outliers(values[name], name)
     sc = None
     if kw.get("scenario") is not None:
-        from vmj.servo.scenarios import find_scenario
+        from vmj.servo.scenarios import compose_scenario
 
         arm = {"robot": _arm(kw), "camera": kw.get("camera", "hand")}
-        sc = find_scenario(str(kw["scenario"])).with_scene(
-            **{n: arm[n] for n in ("robot", "camera") if n in given}, **_lens(kw)
+        sc = compose_scenario(
+            str(kw["scenario"]),
+            **{n: arm[n] for n in ("robot", "camera") if n in given},
+            **_lens(kw),
         )
         opts = sc.servo_options({k: v for k, v in values.items() if k in given})
         scene = sc.scene(_vector(kw.get("nominal"), "nominal"),
