@@ -6,9 +6,10 @@
 #    reach-far on panda, LLS and IRLS-GM, with and without damped least squares; and
 #    large-motion on panda, clean and with 20 % live mistracking, with and without it; and
 #    large-motion on panda with --acceleration-limits (analytic, LLS, Broyden);
-#  - every cell is --scenario FAMILY --robot R: with wam4 that is the arm's own scenario
-#    large-motion-wam4 (a memory babbled along the family's trials,
-#    datasets/servo/scenarios/large-motion-wam4.toml) and reach-far-wam4;
+#  - every cell is --scenario FAMILY --robot R: with wam4 and the eye-in-hand camera that is
+#    the arm's own scenario large-motion-wam4 (a memory babbled along the family's trials,
+#    datasets/servo/scenarios/large-motion-wam4.toml, an eye-in-hand refinement) and
+#    reach-far-wam4;
 #  - FULL=1: every preset and camera, the families large-motion and reach-far, the
 #    estimators analytic, LLS, IRLS-GM, IRLS-GM with the quadratic model, Broyden, RLS,
 #    clean and with 20 % live mistracking, with (--damping auto) and without (--damping 0)

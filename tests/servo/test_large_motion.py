@@ -55,17 +55,21 @@ def test_family_scenarios_compose_with_robot_and_camera() -> None:
 
 def test_a_family_composed_with_an_arm_is_the_arms_own_scenario(tmp_path: Path) -> None:
     """``large-motion`` with ``wam4`` reads large-motion-wam4.toml (its memory babbled along
-    the family's trials), ``reach-far`` with ``wam4`` its wider region; an arm without a
-    file of its own, or a path, composes the family file with the arm."""
-    own = compose_scenario("large-motion", robot="wam4", camera="world")
+    the family's eye-in-hand trials), ``reach-far`` with ``wam4`` its wider region; another
+    camera than the file's, no arm, or a path, compose the family file with the arm."""
+    own = compose_scenario("large-motion", robot="wam4", camera="hand")
     assert own.name == "large-motion-wam4" and own.memory["task_draws"] == 100
-    assert own.arm == {"robot": "wam4", "camera": "world"}
+    assert own.arm == {"robot": "wam4", "camera": "hand"}
     assert own.path == find_scenario("large-motion-wam4").path
     far = compose_scenario("reach-far", robot="wam4").region["half_width"]
     assert np.array_equal(far, [0.12, 0.09, 0.12, 0.09])
     assert "half_width" not in find_scenario("reach-far").region
-    plain = compose_scenario("large-motion", camera="world")
-    assert plain.name == "large-motion" and "task_draws" not in plain.memory
+    assert compose_scenario("large-motion", robot="ur5e").name == "large-motion-ur5e"
+    for plain in (
+        compose_scenario("large-motion", robot="wam4", camera="world"),
+        compose_scenario("large-motion", camera="world"),
+    ):
+        assert plain.name == "large-motion" and "task_draws" not in plain.memory
     path = tmp_path / "large-motion.toml"
     path.write_text('task = "large-motion"\n')
     assert compose_scenario(str(path), robot="wam4").name == "large-motion"

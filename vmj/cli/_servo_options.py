@@ -101,7 +101,7 @@ ScenarioOption = Annotated[
     str | None,
     _opt("A named scenario (see --list-scenarios) or a scenario .toml file; options given "
          "here override it; without --memory it babbles its memory. A name with --robot R "
-         "is the arm's own scenario NAME-R when there is one.", "--scenario"),
+         "is the arm's own scenario NAME-R when there is one for its camera.", "--scenario"),
 ]  # fmt: skip
 RequireConverged = Annotated[
     bool, _opt("Exit with status 1 when the run did not converge.", "--require-converged")

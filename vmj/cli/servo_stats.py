@@ -94,7 +94,7 @@ _ScenarioOption = Annotated[
         "--scenario",
         help="A named scenario or .toml file: its task family, scene, region, memory "
         "recipe and servo options (options given here override it). A name with --robot R "
-        "is the arm's own scenario NAME-R when there is one.",
+        "is the arm's own scenario NAME-R when there is one for its camera.",
     ),
 ]
 

@@ -278,17 +278,21 @@ def compose_scenario(name_or_path: str, **arm: Any) -> Scenario:
     the lens ``k1``, ``k2``).
 
     A named scenario given with a preset's name ``robot=R`` is the arm's own scenario
-    ``NAME-R`` when one is found (``large-motion`` with ``wam4`` is
-    ``large-motion-wam4``, whose memory is babbled along the family's trials): a family
-    composed with an arm and its alias are one task, and the run records the name of the
-    file it read.  Otherwise the scenario ``NAME`` with ``arm`` over its ``[scene]``.
+    ``NAME-R`` when one is found for the camera asked (its ``[scene] camera``, default
+    ``hand``): ``large-motion`` with ``wam4`` is ``large-motion-wam4``, whose memory is
+    babbled along the family's eye-in-hand trials.  A family composed with an arm and its
+    alias are then one task, and the run records the name of the file it read.  Otherwise
+    the scenario ``NAME`` with ``arm`` over its ``[scene]``.
     """
     robot = arm.get("robot")
     if isinstance(robot, str) and not _is_path(name_or_path):
         own = f"{name_or_path}-{robot}"
         path = _named_file(own)
         if path is not None:
-            return load_scenario(path, own).with_scene(**arm)
+            sc = load_scenario(path, own)
+            camera = sc.arm.get("camera", "hand")
+            if arm.get("camera", camera) == camera:
+                return sc.with_scene(**arm)
     return find_scenario(name_or_path).with_scene(**arm)
 
 
