@@ -49,7 +49,10 @@ def test_k_main_must_be_in_the_results(tmp_path: Path, sweep: Path, vmj: RunVmj)
     assert "Checks of the paper's claims (K=100)" in md.read_text()
 
 
-@pytest.mark.parametrize(("suffix", "magic"), [(".png", b"\x89PNG"), (".pdf", b"%PDF")])
+@pytest.mark.parametrize(
+    ("suffix", "magic"),
+    [(".png", b"\x89PNG"), pytest.param(".pdf", b"%PDF", marks=pytest.mark.slow)],
+)
 def test_figure_format_follows_the_suffix(
     tmp_path: Path, sweep: Path, vmj: RunVmj, suffix: str, magic: bytes
 ) -> None:

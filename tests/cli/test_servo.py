@@ -251,7 +251,7 @@ def test_issue_9_errors_are_one_line(
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("suffix", [".svg", ".pdf"])
+@pytest.mark.parametrize("suffix", [pytest.param(".svg", marks=pytest.mark.slow), ".pdf"])
 def test_plot_format_from_the_suffix(tmp_path: Path, vmj: RunVmj, suffix: str) -> None:
     out, fig = tmp_path / "run.parquet", tmp_path / f"fig{suffix}"
     r = vmj("servo", "--estimator", "analytic", "-o", out, "--plot", fig, "-q")

@@ -264,8 +264,8 @@ def test_every_k_has_its_own_line_style() -> None:
     "fmt",
     [
         pytest.param("svg", marks=pytest.mark.slow),
-        "pdf",
-        pytest.param("png", marks=pytest.mark.slow),
+        pytest.param("pdf", marks=pytest.mark.slow),
+        "png",
     ],
 )
 def test_figures_are_the_same_bytes_on_rerun(tmp_path: Path, fmt: str) -> None:
