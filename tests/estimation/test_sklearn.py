@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from vmj.errors import NotFittedError, VmjError
-from vmj.estimation._sklearn import held_out_loss
+from vmj.estimation._sklearn import SCORE_NEIGHBOURS, held_out_loss
 from vmj.estimation.estimator import LocalJacobianEstimator
 from vmj.estimation.params import KCappedWarning
 from vmj.sim.features import geometric_features
@@ -129,15 +129,34 @@ def test_score_is_minus_the_held_out_loss_computed_by_hand() -> None:
     for v in range(20):
         d = np.linalg.norm(Qt - Qt[v], axis=1)
         d[v] = np.inf
-        near = np.argsort(d, kind="stable")[:8]
+        near = np.argsort(d, kind="stable")[:SCORE_NEIGHBOURS]
         r = [
-            np.linalg.norm((St[a] - St[b]) - J[v] @ (Qt[a] - Qt[b]))
+            np.linalg.norm((St[a] - St[b]) - J[v] @ (Qt[a] - Qt[b])) / np.linalg.norm(Qt[a] - Qt[b])
             for i, a in enumerate(near)
             for b in near[i + 1 :]
         ]
         by_hand.append(np.median(r))
     assert held_out_loss(J, Qt, St) == pytest.approx(np.mean(by_hand), rel=1e-12)
     assert est.score(Qt, St) == pytest.approx(-np.mean(by_hand), rel=1e-12)
+
+
+def test_the_loss_is_a_wrong_js_error_per_radian_despite_a_mistracked_pair() -> None:
+    rng = np.random.default_rng(2)
+    A = rng.normal(size=(6, 3))
+    Q = rng.uniform(-1, 1, size=(60, 3))
+    S = Q @ A.T
+    U = np.linalg.qr(rng.normal(size=(6, 3)))[0]  # orthonormal columns: ||U dq|| = ||dq||
+    wrong = np.broadcast_to(A + 0.25 * U, (60, 6, 3))
+    # every difference, near or far, is off by 0.25 px per radian of its joint step
+    assert held_out_loss(wrong, Q, S) == pytest.approx(0.25, rel=1e-12)
+    bad = S.copy()
+    bad[7, 0] += 100.0  # one mistracked pair spoils 4 of each neighbour's 10 differences
+    assert held_out_loss(wrong, Q, bad) == pytest.approx(0.25, rel=1e-12)
+    assert held_out_loss(np.broadcast_to(A, (60, 6, 3)), Q, bad) == pytest.approx(0, abs=1e-12)
+    twin = np.vstack([Q, Q[:1]])  # two pairs at the same joints: no direction, left out
+    assert held_out_loss(
+        np.broadcast_to(A + 0.25 * U, (61, 6, 3)), twin, twin @ A.T
+    ) == pytest.approx(0.25, rel=1e-12)
 
 
 def test_not_fitted_is_both_errors() -> None:

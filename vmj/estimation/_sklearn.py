@@ -10,11 +10,16 @@ with scikit-learn optional (imported only when it is already loaded, or asked fo
   neighbours, ``k`` itself unchanged), with one :class:`KCappedWarning` per estimator.
 - :func:`tags`: ``__sklearn_tags__`` (a multi-output regressor: ``X = Q``, ``y = S``).
 - :func:`predict_features`: ``predict(X)``, the features the local linear model predicts.
-- :func:`score` and :func:`held_out_loss`: the score, the held-out feature-difference
-  prediction error of ``k="auto"`` (:mod:`vmj.estimation.kselect`): for each held-out
-  pair ``v``, the Jacobian at ``(q_v, s_v)`` from the memory predicts the differences
-  between ``v``'s nearest other held-out pairs, ``r = (s_a - s_b) - J_v (q_a - q_b)``;
-  the median of ``||r||`` per ``v``, averaged.
+- :func:`score` and :func:`held_out_loss`: the score, a held-out feature-difference
+  prediction error per radian: for each held-out pair ``v``, the Jacobian at
+  ``(q_v, s_v)`` from the memory predicts the differences between ``v``'s
+  ``SCORE_NEIGHBOURS`` nearest other held-out pairs, ``r = (s_a - s_b) - J_v (q_a - q_b)``;
+  the median of ``||r|| / ||q_a - q_b||`` per ``v``, averaged.  The nearest pairs, and
+  the error per radian rather than per pair, keep the curvature between far pairs
+  (which favours the smoother, larger K: with 8 neighbours and pixel errors the exact J
+  scored worse than some estimates) out of the loss; ``v``'s own features stay out of
+  its differences (the linear model's J is anchored on them); one mistracked pair
+  among the neighbours spoils 4 of the 10 differences, under the median.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ from vmj.estimation.neighbours import GrowingIndex
 from vmj.estimation.params import KCappedWarning
 
 __all__ = [
-    "HELD_OUT",
+    "SCORE_NEIGHBOURS",
     "InputTypeError",
     "KCappedWarning",
     "as_rows",
@@ -47,7 +52,8 @@ __all__ = [
 ]
 
 #: nearest other held-out pairs whose differences a held-out pair's Jacobian predicts
-HELD_OUT = 8
+#: (5: one mistracked pair among them spoils 4 of their 10 differences, under the median)
+SCORE_NEIGHBOURS = 5
 
 
 def capped_k(est: Any, n_rows: int | None) -> int:
@@ -141,18 +147,25 @@ def neighbour_pairs(Q: Array, n: int) -> tuple[IntArray, IntArray]:
 
 
 def held_out_loss(J: Array, Q: Array, S: Array) -> float:
-    """The held-out loss (px) of the Jacobians ``J`` ``(P, M, N)`` at the pairs ``(Q, S)``.
+    """The held-out loss (px/rad) of the Jacobians ``J`` ``(P, M, N)`` at the pairs ``(Q, S)``.
 
-    Needs at least 3 pairs (two others to form one difference).
+    Per pair ``v``: the median over the differences ``a < b`` of its nearest other pairs
+    of ``||(s_a - s_b) - J_v (q_a - q_b)|| / ||q_a - q_b||``; the mean over the pairs.  Two
+    pairs at the same joints carry no direction and are left out.  Needs at least 3 pairs
+    (two others to form one difference).
     """
     P = Q.shape[0]
     if P < 3:
         raise VmjError(f"scoring needs at least 3 held-out pairs, got {P}")
-    idx, (a, b) = neighbour_pairs(Q, min(HELD_OUT, P - 1))
+    idx, (a, b) = neighbour_pairs(Q, min(SCORE_NEIGHBOURS, P - 1))
     dq = Q[idx[:, a]] - Q[idx[:, b]]  # (P, pairs, N)
     ds = S[idx[:, a]] - S[idx[:, b]]  # (P, pairs, M)
+    step = np.linalg.norm(dq, axis=2)
     r = np.linalg.norm(ds - np.einsum("vmn,vpn->vpm", J, dq), axis=2)
-    per_point = np.median(r, axis=1)
+    per_rad = np.where(step > 0, r / np.where(step > 0, step, 1.0), np.nan)
+    has = ~np.all(np.isnan(per_rad), axis=1)
+    per_point = np.full(P, np.nan)
+    per_point[has] = np.nanmedian(per_rad[has], axis=1)
     finite = per_point[np.isfinite(per_point)]
     return float(finite.mean()) if finite.size else float("inf")
 
@@ -207,7 +220,8 @@ def score(est: Any, X: Array, y: Array) -> float:
     """Minus :func:`held_out_loss` of ``est``'s Jacobians at the pairs ``(X = Q, y = S)``.
 
     The Jacobian at each pair is estimated from the memory and predicts the differences
-    between that pair's nearest other pairs of ``(X, y)``; the memory should not hold them.
+    between that pair's nearest other pairs of ``(X, y)``, the error per radian of their
+    joint step (px/rad; greater is better); the memory should not hold them.
     """
     Q = check_queries(est, X)
     S = np.asarray(y, dtype=np.float64)

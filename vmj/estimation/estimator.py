@@ -433,7 +433,7 @@ class LocalJacobianEstimator:
         return predict_features(self, q_c)
 
     def score(self, X: Array, y: Array) -> float:
-        """Minus the held-out feature-difference prediction error (px) of ``k="auto"``
-        on the pairs ``(X = Q, y = S)``: greater is better (scikit-learn's convention;
+        """Minus the held-out feature-difference prediction error per radian (px/rad) on
+        the pairs ``(X = Q, y = S)``: greater is better (scikit-learn's convention;
         :func:`vmj.estimation._sklearn.score`)."""
         return score(self, X, y)
