@@ -15,11 +15,12 @@ with scikit-learn optional (imported only when it is already loaded, or asked fo
   ``(q_v, s_v)`` from the memory predicts the differences between ``v``'s
   ``SCORE_NEIGHBOURS`` nearest other held-out pairs, ``r = (s_a - s_b) - J_v (q_a - q_b)``;
   the median of ``||r|| / ||q_a - q_b||`` per ``v``, averaged.  The nearest pairs, and
-  the error per radian rather than per pair, keep the curvature between far pairs
-  (which favours the smoother, larger K: with 8 neighbours and pixel errors the exact J
-  scored worse than some estimates) out of the loss; ``v``'s own features stay out of
-  its differences (the linear model's J is anchored on them); one mistracked pair
-  among the neighbours spoils 4 of the 10 differences, under the median.
+  the error per radian rather than per pair, shrink the share in the loss of the
+  curvature between far pairs, which favours the smoother, larger K (with 8 neighbours
+  and the error per pair, the exact J scored worse than many estimates); ``v``'s own
+  features stay out of its differences (the linear model's J is anchored on them, so
+  differences from them would not be held out); one mistracked pair among the
+  neighbours spoils 4 of the 10 differences, under the median.
 """
 
 from __future__ import annotations
