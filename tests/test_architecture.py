@@ -37,6 +37,7 @@ input and expect them to complain, so the guard itself can fail.
 from __future__ import annotations
 
 import ast
+import functools
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -171,12 +172,18 @@ class _Collector(ast.NodeVisitor):
             self.visit(stmt)
 
 
+@functools.cache
+def _parse(source: str) -> ast.Module:
+    """The syntax tree of ``source``, parsed once a process (the walks only read it)."""
+    return ast.parse(source)
+
+
 def collect_imports(
     module: str, source: str, is_package: bool, known: Iterable[str]
 ) -> list[Import]:
     """The vmj imports in ``source`` (the text of ``module``), in order."""
     collector = _Collector(module, is_package, frozenset(known))
-    collector.visit(ast.parse(source))
+    collector.visit(_parse(source))
     return collector.found
 
 
@@ -293,7 +300,7 @@ def long_functions(source: str, where: str, limit: int = MAX_FUNCTION_LINES) -> 
             else:
                 walk(child, prefix)
 
-    walk(ast.parse(source), "")
+    walk(_parse(source), "")
     return out
 
 

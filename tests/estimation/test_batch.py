@@ -280,7 +280,7 @@ def test_k_auto_loss_equals_a_plain_computation() -> None:
 
 
 def test_k_auto_is_deterministic_and_checked() -> None:
-    Q, S, q_c, s_c, J = curved(2, 500, 1.0, B=10)
+    Q, S, q_c, s_c, J = curved(2, 200, 1.0, B=10)
     opts = EstimateOptions(methods=("irls-bw",), ks=(), k_auto=True, backend="numpy")
     a, b = run(opts, Q, S, q_c, s_c, J), run(opts, Q, S, q_c, s_c, J)
     for name, col in a.columns(True).items():
