@@ -74,6 +74,12 @@ class InputTypeError(VmjError, TypeError):
 def as_rows(a: Any, what: str, width: int | None = None) -> Array:
     """``a`` as finite float64 rows ``(B, width)`` (one 1-D row of ``width`` allowed); a
     sparse, complex or non-numeric array is refused with scikit-learn's words."""
+    if type(a) is np.ndarray and a.dtype == np.float64 and a.ndim == 2:  # rows already
+        if width is not None and a.shape[1] != width:
+            raise VmjError(f"{what} has {a.shape[1]} columns but the memory has {width}.")
+        if not np.isfinite(a).all():
+            raise VmjError(f"{what} contains NaN or infinite values.")
+        return a
     if hasattr(a, "toarray") and hasattr(a, "nnz"):  # a scipy.sparse matrix or array
         raise VmjError(f"{what}: sparse input is not supported; pass a dense array.")
     try:

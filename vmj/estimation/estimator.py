@@ -218,7 +218,7 @@ class LocalJacobianEstimator:
             raise VmjError(f"Q has {Q.shape[0]} rows but S has {S.shape[0]}.")
         P, N = Q.shape
         self._check_params(N, P, S.shape[1])
-        self._start(N, S.shape[1], max(1024, P))
+        self._start(N, S.shape[1], max(1024, P + 1024))  # room for appends until a rebuild
         self._append(Q, S)
         if self.index_.n_tree < self.index_.size:
             self.index_.rebuild()
@@ -295,8 +295,14 @@ class LocalJacobianEstimator:
 
     def _knn_config(self, n_queries: int) -> IrlsConfig | None:
         """The config of a k-nearest batch of ``n_queries`` (its width is ``k``); None for
-        lls or a radius ball."""
-        return None if self.k is None else self.config(n_queries * capped_k(self, self.index_.size))
+        lls or a radius ball.  Kept while the checked parameters and the work are the same."""
+        if self.k is None:
+            return None
+        key = (getattr(self, "_checked", None), n_queries * capped_k(self, self.index_.size))
+        kept = getattr(self, "_knn_cfg", None)
+        if kept is None or kept[0] != key:
+            kept = self._knn_cfg = (key, self.config(key[1]))
+        return kept[1]
 
     def _neighbours(self, q_c: Array, cfg: IrlsConfig | None) -> tuple[IntArray, BoolArray]:
         """Step A.2; an exhaustive search finds its candidates compiled when ``cfg`` runs
@@ -306,11 +312,11 @@ class LocalJacobianEstimator:
             k = capped_k(self, P)
             compiled = cfg is not None and cfg.backend == "numba"
             if self.exclude_self and k < P:
-                idx, dist = self.index_.knn(q_c, k + 1, compiled)
+                idx, dist = self.index_.knn_checked(q_c, k + 1, compiled)
                 drop_first = dist[:, 0] == 0.0
                 idx = np.where(drop_first[:, None], idx[:, 1:], idx[:, :-1])
             else:
-                idx, _ = self.index_.knn(q_c, k, compiled)
+                idx, _ = self.index_.knn_checked(q_c, k, compiled)
             return idx, np.ones(idx.shape, dtype=bool)
         assert self.radius is not None
         idx, valid = self.index_.radius(q_c, float(self.radius))

@@ -82,11 +82,16 @@ def _in_blocks(n: int, query: Callable[[slice], None]) -> None:
         query(slice(done, n))
 
 
+#: points per leaf of the k-d tree: searches of k = 200 in 4-7 joints visit fewer nodes
+#: than at scipy's 16 (the same neighbours: the leaf size only shapes the tree)
+LEAF_SIZE = 32
+
+
 def _tree(points: Array) -> Any:
     """A ``scipy.spatial.cKDTree`` over ``points`` (scipy imported here, on first use)."""
     from scipy.spatial import cKDTree
 
-    return cKDTree(points, balanced_tree=False)
+    return cKDTree(points, balanced_tree=False, leafsize=LEAF_SIZE)
 
 
 def _as_queries(q_c: Array, n_dims: int) -> Array:
@@ -299,13 +304,15 @@ class GrowingIndex:
 
         ``compiled``: an exhaustive search finds its candidates in the compiled kernel
         (:mod:`vmj.estimation._kernel_search`, numba); the same neighbours either way."""
-        q_c = _as_queries(q_c, self._n_dims)
-        k = _check_k(k, self._size)
+        return self.knn_checked(_as_queries(q_c, self._n_dims), _check_k(k, self._size), compiled)
+
+    def knn_checked(self, q_c: Array, k: int, compiled: bool = False) -> tuple[IntArray, Array]:
+        """:meth:`knn` of queries already checked: finite float64 rows ``(B, N)`` and an
+        integer ``1 <= k <= size`` (the estimator's own checks)."""
         idx = self._candidates(q_c, k, compiled)
         dist = _dist(q_c, self._data, np.maximum(idx, 0))
-        pad = idx < 0
-        if pad.any():  # the compiled candidates' padding: never among the k nearest
-            dist[pad] = np.inf
+        if self._tree_ is None:  # an exhaustive search's candidates, padded with -1
+            dist[idx < 0] = np.inf  # never among the k nearest
         return _select(idx, dist, k)
 
     def radius(self, q_c: Array, r: float, max_k: int | None = None) -> tuple[IntArray, BoolArray]:

@@ -202,17 +202,19 @@ def finish(
     N = out.J.shape[2]
     flags = out.flags | flags0
     skipped = (flags & (F_NON_FINITE | F_TOO_FEW)) != 0
+    J = out.J.copy()
+    cond, sigma, weights = out.cond, out.sigma, out.weights
+    if skipped.any():  # (none skipped: every problem solved, the masks below are no-ops)
+        flags[skipped] &= F_NON_FINITE | F_TOO_FEW
+        J[skipped] = np.nan
+        cond = np.where(skipped, np.nan, out.cond)
+        sigma = np.where((flags & F_NON_FINITE) != 0, np.nan, out.sigma)
+        weights = np.where(skipped[:, None], 0.0, out.weights)
     solved = ~skipped
-    flags[skipped] &= F_NON_FINITE | F_TOO_FEW
     flags[solved & (out.rank < N)] |= F_RANK_DEFICIENT
     flags[solved & (out.rank == N) & (out.cond > cond_limit)] |= F_ILL_CONDITIONED
-    J = out.J.copy()
-    J[skipped] = np.nan
-    cond = np.where(skipped, np.nan, out.cond)
-    sigma = np.where((flags & F_NON_FINITE) != 0, np.nan, out.sigma)
-    weights = np.where(skipped[:, None], 0.0, out.weights)
     status = status_from_flags(flags)
-    n_inliers = (valid & (weights >= inlier_weight)).sum(axis=1).astype(np.int64)
+    n_inliers = np.count_nonzero(valid & (weights >= inlier_weight), axis=1).astype(np.int64)
     return Fit(
         J=J,
         iterations=out.iterations.astype(np.int64),

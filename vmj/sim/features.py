@@ -63,7 +63,8 @@ def camera_points(scene: Scene, q: Array, points: Array) -> tuple[Array, Array, 
         A = np.empty((P, 3, 4))
         A[:, :, :3] = np.transpose(R, (2, 1, 0))  # rows: camera axes in world
         A[:, :, 3] = -np.einsum("jip,jp->pi", R, t)
-    Xh = np.vstack([points.T, np.ones(L)])
+    Xh = np.empty((4, L))  # the points, homogeneous
+    Xh[:3], Xh[3] = points.T, 1.0
     pc = (A.reshape(P * 3, 4) @ Xh).reshape(P, 3, L)
     return pc[:, 0], pc[:, 1], pc[:, 2]
 
@@ -171,7 +172,8 @@ def geometric_features(
     (drawn from ``rng`` for every coordinate, visible or not, so that the noise of
     one row does not depend on which markers another row sees).
     """
-    check("noise_px", noise_px, SOURCE_CONSTRAINTS["noise_px"])
+    if type(noise_px) is not float or noise_px != 0.0:  # (0.0, noise-free, obeys the rule)
+        check("noise_px", noise_px, SOURCE_CONSTRAINTS["noise_px"])
     if noise_px > 0 and rng is None:
         raise VmjError("noise_px > 0 needs a random generator")
     q = np.atleast_2d(np.asarray(q, dtype=np.float64))

@@ -162,6 +162,17 @@ class Markers:
         }
 
 
+_MOUNTS: dict[bytes, Array] = {}
+
+
+def _mount(xyz: tuple[float, float, float], rpy: tuple[float, float, float]) -> Array:
+    """:func:`transform` of a camera mount (a copy of the one computed first, by its bytes)."""
+    key = np.asarray(xyz, dtype=np.float64).tobytes() + np.asarray(rpy, dtype=np.float64).tobytes()
+    if key not in _MOUNTS:
+        _MOUNTS[key] = transform(xyz, rpy)
+    return _MOUNTS[key].copy()
+
+
 @dataclass(frozen=True)
 class Scene:
     """A robot (no default: :func:`build_scene` makes one from a preset), its camera,
@@ -201,14 +212,14 @@ class Scene:
         """The camera in the tool frame (eye-in-hand only)."""
         if self.camera != "hand":
             raise VmjError("an eye-to-hand camera is not mounted on the tool")
-        return transform(self.mount_xyz, self.mount_rpy)
+        return _mount(self.mount_xyz, self.mount_rpy)
 
     @property
     def T_world_cam(self) -> Array:
         """The camera in the world (eye-to-hand only)."""
         if self.camera != "world":
             raise VmjError("an eye-in-hand camera moves with the tool")
-        return transform(self.mount_xyz, self.mount_rpy)
+        return _mount(self.mount_xyz, self.mount_rpy)
 
     @property
     def n_joints(self) -> int:

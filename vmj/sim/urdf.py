@@ -29,7 +29,7 @@ import numpy as np
 
 from vmj._types import Array
 from vmj.errors import VmjError
-from vmj.sim.kinematics import rpy_matrix
+from vmj.sim.kinematics import transform
 from vmj.sim.robot import JOINT_BOUND, JointLimits
 
 __all__ = ["UrdfArm", "UrdfJoint", "read_urdf"]
@@ -50,10 +50,7 @@ class UrdfJoint:
     upper: float
 
     def origin(self) -> Array:
-        T = np.eye(4)
-        T[:3, :3] = rpy_matrix(*self.rpy)
-        T[:3, 3] = self.xyz
-        return T
+        return transform(self.xyz, self.rpy)
 
 
 def _rot_about(axis: Array, angle: float) -> Array:
@@ -97,8 +94,20 @@ class UrdfArm(JointLimits):
     path: str = field(default="", compare=False)
 
     @cached_property
-    def _plan(self) -> tuple[tuple[Array, ...], Array]:
-        return self._fold()
+    def _plan(self) -> tuple[tuple[Array, ...], Array, list[Any], dict[bytes | None, list[Any]]]:
+        """:meth:`_fold`'s constants, those as lists (one pose's), the ends met (lists)."""
+        consts, last = self._fold()
+        return consts, last, [C.tolist() for C in consts], {}
+
+    def _end_floats(self, T_end: Array | None) -> list[Any]:
+        """``last @ T_end`` (``last`` for None) as nested lists, remembered by its bytes."""
+        _, last, _, ends = self._plan
+        key = None if T_end is None else np.asarray(T_end, dtype=np.float64).tobytes()
+        if key not in ends:
+            if len(ends) >= 64:  # many mounts (a sweep): start again
+                ends.clear()
+            ends[key] = (last if T_end is None else last @ T_end).tolist()
+        return list(ends[key])
 
     # -- the interface shared with RobotModel ------------------------------------------
     @property
@@ -189,11 +198,11 @@ class UrdfArm(JointLimits):
     def _forward(
         self, q: Array, T_end: Array | None, *, keep_axes: bool
     ) -> tuple[Array, Array, Array, Array]:
-        consts, last = self._plan
+        consts, last, floats, _ = self._plan
         P, N = q.shape
-        end = last if T_end is None else last @ T_end
         if P == 1:  # a servo step: the same arithmetic on Python floats (no array overhead)
-            return _forward_one(consts, end, q, keep_axes)
+            return _forward_one(floats, self._end_floats(T_end), q, keep_axes)
+        end = last if T_end is None else last @ T_end
         eye = np.eye(3)
         cols = [np.repeat(eye[:, k : k + 1], P, axis=1) for k in range(3)]  # columns of R
         t = np.zeros((3, P))
@@ -211,17 +220,17 @@ class UrdfArm(JointLimits):
 
 
 def _forward_one(
-    consts: tuple[Array, ...], end: Array, q: Array, keep_axes: bool
+    consts: list[Any], end: list[Any], q: Array, keep_axes: bool
 ) -> tuple[Array, Array, Array, Array]:
     """:meth:`UrdfArm._forward` of one pose ``q`` ``(1, N)``, operation for operation on
-    floats (the same rounding as the arrays' elementwise arithmetic)."""
+    floats (the same rounding as the arrays' elementwise arithmetic), constants as lists."""
     N = q.shape[1]
     cols = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
     t = [0.0, 0.0, 0.0]
     axes = np.empty((1, N, 3)) if keep_axes else np.empty((0, 0, 3))
     origins = np.empty((1, N, 3)) if keep_axes else np.empty((0, 0, 3))
     for j, C in enumerate(consts):
-        cols, t = _times_constant_one(cols, t, C.tolist())
+        cols, t = _times_constant_one(cols, t, C)
         if keep_axes:
             axes[0, j] = cols[2]
             origins[0, j] = t
@@ -229,7 +238,7 @@ def _forward_one(
         a, b = cols[0], cols[1]
         cols = [[a[i] * c + b[i] * s for i in range(3)], [b[i] * c - a[i] * s for i in range(3)],
                 cols[2]]  # fmt: skip
-    cols, t = _times_constant_one(cols, t, end.tolist())
+    cols, t = _times_constant_one(cols, t, end)
     R = np.ascontiguousarray(np.array(cols).T)[:, :, None]  # the batch's layout
     return R, np.array(t)[:, None], axes, origins
 
