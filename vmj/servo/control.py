@@ -213,7 +213,7 @@ def _solve(
     J = np.asarray(J, dtype=np.float64)
     error = np.asarray(error, dtype=np.float64)
     n = J.shape[1]
-    if J.shape[0] == 0 or not (np.all(np.isfinite(J)) and np.all(np.isfinite(error))):
+    if J.shape[0] == 0 or not (np.isfinite(J).all() and np.isfinite(error).all()):
         return np.zeros(n), float("nan"), 0.0, None
     U, S, Vt = np.linalg.svd(J, full_matrices=False)
     smax = float(S[0]) if S.size else 0.0
@@ -249,7 +249,7 @@ def clamp_step(dq: Array, max_step: float | Array) -> tuple[Array, bool]:
             return dq * (float(max_step) / peak), True
         return dq, False
     ratio = np.abs(dq) / np.asarray(max_step, dtype=np.float64)
-    worst = float(np.max(ratio)) if dq.size else 0.0
+    worst = float(ratio.max()) if dq.size else 0.0
     if worst > 1.0:
         return dq / worst, True
     return dq, False
@@ -297,7 +297,7 @@ def control_step(
     dq, clamped = clamp_step(dq_raw, max_step)
     target = q + dq
     q_next = np.minimum(np.maximum(target, lower), upper)
-    limited = bool(np.any(q_next != target))
+    limited = bool((q_next != target).any())
     return StepResult(dq_raw, q_next, cond, clamped, limited, mu, float(gain))
 
 
