@@ -1,12 +1,17 @@
 """What the servo step keeps between calls is dropped when what it was made from changes:
 one pose's kinematics and its end transform, a scene's camera mount, the estimator's
-k-nearest config (each against the same quantity computed afresh)."""
+k-nearest config (each against the same quantity computed afresh); one pose's projection
+on floats is the array path's, byte for byte."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+import pytest
 
 from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.sim import features
 from vmj.sim.kinematics import transform
 from vmj.sim.scene import build_scene
 
@@ -55,3 +60,31 @@ def test_the_kept_config_follows_parameters_set_either_way() -> None:
     est.set_params(max_iter=100, tol=1e-3)
     assert np.array_equal(est.predict(q, s).J, fresh(tol=1e-3).predict(q, s).J)
     assert np.array_equal(est.predict(q[:1], s[:1]).J, fresh(tol=1e-3).predict(q[:1], s[:1]).J)
+
+
+@pytest.mark.parametrize("camera", ["hand", "world"])
+def test_one_pose_projection_on_floats_equals_the_array_path(
+    camera: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    scene = build_scene(robot="panda", camera=camera)
+    lo, hi = scene.region
+    rng = np.random.default_rng(11)  # the box and three times its width: markers leave
+    q = lo + (hi - lo) * np.concatenate(
+        [rng.random((60, lo.size)), 3 * rng.random((60, lo.size)) - 1]
+    )
+    real, answers = features._sure_one, []
+
+    def counted(*args: Any) -> Any:
+        answers.append(real(*args))
+        return answers[-1]
+
+    monkeypatch.setattr(features, "_sure_one", counted)
+    rows = [features._project_visible(scene, q[i : i + 1]) for i in range(len(q))]
+    assert sum(a is not None for a in answers) > len(q) // 2  # the float path answered
+    monkeypatch.setattr(features, "_sure_one", lambda *args: None)  # the array path only
+    for i, one in enumerate(rows):
+        ref = features._project_visible(scene, q[i : i + 1])
+        assert all(
+            a.tobytes() == b.tobytes() and a.dtype == b.dtype for a, b in zip(one, ref, strict=True)
+        )
+    assert camera == "world" or any(not r[2].all() for r in rows)  # markers left the view

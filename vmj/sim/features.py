@@ -106,6 +106,9 @@ def _project_visible(scene: Scene, q: Array) -> tuple[Array, Array, BoolArray]:
     markers = scene.markers
     x, y, z = camera_points(scene, q, markers.centres_array)
     h = markers.size / np.sqrt(2.0)
+    one = _sure_one(intr, float(h), x, y, z) if q.shape[0] == 1 and not intr.distorted else None
+    if one is not None:
+        return one
     with np.errstate(divide="ignore", invalid="ignore"):
         inv_z = 1.0 / z
         u = intr.fx * x * inv_z + intr.cx
@@ -135,6 +138,31 @@ def _project_visible(scene: Scene, q: Array) -> tuple[Array, Array, BoolArray]:
         ok = _in_image(cu, cv, cz_, intr.width, intr.height).reshape(rows.size, L, 4).all(axis=-1)
         vis[rows] = np.where(doubt[rows], ok & (z[rows] > 0), vis[rows])
     return u, v, vis
+
+
+def _sure_one(
+    intr: Intrinsics, h: float, x: Array, y: Array, z: Array
+) -> tuple[Array, Array, BoolArray] | None:
+    """:func:`_project_visible` of one pose ``(1, L)`` on floats, the same operations in
+    the same order (IEEE arithmetic rounds alike), when no marker is in doubt and no
+    centre is at depth 0 (None: the array path decides)."""
+    fx, fy, cx, cy = intr.fx, intr.fy, intr.cx, intr.cy
+    fxh, fyh, W, H = fx * h, fy * h, intr.width - 1, intr.height - 1
+    u, v, sure = [], [], []
+    for xi, yi, zi in zip(x[0].tolist(), y[0].tolist(), z[0].tolist(), strict=True):
+        if zi == 0.0:
+            return None
+        iz = 1.0 / zi
+        ui, vi = fx * xi * iz + cx, fy * yi * iz + cy
+        zh = zi - h if zi > h else float("nan")
+        ru, rv = fxh * (zi + abs(xi)) / (zi * zh), fyh * (zi + abs(yi)) / (zi * zh)
+        ok = zi > h and ui - ru >= 0 and ui + ru <= W and vi - rv >= 0 and vi + rv <= H
+        if not ok and zi > 0 and 0 <= ui <= W and 0 <= vi <= H:
+            return None  # the centre is in the image, a corner may not be: in doubt
+        u.append(ui)
+        v.append(vi)
+        sure.append(ok)
+    return np.array([u]), np.array([v]), np.array([sure], dtype=bool)
 
 
 def _visibility_by_corners(scene: Scene, q: Array) -> BoolArray:

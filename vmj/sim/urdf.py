@@ -229,13 +229,13 @@ def _forward_one(
     t = [0.0, 0.0, 0.0]
     axes = np.empty((1, N, 3)) if keep_axes else np.empty((0, 0, 3))
     origins = np.empty((1, N, 3)) if keep_axes else np.empty((0, 0, 3))
+    cos, sin = np.cos(q[0]).tolist(), np.sin(q[0]).tolist()  # elementwise: the same values
     for j, C in enumerate(consts):
         cols, t = _times_constant_one(cols, t, C)
         if keep_axes:
             axes[0, j] = cols[2]
             origins[0, j] = t
-        c, s = float(np.cos(q[:, j])[0]), float(np.sin(q[:, j])[0])
-        a, b = cols[0], cols[1]
+        a, b, c, s = cols[0], cols[1], cos[j], sin[j]
         cols = [[a[i] * c + b[i] * s for i in range(3)], [b[i] * c - a[i] * s for i in range(3)],
                 cols[2]]  # fmt: skip
     cols, t = _times_constant_one(cols, t, end)
