@@ -390,7 +390,7 @@ def run_by_reference(
     check_weighting(cfg.layout.name, M)
     flags0 = np.where(valid.sum(axis=1) < N, F_TOO_FEW, 0).astype(np.int64)
     p = p._replace(skip=flags0 != 0, J0=_check_J0(J0, B, M, N))
-    mem = _kernel.Memory(q, s, q_c, s_c, safe.astype(np.int64))
+    mem = _kernel.Memory(q, s, q_c, s_c, safe.astype(np.int64, copy=False))
     out = _kernel.run(p, None, cfg, rule_of(p, cfg).kernel_code, mem)
     bad = (out.flags[:, 0] & F_NON_FINITE) != 0  # a difference overflowed
     if bad.any():

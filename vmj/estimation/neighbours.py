@@ -263,8 +263,10 @@ class GrowingIndex:
     def _tree(self) -> cKDTree | None:
         """The k-d tree over the first ``n_tree`` rows (built here on first use)."""
         if self._tree_ is None and self._n_tree > 0:
-            # copy: the tree must not see later writes into reused storage
-            self._tree_ = _tree(self._data[: self._n_tree].copy())
+            # a view, not a copy: rows below n_tree are never written again (appends go
+            # after size; a larger storage is a new array), and the distances that rank
+            # the tree's candidates then read the rows the search has just brought in
+            self._tree_ = _tree(self._data[: self._n_tree])
         return self._tree_
 
     def _candidates(self, q_c: Array, k: int, compiled: bool = False) -> IntArray:
