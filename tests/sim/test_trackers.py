@@ -11,6 +11,7 @@ from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import ParameterError, VmjError
 from vmj.sim.follow import Follower
 from vmj.sim.labels import LABELS
+from vmj.sim.track_checks import REACQUIRE_SCORE
 from vmj.sim.trackers import TRACKERS, TrackerOptions
 
 H, W = 200, 320
@@ -227,3 +228,80 @@ def test_the_simulation_page_lists_every_tracker_and_its_rules() -> None:
         for k in TRACKERS.values()
     ]
     assert rows == expected
+
+
+class TwoDots(Occluded):
+    """Two dotted markers 60 px apart on a board moving 4 px a frame to the right, marker 0
+    ahead; in frames ``covered`` a gray-60 rectangle moving with marker 0 covers its left
+    half and its centre (the truth, as :class:`Occluded`'s, still calls it visible).  Both
+    are followed (ids 0, 1)."""
+
+    def __init__(self, frames: int, covered: range) -> None:
+        super().__init__(frames, covered)
+        self.marker = [(100 + 4 * k, 100) for k in range(frames)]
+        self.others = [[(40 + 4 * k, 100) for k in range(frames)]]
+        self.patterns = [dotted(1), dotted(1)]
+
+    def render(self, q: Array, frame: int) -> NDArray[np.uint8]:
+        img = Scripted.render(self, q, frame)
+        if frame in self.covered:
+            u = self.marker[frame][0]
+            img[75:125, u - 25 : u + 1] = 60
+        return img
+
+    def truth(self, q: Array, frame: int) -> tuple[Array, BoolArray]:
+        return self.targets(q, frame).ravel(), np.ones(2, dtype=bool)
+
+
+def test_a_lost_dot_moves_with_the_dots_found_and_never_takes_its_neighbour() -> None:
+    # marker 0 is covered in frames 2 .. 9 while the board moves 32 px: by frame 9 its
+    # neighbour's identical dot lies 24 px from where marker 0 was lost, inside the
+    # window; the lost dot's prediction moved with the neighbour's, so it stays lost
+    # while covered and is found again where it is once uncovered
+    world = TwoDots(12, range(2, 10))
+    out = Follower(TrackerOptions(tracker="dot"), world, ids=(0, 1)).follow(np.zeros((12, 1)))
+    lost = LABELS["lost"].code
+    assert out.labels[:, 0].tolist() == [0, 0] + [lost] * 8 + [0, 0]
+    assert (out.labels[:, 1] == 0).all()
+    truth = np.array([[u - 0.5, 99.5] for u, _ in world.marker])
+    np.testing.assert_allclose(out.s[10:, :2], truth[10:], atol=0.1)
+
+
+class Twin(Occluded):
+    """:class:`Occluded`, its occluder wider (the marker's match falls under its
+    look-alike's), with a look-alike 30 px to its right: the marker with 15 % of its
+    pixels inverted (its best score against the marker's template lies in [0.6, 0.7))."""
+
+    def __init__(self) -> None:
+        super().__init__(7, range(3, 6))
+        self.others = [[(130, 100)] * 7]
+        twin = dotted(1).copy()
+        flip = np.random.default_rng(3).random(twin.shape) < 0.15
+        twin[flip] = 255 - twin[flip]
+        self.patterns = [dotted(1), twin]
+
+    def render(self, q: Array, frame: int) -> NDArray[np.uint8]:
+        img = Scripted.render(self, q, frame)
+        if frame in self.covered:
+            img[75:125, 75:104] = 60  # all but the template's last three columns
+        return img
+
+
+def test_a_template_neither_jumps_beyond_one_side_nor_reacquires_a_weak_match() -> None:
+    world = Twin()
+    opts = TrackerOptions(tracker="template", track_window=81)
+    template = world.render(np.zeros(1), 0)[94:107, 94:107]
+    covered = world.render(np.zeros(1), 3)
+    # the window's best match in a covered frame: the look-alike, 30 px away, at a score
+    # the frame-to-frame test accepts and re-acquisition does not
+    score = cv2.matchTemplate(covered[54:147, 54:147], template, cv2.TM_CCOEFF_NORMED)
+    y, x = np.unravel_index(int(np.argmax(score)), score.shape)
+    assert (54 + int(x) + 6, 54 + int(y) + 6) == (130, 100)
+    assert opts.track_score <= score.max() < REACQUIRE_SCORE
+    # frame 3: found a frame ago, still, now 30 px away: beyond the gate (0 + 13 px);
+    # frames 4, 5: lost, and the look-alike scores under REACQUIRE_SCORE
+    s, labels = follow("template", world, 7, track_window=81)
+    lost = LABELS["lost"].code
+    assert labels.tolist() == [0, 0, 0, lost, lost, lost, 0]
+    assert (s[3:6] == 0).all()
+    np.testing.assert_allclose(s[6], [99.5, 99.5], atol=0.1)

@@ -8,6 +8,13 @@ never the ground truth):
   patch may have gone flat where the template's quarter is not (:func:`flat_quarter`).  A
   uniform occluder over half the patch leaves the normalised cross-correlation of the
   other half near 0.7: a score threshold that low cannot see it, a quarter can.
+- ``template``, besides: a template found in the last frame must be found within its
+  last step plus :data:`JUMP_PATCHES` template sides of its last place (a validation
+  gate on the change of its motion): when an occluder's edge degrades the match where
+  the feature is, the best of the window is elsewhere (a corner of the marker, a
+  neighbour) and the feature would jump there.  A lost template is re-acquired only by a
+  match scoring at least :data:`REACQUIRE_SCORE` (hysteresis: re-detection is stricter
+  than the frame-to-frame test).
 - ``dot``: the checks of ViSP's ``vpDot2`` against the dot found in the last frame
   (:func:`blob_features`, :func:`blob_agrees`): its area, its mean gray level and the
   axes of its ellipse of inertia each within a factor :data:`DOT_PRECISION` (ViSP's
@@ -30,13 +37,16 @@ __all__ = [
     "DOT_PRECISION",
     "FB_PX",
     "FLAT_RATIO",
+    "JUMP_PATCHES",
     "MIN_DOT_AREA",
+    "REACQUIRE_SCORE",
     "blob_agrees",
     "blob_features",
     "find_dot",
     "flat_quarter",
     "forward_backward_ok",
     "looks_as_first",
+    "match_template",
     "window_box",
 ]
 
@@ -49,6 +59,12 @@ MIN_DOT_AREA = 9.0
 FLAT_RATIO = 0.2
 #: a dot's area, mean gray and ellipse axes must lie within [p, 1/p] of the last dot's
 DOT_PRECISION = 0.65
+#: the least score (``ncc``, or ``ssd``'s 1 - normalised SSD) of a match that re-acquires
+#: a lost template (frame to frame, ``track_score`` suffices)
+REACQUIRE_SCORE = 0.7
+#: a followed template's match may lie farther from its last place than its last step by
+#: at most this many template sides (a validation gate on the change of its motion)
+JUMP_PATCHES = 1.0
 #: the largest forward-backward error (px) of a point KLT keeps
 FB_PX = 1.0
 #: a template quarter with a spread under this many gray levels is flat itself: not tested
@@ -174,6 +190,42 @@ def find_dot(
         if key < best_key and blob_agrees(features, last):
             best, best_key = (p, features), key
     return best
+
+
+def _peak(line: Array, i: int) -> float:
+    """Sub-pixel offset of the peak at index ``i`` of ``line`` by a parabola through its
+    neighbours (0 at an edge or where the three values do not bend down)."""
+    if i <= 0 or i >= line.size - 1:
+        return 0.0
+    a, b, c = float(line[i - 1]), float(line[i]), float(line[i + 1])
+    den = a - 2 * b + c
+    return 0.0 if den >= 0 else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
+
+
+def match_template(
+    gray: Gray, patch: Gray, corner: Array, window: int, match: str
+) -> tuple[Array, float, Gray] | None:
+    """The best position (its corner, sub-pixel) of the template ``patch`` in the
+    ``window`` square around the one with its corner at ``corner``, its score (``match``:
+    ``ncc``, or ``ssd`` as 1 - the normalised SSD) and the image under it (at the whole
+    pixel); ``None`` when the window holds no whole patch."""
+    import cv2  # the sim extra, imported where a frame is tracked
+
+    size = patch.shape[0]
+    half = (window - size) // 2
+    x0, y0, x1, y1 = window_box(corner + size // 2, half + size // 2, gray.shape)
+    if x1 - x0 < size or y1 - y0 < size:
+        return None
+    region = gray[y0:y1, x0:x1]
+    if match == "ncc":
+        score = cv2.matchTemplate(region, patch, cv2.TM_CCOEFF_NORMED)
+    else:
+        score = 1.0 - cv2.matchTemplate(region, patch, cv2.TM_SQDIFF_NORMED)
+    _, best, _, (bx, by) = cv2.minMaxLoc(score)
+    dx = _peak(np.asarray(score[by, :], dtype=np.float64), bx)
+    dy = _peak(np.asarray(score[:, bx], dtype=np.float64), by)
+    seen = region[by : by + size, bx : bx + size]
+    return np.array([x0 + bx + dx, y0 + by + dy]), float(best), seen
 
 
 def looks_as_first(gray: Gray, patch: Gray | None, at: Array, match: str, score_min: float) -> bool:

@@ -18,13 +18,18 @@ CLI choices and documentation come from:
   a white ring inside a marker counts as one), on the first frame the smallest one
   around the true centre, then the region nearest the prediction among those wholly
   inside the window that pass vpDot2's checks against the last dot (size, gray level,
-  ellipse), its pixels' centroid.
+  ellipse), its pixels' centroid.  A lost dot's prediction moves with the median motion
+  of the dots found (the board is rigid): the board's dots are identical, and one
+  searched for where it was lost finds a neighbour's once the board has moved.
 - ``template``: the ``track_patch`` square around each marker on the first frame,
   matched (normalised cross-correlation ``ncc``, or ``ssd`` as one minus the
   normalised squared difference) over a ``track_window`` square around the
   prediction; the best score, refined to sub-pixel by a parabola through its
-  neighbours, is accepted when at least ``track_score`` and no quarter of the patch
-  under it has gone flat (an occluder).
+  neighbours, is accepted when at least ``track_score`` (``REACQUIRE_SCORE`` for a
+  template lost in the last frame), when no quarter of the patch under it has gone flat
+  (an occluder) and, for a template found in the last frame, when it lies within the
+  last step plus ``JUMP_PATCHES`` template sides of the last place (a jump is another
+  target).
 - ``klt``: pyramidal Lucas-Kanade (``cv2.calcOpticalFlowPyrLK``) of the marker centres
   from the previous frame, ``track_levels`` pyramid levels, a ``track_window`` square;
   a point is kept when LK's status and error, the forward-backward check and Shi and
@@ -48,12 +53,14 @@ from vmj.errors import VmjError
 from vmj.params import Interval, OneOf, Table, validate
 from vmj.sim.scene import ARUCO_DICTIONARY
 from vmj.sim.track_checks import (
+    JUMP_PATCHES,
     MIN_DOT_AREA,
+    REACQUIRE_SCORE,
     find_dot,
     flat_quarter,
     forward_backward_ok,
     looks_as_first,
-    window_box,
+    match_template,
 )
 
 __all__ = [
@@ -79,12 +86,16 @@ _LK_ITERATIONS, _LK_EPS = 30, 0.01
 class TrackState:
     """What a tracker carries from frame to frame (arrays only).
 
-    ``last`` ``(L, 2)``: where each marker was last found (the next prediction);
+    ``last`` ``(L, 2)``: where each marker was last found (the next prediction; a lost
+    dot's moves with the dots found);
     ``alive`` ``(L,)``: the markers still followed (a marker never started, or one
     ``klt`` lost, is not); ``patches`` and ``offsets`` ``(L, 2)``: the templates and
     where the marker's centre lies in each; ``prev``: the previous frame (``klt``);
     ``blobs`` ``(L, 4)``: each dot's last :func:`~vmj.sim.track_checks.blob_features`
-    (``dot``; ``nan`` before the first).
+    (``dot``; ``nan`` before the first); ``seen`` ``(L,)``: the markers found in the last
+    frame (all followed ones on the first); ``steps`` ``(L,)``: how far (px) each template
+    was found from the place it was searched around, the last time it was found (0 at
+    first).
     """
 
     last: Array
@@ -94,6 +105,8 @@ class TrackState:
     offsets: Array = field(default_factory=lambda: np.zeros((0, 2)))
     prev: Gray | None = None
     blobs: Array = field(default_factory=lambda: np.zeros((0, 4)))
+    seen: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    steps: Array = field(default_factory=lambda: np.zeros(0))
 
 
 @dataclass(frozen=True)
@@ -202,7 +215,7 @@ def _each_alive(
         if p is not None:
             uv[j], found[j] = p, True
     last = np.where(found[:, None], uv, state.last)
-    return replace(state, last=last), uv, found
+    return replace(state, last=last, seen=found), uv, found
 
 
 def _dot_start(
@@ -214,12 +227,17 @@ def _dot_start(
         hit = find_dot(gray, uv[j], blobs[j], opts.window, opts.track_gray)
         if hit is not None:
             blobs[j] = hit[1]
-    return TrackState(last=uv.copy(), alive=visible.copy(), ids=tuple(ids), blobs=blobs)
+    return TrackState(
+        last=uv.copy(), alive=visible.copy(), ids=tuple(ids), blobs=blobs, seen=visible.copy()
+    )
 
 
 def _dot_step(
     opts: TrackerOptions, state: TrackState, gray: Gray
 ) -> tuple[TrackState, Array, BoolArray]:
+    """Each dot in its window around its prediction; a lost dot's prediction is carried by
+    the median motion of the dots found in this frame and the last (the board is one rigid
+    pattern: the median flow of its dots)."""
     blobs = state.blobs.copy()
 
     def find(j: int) -> Array | None:
@@ -230,7 +248,12 @@ def _dot_step(
         return hit[0]
 
     new, uv, found = _each_alive(state, find)
-    return replace(new, blobs=blobs), uv, found
+    moved = found & state.seen
+    last = new.last
+    if moved.any():
+        shift = np.median(uv[moved] - state.last[moved], axis=0)
+        last = np.where((new.alive & ~found)[:, None], last + shift, last)
+    return replace(new, last=last, blobs=blobs), uv, found
 
 
 # -- template -------------------------------------------------------------------------
@@ -254,57 +277,41 @@ def _template_start(
         patches.append(gray[y : y + size, x : x + size].copy())
         offsets[j] = p - corner
     return TrackState(
-        last=uv.copy(), alive=alive, ids=tuple(ids), patches=tuple(patches), offsets=offsets
+        last=uv.copy(),
+        alive=alive,
+        ids=tuple(ids),
+        patches=tuple(patches),
+        offsets=offsets,
+        seen=alive.copy(),
+        steps=np.zeros(uv.shape[0]),
     )
-
-
-def _peak(line: Array, i: int) -> float:
-    """Sub-pixel offset of the peak at index ``i`` of ``line`` by a parabola through its
-    neighbours (0 at an edge or where the three values do not bend down)."""
-    if i <= 0 or i >= line.size - 1:
-        return 0.0
-    a, b, c = float(line[i - 1]), float(line[i]), float(line[i + 1])
-    den = a - 2 * b + c
-    return 0.0 if den >= 0 else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
-
-
-def _match(
-    opts: TrackerOptions, gray: Gray, patch: Gray, corner: Array
-) -> tuple[Array, float, Gray] | None:
-    """The best template position (its corner, sub-pixel) near ``corner``, its score and
-    the image under it (at the whole pixel)."""
-    import cv2  # the sim extra, imported where a frame is tracked
-
-    size = patch.shape[0]
-    half = (opts.window - size) // 2
-    x0, y0, x1, y1 = window_box(corner + size // 2, half + size // 2, gray.shape)
-    if x1 - x0 < size or y1 - y0 < size:
-        return None
-    region = gray[y0:y1, x0:x1]
-    if opts.track_match == "ncc":
-        score = cv2.matchTemplate(region, patch, cv2.TM_CCOEFF_NORMED)
-    else:
-        score = 1.0 - cv2.matchTemplate(region, patch, cv2.TM_SQDIFF_NORMED)
-    _, best, _, (bx, by) = cv2.minMaxLoc(score)
-    dx = _peak(np.asarray(score[by, :], dtype=np.float64), bx)
-    dy = _peak(np.asarray(score[:, bx], dtype=np.float64), by)
-    seen = region[by : by + size, bx : bx + size]
-    return np.array([x0 + bx + dx, y0 + by + dy]), float(best), seen
 
 
 def _template_step(
     opts: TrackerOptions, state: TrackState, gray: Gray
 ) -> tuple[TrackState, Array, BoolArray]:
+    """Each template in its window: one found in the last frame within its last step plus
+    ``JUMP_PATCHES`` sides of its last place; a lost one with ``REACQUIRE_SCORE``."""
+    steps = state.steps.copy()
+
     def find(j: int) -> Array | None:
         patch = state.patches[j]
         assert patch is not None
-        hit = _match(opts, gray, patch, state.last[j] - state.offsets[j])
-        if hit is None or hit[1] < opts.track_score or flat_quarter(hit[2], patch):
+        corner = state.last[j] - state.offsets[j]
+        hit = match_template(gray, patch, corner, opts.window, opts.track_match)
+        followed = bool(state.seen[j])
+        least = opts.track_score if followed else max(opts.track_score, REACQUIRE_SCORE)
+        if hit is None or hit[1] < least or flat_quarter(hit[2], patch):
             return None
         at: Array = hit[0] + state.offsets[j]
+        step = float(np.hypot(*(at - state.last[j])))
+        if followed and step > state.steps[j] + JUMP_PATCHES * patch.shape[0]:
+            return None
+        steps[j] = step
         return at
 
-    return _each_alive(state, find)
+    new, uv, found = _each_alive(state, find)
+    return replace(new, steps=steps), uv, found
 
 
 # -- klt ------------------------------------------------------------------------------
@@ -383,7 +390,8 @@ TRACKERS: dict[str, TrackerKind] = {
             "no blob darker than track_gray of at least MIN_DOT_AREA px^2 wholly inside the "
             "window whose area, mean gray and ellipse axes agree with the last dot's "
             "(vpDot2's checks, DOT_PRECISION)",
-            "a lost dot is searched for at its last position in every later frame",
+            "a lost dot is searched for in every later frame at its last position, moved by "
+            "the median motion of the dots found",
             True,
             61,
             _dot_start,
@@ -392,8 +400,10 @@ TRACKERS: dict[str, TrackerKind] = {
         TrackerKind(
             "template",
             "the first frame's patch matched (NCC or SSD) in a window around the prediction",
-            "the best score in the window under track_score, a quarter of the patch under "
-            "it gone flat (FLAT_RATIO), or the window off the image",
+            "the best score in the window under track_score (REACQUIRE_SCORE for a template "
+            "lost in the last frame), a quarter of the patch under it gone flat (FLAT_RATIO), "
+            "a step from the last place longer than the last step plus JUMP_PATCHES template "
+            "sides, or the window off the image",
             "a lost template is searched for at its last position in every later frame",
             True,
             61,
