@@ -1,14 +1,14 @@
 """Trackers with state: how often they fail for real, and how fast they run.
 
     .venv/bin/python benchmarks/bench_trackers.py [--rows 600] [--seeds 10] [--frames 600]
-        [--parts 1,2,3,4]
+        [--parts 1,2,3,4] [--first 1000]
 
 Prints figures only (no assertions), each against its baseline measured in the same run:
 
 1. Mistracking of the template tracker on the WAM with ``distractors=4``: the fraction of
    rows in which a truly visible marker is reported more than 5 px from the truth (jumped
    or drifted), at ``joint_speed`` 1.0 and 0.05 rad/s, 60 frames/s, over seeds 1000 ..
-   (no test uses them); lost markers are counted apart.
+   (no test uses them; ``--first`` moves them); lost markers are counted apart.
 2. The occluder (``bar``, ``box``) over the same seeds: marker-frames the occluder hides
    from the truth, and how many of them each tracker still reported (phantoms; 0 means
    lost in every frame covered), split by where: within 5 px of the covered marker (the
@@ -42,15 +42,15 @@ from vmj.sim.world import World
 SEED0 = 1000
 
 
-def mistracking(scene: Scene, rows: int, seeds: int, patch: int) -> None:
+def mistracking(scene: Scene, rows: int, seeds: int, patch: int, first: int = SEED0) -> None:
     print(
-        f"-- 1. template tracker (track_patch {patch}), distractors=4, WAM, 60 frames/s: "
-        "rows mistracked --"
+        f"-- 1. template tracker (track_patch {patch}), distractors=4, WAM, 60 frames/s, "
+        f"seeds {first} .. {first + seeds - 1}: rows mistracked --"
     )
     far = (LABELS["jumped"].code, LABELS["drifted"].code)
     for speed in (1.0, 0.05):
         rates, lost = [], []
-        for seed in range(SEED0, SEED0 + seeds):
+        for seed in range(first, first + seeds):
             opts = CollectOptions(
                 n=rows,
                 seed=seed,
@@ -71,15 +71,17 @@ def mistracking(scene: Scene, rows: int, seeds: int, patch: int) -> None:
         )
 
 
-def occlusion(scene: Scene, rows: int, seeds: int, patch: int, trackers: list[str]) -> None:
+def occlusion(
+    scene: Scene, rows: int, seeds: int, patch: int, trackers: list[str], first: int = SEED0
+) -> None:
     print(
-        f"\n-- 2. occluders crossing the view (joint_speed 0.05, {seeds} seeds x {rows} rows):"
-        " covered marker-frames reported (floor 0) --"
+        f"\n-- 2. occluders crossing the view (joint_speed 0.05, seeds {first} .. "
+        f"{first + seeds - 1} x {rows} rows): covered marker-frames reported (floor 0) --"
     )
     for occluder in ("bar", "box"):
         for name in trackers:
             covered = through = elsewhere = 0
-            for seed in range(SEED0, SEED0 + seeds):
+            for seed in range(first, first + seeds):
                 frames = WorldFrames(scene, World(occluder=occluder, seed=seed))
                 opts = CollectOptions(
                     n=rows, seed=seed, source="image", tracker=name, joint_speed=0.05,
@@ -182,13 +184,15 @@ def main() -> None:
     )
     ap.add_argument("--trackers", default=",".join(TRACKERS), help="Part 2's trackers.")
     ap.add_argument("--parts", default="1,2,3,4", help="Which parts to run (comma list).")
+    ap.add_argument("--first", type=int, default=SEED0, help="Parts 1 and 2's first seed.")
     args = ap.parse_args()
     scene = default_scene()
     parts = set(args.parts.split(","))
     if "1" in parts:
-        mistracking(scene, args.rows, args.seeds, args.track_patch)
+        mistracking(scene, args.rows, args.seeds, args.track_patch, args.first)
     if "2" in parts:
-        occlusion(scene, args.rows, args.seeds, args.track_patch, args.trackers.split(","))
+        trackers = args.trackers.split(",")
+        occlusion(scene, args.rows, args.seeds, args.track_patch, trackers, args.first)
     if "3" in parts:
         speed(scene, args.frames)
     if "4" in parts:

@@ -59,9 +59,13 @@ def test_hidden_and_unreported_is_ok() -> None:
 def test_labels_are_right_on_a_tracked_sequence() -> None:
     """Every marker-frame labelled an outlier is more than the threshold from the truth
     (or unreported while visible, or reported while hidden); every other one within it."""
-    rng = np.random.default_rng(11)
-    steps = np.rint(np.cumsum(rng.normal(0, 14, size=(60, 2)), axis=0)).astype(int)
-    marker = [(int(np.clip(160 + x, 30, 290)), int(np.clip(100 + y, 30, 170))) for x, y in steps]
+    # a smooth sweep from rest (up to 25 px a frame: out of the window, back, onto the
+    # twin), as a camera moves: the template's gate bounds the change of its motion
+    k = np.arange(60)
+    xs, ys = 160 - 90 * np.cos(0.28 * k), 100 - 50 * np.cos(0.3 * k)
+    marker = [
+        (int(np.clip(np.rint(x), 30, 290)), int(np.rint(y))) for x, y in zip(xs, ys, strict=True)
+    ]
     twin = [(u + 38, v) if u + 38 < 300 else (u - 38, v) for u, v in marker]
     world = Scripted(marker, [twin])
     threshold = 1.0

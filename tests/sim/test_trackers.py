@@ -11,7 +11,7 @@ from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import ParameterError, VmjError
 from vmj.sim.follow import Follower
 from vmj.sim.labels import LABELS
-from vmj.sim.track_checks import REACQUIRE_SCORE
+from vmj.sim.track_checks import reacquire_score
 from vmj.sim.trackers import TRACKERS, TrackerOptions
 
 H, W = 200, 320
@@ -297,9 +297,9 @@ def test_a_template_neither_jumps_beyond_one_side_nor_reacquires_a_weak_match() 
     score = cv2.matchTemplate(covered[54:147, 54:147], template, cv2.TM_CCOEFF_NORMED)
     y, x = np.unravel_index(int(np.argmax(score)), score.shape)
     assert (54 + int(x) + 6, 54 + int(y) + 6) == (130, 100)
-    assert opts.track_score <= score.max() < REACQUIRE_SCORE
+    assert opts.track_score <= score.max() < reacquire_score(opts.track_score) == 0.7
     # frame 3: found a frame ago, still, now 30 px away: beyond the gate (0 + 13 px);
-    # frames 4, 5: lost, and the look-alike scores under REACQUIRE_SCORE
+    # frames 4, 5: lost, and the look-alike scores under the re-acquisition's 0.7
     s, labels = follow("template", world, 7, track_window=81)
     lost = LABELS["lost"].code
     assert labels.tolist() == [0, 0, 0, lost, lost, lost, 0]

@@ -13,8 +13,8 @@ never the ground truth):
   gate on the change of its motion): when an occluder's edge degrades the match where
   the feature is, the best of the window is elsewhere (a corner of the marker, a
   neighbour) and the feature would jump there.  A lost template is re-acquired only by a
-  match scoring at least :data:`REACQUIRE_SCORE` (hysteresis: re-detection is stricter
-  than the frame-to-frame test).
+  match closer to a perfect score than the frame-to-frame test asks
+  (:func:`reacquire_score`: hysteresis, re-detection is stricter than tracking).
 - ``dot``: the checks of ViSP's ``vpDot2`` against the dot found in the last frame
   (:func:`blob_features`, :func:`blob_agrees`): its area, its mean gray level and the
   axes of its ellipse of inertia each within a factor :data:`DOT_PRECISION` (ViSP's
@@ -39,7 +39,7 @@ __all__ = [
     "FLAT_RATIO",
     "JUMP_PATCHES",
     "MIN_DOT_AREA",
-    "REACQUIRE_SCORE",
+    "REACQUIRE_SLACK",
     "blob_agrees",
     "blob_features",
     "find_dot",
@@ -47,6 +47,7 @@ __all__ = [
     "forward_backward_ok",
     "looks_as_first",
     "match_template",
+    "reacquire_score",
     "window_box",
 ]
 
@@ -59,9 +60,9 @@ MIN_DOT_AREA = 9.0
 FLAT_RATIO = 0.2
 #: a dot's area, mean gray and ellipse axes must lie within [p, 1/p] of the last dot's
 DOT_PRECISION = 0.65
-#: the least score (``ncc``, or ``ssd``'s 1 - normalised SSD) of a match that re-acquires
-#: a lost template (frame to frame, ``track_score`` suffices)
-REACQUIRE_SCORE = 0.7
+#: a lost template is re-acquired by a match whose shortfall from a perfect score (1) is
+#: at most this fraction of the shortfall the frame-to-frame test tolerates
+REACQUIRE_SLACK = 0.75
 #: a followed template's match may lie farther from its last place than its last step by
 #: at most this many template sides (a validation gate on the change of its motion)
 JUMP_PATCHES = 1.0
@@ -92,6 +93,13 @@ def flat_quarter(seen: Gray, patch: Gray, ratio: float = FLAT_RATIO) -> bool:
             if float(cv2.meanStdDev(seen[y : y + q, x : x + q])[1][0, 0]) < ratio * spread:
                 return True
     return False
+
+
+def reacquire_score(track_score: float) -> float:
+    """The least score (``ncc``, or ``ssd``'s 1 - normalised SSD) of a match that re-acquires
+    a lost template: ``1 - REACQUIRE_SLACK (1 - track_score)`` (0.7 for the default 0.6;
+    never above 1)."""
+    return 1.0 - REACQUIRE_SLACK * (1.0 - track_score)
 
 
 def blob_features(region: Gray, contour: NDArray[Any]) -> tuple[Array, Array, Gray]:

@@ -25,11 +25,11 @@ CLI choices and documentation come from:
   matched (normalised cross-correlation ``ncc``, or ``ssd`` as one minus the
   normalised squared difference) over a ``track_window`` square around the
   prediction; the best score, refined to sub-pixel by a parabola through its
-  neighbours, is accepted when at least ``track_score`` (``REACQUIRE_SCORE`` for a
-  template lost in the last frame), when no quarter of the patch under it has gone flat
-  (an occluder) and, for a template found in the last frame, when it lies within the
-  last step plus ``JUMP_PATCHES`` template sides of the last place (a jump is another
-  target).
+  neighbours, is accepted when at least ``track_score`` (for a template lost in the
+  last frame, ``reacquire_score``: 0.7 for the default 0.6), when no quarter of the
+  patch under it has gone flat (an occluder) and, for a template found in the last
+  frame, when it lies within the last step plus ``JUMP_PATCHES`` template sides of the
+  last place (a jump is another target).
 - ``klt``: pyramidal Lucas-Kanade (``cv2.calcOpticalFlowPyrLK``) of the marker centres
   from the previous frame, ``track_levels`` pyramid levels, a ``track_window`` square;
   a point is kept when LK's status and error, the forward-backward check and Shi and
@@ -55,12 +55,12 @@ from vmj.sim.scene import ARUCO_DICTIONARY
 from vmj.sim.track_checks import (
     JUMP_PATCHES,
     MIN_DOT_AREA,
-    REACQUIRE_SCORE,
     find_dot,
     flat_quarter,
     forward_backward_ok,
     looks_as_first,
     match_template,
+    reacquire_score,
 )
 
 __all__ = [
@@ -291,7 +291,7 @@ def _template_step(
     opts: TrackerOptions, state: TrackState, gray: Gray
 ) -> tuple[TrackState, Array, BoolArray]:
     """Each template in its window: one found in the last frame within its last step plus
-    ``JUMP_PATCHES`` sides of its last place; a lost one with ``REACQUIRE_SCORE``."""
+    ``JUMP_PATCHES`` sides of its last place; a lost one by ``reacquire_score``."""
     steps = state.steps.copy()
 
     def find(j: int) -> Array | None:
@@ -300,7 +300,7 @@ def _template_step(
         corner = state.last[j] - state.offsets[j]
         hit = match_template(gray, patch, corner, opts.window, opts.track_match)
         followed = bool(state.seen[j])
-        least = opts.track_score if followed else max(opts.track_score, REACQUIRE_SCORE)
+        least = opts.track_score if followed else reacquire_score(opts.track_score)
         if hit is None or hit[1] < least or flat_quarter(hit[2], patch):
             return None
         at: Array = hit[0] + state.offsets[j]
@@ -400,8 +400,9 @@ TRACKERS: dict[str, TrackerKind] = {
         TrackerKind(
             "template",
             "the first frame's patch matched (NCC or SSD) in a window around the prediction",
-            "the best score in the window under track_score (REACQUIRE_SCORE for a template "
-            "lost in the last frame), a quarter of the patch under it gone flat (FLAT_RATIO), "
+            "the best score in the window under track_score (for a template lost in the last "
+            "frame, 1 - REACQUIRE_SLACK (1 - track_score)), a quarter of the patch under it "
+            "gone flat (FLAT_RATIO), "
             "a step from the last place longer than the last step plus JUMP_PATCHES template "
             "sides, or the window off the image",
             "a lost template is searched for at its last position in every later frame",
