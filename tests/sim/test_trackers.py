@@ -253,13 +253,15 @@ class TwoDots(Occluded):
         return self.targets(q, frame).ravel(), np.ones(2, dtype=bool)
 
 
-def test_a_lost_dot_moves_with_the_dots_found_and_never_takes_its_neighbour() -> None:
-    # marker 0 is covered in frames 2 .. 9 while the board moves 32 px: by frame 9 its
-    # neighbour's identical dot lies 24 px from where marker 0 was lost, inside the
-    # window; the lost dot's prediction moved with the neighbour's, so it stays lost
-    # while covered and is found again where it is once uncovered
+@pytest.mark.parametrize("tracker", ["dot", "template"])
+def test_a_lost_marker_moves_with_those_found_and_never_takes_its_neighbour(tracker: str) -> None:
+    # marker 0 is covered in frames 2 .. 9 while the board moves 32 px: by frame 10 its
+    # identical neighbour lies 24 px from where marker 0 was lost, inside the window;
+    # the lost marker's prediction moved with the neighbour, so it stays lost while
+    # covered and is found again where it is once uncovered
     world = TwoDots(12, range(2, 10))
-    out = Follower(TrackerOptions(tracker="dot"), world, ids=(0, 1)).follow(np.zeros((12, 1)))
+    opts = TrackerOptions(tracker=tracker)
+    out = Follower(opts, world, ids=(0, 1)).follow(np.zeros((12, 1)))
     lost = LABELS["lost"].code
     assert out.labels[:, 0].tolist() == [0, 0] + [lost] * 8 + [0, 0]
     assert (out.labels[:, 1] == 0).all()

@@ -42,6 +42,7 @@ __all__ = [
     "REACQUIRE_SLACK",
     "blob_agrees",
     "blob_features",
+    "carried",
     "find_dot",
     "flat_quarter",
     "forward_backward_ok",
@@ -100,6 +101,19 @@ def reacquire_score(track_score: float) -> float:
     a lost template: ``1 - REACQUIRE_SLACK (1 - track_score)`` (0.7 for the default 0.6;
     never above 1)."""
     return 1.0 - REACQUIRE_SLACK * (1.0 - track_score)
+
+
+def carried(prev: Array, seen: BoolArray, last: Array, uv: Array, found: BoolArray) -> Array:
+    """``last`` ``(L, 2)`` with the place of each marker not ``found`` moved by the median
+    motion ``uv - prev`` of the markers ``found`` now and ``seen`` (found and followed) in
+    the last frame: the board is rigid, the median flow of its markers (Kalal et al.'s
+    Median Flow); unchanged when no marker was found in both frames."""
+    moved = found & seen
+    if not moved.any():
+        return last
+    shift = np.median(uv[moved] - prev[moved], axis=0)
+    out: Array = np.where(~found[:, None], last + shift, last)
+    return out
 
 
 def blob_features(region: Gray, contour: NDArray[Any]) -> tuple[Array, Array, Gray]:

@@ -29,7 +29,8 @@ CLI choices and documentation come from:
   last frame, ``reacquire_score``: 0.7 for the default 0.6), when no quarter of the
   patch under it has gone flat (an occluder) and, for a template found in the last
   frame, when it lies within the last step plus ``JUMP_PATCHES`` template sides of the
-  last place (a jump is another target).
+  last place (a jump is another target).  A lost template's prediction moves as a lost
+  dot's.
 - ``klt``: pyramidal Lucas-Kanade (``cv2.calcOpticalFlowPyrLK``) of the marker centres
   from the previous frame, ``track_levels`` pyramid levels, a ``track_window`` square;
   a point is kept when LK's status and error, the forward-backward check and Shi and
@@ -55,6 +56,7 @@ from vmj.sim.scene import ARUCO_DICTIONARY
 from vmj.sim.track_checks import (
     JUMP_PATCHES,
     MIN_DOT_AREA,
+    carried,
     find_dot,
     flat_quarter,
     forward_backward_ok,
@@ -87,7 +89,7 @@ class TrackState:
     """What a tracker carries from frame to frame (arrays only).
 
     ``last`` ``(L, 2)``: where each marker was last found (the next prediction; a lost
-    dot's moves with the dots found);
+    dot's or template's moves with those found);
     ``alive`` ``(L,)``: the markers still followed (a marker never started, or one
     ``klt`` lost, is not); ``patches`` and ``offsets`` ``(L, 2)``: the templates and
     where the marker's centre lies in each; ``prev``: the previous frame (``klt``);
@@ -248,11 +250,7 @@ def _dot_step(
         return hit[0]
 
     new, uv, found = _each_alive(state, find)
-    moved = found & state.seen
-    last = new.last
-    if moved.any():
-        shift = np.median(uv[moved] - state.last[moved], axis=0)
-        last = np.where((new.alive & ~found)[:, None], last + shift, last)
+    last = carried(state.last, state.seen, new.last, uv, found)
     return replace(new, last=last, blobs=blobs), uv, found
 
 
@@ -291,7 +289,8 @@ def _template_step(
     opts: TrackerOptions, state: TrackState, gray: Gray
 ) -> tuple[TrackState, Array, BoolArray]:
     """Each template in its window: one found in the last frame within its last step plus
-    ``JUMP_PATCHES`` sides of its last place; a lost one by ``reacquire_score``."""
+    ``JUMP_PATCHES`` sides of its last place; a lost one by ``reacquire_score``, around
+    its last place moved with the templates found (:func:`~vmj.sim.track_checks.carried`)."""
     steps = state.steps.copy()
 
     def find(j: int) -> Array | None:
@@ -311,7 +310,8 @@ def _template_step(
         return at
 
     new, uv, found = _each_alive(state, find)
-    return replace(new, steps=steps), uv, found
+    last = carried(state.last, state.seen, new.last, uv, found)
+    return replace(new, last=last, steps=steps), uv, found
 
 
 # -- klt ------------------------------------------------------------------------------
@@ -405,7 +405,8 @@ TRACKERS: dict[str, TrackerKind] = {
             "gone flat (FLAT_RATIO), "
             "a step from the last place longer than the last step plus JUMP_PATCHES template "
             "sides, or the window off the image",
-            "a lost template is searched for at its last position in every later frame",
+            "a lost template is searched for in every later frame at its last position, "
+            "moved by the median motion of the templates found",
             True,
             61,
             _template_start,
