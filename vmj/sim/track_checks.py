@@ -221,7 +221,7 @@ def _peak(line: Array, i: int) -> float:
         return 0.0
     a, b, c = float(line[i - 1]), float(line[i]), float(line[i + 1])
     den = a - 2 * b + c
-    return 0.0 if den >= 0 else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
+    return 0.0 if den >= 0 else min(0.5, max(-0.5, 0.5 * (a - c) / den))  # floats: no np.clip
 
 
 def match_template(
