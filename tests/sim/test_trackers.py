@@ -300,7 +300,7 @@ def test_a_template_neither_jumps_beyond_one_side_nor_reacquires_a_weak_match() 
     y, x = np.unravel_index(int(np.argmax(score)), score.shape)
     assert (54 + int(x) + 6, 54 + int(y) + 6) == (130, 100)
     assert opts.track_score <= score.max() < reacquire_score(opts.track_score) == 0.7
-    # frame 3: found a frame ago, still, now 30 px away: beyond the gate (0 + 13 px);
+    # frame 3: found a frame ago, still, now 30 px away: beyond the gate (0 + 1.5 x 13 px);
     # frames 4, 5: lost, and the look-alike scores under the re-acquisition's 0.7
     s, labels = follow("template", world, 7, track_window=81)
     lost = LABELS["lost"].code

@@ -65,8 +65,10 @@ DOT_PRECISION = 0.65
 #: at most this fraction of the shortfall the frame-to-frame test tolerates
 REACQUIRE_SLACK = 0.75
 #: a followed template's match may lie farther from its last place than its last step by
-#: at most this many template sides (a validation gate on the change of its motion)
-JUMP_PATCHES = 1.0
+#: at most this many template sides (a validation gate on the change of its motion: the
+#: servo's first step from rest moves the default scene's markers 17 px at --max-step
+#: 0.005, 1.3 sides of 13 px; a jump to the marker's own corner is about 27 px, 2 sides)
+JUMP_PATCHES = 1.5
 #: the largest forward-backward error (px) of a point KLT keeps
 FB_PX = 1.0
 #: a template quarter with a spread under this many gray levels is flat itself: not tested
