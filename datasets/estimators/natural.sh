@@ -4,9 +4,8 @@
 #
 # Each task of estimators.sh, closed loop on rendered frames (`--source image`) tracked by
 # the template tracker with 4 distractor markers near the board, the joints clamped to
-# MAX_STEP rad a frame (0.01: up to 0.6 rad/s at 60 frames/s; at 0.5 rad/s
-# docs/natural-outliers.md measures the template tracker losing or jumping a marker on
-# about a fifth of the frames), over
+# MAX_STEP rad a frame (0.01: up to 0.6 rad/s at 60 frames/s; docs/natural-outliers.md
+# measures how often the template tracker loses or jumps a marker at each speed), over
 # TRIALS start/goal pairs (seed 1000, the grid's).  No outliers are injected: the loop
 # sees what the tracker reports.  One file a task, OUT/natural-TASK.parquet; a file that
 # exists is skipped, so an interrupted run resumes where it stopped.

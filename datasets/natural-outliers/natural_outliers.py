@@ -61,10 +61,11 @@ ESTIMATORS: dict[str, EstimateOptions] = {
 }
 #: the page's sections, by number (``--parts``)
 PARTS = ("1", "2", "3")
-#: the memories' joint speed (rad/s): the 13 px template with 4 distractors errs in none of
-#: the rows at 0.5, and in 2 % and 19 % at 0.55, 73 % at 0.6 (800 frames; seeds 7100, 7101
-#: at 0.5 and 0.55, the page's at 0.6): a lost marker stays lost until it comes back
-MEMORY_SPEED = 0.55
+#: the memories' joint speed (rad/s): the 13 px template with 4 distractors (its jump gate,
+#: its re-acquisition score and the median flow of lost markers) mistracks in 0 % and 0 % of
+#: the rows at 0.55, 0.2 % and 0.2 % at 0.6, 12.9 % and 51.7 % at 0.7 (800 frames; seeds
+#: 7100, 7101, not the page's): a lost marker stays lost until it comes back
+MEMORY_SPEED = 0.7
 #: px a frame: the bar crosses the board within the frames of a cell
 OCCLUDER_SPEED = 10.0
 

@@ -11,7 +11,7 @@ from vmj._types import Array, BoolArray, IntArray
 from vmj.errors import ParameterError, VmjError
 from vmj.sim.follow import Follower
 from vmj.sim.labels import LABELS
-from vmj.sim.track_checks import reacquire_score
+from vmj.sim.track_checks import JUMP_PATCHES, jumped, reacquire_score
 from vmj.sim.trackers import TRACKERS, TrackerOptions
 
 H, W = 200, 320
@@ -307,3 +307,21 @@ def test_a_template_neither_jumps_beyond_one_side_nor_reacquires_a_weak_match() 
     assert labels.tolist() == [0, 0, 0, lost, lost, lost, 0]
     assert (s[3:6] == 0).all()
     np.testing.assert_allclose(s[6], [99.5, 99.5], atol=0.1)
+
+
+def test_the_jump_gate_follows_the_board_not_a_zero_velocity_prediction() -> None:
+    """A step of the whole view (the servo's first from rest: every marker 34 px) passes;
+    one template 27 px off while the board moves 1 px is refused; with fewer than two
+    other followed templates the gate is the last step plus JUMP_PATCHES sides."""
+    rng = np.random.default_rng(3)
+    last = rng.uniform(100, 500, (8, 2))
+    sides, steps, followed = np.full(8, 13.0), np.zeros(8), np.ones(8, dtype=bool)
+    assert JUMP_PATCHES * 13.0 < 34.0  # a zero-velocity gate would refuse every marker
+    assert not jumped(last, last + np.array([34.0, 0.0]), followed, steps, sides).any()
+    hits = last + np.array([1.0, 0.0])
+    hits[3] += [19.0, -19.0]
+    assert jumped(last, hits, followed, steps, sides).tolist() == [j == 3 for j in range(8)]
+    alone = followed & (np.arange(8) < 2)  # one other: its own last step widens the gate
+    far = last + np.array([30.0, 0.0])
+    assert jumped(last, far, alone, steps, sides).tolist() == [True, True] + [False] * 6
+    assert not jumped(last, far, alone, np.full(8, 15.0), sides).any()

@@ -8,9 +8,11 @@ never the ground truth):
   patch may have gone flat where the template's quarter is not (:func:`flat_quarter`).  A
   uniform occluder over half the patch leaves the normalised cross-correlation of the
   other half near 0.7: a score threshold that low cannot see it, a quarter can.
-- ``template``, besides: a template found in the last frame must be found within its
-  last step plus :data:`JUMP_PATCHES` template sides of its last place (a validation
-  gate on the change of its motion): when an occluder's edge degrades the match where
+- ``template``, besides: a template found in the last frame must be found within
+  :data:`JUMP_PATCHES` template sides of its last place moved by the median motion of
+  the other templates' matches (:func:`jumped`, a validation gate against the board's
+  rigid motion; with fewer than two others, within its last step plus that many sides of
+  its last place): when an occluder's edge degrades the match where
   the feature is, the best of the window is elsewhere (a corner of the marker, a
   neighbour) and the feature would jump there.  A lost template is re-acquired only by a
   match closer to a perfect score than the frame-to-frame test asks
@@ -46,6 +48,7 @@ __all__ = [
     "find_dot",
     "flat_quarter",
     "forward_backward_ok",
+    "jumped",
     "looks_as_first",
     "match_template",
     "reacquire_score",
@@ -65,9 +68,9 @@ DOT_PRECISION = 0.65
 #: at most this fraction of the shortfall the frame-to-frame test tolerates
 REACQUIRE_SLACK = 0.75
 #: a followed template's match may lie farther from its last place than its last step by
-#: at most this many template sides (a validation gate on the change of its motion: the
-#: servo's first step from rest moves the default scene's markers 17 px at --max-step
-#: 0.005, 1.3 sides of 13 px; a jump to the marker's own corner is about 27 px, 2 sides)
+#: at most this many template sides from its place moved with the others (a validation
+#: gate on its motion against the board's: a jump to the marker's own corner is about
+#: 27 px, 2 sides of 13 px, while the rest of the board moves a pixel)
 JUMP_PATCHES = 1.5
 #: the largest forward-backward error (px) of a point KLT keeps
 FB_PX = 1.0
@@ -103,6 +106,27 @@ def reacquire_score(track_score: float) -> float:
     a lost template: ``1 - REACQUIRE_SLACK (1 - track_score)`` (0.7 for the default 0.6;
     never above 1)."""
     return 1.0 - REACQUIRE_SLACK * (1.0 - track_score)
+
+
+def jumped(last: Array, hits: Array, followed: BoolArray, steps: Array, sides: Array) -> BoolArray:
+    """The followed templates (``followed`` ``(L,)``, found in the last frame) whose match
+    ``hits`` ``(L, 2)`` the validation gate refuses: one farther than :data:`JUMP_PATCHES`
+    of its template's ``sides`` from its last place ``last`` moved by the median motion of
+    the other followed matches (the board is rigid: a step of the whole view, as the
+    servo's first from rest, moves every marker alike; a jump to a marker's corner
+    moves one).  With fewer than two others, its own last step ``steps`` widens the gate
+    around its last place instead (a zero-velocity prediction)."""
+    out = np.zeros(last.shape[0], dtype=bool)
+    moves = hits - last
+    for j in np.flatnonzero(followed):
+        others = followed.copy()
+        others[j] = False
+        if others.sum() >= 2:
+            off = float(np.hypot(*(moves[j] - np.median(moves[others], axis=0))))
+            out[j] = off > JUMP_PATCHES * sides[j]
+        else:
+            out[j] = float(np.hypot(*moves[j])) > steps[j] + JUMP_PATCHES * sides[j]
+    return out
 
 
 def carried(prev: Array, seen: BoolArray, last: Array, uv: Array, found: BoolArray) -> Array:

@@ -28,9 +28,9 @@ CLI choices and documentation come from:
   neighbours, is accepted when at least ``track_score`` (for a template lost in the
   last frame, ``reacquire_score``: 0.7 for the default 0.6), when no quarter of the
   patch under it has gone flat (an occluder) and, for a template found in the last
-  frame, when it lies within the last step plus ``JUMP_PATCHES`` template sides of the
-  last place (a jump is another target).  A lost template's prediction moves as a lost
-  dot's.
+  frame, when it lies within ``JUMP_PATCHES`` template sides of its last place moved by
+  the median motion of the other templates (a jump is another target).  A lost
+  template's prediction moves as a lost dot's.
 - ``klt``: pyramidal Lucas-Kanade (``cv2.calcOpticalFlowPyrLK``) of the marker centres
   from the previous frame, ``track_levels`` pyramid levels, a ``track_window`` square;
   a point is kept when LK's status and error, the forward-backward check and Shi and
@@ -54,12 +54,12 @@ from vmj.errors import VmjError
 from vmj.params import Interval, OneOf, Table, validate
 from vmj.sim.scene import ARUCO_DICTIONARY
 from vmj.sim.track_checks import (
-    JUMP_PATCHES,
     MIN_DOT_AREA,
     carried,
     find_dot,
     flat_quarter,
     forward_backward_ok,
+    jumped,
     looks_as_first,
     match_template,
     reacquire_score,
@@ -288,28 +288,24 @@ def _template_start(
 def _template_step(
     opts: TrackerOptions, state: TrackState, gray: Gray
 ) -> tuple[TrackState, Array, BoolArray]:
-    """Each template in its window: one found in the last frame within its last step plus
-    ``JUMP_PATCHES`` sides of its last place; a lost one by ``reacquire_score``, around
-    its last place moved with the templates found (:func:`~vmj.sim.track_checks.carried`)."""
-    steps = state.steps.copy()
-
-    def find(j: int) -> Array | None:
+    """Each template in its window: one found in the last frame within ``JUMP_PATCHES``
+    sides of its last place moved with the others (:func:`~vmj.sim.track_checks.jumped`);
+    a lost one by ``reacquire_score``, around its last place moved with the templates
+    found (:func:`~vmj.sim.track_checks.carried`)."""
+    L = state.last.shape[0]
+    hits, cand = np.zeros((L, 2)), np.zeros(L, dtype=bool)
+    for j in np.flatnonzero(state.alive):
         patch = state.patches[j]
         assert patch is not None
         corner = state.last[j] - state.offsets[j]
         hit = match_template(gray, patch, corner, opts.window, opts.track_match)
-        followed = bool(state.seen[j])
-        least = opts.track_score if followed else reacquire_score(opts.track_score)
-        if hit is None or hit[1] < least or flat_quarter(hit[2], patch):
-            return None
-        at: Array = hit[0] + state.offsets[j]
-        step = float(np.hypot(*(at - state.last[j])))
-        if followed and step > state.steps[j] + JUMP_PATCHES * patch.shape[0]:
-            return None
-        steps[j] = step
-        return at
-
-    new, uv, found = _each_alive(state, find)
+        least = opts.track_score if state.seen[j] else reacquire_score(opts.track_score)
+        if hit is not None and hit[1] >= least and not flat_quarter(hit[2], patch):
+            hits[j], cand[j] = hit[0] + state.offsets[j], True
+    sides = np.array([0.0 if p is None else p.shape[0] for p in state.patches])
+    refused = jumped(state.last, hits, cand & state.seen, state.steps, sides)
+    steps = np.where(cand & ~refused, np.hypot(*(hits - state.last).T), state.steps)
+    new, uv, found = _each_alive(state, lambda j: hits[j] if cand[j] and not refused[j] else None)
     last = carried(state.last, state.seen, new.last, uv, found)
     return replace(new, last=last, steps=steps), uv, found
 
@@ -403,8 +399,8 @@ TRACKERS: dict[str, TrackerKind] = {
             "the best score in the window under track_score (for a template lost in the last "
             "frame, 1 - REACQUIRE_SLACK (1 - track_score)), a quarter of the patch under it "
             "gone flat (FLAT_RATIO), "
-            "a step from the last place longer than the last step plus JUMP_PATCHES template "
-            "sides, or the window off the image",
+            "a place over JUMP_PATCHES template sides from its last moved with the other "
+            "templates, or the window off the image",
             "a lost template is searched for in every later frame at its last position, "
             "moved by the median motion of the templates found",
             True,
