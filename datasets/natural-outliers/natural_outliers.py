@@ -10,7 +10,7 @@ the default scene (the eye-in-hand WAM, 640 x 480 at 60 frames/s):
    seed);
 2. the estimators (LLS, IRLS-BW, IRLS-GM, and IRLS-GM with marker weighting, the ransac
    start, ``--model auto --k auto``) on memories with natural outliers (the template
-   tracker at 0.55 rad/s with 4 distractors) against the same memories' truth with
+   tracker at MEMORY_SPEED rad/s with 4 distractors) against the same memories' truth with
    injected outliers (``swap``, the paper's template confusion, one marker a row) in the
    same fraction of rows;
 3. the closed loop with a live tracker (the loop sees what the tracker reports): success
