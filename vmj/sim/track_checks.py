@@ -117,15 +117,15 @@ def jumped(last: Array, hits: Array, followed: BoolArray, steps: Array, sides: A
     moves one).  With fewer than two others, its own last step ``steps`` widens the gate
     around its last place instead (a zero-velocity prediction)."""
     out = np.zeros(last.shape[0], dtype=bool)
-    moves = hits - last
-    for j in np.flatnonzero(followed):
-        others = followed.copy()
-        others[j] = False
-        if others.sum() >= 2:
-            off = float(np.hypot(*(moves[j] - np.median(moves[others], axis=0))))
-            out[j] = off > JUMP_PATCHES * sides[j]
-        else:
-            out[j] = float(np.hypot(*moves[j])) > steps[j] + JUMP_PATCHES * sides[j]
+    idx = np.flatnonzero(followed)
+    n = idx.size
+    moves = hits[idx] - last[idx]
+    if n >= 3:  # each one's others: the rows of the (n, n - 1) leave-one-out stacks
+        others = np.broadcast_to(moves, (n, n, 2))[~np.eye(n, dtype=bool)]
+        off = np.hypot(*(moves - np.median(others.reshape(n, n - 1, 2), axis=1)).T)
+        out[idx] = off > JUMP_PATCHES * sides[idx]
+    else:
+        out[idx] = np.hypot(*moves.T) > steps[idx] + JUMP_PATCHES * sides[idx]
     return out
 
 
