@@ -247,6 +247,9 @@ class LocalJacobianEstimator:
 
     def _start(self, n_joints: int, n_features: int, capacity: int) -> None:
         self.index_ = GrowingIndex(n_joints, capacity=capacity, rebuild_every=1024)
+        # what a predict may keep for the next (its entries change, the attribute never:
+        # scikit-learn's check_dict_unchanged)
+        self._kept: dict[str, Any] = {}
         self._s = np.empty((capacity, n_features))
         self.n_joints_ = n_joints
         self.n_features_ = n_features
@@ -299,10 +302,11 @@ class LocalJacobianEstimator:
         if self.k is None:
             return None
         key = (getattr(self, "_checked", None), n_queries * capped_k(self, self.index_.size))
-        kept = getattr(self, "_knn_cfg", None)
+        kept = self._kept.get("knn_config")
         if kept is None or kept[0] != key:
-            kept = self._knn_cfg = (key, self.config(key[1]))
-        return kept[1]
+            kept = self._kept["knn_config"] = (key, self.config(key[1]))
+        cfg: IrlsConfig | None = kept[1]
+        return cfg
 
     def _neighbours(self, q_c: Array, cfg: IrlsConfig | None) -> tuple[IntArray, BoolArray]:
         """Step A.2; an exhaustive search finds its candidates compiled when ``cfg`` runs
