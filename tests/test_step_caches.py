@@ -52,7 +52,9 @@ def test_the_kept_config_follows_parameters_set_either_way() -> None:
         return LocalJacobianEstimator("irls-gm", k=60, backend="numpy", **params).fit(Q, S)  # type: ignore[arg-type]
 
     est = fresh()
+    before = dict(vars(est))
     full = est.predict(q, s)
+    assert vars(est) == before  # what predict keeps, it keeps inside (check_dict_unchanged)
     est.max_iter = 1  # scikit-learn's way: an attribute set directly
     one = est.predict(q, s)
     assert np.array_equal(one.J, fresh(max_iter=1).predict(q, s).J)

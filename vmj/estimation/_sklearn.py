@@ -81,23 +81,8 @@ class InputTypeError(VmjError, TypeError):
 def as_rows(a: Any, what: str, width: int | None = None) -> Array:
     """``a`` as finite float64 rows ``(B, width)`` (one 1-D row of ``width`` allowed); a
     sparse, complex or non-numeric array is refused with scikit-learn's words."""
-    if type(a) is np.ndarray and a.dtype == np.float64 and a.ndim == 2:  # rows already
-        if width is not None and a.shape[1] != width:
-            raise VmjError(f"{what} has {a.shape[1]} columns but the memory has {width}.")
-        if not np.isfinite(a).all():
-            raise VmjError(f"{what} contains NaN or infinite values.")
-        return a
-    if hasattr(a, "toarray") and hasattr(a, "nnz"):  # a scipy.sparse matrix or array
-        raise VmjError(f"{what}: sparse input is not supported; pass a dense array.")
-    try:
-        arr = np.asarray(a)
-        if arr.dtype.kind == "c":
-            raise VmjError(f"{what}: Complex data not supported (expected real numbers).")
-        arr = np.asarray(arr, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        if isinstance(exc, VmjError):
-            raise
-        raise InputTypeError(f"{what} must be a numeric array ({exc}).") from None
+    fast = type(a) is np.ndarray and a.dtype == np.float64 and a.ndim == 2  # rows already
+    arr = a if fast else _as_float_array(a, what)
     if arr.ndim == 1 and width is not None and arr.shape[0] == width:
         arr = arr[None, :]
     if arr.ndim != 2:
@@ -107,6 +92,22 @@ def as_rows(a: Any, what: str, width: int | None = None) -> Array:
     if not np.all(np.isfinite(arr)):
         raise VmjError(f"{what} contains NaN or infinite values.")
     return arr
+
+
+def _as_float_array(a: Any, what: str) -> Array:
+    """``a`` as a float64 array; a sparse, complex or non-numeric one refused."""
+    if hasattr(a, "toarray") and hasattr(a, "nnz"):  # a scipy.sparse matrix or array
+        raise VmjError(f"{what}: sparse input is not supported; pass a dense array.")
+    try:
+        arr = np.asarray(a)
+        if arr.dtype.kind == "c":
+            raise VmjError(f"{what}: Complex data not supported (expected real numbers).")
+        out: Array = np.asarray(arr, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, VmjError):
+            raise
+        raise InputTypeError(f"{what} must be a numeric array ({exc}).") from None
+    return out
 
 
 _BOTH: list[type[NotFittedError]] = []

@@ -67,10 +67,10 @@ DOT_PRECISION = 0.65
 #: a lost template is re-acquired by a match whose shortfall from a perfect score (1) is
 #: at most this fraction of the shortfall the frame-to-frame test tolerates
 REACQUIRE_SLACK = 0.75
-#: a followed template's match may lie farther from its last place than its last step by
-#: at most this many template sides from its place moved with the others (a validation
-#: gate on its motion against the board's: a jump to the marker's own corner is about
-#: 27 px, 2 sides of 13 px, while the rest of the board moves a pixel)
+#: a followed template's match may lie at most this many template sides from its last
+#: place moved with the other templates (a validation gate on its motion against the
+#: board's, :func:`jumped`: a jump to the marker's own corner is about 27 px, 2 sides of
+#: 13 px, while the rest of the board moves a pixel)
 JUMP_PATCHES = 1.5
 #: the largest forward-backward error (px) of a point KLT keeps
 FB_PX = 1.0
