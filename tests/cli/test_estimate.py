@@ -346,7 +346,10 @@ def test_ctrl_c_during_a_long_estimate_exits_130_without_a_crash(
             argv, cwd=tmp_path, stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint
         )
         assert proc.stderr is not None and proc.stderr.readline() == "ready True\n"
-        time.sleep(0.25 * run)  # from reading the files through the search into the fits
+        # from reading the files through the search into the fits; not at once: the
+        # interpreter looks for a signal as it enters main, before main's first
+        # statement (its guard) runs, and no Python code can guard that instant
+        time.sleep(0.05 + 0.25 * run)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)
         codes.append(proc.returncode)

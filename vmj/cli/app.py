@@ -119,14 +119,21 @@ def main(argv: list[str] | None = None) -> int:
     """Run ``vmj ARGV`` (default: the process's arguments); returns the exit code.
 
     A usage error (an unknown option, a value of the wrong type or not among the
-    choices) is one line on stderr naming the command's help, exit code 2.
+    choices) is one line on stderr naming the command's help, exit code 2.  A Ctrl-C
+    at any statement of it (the start-up imports, the run context, the command) is the
+    one interrupt line and exit code 130.
     """
     try:
-        from vmj.data._run import run_context
-        from vmj.plugins import PluginError
-    except KeyboardInterrupt:  # Ctrl-C as the process starts: the same one line
+        return _main(argv)
+    except KeyboardInterrupt:  # outside a command's own guard: the same one line
         print("vmj: interrupted; no output written", file=sys.stderr)
         return 130
+
+
+def _main(argv: list[str] | None) -> int:
+    from vmj.data._run import run_context
+    from vmj.plugins import PluginError
+
     process = argv is None  # the process's own command: it ends when this returns
     argv = list(sys.argv[1:] if argv is None else argv)
     with run_context(["vmj", *argv]):  # the provenance's command line, for this call only
