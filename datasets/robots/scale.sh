@@ -13,13 +13,16 @@
 #  - FULL=1: every preset and camera, the families large-motion and reach-far, the
 #    estimators analytic, LLS, IRLS-GM, IRLS-GM with the quadratic model, Broyden, RLS,
 #    clean and with 20 % live mistracking, with (--damping auto) and without (--damping 0)
-#    damped least squares.  CPU-heavy: about 1 s a large-motion run on one core.
+#    damped least squares (servo-stats has no --model auto: the quadratic model stands for
+#    the richer one), written to docs/servo-scale-full.md.  CPU-heavy: 4800 runs a preset,
+#    0.1-0.3 s a run on one core; ROBOTS="wam4 panda" runs those presets only.
 # Run from the repository root: bash datasets/robots/scale.sh   (TRIALS=100 JOBS=2 FULL=0)
 # Work files go to ${OUT:-out/scale} (FULL=1: out/scale-full).  It prints how long it took.
 set -euo pipefail
 TRIALS=${TRIALS:-100}
 JOBS=${JOBS:-2}
 FULL=${FULL:-0}
+ROBOTS=${ROBOTS:-panda iiwa xarm6 wam4 ur5e}
 OUT=${OUT:-out/scale$([ "$FULL" = 1 ] && echo -full || true)}
 mkdir -p "$OUT"
 start=$(date +%s)
@@ -32,7 +35,7 @@ stats() {  # file name, then the options of vmj servo-stats
     fi
 }
 if [ "$FULL" = 1 ]; then
-    for robot in panda iiwa xarm6 wam4 ur5e; do
+    for robot in $ROBOTS; do
         for camera in hand world; do
             for task in large-motion reach-far; do
                 for damping in auto 0; do
@@ -72,6 +75,11 @@ else
             --conditions "none;live:mistracking:0.2@0"
     done
 fi
-python datasets/robots/scale_doc.py --runs "$OUT" --seconds "$(($(date +%s) - start))" \
-    --trials "$TRIALS" -o docs/servo-scale.md
+if [ "$FULL" = 1 ]; then
+    python datasets/robots/scale_doc.py --runs "$OUT" --seconds "$(($(date +%s) - start))" \
+        --trials "$TRIALS" --full -o docs/servo-scale-full.md
+else
+    python datasets/robots/scale_doc.py --runs "$OUT" --seconds "$(($(date +%s) - start))" \
+        --trials "$TRIALS" -o docs/servo-scale.md
+fi
 echo "scale.sh: $(($(date +%s) - start)) s"

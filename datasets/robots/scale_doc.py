@@ -1,11 +1,13 @@
 """Write docs/servo-scale.md from the runs of datasets/robots/scale.sh.
 
 Usage: ``python datasets/robots/scale_doc.py --runs out/scale --seconds S --trials T
--o docs/servo-scale.md``.  Every number of the page is computed here from the runs
-(one servo-stats file a cell, named ``TASK-ROBOT-CAMERA-dDAMPING-MODEL[-TAG].parquet``): the
-success rates with their Wilson 95 % intervals, the median frames (probing frames
-counted), the start errors, the starts with a marker out of view, the image turns and
-depth changes of the starts, and the checks of issue 25's floors.
+-o docs/servo-scale.md`` (``--full``: the runs of ``FULL=1``, docs/servo-scale-full.md, a
+section a preset with damped least squares and the pseudo-inverse side by side).  Every
+number of the page is computed here from the runs (one servo-stats file a cell, named
+``TASK-ROBOT-CAMERA-dDAMPING-MODEL[-TAG].parquet``): the success rates with their Wilson
+95 % intervals, the median frames (probing frames counted), the start errors, the starts
+with a marker out of view, the image turns and depth changes of the starts, and the checks
+of issue 25's floors.
 """
 
 from __future__ import annotations
@@ -97,6 +99,48 @@ def _table(rows: list[dict[str, Any]]) -> list[str]:
     return out
 
 
+def _rate(r: dict[str, Any] | None) -> str:
+    if r is None:
+        return "- | - | -"
+    lo, hi = r["wilson"]
+    frames = "-" if np.isnan(r["frames"]) else f"{r['frames']:.0f}"
+    return f"{100 * r['rate']:.0f} % | {100 * lo:.0f}-{100 * hi:.0f} % | {frames}"
+
+
+def _side_by_side(rows: list[dict[str, Any]], robot: str) -> list[str]:
+    """One preset's cells, each estimator with --damping auto and --damping 0 side by side."""
+    out = [
+        "| task | camera | condition | estimator | trials | success (auto) | 95 % interval | "
+        "median frames | success (0) | 95 % interval | median frames |",
+        "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    mine = [r for r in rows if r["robot"] == robot and r["limits"] == "velocity"]
+    keys = dict.fromkeys((r["task"], r["camera"], r["condition"], r["estimator"]) for r in mine)
+    for task, camera, cond, est in keys:
+        by = {
+            r["damping"]: r
+            for r in mine
+            if (r["task"], r["camera"], r["condition"], r["estimator"]) == (task, camera, cond, est)
+        }
+        trials = "/".join(str(by[d]["trials"]) for d in ("auto", "0") if d in by)
+        out.append(
+            f"| {task} | {camera} | {cond} | {est} | {trials} | {_rate(by.get('auto'))} | "
+            f"{_rate(by.get('0'))} |"
+        )
+    return out
+
+
+def _full_sections(rows: list[dict[str, Any]]) -> list[str]:
+    out: list[str] = []
+    for robot in ROBOTS:
+        if any(r["robot"] == robot for r in rows):
+            out += [f"## {robot}", "", *_side_by_side(rows, robot), ""]
+    missing = [robot for robot in ROBOTS if not any(r["robot"] == robot for r in rows)]
+    if missing:
+        out += [f"Not run: {', '.join(missing)} (the recipe's ROBOTS).", ""]
+    return out
+
+
 def _floors(rows: list[dict[str, Any]]) -> list[str]:
     lines = []
     clean = [
@@ -180,19 +224,21 @@ def _accelerations(rows: list[dict[str, Any]]) -> list[str]:
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--runs", type=Path, required=True)
-    ap.add_argument("--seconds", type=int, required=True)
-    ap.add_argument("--trials", type=int, required=True)
-    ap.add_argument("-o", "--output", type=Path, required=True)
-    a = ap.parse_args()
-    rows = [r for p in sorted(a.runs.glob("*.parquet")) for r in _groups(p)]
-    lines = [
-        "# Servoing at real scale",
-        "",
+def _intro(trials: int, seconds: int, full: bool) -> str:
+    if full:
+        return (
+            "Written by `FULL=1 bash datasets/robots/scale.sh` (`scale_doc.py --full`): "
+            f"{trials} trials (seed 0) a cell (its last invocation ran {seconds} s).  Every "
+            "preset run, both cameras, the families `large-motion` and `reach-far` (composed "
+            "as in docs/servo-scale.md), the estimators analytic (the exact J), LLS, IRLS-GM, "
+            "IRLS-GM with the quadratic local model, Broyden and RLS, clean and with 20 % live "
+            "mistracking (`live:mistracking:0.2@0`), each with damped least squares "
+            "(`--damping auto`, the default) and the paper's pseudo-inverse (`--damping 0`).  "
+            "Frames count every camera frame, the probing frames of Broyden and RLS included."
+        )
+    return (
         "Written by `datasets/robots/scale.sh` (`scale_doc.py`): "
-        f"{a.trials} trials (seed 0) a cell (its last invocation ran {a.seconds} s; about "
+        f"{trials} trials (seed 0) a cell (its last invocation ran {seconds} s; about "
         "40 min of 2 busy cores for the whole default recipe).  Families: `large-motion` "
         "(`vmj servo-stats --scenario large-motion --robot R --camera C`; starts 200-400 px "
         "from the goal, turned 20-45 degrees, 20-35 % nearer or farther, half with markers "
@@ -210,16 +256,31 @@ def main() -> None:
         "each joint's velocity a frame is held to "
         "a_max / 60 Hz too; `tests/servo/test_arm_limits.py` checks every logged step "
         "against the arms' velocity and acceleration limits (docs/robots.md: the limits of "
-        "each preset and where they come from).",
+        "each preset and where they come from)."
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--runs", type=Path, required=True)
+    ap.add_argument("--seconds", type=int, required=True)
+    ap.add_argument("--trials", type=int, required=True)
+    ap.add_argument("--full", action="store_true", help="the runs of FULL=1")
+    ap.add_argument("-o", "--output", type=Path, required=True)
+    a = ap.parse_args()
+    rows = [r for p in sorted(a.runs.glob("*.parquet")) for r in _groups(p)]
+    title = "# Servoing at real scale" + (": the full grid" if a.full else "")
+    body = _full_sections(rows) if a.full else ["## Every cell", "", *_table(rows), ""]
+    lines = [
+        title,
+        "",
+        _intro(a.trials, a.seconds, a.full),
         "",
         "## Floors (issue 25)",
         "",
         *_floors(rows),
         "",
-        "## Every cell",
-        "",
-        *_table(rows),
-        "",
+        *body,
     ]
     a.output.write_text("\n".join(lines))
 
