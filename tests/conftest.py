@@ -3,15 +3,23 @@
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 from typing import Protocol
 
-import numpy as np
-import pytest
-from threadpoolctl import threadpool_limits
+# The suite keeps its compiled modules (vmj's bytecode, pytest's rewritten test modules) in
+# the checkout's __pycache__ folders even where PYTHONDONTWRITEBYTECODE is set (as it is on
+# machines of the kind CI runs on): without them each test worker compiles and rewrites
+# every module again on every run (collection in one process: 8.4-9.7 s of CPU cold,
+# 4.2 s warm).  Set before vmj is first imported here, so that its modules are kept too.
+sys.dont_write_bytecode = False
 
-from vmj.cli import main
-from vmj.sim.scene import Scene, default_scene
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from threadpoolctl import threadpool_limits  # noqa: E402
+
+from vmj.cli import main  # noqa: E402
+from vmj.sim.scene import Scene, default_scene  # noqa: E402
 
 # One BLAS/OpenMP/numba thread a process: the suite runs as two pytest-xdist workers on a
 # 2-core machine, and a thread pool in each worker spins against the other's (the filter
