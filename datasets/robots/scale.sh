@@ -15,7 +15,8 @@
 #    clean and with 20 % live mistracking, with (--damping auto) and without (--damping 0)
 #    damped least squares (servo-stats has no --model auto: the quadratic model stands for
 #    the richer one), written to docs/servo-scale-full.md.  CPU-heavy: 4800 runs a preset,
-#    0.1-0.3 s a run on one core; ROBOTS="wam4 panda" runs those presets only.
+#    0.1-0.3 s a linear run on one core, about 2 s a quadratic one; ROBOTS="wam4 panda" runs
+#    those presets only, MODELS=linear the linear cells only (a second run fills in the rest).
 # Run from the repository root: bash datasets/robots/scale.sh   (TRIALS=100 JOBS=2 FULL=0)
 # Work files go to ${OUT:-out/scale} (FULL=1: out/scale-full).  It prints how long it took.
 set -euo pipefail
@@ -23,6 +24,7 @@ TRIALS=${TRIALS:-100}
 JOBS=${JOBS:-2}
 FULL=${FULL:-0}
 ROBOTS=${ROBOTS:-panda iiwa xarm6 wam4 ur5e}
+MODELS=${MODELS:-linear quadratic}
 OUT=${OUT:-out/scale$([ "$FULL" = 1 ] && echo -full || true)}
 mkdir -p "$OUT"
 start=$(date +%s)
@@ -39,7 +41,7 @@ if [ "$FULL" = 1 ]; then
         for camera in hand world; do
             for task in large-motion reach-far; do
                 for damping in auto 0; do
-                    for model in linear quadratic; do
+                    for model in $MODELS; do
                         est=analytic,lls,irls-gm,broyden,rls
                         [ "$model" = quadratic ] && est=irls-gm
                         stats "$task-$robot-$camera-d$damping-$model" \
