@@ -116,87 +116,100 @@ def _kernel(
     cfg: Cfg,
     out: tuple[Array, Array, Array, Array, Array, Array, Array, Array],
 ) -> None:  # pragma: no cover - compiled
+    for b in prange(prob[2].shape[0]):
+        query(prob, mem, by_ref, start, cfg, out, b)
+
+
+@njit(cache=True)
+def query(
+    prob: tuple[Array, Array, NDArray[np.bool_], NDArray[np.bool_]],
+    mem: tuple[Array, Array, Array, Array, NDArray[np.int64]],
+    by_ref: bool,
+    start: tuple[Array, Array, NDArray[np.int64], Array, bool],
+    cfg: Cfg,
+    out: tuple[Array, Array, Array, Array, Array, Array, Array, Array],
+    b: int,
+) -> None:  # pragma: no cover - compiled
+    """Query ``b`` of :func:`_kernel`: its blocks' starts and loops into ``out``'s row ``b``
+    (also the one-query path's, :mod:`vmj.estimation._kernel_one`)."""
     valid, skip = prob[2], prob[3]
     w0, sig0, flags0, J0, has_J0 = start
     J_out, it_out, conv_out, flags_out, sigma_out, cond_out, rank_out, w_out = out
-    B, K = valid.shape
+    K = valid.shape[1]
     N, M = J_out.shape[2], J_out.shape[1]
     d = cfg.d
     L = M // d
-    for b in prange(B):
-        Qb = np.empty((K, N))
-        Sb = np.empty((K, M))
-        if _gather(prob, mem, by_ref, b, Qb, Sb):
-            for blk in range(L):
-                flags_out[b, blk] = F_NON_FINITE
-            continue
-        vidx = np.empty(K, dtype=np.int64)
-        n = 0
-        for k in range(K):
-            if valid[b, k]:
-                vidx[n] = k
-                n += 1
-        work = (
-            np.empty((N, N)),
-            np.empty((N, d)),
-            np.empty((N, d)),
-            np.empty((N, N)),
-            np.empty(N),
-            np.empty((N, d)),
-            np.zeros(K),
-            np.empty(d),
-            np.empty(K),
-            np.zeros(K),
-            np.zeros(K),
-            np.empty((N, K if cfg.fast else 0)),
-            np.empty((M, K if cfg.fast else 0)),
-            np.empty(K if cfg.fast else 0),
-            np.empty((N, K if cfg.fast else 0)),
-            np.empty(K if cfg.fast else 0),
-            np.empty(K if cfg.fast else 0),
-        )
-        if cfg.fast:  # the valid neighbours along the last axis (gram_t, residuals_t)
-            XT, ST = work[11], work[12]
-            for j in range(n):
-                k = vidx[j]
-                for a in range(N):
-                    XT[a, j] = Qb[k, a]
-                for m in range(M):
-                    ST[m, j] = Sb[k, m]
-        Jp = np.zeros((N, d))
-        nb = (Qb, Sb, vidx, n)
+    Qb = np.empty((K, N))
+    Sb = np.empty((K, M))
+    if _gather(prob, mem, by_ref, b, Qb, Sb):
         for blk in range(L):
-            c0 = blk * d
-            w = w_out[b, blk]
-            if skip[b]:  # not iterated: the eq. (7) scale of its valid neighbours only
-                if cfg.start >= 0:
-                    sigma_out[b, blk] = (
-                        x_scale(nb, c0, d, work[10], work[8])[0] if n > 0 else math.nan
-                    )
-                continue
+            flags_out[b, blk] = F_NON_FINITE
+        return
+    vidx = np.empty(K, dtype=np.int64)
+    n = 0
+    for k in range(K):
+        if valid[b, k]:
+            vidx[n] = k
+            n += 1
+    work = (
+        np.empty((N, N)),
+        np.empty((N, d)),
+        np.empty((N, d)),
+        np.empty((N, N)),
+        np.empty(N),
+        np.empty((N, d)),
+        np.zeros(K),
+        np.empty(d),
+        np.empty(K),
+        np.zeros(K),
+        np.zeros(K),
+        np.empty((N, K if cfg.fast else 0)),
+        np.empty((M, K if cfg.fast else 0)),
+        np.empty(K if cfg.fast else 0),
+        np.empty((N, K if cfg.fast else 0)),
+        np.empty(K if cfg.fast else 0),
+        np.empty(K if cfg.fast else 0),
+    )
+    if cfg.fast:  # the valid neighbours along the last axis (gram_t, residuals_t)
+        XT, ST = work[11], work[12]
+        for j in range(n):
+            k = vidx[j]
+            for a in range(N):
+                XT[a, j] = Qb[k, a]
+            for m in range(M):
+                ST[m, j] = Sb[k, m]
+    Jp = np.zeros((N, d))
+    nb = (Qb, Sb, vidx, n)
+    for blk in range(L):
+        c0 = blk * d
+        w = w_out[b, blk]
+        if skip[b]:  # not iterated: the eq. (7) scale of its valid neighbours only
             if cfg.start >= 0:
-                sig, f0 = block_start(nb, c0, cfg, J0[b], w, Jp, work)
-                if cfg.fast:
-                    sig, f0 = model_start(nb, c0, cfg, w, Jp, sig, f0, work)
-            else:
-                sig, f0 = sig0[b, blk], flags0[b, blk]
-                for k in range(K):
-                    w[k] = w0[b, blk, k]
-                for a in range(N):
-                    for m in range(d):
-                        Jp[a, m] = J0[b, c0 + m, a] if has_J0 else 0.0
-            it, conv, sig, f, rank, cond = block(nb, c0, sig, cfg, w, Jp, work, J_out[b])
-            if cond < 0.0:  # a Cholesky solve: rank and cond of the last solve's weights
-                wc = work[13]
-                for j in range(n):
-                    wc[j] = w[vidx[j]]
-                rank, cond = rank_cond_t(work[11], n, wc, work[14], cfg.rcond, work[0], work[4])
-            it_out[b, blk] = it
-            conv_out[b, blk] = conv
-            sigma_out[b, blk] = sig
-            flags_out[b, blk] = f0 | f
-            rank_out[b, blk] = rank
-            cond_out[b, blk] = cond
+                sigma_out[b, blk] = x_scale(nb, c0, d, work[10], work[8])[0] if n > 0 else math.nan
+            continue
+        if cfg.start >= 0:
+            sig, f0 = block_start(nb, c0, cfg, J0[b], w, Jp, work)
+            if cfg.fast:
+                sig, f0 = model_start(nb, c0, cfg, w, Jp, sig, f0, work)
+        else:
+            sig, f0 = sig0[b, blk], flags0[b, blk]
+            for k in range(K):
+                w[k] = w0[b, blk, k]
+            for a in range(N):
+                for m in range(d):
+                    Jp[a, m] = J0[b, c0 + m, a] if has_J0 else 0.0
+        it, conv, sig, f, rank, cond = block(nb, c0, sig, cfg, w, Jp, work, J_out[b])
+        if cond < 0.0:  # a Cholesky solve: rank and cond of the last solve's weights
+            wc = work[13]
+            for j in range(n):
+                wc[j] = w[vidx[j]]
+            rank, cond = rank_cond_t(work[11], n, wc, work[14], cfg.rcond, work[0], work[4])
+        it_out[b, blk] = it
+        conv_out[b, blk] = conv
+        sigma_out[b, blk] = sig
+        flags_out[b, blk] = f0 | f
+        rank_out[b, blk] = rank
+        cond_out[b, blk] = cond
 
 
 def run(

@@ -311,11 +311,18 @@ class GrowingIndex:
     def knn_checked(self, q_c: Array, k: int, compiled: bool = False) -> tuple[IntArray, Array]:
         """:meth:`knn` of queries already checked: finite float64 rows ``(B, N)`` and an
         integer ``1 <= k <= size`` (the estimator's own checks)."""
+        idx, dist = self.ranked(q_c, k, compiled)
+        return _select(idx, dist, k)
+
+    def ranked(self, q_c: Array, k: int, compiled: bool = False) -> tuple[IntArray, Array]:
+        """The candidates of :meth:`knn_checked` and their canonical distances ``(B, W)``,
+        ``W >= k``: each query's ``k`` nearest are its ``k`` smallest by (distance, row)
+        (an exhaustive search's padding: row -1 at distance inf)."""
         idx = self._candidates(q_c, k, compiled)
         dist = _dist(q_c, self._data, np.maximum(idx, 0))
         if self._tree_ is None:  # an exhaustive search's candidates, padded with -1
             dist[idx < 0] = np.inf  # never among the k nearest
-        return _select(idx, dist, k)
+        return idx, dist
 
     def radius(self, q_c: Array, r: float, max_k: int | None = None) -> tuple[IntArray, BoolArray]:
         """Open ball ``||q_c - q_p|| < r`` of eq. (5): ``idx`` padded with -1 and ``valid``.

@@ -21,6 +21,7 @@ from vmj._types import Array, BoolArray, FeatureMap
 from vmj.data.outliers import KINDS, corrupt_fraction, visible_from_features
 from vmj.errors import VmjError
 from vmj.estimation.estimator import LocalJacobianEstimator, method_norm
+from vmj.estimation.one import predict_one
 from vmj.estimation.params import check_k, resolve_backend
 from vmj.estimation.result import Fit
 from vmj.params import check
@@ -202,8 +203,8 @@ class MemorySource:
             est.set_params(k=k)
         J0 = None
         if self.warm_start and self.J_prev is not None:
-            J0 = self.J_prev[None]
-        fit = est.predict(q[None, :], s_query[None, :], J0=J0)
+            J0 = self.J_prev
+        fit = predict_one(est, q, s_query, J0)
         J = fit.J[0]
         rows_ok = _estimated_rows(fit, J)
         if rows_ok is None:
