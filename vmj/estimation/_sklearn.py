@@ -89,7 +89,7 @@ def as_rows(a: Any, what: str, width: int | None = None) -> Array:
         raise VmjError(f"{what} must be a 2-D array of rows, got shape {arr.shape}.")
     if width is not None and arr.shape[1] != width:
         raise VmjError(f"{what} has {arr.shape[1]} columns but the memory has {width}.")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise VmjError(f"{what} contains NaN or infinite values.")
     return arr
 

@@ -234,7 +234,7 @@ class GrowingIndex:
             q_rows = q_rows[None, :]
         if q_rows.ndim != 2 or q_rows.shape[1] != self._n_dims:
             raise VmjError(f"rows to append must be (b, {self._n_dims}), got {q_rows.shape}.")
-        if not np.all(np.isfinite(q_rows)):
+        if not np.isfinite(q_rows).all():
             raise VmjError("rows to append contain NaN or infinite joint values.")
         b = q_rows.shape[0]
         need = self._size + b

@@ -138,7 +138,7 @@ class FrameLoop:
             measurement_outlier=measured,
         )
         self.weights, self.control_error = w, err
-        lost = not bool(np.any(vis_seen & law.vis_goal))
+        lost = not bool((vis_seen & law.vis_goal).any())
         done = law.converged(w, err, s_seen, vis_seen)
         return Judgement(s_seen, vis_seen, w, err, lost, done)
 

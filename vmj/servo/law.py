@@ -115,7 +115,7 @@ class ControlLaw:
             if np.any(vis_seen & self.vis_goal & ~strong):
                 return False
             return self.trusted_error(s_seen, strong) < self.opts.threshold_px
-        return bool(np.all(vis_seen[self.vis_goal]))
+        return bool(vis_seen[self.vis_goal].all())
 
     def trusted_error(self, s_seen: Array, strong: BoolArray) -> float:
         """The error the robust convergence test judges: ``||s - s*||`` over the goal's

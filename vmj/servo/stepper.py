@@ -194,6 +194,6 @@ class Stepper:
     def _command(self, f: Judgement, s_mem: Array, outlier: bool) -> None:
         """Estimate J, send the command (the controller logs it), see where the arm went."""
         res, _ = self.ctl.act(self.q, f, s_mem, outlier)
-        if not (np.all(res.q_next >= self.lower) and np.all(res.q_next <= self.upper)):
+        if not ((res.q_next >= self.lower).all() and (res.q_next <= self.upper).all()):
             raise AssertionError("internal error: a command outside the joint limits")
         self._put(res.q_next)

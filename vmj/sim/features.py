@@ -23,6 +23,7 @@ from vmj.sim.camera import (
     projection_jacobian_wrt_joints,
     undistort,
 )
+from vmj.sim.one_pose import sure_one
 from vmj.sim.scene import SOURCE_CONSTRAINTS, Intrinsics, Scene
 
 __all__ = [
@@ -141,28 +142,14 @@ def _project_visible(scene: Scene, q: Array) -> tuple[Array, Array, BoolArray]:
 
 
 def _sure_one(
-    intr: Intrinsics, h: float, x: Array, y: Array, z: Array
+    intr: Intrinsics, h: float, x: Array, y: Array, z: Array, fast: bool = True
 ) -> tuple[Array, Array, BoolArray] | None:
-    """:func:`_project_visible` of one pose ``(1, L)`` on floats, the same operations in
-    the same order (IEEE arithmetic rounds alike), when no marker is in doubt and no
-    centre is at depth 0 (None: the array path decides)."""
-    fx, fy, cx, cy = intr.fx, intr.fy, intr.cx, intr.cy
-    fxh, fyh, W, H = fx * h, fy * h, intr.width - 1, intr.height - 1
-    u, v, sure = [], [], []
-    for xi, yi, zi in zip(x[0].tolist(), y[0].tolist(), z[0].tolist(), strict=True):
-        if zi == 0.0:
-            return None
-        iz = 1.0 / zi
-        ui, vi = fx * xi * iz + cx, fy * yi * iz + cy
-        zh = zi - h if zi > h else float("nan")
-        ru, rv = fxh * (zi + abs(xi)) / (zi * zh), fyh * (zi + abs(yi)) / (zi * zh)
-        ok = zi > h and ui - ru >= 0 and ui + ru <= W and vi - rv >= 0 and vi + rv <= H
-        if not ok and zi > 0 and 0 <= ui <= W and 0 <= vi <= H:
-            return None  # the centre is in the image, a corner may not be: in doubt
-        u.append(ui)
-        v.append(vi)
-        sure.append(ok)
-    return np.array([u]), np.array([v]), np.array([sure], dtype=bool)
+    """:func:`_project_visible` of one pose ``(1, L)`` without arrays, the same operations
+    in the same order (:func:`vmj.sim.one_pose.sure_one`; ``fast``: compiled if numba is
+    loaded), when no marker is in doubt and no centre is at depth 0 (None: the array path
+    decides)."""
+    W, H = float(intr.width - 1), float(intr.height - 1)
+    return sure_one((intr.fx, intr.fy, intr.cx, intr.cy, h, W, H), x, y, z, fast)
 
 
 def _visibility_by_corners(scene: Scene, q: Array) -> BoolArray:

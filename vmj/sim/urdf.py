@@ -30,6 +30,7 @@ import numpy as np
 from vmj._types import Array
 from vmj.errors import VmjError
 from vmj.sim.kinematics import transform
+from vmj.sim.one_pose import forward_one
 from vmj.sim.robot import JOINT_BOUND, JointLimits
 
 __all__ = ["UrdfArm", "UrdfJoint", "read_urdf"]
@@ -94,20 +95,25 @@ class UrdfArm(JointLimits):
     path: str = field(default="", compare=False)
 
     @cached_property
-    def _plan(self) -> tuple[tuple[Array, ...], Array, list[Any], dict[bytes | None, list[Any]]]:
-        """:meth:`_fold`'s constants, those as lists (one pose's), the ends met (lists)."""
+    def _plan(self) -> tuple[tuple[Array, ...], Array, list[Any], dict[bytes | None, Any], Array]:
+        """:meth:`_fold`'s constants, those as lists (one pose's), the ends met (lists and
+        arrays), the constants stacked ``(N, 4, 4)`` (one pose's compiled path)."""
         consts, last = self._fold()
-        return consts, last, [C.tolist() for C in consts], {}
+        stacked = np.stack(consts) if consts else np.zeros((0, 4, 4))
+        return consts, last, [C.tolist() for C in consts], {}, stacked
 
-    def _end_floats(self, T_end: Array | None) -> list[Any]:
-        """``last @ T_end`` (``last`` for None) as nested lists, remembered by its bytes."""
-        _, last, _, ends = self._plan
+    def _end_floats(self, T_end: Array | None) -> tuple[list[Any], Array]:
+        """``last @ T_end`` (``last`` for None) as nested lists and as an array (a copy),
+        remembered by its bytes."""
+        _, last, _, ends, _ = self._plan
         key = None if T_end is None else np.asarray(T_end, dtype=np.float64).tobytes()
         if key not in ends:
             if len(ends) >= 64:  # many mounts (a sweep): start again
                 ends.clear()
-            ends[key] = (last if T_end is None else last @ T_end).tolist()
-        return list(ends[key])
+            end = last if T_end is None else last @ T_end
+            ends[key] = (end.tolist(), np.array(end))
+        lists, end = ends[key]
+        return list(lists), end
 
     # -- the interface shared with RobotModel ------------------------------------------
     @property
@@ -198,10 +204,10 @@ class UrdfArm(JointLimits):
     def _forward(
         self, q: Array, T_end: Array | None, *, keep_axes: bool
     ) -> tuple[Array, Array, Array, Array]:
-        consts, last, floats, _ = self._plan
+        consts, last = self._plan[:2]
         P, N = q.shape
-        if P == 1:  # a servo step: the same arithmetic on Python floats (no array overhead)
-            return _forward_one(floats, self._end_floats(T_end), q, keep_axes)
+        if P == 1:  # a servo step: the same arithmetic without the arrays (vmj.sim.one_pose)
+            return forward_one(self._plan, self._end_floats(T_end), q, keep_axes, True)
         end = last if T_end is None else last @ T_end
         eye = np.eye(3)
         cols = [np.repeat(eye[:, k : k + 1], P, axis=1) for k in range(3)]  # columns of R
@@ -217,40 +223,6 @@ class UrdfArm(JointLimits):
             cols = [cols[0] * c + cols[1] * s, cols[1] * c - cols[0] * s, cols[2]]
         cols, t = _times_constant(cols, t, end)
         return np.stack(cols, axis=1), t, axes, origins
-
-
-def _forward_one(
-    consts: list[Any], end: list[Any], q: Array, keep_axes: bool
-) -> tuple[Array, Array, Array, Array]:
-    """:meth:`UrdfArm._forward` of one pose ``q`` ``(1, N)``, operation for operation on
-    floats (the same rounding as the arrays' elementwise arithmetic), constants as lists."""
-    N = q.shape[1]
-    cols = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-    t = [0.0, 0.0, 0.0]
-    axes = np.empty((1, N, 3)) if keep_axes else np.empty((0, 0, 3))
-    origins = np.empty((1, N, 3)) if keep_axes else np.empty((0, 0, 3))
-    cos, sin = np.cos(q[0]).tolist(), np.sin(q[0]).tolist()  # elementwise: the same values
-    for j, C in enumerate(consts):
-        cols, t = _times_constant_one(cols, t, C)
-        if keep_axes:
-            axes[0, j] = cols[2]
-            origins[0, j] = t
-        a, b, c, s = cols[0], cols[1], cos[j], sin[j]
-        cols = [[a[i] * c + b[i] * s for i in range(3)], [b[i] * c - a[i] * s for i in range(3)],
-                cols[2]]  # fmt: skip
-    cols, t = _times_constant_one(cols, t, end)
-    R = np.ascontiguousarray(np.array(cols).T)[:, :, None]  # the batch's layout
-    return R, np.array(t)[:, None], axes, origins
-
-
-def _times_constant_one(
-    cols: list[list[float]], t: list[float], C: list[list[float]]
-) -> tuple[list[list[float]], list[float]]:
-    """:func:`_times_constant` of one pose."""
-    a, b, c = cols
-    t = [t[i] + a[i] * C[0][3] + b[i] * C[1][3] + c[i] * C[2][3] for i in range(3)]
-    new = [[a[i] * C[0][k] + b[i] * C[1][k] + c[i] * C[2][k] for i in range(3)] for k in range(3)]
-    return new, t
 
 
 def _times_constant(cols: list[Array], t: Array, C: Array) -> tuple[list[Array], Array]:
