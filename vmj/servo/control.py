@@ -171,20 +171,23 @@ PINV = LawSettings()
 
 
 def _inverse_weights(S: Array, damping: Damping, rcond: float) -> tuple[Array, float]:
-    """The weights ``sigma_i / (sigma_i^2 + mu^2)`` of ``J^#`` (0: dropped) and ``mu``."""
-    smax = float(S[0])
+    """The weights ``sigma_i / (sigma_i^2 + mu^2)`` of ``J^#`` (0: dropped) and ``mu``
+    (on floats: the arrays' elementwise operations, the same bits, fewer calls)."""
+    s = S.tolist()
+    smax = s[0]
     if damping.auto:
-        r = min(S.size, TASK_RANK)
-        keep = (np.arange(S.size) < r) & (rcond * smax < S)
-        s_r, eps = float(S[r - 1]), AUTO_EPSILON * smax
+        r = min(len(s), TASK_RANK)
+        keep = [i < r and rcond * smax < x for i, x in enumerate(s)]
+        s_r, eps = s[r - 1], AUTO_EPSILON * smax
         mu = AUTO_MU_MAX * smax * float(np.sqrt(1.0 - (s_r / eps) ** 2)) if s_r < eps else 0.0
     elif damping.mu > 0.0:
-        keep, mu = S > 0.0, damping.mu
+        keep, mu = [x > 0.0 for x in s], damping.mu
     else:
-        keep, mu = rcond * smax < S, 0.0
+        keep, mu = [rcond * smax < x for x in s], 0.0
     if mu == 0.0:  # the pseudo-inverse's weights, bit for bit
-        return np.where(keep, 1.0 / np.where(keep, S, 1.0), 0.0), 0.0
-    return np.where(keep, S / (S * S + mu * mu), 0.0), mu
+        return np.array([1.0 / x if k else 0.0 for x, k in zip(s, keep, strict=True)]), 0.0
+    mu2 = mu * mu
+    return np.array([x / (x * x + mu2) if k else 0.0 for x, k in zip(s, keep, strict=True)]), mu
 
 
 def ibvs_velocity(
