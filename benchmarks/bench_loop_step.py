@@ -12,7 +12,9 @@ times (the arm put back at the start after each convergence) and reports per fra
   set-up);
 - the estimator alone: the same memory source stepped through the same (q, s) stream
   outside the loop, in the same process and run (wall and CPU);
-- the loop with --damping 0 (the pseudo-inverse law), the same seeds.
+- the loop with --damping 0 (the pseudo-inverse law), the same seeds;
+- with ``--parts``, one more run of each seed that times the parts of a frame (CPU,
+  each call wrapped: about a microsecond a call more) and prints them as a table.
 
 Run it with one BLAS thread (``OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1``): a BLAS
 thread pool that spins counts in the process's CPU time.  Floor: the loop step at
@@ -24,17 +26,110 @@ by side in one run; the load average is printed with them.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import time
+from collections import defaultdict
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
+import vmj.estimation._kernel_one as kernel_one
+import vmj.servo.sources as sources
+from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.estimation.neighbours import GrowingIndex
+from vmj.servo.frame import FrameLoop
+from vmj.servo.law import ControlLaw
+from vmj.servo.log import RunLog
 from vmj.servo.loop import servo, single_threaded_kernels
 from vmj.servo.options import ServoOptions
 from vmj.servo.sources import make_jacobian_source
+from vmj.servo.stepper import Stepper
 from vmj.sim.babble import CollectOptions, collect
 from vmj.sim.scene import build_scene
+
+#: the parts of a frame: (label, owner, attribute); a frame's CPU less their sum is the rest
+PARTS: list[tuple[str, Any, str]] = [
+    ("observe (geometric source at the new pose)", Stepper, "_put"),
+    ("judge the frame, start its log row", FrameLoop, "see"),
+    ("divergence test", FrameLoop, "diverging"),
+    ("neighbour search (k-d tree, canonical distances)", GrowingIndex, "ranked"),
+    ("k nearest + IRLS + finish (one compiled call)", kernel_one, "estimate"),
+    ("estimate: the rest of predict_one", sources, "predict_one"),
+    ("memory append (partial_fit)", LocalJacobianEstimator, "partial_fit"),
+    ("source: the rest of its step", sources.MemorySource, "step"),
+    ("control law (SVD, damping, clamp, limits)", ControlLaw, "command"),
+    ("log the command", RunLog, "command"),
+]
+#: a part that contains others: its own time is its total less theirs
+INSIDE = {
+    PARTS[5][0]: (PARTS[3][0], PARTS[4][0]),  # predict_one: the search, the compiled call
+    PARTS[7][0]: (PARTS[5][0], PARTS[6][0]),  # the source's step: predict_one, the append
+}
+
+
+@contextmanager
+def _timed_parts() -> Iterator[dict[str, float]]:
+    """CPU seconds of each of :data:`PARTS` inside the loop (not its start), by wrapping."""
+    spent: dict[str, float] = defaultdict(float)
+    inside = [False]
+    saved = [
+        (owner, name, getattr(owner, name)) for _, owner, name in [*PARTS, ("", Stepper, "run")]
+    ]
+
+    def wrap(label: str, f: Callable[..., Any]) -> Callable[..., Any]:
+        @functools.wraps(f)
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            if not inside[0]:
+                return f(*args, **kwargs)
+            t = time.process_time()
+            try:
+                return f(*args, **kwargs)
+            finally:
+                spent[label] += time.process_time() - t
+
+        return timed
+
+    def run(self: Stepper, *args: Any) -> Any:
+        inside[0] = True
+        t = time.process_time()
+        try:
+            return saved[-1][2](self, *args)
+        finally:
+            inside[0] = False
+            spent["frame"] += time.process_time() - t
+
+    for (label, owner, name), (_, _, f) in zip(PARTS, saved, strict=False):
+        setattr(owner, name, wrap(label, f))
+    Stepper.run = run  # type: ignore[method-assign,assignment]
+    try:
+        yield spent
+    finally:
+        for owner, name, f in saved:
+            setattr(owner, name, f)
+
+
+def _parts_table(scene, base, memory, seeds) -> None:  # type: ignore[no-untyped-def]
+    """The table of a frame's parts (CPU ms a frame) over one run of each seed."""
+    frames = 0
+    with _timed_parts() as spent:
+        for seed in seeds:
+            frames += len(servo(scene, replace(base, seed=seed), memory=memory).log["step"])
+    own = dict(spent)
+    for outer, inner in INSIDE.items():
+        own[outer] = spent[outer] - sum(spent[i] for i in inner)
+    total = spent["frame"]
+    print(f"\nparts of a frame, CPU ms a frame over {frames} frames (wrapped calls):")
+    print("| part | ms | share |\n|---|---:|---:|")
+    for label, _, _ in PARTS:
+        print(f"| {label} | {1e3 * own[label] / frames:.3f} | {own[label] / total:.0%} |")
+    rest = total - sum(own[label] for label, _, _ in PARTS)
+    print(f"| the loop's own (stepper, estimator view, glue) | {1e3 * rest / frames:.3f} | "
+          f"{rest / total:.0%} |")  # fmt: skip
+    print(f"| **the frame** | **{1e3 * total / frames:.3f}** | 100% |")
 
 
 def _estimator_alone(scene, opts, memory, log) -> tuple[float, float]:  # type: ignore[no-untyped-def]
@@ -70,6 +165,7 @@ def main() -> None:
     ap.add_argument("--memory", type=int, default=100_000)
     ap.add_argument("--legs", type=int, default=10)
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--parts", action="store_true", help="also time the parts of a frame")
     args = ap.parse_args()
     scene = build_scene(robot="panda")
     t0 = time.perf_counter()
@@ -101,6 +197,8 @@ def main() -> None:
         f"loop / estimator (CPU) {m[1] / m[5]:.2f}x; the rest of the loop {m[1] - m[5]:.3f} ms "
         f"CPU; floor <= 1 ms (CPU): {'met' if m[1] <= 1.0 else 'NOT met'}"
     )
+    if args.parts:
+        _parts_table(scene, base, memory, [100 + run for run in range(args.runs)])
     load1 = os.getloadavg()
     print(
         f"load average (1 min) {load0[0]:.2f} at the start, {load1[0]:.2f} at the end, "

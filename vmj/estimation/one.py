@@ -25,7 +25,7 @@ import numpy as np
 from vmj._types import Array, IntArray
 from vmj.estimation._sklearn import as_rows
 from vmj.estimation.config import IrlsConfig, LoopOut
-from vmj.estimation.estimator import LocalJacobianEstimator
+from vmj.estimation.estimator import LocalJacobianEstimator, _param_names
 from vmj.estimation.result import Fit
 from vmj.estimation.scale import SCALES
 from vmj.estimation.starts import STARTS, WARM
@@ -42,6 +42,8 @@ class _Plan(NamedTuple):
     cold: Any
     warm: Any
     finish: tuple[float, float, IntArray]
+    #: the start's given weights, scale and flags, and the J0 of no J0 (read, never written)
+    given: tuple[Array, Array, IntArray, Array]
 
 
 def _kernel_cfg(cfg: IrlsConfig, start_code: int, n_features: int) -> Any:
@@ -73,11 +75,15 @@ def _plan(est: LocalJacobianEstimator) -> _Plan | None:
     M = est.n_features_
     finish = (cfg.norm.inlier_weight(), float(cfg.cond_limit), _kernel_one.PRECEDENCE_CODES)
     k = int(est.k)
-    return _Plan(k, _kernel_cfg(cfg, cold, M), _kernel_cfg(cfg, WARM.kernel_code, M), finish)
+    given = (np.zeros((1, 1, 1)), np.full((1, 1), np.nan), np.zeros((1, 1), np.int64),
+             np.zeros((1, 1, 1)))  # fmt: skip
+    cfgs = (_kernel_cfg(cfg, cold, M), _kernel_cfg(cfg, WARM.kernel_code, M))
+    return _Plan(k, *cfgs, finish, given)
 
 
 def _key(est: LocalJacobianEstimator) -> tuple[Any, ...]:
-    return tuple(getattr(est, name) for name in est.get_params())
+    """The parameters' values (what the plan was made from)."""
+    return tuple([getattr(est, name) for name in _param_names(type(est))])
 
 
 def predict_one(est: LocalJacobianEstimator, q: Array, s: Array, J0: Array | None = None) -> Fit:
@@ -107,9 +113,9 @@ def predict_one(est: LocalJacobianEstimator, q: Array, s: Array, J0: Array | Non
     cand, dist = index.ranked(q_c, K, True)
     idx = np.empty((1, K), dtype=np.int64)
     out = _outputs(M, N, K)
-    J0a = np.zeros((1, 1, 1)) if J0b is None else np.ascontiguousarray(J0b)
-    start = (np.zeros((1, 1, 1)), np.full((1, 1), np.nan), np.zeros((1, 1), np.int64), J0a,
-             J0b is not None)  # fmt: skip
+    w0, sig0, flags0, none = plan.given
+    J0a = none if J0b is None else np.ascontiguousarray(J0b)
+    start = (w0, sig0, flags0, J0a, J0b is not None)
     mem = (index.data, est.memory_s_, q_c, s_c, idx)
     cfg = plan.cold if J0b is None else plan.warm
     outs = tuple(out)
