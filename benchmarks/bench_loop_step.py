@@ -8,13 +8,16 @@ times (the arm put back at the start after each convergence) and reports per fra
 
 - the loop: everything one frame does (observe with the geometric source, judge,
   estimate, control with the default law --damping auto, log): wall clock from the
-  loop's own timer, and CPU time of the process (the run less a run of 0 steps: the
-  set-up);
+  loop's own timer, and the CPU time of the process while the loop runs (its frames
+  only: the set-up, the memory's k-d tree, the first estimate are before it);
 - the estimator alone: the same memory source stepped through the same (q, s) stream
   outside the loop, in the same process and run (wall and CPU);
 - the loop with --damping 0 (the pseudo-inverse law), the same seeds;
 - with ``--parts``, one more run of each seed that times the parts of a frame (CPU,
   each call wrapped: about a microsecond a call more) and prints them as a table.
+
+The script runs on an older checkout too (``PYTHONPATH=OLD``: the same figures of that
+code; ``--parts`` needs this one's modules), to compare two versions in one sitting.
 
 Run it with one BLAS thread (``OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1``): a BLAS
 thread pool that spins counts in the process's CPU time.  Floor: the loop step at
@@ -37,7 +40,6 @@ from typing import Any
 
 import numpy as np
 
-import vmj.estimation._kernel_one as kernel_one
 import vmj.servo.sources as sources
 from vmj.estimation.estimator import LocalJacobianEstimator
 from vmj.estimation.neighbours import GrowingIndex
@@ -52,12 +54,13 @@ from vmj.sim.babble import CollectOptions, collect
 from vmj.sim.scene import build_scene
 
 #: the parts of a frame: (label, owner, attribute); a frame's CPU less their sum is the rest
+#: (the compiled call's owner, vmj.estimation._kernel_one, is filled in by _parts_table)
 PARTS: list[tuple[str, Any, str]] = [
     ("observe (geometric source at the new pose)", Stepper, "_put"),
     ("judge the frame, start its log row", FrameLoop, "see"),
     ("divergence test", FrameLoop, "diverging"),
     ("neighbour search (k-d tree, canonical distances)", GrowingIndex, "ranked"),
-    ("k nearest + IRLS + finish (one compiled call)", kernel_one, "estimate"),
+    ("k nearest + IRLS + finish (one compiled call)", None, "estimate"),
     ("estimate: the rest of predict_one", sources, "predict_one"),
     ("memory append (partial_fit)", LocalJacobianEstimator, "partial_fit"),
     ("source: the rest of its step", sources.MemorySource, "step"),
@@ -72,12 +75,13 @@ INSIDE = {
 
 
 @contextmanager
-def _timed_parts() -> Iterator[dict[str, float]]:
-    """CPU seconds of each of :data:`PARTS` inside the loop (not its start), by wrapping."""
+def _timed_parts(parts: list[tuple[str, Any, str]]) -> Iterator[dict[str, float]]:
+    """CPU seconds of each of ``parts`` inside the loop (not its start), by wrapping, and
+    of the loop itself (``"frame"``)."""
     spent: dict[str, float] = defaultdict(float)
     inside = [False]
     saved = [
-        (owner, name, getattr(owner, name)) for _, owner, name in [*PARTS, ("", Stepper, "run")]
+        (owner, name, getattr(owner, name)) for _, owner, name in [*parts, ("", Stepper, "run")]
     ]
 
     def wrap(label: str, f: Callable[..., Any]) -> Callable[..., Any]:
@@ -102,7 +106,7 @@ def _timed_parts() -> Iterator[dict[str, float]]:
             inside[0] = False
             spent["frame"] += time.process_time() - t
 
-    for (label, owner, name), (_, _, f) in zip(PARTS, saved, strict=False):
+    for (label, owner, name), (_, _, f) in zip(parts, saved, strict=False):
         setattr(owner, name, wrap(label, f))
     Stepper.run = run  # type: ignore[method-assign,assignment]
     try:
@@ -114,8 +118,11 @@ def _timed_parts() -> Iterator[dict[str, float]]:
 
 def _parts_table(scene, base, memory, seeds) -> None:  # type: ignore[no-untyped-def]
     """The table of a frame's parts (CPU ms a frame) over one run of each seed."""
+    from vmj.estimation import _kernel_one
+
+    parts = [(label, _kernel_one if owner is None else owner, name) for label, owner, name in PARTS]
     frames = 0
-    with _timed_parts() as spent:
+    with _timed_parts(parts) as spent:
         for seed in seeds:
             frames += len(servo(scene, replace(base, seed=seed), memory=memory).log["step"])
     own = dict(spent)
@@ -150,12 +157,9 @@ def _estimator_alone(scene, opts, memory, log) -> tuple[float, float]:  # type: 
 
 def _loop(scene, opts, memory) -> tuple[float, float, int, float]:  # type: ignore[no-untyped-def]
     """(wall, CPU) ms a frame of the loop, its frames, the estimator's wall ms a step."""
-    c0 = time.process_time()
-    servo(scene, replace(opts, steps=0), memory=memory)
-    setup = time.process_time() - c0
-    c0 = time.process_time()
-    r = servo(scene, opts, memory=memory)
-    cpu = time.process_time() - c0 - setup
+    with _timed_parts([]) as spent:
+        r = servo(scene, opts, memory=memory)
+    cpu = spent["frame"]
     n = len(r.log["step"])
     return 1e3 * r.timing["loop_s"] / n, 1e3 * cpu / n, n, r.timing["estimator_ms_per_step"]
 
