@@ -32,6 +32,7 @@ NEEDS_EXTRA = {
     "vmj.estimation._kernel_solve",
     "vmj.estimation._kernel_block",
     "vmj.estimation._kernel_search",
+    "vmj.estimation._kernel_one",
 }
 
 
