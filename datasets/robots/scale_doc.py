@@ -130,8 +130,67 @@ def _side_by_side(rows: list[dict[str, Any]], robot: str) -> list[str]:
     return out
 
 
+def _damping_summary(rows: list[dict[str, Any]]) -> list[str]:
+    """Per preset: the cells where damped least squares moves the success by 10 points or
+    more, either way, and the largest such move."""
+    out = []
+    same = ("task", "camera", "condition", "estimator")
+    for robot in ROBOTS:
+        auto = [r for r in rows if r["robot"] == robot and r["damping"] == "auto"
+                and r["limits"] == "velocity"]  # fmt: skip
+        pairs = []
+        for a in auto:
+            z = [r for r in rows if r["robot"] == robot and r["damping"] == "0"
+                 and r["limits"] == "velocity" and all(r[k] == a[k] for k in same)]  # fmt: skip
+            if z:
+                pairs.append((a, z[0]))
+        if not pairs:
+            continue
+        up = [(a, z) for a, z in pairs if a["rate"] - z["rate"] >= 0.1]
+        down = [(a, z) for a, z in pairs if z["rate"] - a["rate"] >= 0.1]
+        line = (
+            f"- {robot}: of {len(pairs)} cells, damped least squares raises the success by 10 "
+            f"points or more in {len(up)} and lowers it by as much in {len(down)}"
+        )
+        if up or down:
+            a, z = max(up + down, key=lambda p: abs(p[0]["rate"] - p[1]["rate"]))
+            line += (
+                f"; the largest change: {a['task']} ({a['camera']}, {a['condition']}), "
+                f"{a['estimator']}: {100 * z['rate']:.0f} % with the pseudo-inverse, "
+                f"{100 * a['rate']:.0f} % damped"
+            )
+        out.append(line + ".")
+    return out
+
+
+def _mistracking_summary(rows: list[dict[str, Any]]) -> list[str]:
+    """Per estimator, over every preset, camera and task (damped): the median success
+    clean and with 20 % live mistracking."""
+    out = []
+    cells = [r for r in rows if r["damping"] == "auto" and r["limits"] == "velocity"]
+    for est in dict.fromkeys(r["estimator"] for r in cells):
+        clean = [r["rate"] for r in cells if r["estimator"] == est and r["condition"] == "none"]
+        bad = [r["rate"] for r in cells if r["estimator"] == est and r["condition"] != "none"]
+        if clean and bad:
+            out.append(
+                f"- {est}: median success {100 * float(np.median(clean)):.0f} % clean, "
+                f"{100 * float(np.median(bad)):.0f} % with 20 % live mistracking "
+                f"({len(clean)} and {len(bad)} cells)."
+            )
+    return out
+
+
 def _full_sections(rows: list[dict[str, Any]]) -> list[str]:
-    out: list[str] = []
+    out: list[str] = [
+        "## Damped least squares against the pseudo-inverse",
+        "",
+        *_damping_summary(rows),
+        "",
+        "## Clean against 20 % live mistracking (damped)",
+        "",
+        *_mistracking_summary(rows),
+        "",
+    ]
     for robot in ROBOTS:
         if any(r["robot"] == robot for r in rows):
             out += [f"## {robot}", "", *_side_by_side(rows, robot), ""]
