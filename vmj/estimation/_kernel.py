@@ -17,7 +17,7 @@ kernel starts (a norm added without a branch here runs on numpy only).
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import NamedTuple, TypeAlias
 
 import numpy as np
 from numba import njit, prange
@@ -34,6 +34,12 @@ from vmj.estimation.result import (
     F_NON_FINITE,
 )
 from vmj.estimation.scale import SCALES
+
+#: the kernels' argument tuples (annotations only: numba reads none of them)
+ProbArgs: TypeAlias = tuple[Array, Array, NDArray[np.bool_], NDArray[np.bool_]]
+MemArgs: TypeAlias = tuple[Array, Array, Array, Array, NDArray[np.int64]]
+StartArgs: TypeAlias = tuple[Array, Array, NDArray[np.int64], Array, bool]
+OutArgs: TypeAlias = tuple[Array, Array, Array, Array, Array, Array, Array, Array]
 
 __all__ = ["KERNEL_CODES", "Memory", "run", "weights"]
 
@@ -70,8 +76,8 @@ class Memory(NamedTuple):
 
 @njit(cache=True)
 def _gather(
-    prob: tuple[Array, Array, NDArray[np.bool_], NDArray[np.bool_]],
-    mem: tuple[Array, Array, Array, Array, NDArray[np.int64]],
+    prob: ProbArgs,
+    mem: MemArgs,
     by_ref: bool,
     b: int,
     Qb: Array,
@@ -109,12 +115,12 @@ def _gather(
 
 @njit(cache=True, parallel=True)
 def _kernel(
-    prob: tuple[Array, Array, NDArray[np.bool_], NDArray[np.bool_]],
-    mem: tuple[Array, Array, Array, Array, NDArray[np.int64]],
+    prob: ProbArgs,
+    mem: MemArgs,
     by_ref: bool,
-    start: tuple[Array, Array, NDArray[np.int64], Array, bool],
+    start: StartArgs,
     cfg: Cfg,
-    out: tuple[Array, Array, Array, Array, Array, Array, Array, Array],
+    out: OutArgs,
 ) -> None:  # pragma: no cover - compiled
     for b in prange(prob[2].shape[0]):
         query(prob, mem, by_ref, start, cfg, out, b)
@@ -122,12 +128,12 @@ def _kernel(
 
 @njit(cache=True)
 def query(
-    prob: tuple[Array, Array, NDArray[np.bool_], NDArray[np.bool_]],
-    mem: tuple[Array, Array, Array, Array, NDArray[np.int64]],
+    prob: ProbArgs,
+    mem: MemArgs,
     by_ref: bool,
-    start: tuple[Array, Array, NDArray[np.int64], Array, bool],
+    start: StartArgs,
     cfg: Cfg,
-    out: tuple[Array, Array, Array, Array, Array, Array, Array, Array],
+    out: OutArgs,
     b: int,
 ) -> None:  # pragma: no cover - compiled
     """Query ``b`` of :func:`_kernel`: its blocks' starts and loops into ``out``'s row ``b``

@@ -15,7 +15,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from vmj._types import Array
-from vmj.estimation._kernel import query
+from vmj.estimation._kernel import MemArgs, OutArgs, StartArgs, query
 from vmj.estimation._kernel_block import Cfg
 from vmj.estimation.result import (
     F_ILL_CONDITIONED,
@@ -58,10 +58,10 @@ def _nearest(cand: NDArray[np.int64], dist: Array, k: int, idx: NDArray[np.int64
 def estimate(
     cand: NDArray[np.int64],
     dist: Array,
-    mem: tuple[Array, Array, Array, Array, NDArray[np.int64]],
-    start: tuple[Array, Array, NDArray[np.int64], Array, bool],
+    mem: MemArgs,
+    start: StartArgs,
     cfg: Cfg,
-    out: tuple[Array, Array, Array, Array, Array, Array, Array, Array],
+    out: OutArgs,
     finish: tuple[float, float, NDArray[np.int64]],
 ) -> tuple[int, int, int]:  # pragma: no cover - compiled
     """One query: its neighbours (into ``mem``'s ``idx`` ``(1, K)``), the IRLS loop (into
