@@ -331,14 +331,21 @@ def test_ctrl_c_during_a_long_estimate_exits_130_without_a_crash(
 
     assert vmj("collect", "--n", 300, "--seed", 1, "-o", tmp_path / "m.parquet", "-q").code == 0
     assert vmj("collect", "--n", 200_000, "--seed", 2, "-o", tmp_path / "q.parquet", "-q").code == 0
-    # the command line's own process, saying when its imports are done (an interrupt
-    # inside a third-party import is that library's to handle)
-    script = (
-        "import signal, sys; from vmj.cli import main; "
-        "print('ready', signal.getsignal(signal.SIGINT) is signal.default_int_handler, "
-        "file=sys.stderr, flush=True)"
-    )
-    argv = [sys.executable, "-c", f"{script}; sys.exit(main())", "estimate", "m.parquet",
+    # the command line's own process, saying from inside main's guard (main calls _main
+    # there) that it runs, so that the first signal may come at once: the interpreter looks
+    # for a signal as it enters a function, before main's first statement can guard it
+    script = "\n".join([
+        "import importlib, signal, sys",
+        "cli = importlib.import_module('vmj.cli.app')",
+        "inner = cli._main",
+        "def ready(argv):",
+        "    print('ready', signal.getsignal(signal.SIGINT) is signal.default_int_handler,",
+        "          file=sys.stderr, flush=True)",
+        "    return inner(argv)",
+        "cli._main = ready",
+        "sys.exit(cli.main())",
+    ])  # fmt: skip
+    argv = [sys.executable, "-c", script, "estimate", "m.parquet",
             "--queries", "q.parquet", "--k", "50", "-o", "r.parquet"]  # fmt: skip
     codes = []
     for run in range(INTERRUPT_RUNS):
@@ -346,10 +353,7 @@ def test_ctrl_c_during_a_long_estimate_exits_130_without_a_crash(
             argv, cwd=tmp_path, stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint
         )
         assert proc.stderr is not None and proc.stderr.readline() == "ready True\n"
-        # from reading the files through the search into the fits; not at once: the
-        # interpreter looks for a signal as it enters main, before main's first
-        # statement (its guard) runs, and no Python code can guard that instant
-        time.sleep(0.05 + 0.25 * run)
+        time.sleep(0.25 * run)  # from the start-up through the search into the fits
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)
         codes.append(proc.returncode)
