@@ -320,8 +320,9 @@ class GrowingIndex:
         (an exhaustive search's padding: row -1 at distance inf)."""
         idx = self._candidates(q_c, k, compiled)
         dist = _dist(q_c, self._data, np.maximum(idx, 0))
-        if self._tree_ is None:  # an exhaustive search's candidates, padded with -1
-            dist[idx < 0] = np.inf  # never among the k nearest
+        pad = idx < 0  # an exhaustive search's padding: never among the k nearest
+        if pad.any():
+            dist[pad] = np.inf
         return idx, dist
 
     def radius(self, q_c: Array, r: float, max_k: int | None = None) -> tuple[IntArray, BoolArray]:

@@ -7,6 +7,8 @@ with ``theta_i = q_i + offset_i``.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from vmj._types import Array
@@ -19,6 +21,7 @@ __all__ = [
     "matrix_to_rpy",
     "rpy_matrix",
     "transform",
+    "transform_cached",
 ]
 
 
@@ -90,6 +93,18 @@ def transform(xyz: tuple[float, float, float], rpy: tuple[float, float, float]) 
     T[:3, :3] = rpy_matrix(*rpy)
     T[:3, 3] = xyz
     return T
+
+
+def transform_cached(xyz: tuple[float, float, float], rpy: tuple[float, float, float]) -> Array:
+    """:func:`transform`, a copy of the one computed first for the same bits of ``xyz`` and
+    ``rpy`` (the last 64 kept: a camera mount, asked for at every step)."""
+    return _transform_of(np.asarray([*xyz, *rpy], dtype=np.float64).tobytes()).copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _transform_of(key: bytes) -> Array:
+    v = np.frombuffer(key)  # by the bytes: 0.0 and -0.0 are two keys
+    return transform((v[0], v[1], v[2]), (v[3], v[4], v[5]))
 
 
 def matrix_to_rpy(R: Array) -> tuple[float, float, float]:

@@ -21,7 +21,7 @@ from vmj._types import Array
 from vmj.errors import ParameterError, VmjError
 from vmj.params import Interval, OneOf, Table, validate
 from vmj.sim.camera import LENS_CONSTRAINTS, distortion_monotone, lens_distortion
-from vmj.sim.kinematics import matrix_to_rpy, transform
+from vmj.sim.kinematics import matrix_to_rpy, transform, transform_cached
 from vmj.sim.robot import Arm
 from vmj.sim.robots import DEFAULT_ROBOT, PRESETS, RobotPreset, robot_preset
 
@@ -162,17 +162,6 @@ class Markers:
         }
 
 
-_MOUNTS: dict[bytes, Array] = {}
-
-
-def _mount(xyz: tuple[float, float, float], rpy: tuple[float, float, float]) -> Array:
-    """:func:`transform` of a camera mount (a copy of the one computed first, by its bytes)."""
-    key = np.asarray(xyz, dtype=np.float64).tobytes() + np.asarray(rpy, dtype=np.float64).tobytes()
-    if key not in _MOUNTS:
-        _MOUNTS[key] = transform(xyz, rpy)
-    return _MOUNTS[key].copy()
-
-
 @dataclass(frozen=True)
 class Scene:
     """A robot (no default: :func:`build_scene` makes one from a preset), its camera,
@@ -212,14 +201,14 @@ class Scene:
         """The camera in the tool frame (eye-in-hand only)."""
         if self.camera != "hand":
             raise VmjError("an eye-to-hand camera is not mounted on the tool")
-        return _mount(self.mount_xyz, self.mount_rpy)
+        return transform_cached(self.mount_xyz, self.mount_rpy)
 
     @property
     def T_world_cam(self) -> Array:
         """The camera in the world (eye-to-hand only)."""
         if self.camera != "world":
             raise VmjError("an eye-in-hand camera moves with the tool")
-        return _mount(self.mount_xyz, self.mount_rpy)
+        return transform_cached(self.mount_xyz, self.mount_rpy)
 
     @property
     def n_joints(self) -> int:
