@@ -124,7 +124,9 @@ def test_estimator_options_reach_the_run(
         (["--nominal", "0,0.6"], "--nominal must be 4 finite values"),
         (["--backend", "gpu"], "Invalid value for '--backend'"),
         (["--source", "radar"], "Invalid value for '--source'"),
-        (["--model", "auto"], "Invalid value for '--model'"),
+        (["--model", "magic"], "Invalid value for '--model'"),
+        (["--model", "auto"], "model=auto chooses the local model on the starting memory, and "
+                              "this run has none"),
     ],
 )  # fmt: skip
 def test_errors_are_one_line(tmp_path: Path, vmj: RunVmj, args: list[object], line: str) -> None:

@@ -105,7 +105,7 @@ BAD: dict[str, tuple[Any, str]] = {
     "control_scale_px": (0.0, "a finite number > 0"),
     "reset_at": (-5, "an integer in [0, 1000000]"),
     "weighting": ("row", "one of pair, marker, feature"),
-    "model": ("auto", "one of linear, affine, quadratic, cubic"),
+    "model": ("magic", "one of linear, affine, quadratic, cubic, auto"),
     "tracker": ("sift", "one of detect, dot, template, klt"),
     "track_window": (1, "an integer in [3, 1001]"),
     "track_patch": (2, "an integer in [3, 201]"),

@@ -86,12 +86,10 @@ BackendOption = Annotated[
 ]
 if TYPE_CHECKING:
     _Model = str
-    _FixedModel = str
 else:
-    from vmj.estimation.models import MODEL_CHOICES, MODELS
+    from vmj.estimation.models import MODEL_CHOICES
 
     _Model = Literal[MODEL_CHOICES]
-    _FixedModel = Literal[tuple(MODELS)]
 #: ``--model``: the local model of the memory estimator (vmj.estimation.models)
 ModelOption = Annotated[
     _Model,
@@ -103,10 +101,11 @@ ModelOption = Annotated[
 ]
 #: ``--model`` of the closed loop (one model for the whole run)
 ServoModelOption = Annotated[
-    _FixedModel,
+    _Model,
     typer.Option(
         "--model",
-        help="Local model of the memory estimator: linear (the paper), affine, quadratic, cubic.",
+        help="Local model of the memory estimator: linear (the paper), affine, quadratic, "
+        "cubic; auto: chosen once on the starting memory with K (as vmj estimate's).",
     ),
 ]
 NoisePx = Annotated[float, typer.Option("--noise-px", help="Gaussian pixel noise (std, px).")]

@@ -66,6 +66,7 @@ from vmj.sim.scene import Scene, build_scene, lens_distortion
 
 if TYPE_CHECKING:
     from vmj._types import Array
+    from vmj.estimation.kselect import KChoice
     from vmj.servo.scenarios import Scenario
 
 __all__ = ["app", "servo_stats_command"]
@@ -272,7 +273,13 @@ def _run(
     recipe gives the memory; ``arm``: the robot and camera of the scene.
     """
     from vmj.data import io
-    from vmj.servo.stats import markdown_table, run_stats, summarise, trial_columns
+    from vmj.servo.stats import (
+        choose_models,
+        markdown_table,
+        run_stats,
+        summarise,
+        trial_columns,
+    )
 
     memory, memory_n, memory_half_width = given_memory
     sc, recipe = scenario
@@ -287,8 +294,9 @@ def _run(
     t0 = time.perf_counter()
     if any(e.startswith("irls-") for e in opts.estimators):
         kernel_note(opts.base.backend, 0, online=True, quiet=quiet)
+    models = choose_models(scene, mem, opts)
     with progress_bar("servo-stats", total, enabled=not quiet) as advance:
-        results = run_stats(scene, mem, opts, progress=advance, task=task)
+        results = run_stats(scene, mem, opts, progress=advance, task=task, models=models)
     dt = time.perf_counter() - t0
     rows = summarise(results)
     step = {
@@ -301,6 +309,8 @@ def _run(
     }
     if sc is not None:
         step["scenario"], step["task"] = sc.name, task
+    if models:
+        step["model_auto"] = {e: c.to_dict() for e, c in models.items()}
     columns = trial_columns(results, scene.n_joints)
     text = markdown_table(rows, legs=opts.base.n_legs)
     if table is None:
@@ -308,7 +318,7 @@ def _run(
     else:
         with io.atomic_paths([output, table]) as (tmp_out, tmp_table):  # both or neither
             io.write_table(tmp_out, columns, io.provenance(step, parents))
-            tmp_table.write_text(_header(opts, memory, memory_n) + text)
+            tmp_table.write_text(_header(opts, memory, memory_n, models) + text)
     info(text.rstrip("\n"), quiet)
     info(
         f"wrote {output} ({len(results)} trials, {dt:.1f} s)" + (f" and {table}" if table else ""),
@@ -339,7 +349,9 @@ def _memory(
     return (data["q"], data["s"]), inputs, []
 
 
-def _header(opts: StatsOptions, memory: Path | None, memory_n: int) -> str:
+def _header(
+    opts: StatsOptions, memory: Path | None, memory_n: int, models: dict[str, KChoice]
+) -> str:
     """The heading of the Markdown table: what was run, and the command line."""
     from vmj.data import io
 
@@ -363,9 +375,18 @@ def _header(opts: StatsOptions, memory: Path | None, memory_n: int) -> str:
         f"drawn from the babbling region; {mem_text}; K = {so.k}, gain {so.gain}, "
         f"clamp {so.max_step} rad/step, damping {so.damping}, "
         f"converged below {so.threshold_px} px, at most {so.steps} steps"
-        f"{legs}. The interval is the 95 % Wilson score interval of the success rate; "
+        f"{legs}.{_chosen(models, so.k)} The interval is the 95 % Wilson score interval "
+        "of the success rate; "
         "median frames over the converged trials (every camera frame, the probing frames "
         "of Broyden, RLS and an empty memory included). Conditions: memory outliers KIND:F@T "
         "corrupt what the estimator stores, live:KIND:F@T what the controller sees.\n\n"
         f"Produced by: `{shlex.join(io.command_line())}`\n\n"
     )
+
+
+def _chosen(models: dict[str, KChoice], k: int) -> str:
+    """What ``--model auto`` chose, estimator by estimator ("" when the model was given)."""
+    if not models:
+        return ""
+    picks = ", ".join(f"{e} {c.model}" for e, c in models.items())
+    return f" Model auto, chosen on the starting memory with K = {k}: {picks}."

@@ -138,7 +138,8 @@ def select_k(
     replaced).  With ``params["model"] == "auto"`` the model is chosen with K, among
     :data:`AUTO_MODELS` (each with its :func:`candidates`); ``ks`` fixes the K tried
     instead (the model alone is chosen).  Raises :class:`VmjError` when the memory is
-    too small for any candidate.
+    too small for any candidate (or, with ``ks``, for the largest K and the held-out
+    pairs).
     """
     P, N = mem_q.shape
     check_auto(N, P)
@@ -151,9 +152,15 @@ def select_k(
             f"no k of {list(ks or ())} fits the {models[0]} model: it has "
             f"{MODELS[models[0]].n_unknowns(N)} unknowns for N={N} joints"
         )
+    width = max(max(g) for g in grid.values()) + HELD_OUT + 1
+    if width > P:
+        raise VmjError(
+            f"choosing with k={width - HELD_OUT - 1} holds out {HELD_OUT} neighbours and the "
+            f"validation pair itself: it needs a memory of at least {width} pairs; this one "
+            f"has P={P}"
+        )
     rng = np.random.default_rng(seed)
     v = np.sort(rng.choice(P, size=min(VALIDATION, P), replace=False))
-    width = max(max(g) for g in grid.values()) + HELD_OUT + 1
     base: dict[str, Any] = params | {"k": width, "radius": None, "model": models[0]}
     est = LocalJacobianEstimator(**base).fit(mem_q, mem_s)
     idx, _ = est.neighbours(mem_q[v])

@@ -18,6 +18,10 @@ and a summary.  See ``docs/servo.md`` for the full definitions; in short:
 - Small memories: with fewer than ``N + 1`` pairs the loop first makes ``2N``
   orthogonal probing motions about the start and stores them (with the start) in
   the memory; it then always uses ``k_eff = min(k, P)`` neighbours.
+- ``model="auto"``: the memory estimator's local model is chosen once, on the starting
+  memory, by the held-out loss of ``vmj estimate --model auto`` for the run's ``k``
+  (:func:`vmj.servo.sources.choose_model`); the summary records it (``model``,
+  ``model_choice``).
 - Memory outliers (``outliers``: ``occlusion:F@T``, ``mistracking:F@T``, ...) corrupt
   only what the estimator stores: at step ``T`` a fraction ``F`` of the memory, and
   from then on each new pair with probability ``F``.
@@ -64,7 +68,12 @@ from vmj.servo.observe import (
 )
 from vmj.servo.options import ServoOptions, parse_outliers
 from vmj.servo.poses import start_and_goal
-from vmj.servo.sources import JacobianSource, check_memory, make_jacobian_source
+from vmj.servo.sources import (
+    JacobianSource,
+    check_memory,
+    choose_model,
+    make_jacobian_source,
+)
 from vmj.servo.stepper import Stepper
 from vmj.servo.tasks import MovingGoalStepper
 from vmj.sim.scene import Scene
@@ -197,6 +206,9 @@ def servo(
     rng_pose, rng_noise, rng_outlier, rng_measure = (np.random.default_rng(x) for x in ss.spawn(4))
     q0, q_goal = start_and_goal(scene, start, goal, rng_pose, goal_taught=s_goal is None)
     memory = check_memory(memory, N, M)
+    choice = None
+    if jacobian_source is None:
+        opts, estimator, choice = choose_model(opts, memory, estimator)
     source = (
         jacobian_source
         if jacobian_source is not None
@@ -228,6 +240,9 @@ def servo(
         n_probe = source.start(q0, loop.s, lambda rows: observe(rows)[0])
         status = loop.run(progress)
     result = _result(scene, loop, status, q_goal, n_probe)
+    if choice is not None:  # model=auto: the model chosen on the starting memory
+        result.summary["model"] = opts.model
+        result.summary["model_choice"] = choice.to_dict()
     if isinstance(raw, LiveTracker):
         result.summary["tracker"] = opts.tracker
         result.summary["natural_outliers"] = raw.natural_outliers()

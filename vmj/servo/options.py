@@ -18,6 +18,7 @@ from typing import Any, get_type_hints
 
 from vmj.data.outliers import CORRUPT_CONSTRAINTS, KINDS
 from vmj.errors import ParameterError
+from vmj.estimation.models import MODEL_CHOICES
 from vmj.estimation.norms import NORMS
 from vmj.estimation.params import ESTIMATOR_CONSTRAINTS, METHODS, check_k
 from vmj.params import SEED, InstanceOf, Interval, OneOf, Table, check, validate
@@ -182,7 +183,7 @@ SERVO_CONSTRAINTS: Table = {
     "control_scale_px": _POSITIVE,
     "reset_at": [Interval(int, 0, MAX_STEPS)],
     "weighting": ESTIMATOR_CONSTRAINTS["weighting"],
-    "model": ESTIMATOR_CONSTRAINTS["model"],
+    "model": [OneOf(*MODEL_CHOICES)],
     **LAW_CONSTRAINTS,
     "acceleration_limits": _FLAG,
     **FILTER_CONSTRAINTS,
@@ -234,7 +235,8 @@ class ServoOptions:
     control_scale_px: float = 1.0
     reset_at: int = 0
     weighting: str = "pair"
-    #: the memory estimator's local model (:data:`vmj.estimation.models.MODELS`)
+    #: the memory estimator's local model (:data:`vmj.estimation.models.MODELS`), or
+    #: ``auto``: chosen once on the starting memory (:func:`vmj.servo.sources.choose_model`)
     model: str = "linear"
     #: the control law's damping (:func:`vmj.servo.control.parse_damping`): ``auto``,
     #: ``0`` (the paper's pseudo-inverse) or a fixed ``mu`` (px/rad)

@@ -8,10 +8,14 @@
 - :class:`SecantSource`: Broyden or RLS (:mod:`vmj.servo.secant`) from an initial J
   measured by the same orthogonal motions.
 - :class:`AnalyticSource`: the simulator's exact Jacobian (the calibrated ceiling).
+
+``model="auto"`` (:func:`choose_model`): the memory estimator's local model is chosen once,
+on the memory the run starts from, before the loop's first step.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Protocol
 
 import numpy as np
@@ -21,6 +25,8 @@ from vmj._types import Array, BoolArray, FeatureMap
 from vmj.data.outliers import KINDS, corrupt_fraction, visible_from_features
 from vmj.errors import VmjError
 from vmj.estimation.estimator import LocalJacobianEstimator, method_norm
+from vmj.estimation.kselect import KChoice, select_k
+from vmj.estimation.models import AUTO
 from vmj.estimation.one import predict_one
 from vmj.estimation.params import check_k, resolve_backend
 from vmj.estimation.result import Fit
@@ -46,6 +52,7 @@ __all__ = [
     "OnlineSource",
     "SecantSource",
     "check_memory",
+    "choose_model",
     "clone",
     "make_jacobian_source",
     "memory_estimator",
@@ -118,7 +125,10 @@ def clone(estimator: LocalJacobianEstimator) -> LocalJacobianEstimator:
 
 def memory_estimator(opts: ServoOptions) -> LocalJacobianEstimator:
     """The memory estimator ``opts`` describes: the one place the loop's options become a
-    :class:`LocalJacobianEstimator` (the other parameters keep the estimator's defaults)."""
+    :class:`LocalJacobianEstimator` (the other parameters keep the estimator's defaults;
+    ``model="auto"`` must first be resolved by :func:`choose_model`)."""
+    if opts.model == AUTO:
+        raise VmjError("model=auto is chosen on the memory first (vmj.servo.sources.choose_model)")
     return LocalJacobianEstimator(
         opts.estimator,
         k=opts.k,
@@ -128,6 +138,34 @@ def memory_estimator(opts: ServoOptions) -> LocalJacobianEstimator:
         weighting=opts.weighting,
         model=opts.model,
     )
+
+
+def choose_model(
+    opts: ServoOptions,
+    memory: tuple[Array, Array] | None,
+    estimator: LocalJacobianEstimator | None = None,
+) -> tuple[ServoOptions, LocalJacobianEstimator | None, KChoice | None]:
+    """``model="auto"`` resolved: the options (and the given ``estimator``, cloned) with the
+    local model :func:`~vmj.estimation.kselect.select_k` chooses on ``memory`` for the
+    run's ``k`` (seed 0, as ``vmj estimate``), and the choice; unchanged, with None, when
+    the model is given or the source keeps no memory.  The choice is made once, on the
+    memory the run starts from (memory outliers injected at a step come after it).
+    Raises :class:`VmjError` without a memory, or with one too small to hold out.
+    """
+    if opts.model != AUTO or SOURCES[opts.estimator].kind != "memory":
+        return opts, estimator, None
+    local = memory_estimator(replace(opts, model="linear")) if estimator is None else estimator
+    k = int(local.k or 0)
+    if memory is None:
+        raise VmjError(
+            "model=auto chooses the local model on the starting memory, and this run has "
+            "none: give a memory, or a model (linear, affine, quadratic)"
+        )
+    params = local.get_params() | {"model": AUTO}
+    choice = select_k(params, memory[0], memory[1], ks=(k,))
+    model = str(choice.model)
+    chosen = None if estimator is None else clone(estimator).set_params(model=model)
+    return replace(opts, model=model), chosen, choice
 
 
 class MemorySource:

@@ -7,7 +7,8 @@ start/goal pairs (a paired comparison), and a trial's result does not depend on
 how many processes ran or in which order.
 
 The memory is shared: each trial starts from the same memory (copied) and grows
-its own copy during the run.
+its own copy during the run.  With ``model="auto"`` each memory estimator's local model
+is chosen once on it (:func:`choose_models`), and every trial runs with that model.
 """
 
 from __future__ import annotations
@@ -27,9 +28,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vmj._types import Array
+from vmj.estimation.kselect import KChoice
 from vmj.params import OneOf, check
 from vmj.servo.loop import servo
 from vmj.servo.options import STATUSES
+from vmj.servo.sources import check_memory, choose_model
 from vmj.servo.stats_options import (
     DEFAULT_CONDITIONS,
     DEFAULT_ESTIMATORS,
@@ -50,6 +53,7 @@ __all__ = [
     "OWN_POSES",
     "STATS_CONSTRAINTS",
     "StatsOptions",
+    "choose_models",
     "draw_trials",
     "markdown_table",
     "parse_conditions",
@@ -91,15 +95,33 @@ def draw_trials(scene: Scene, opts: StatsOptions, task: str) -> dict[int, Trial]
     }
 
 
+def choose_models(
+    scene: Scene, memory: tuple[Array, Array] | None, opts: StatsOptions
+) -> dict[str, KChoice]:
+    """``model="auto"``: each memory estimator's model, chosen once on the starting
+    ``memory`` (:func:`vmj.servo.sources.choose_model`); empty for a given model."""
+    if opts.base.model != "auto":
+        return {}
+    memory = check_memory(memory, scene.n_joints, scene.n_features)
+    out: dict[str, KChoice] = {}
+    for e in opts.estimators:
+        choice = choose_model(replace(opts.base, estimator=e), memory)[2]
+        if choice is not None:
+            out[e] = choice
+    return out
+
+
 def _init(
     scene: Scene,
     memory: tuple[Array, Array] | None,
     opts: StatsOptions,
     task: str = "default",
     trials: dict[int, Trial] | None = None,
+    models: dict[str, str] | None = None,
 ) -> None:
     _W["scene"], _W["memory"], _W["opts"], _W["task"] = scene, memory, opts, task
     _W["trials"] = trials if trials is not None else draw_trials(scene, opts, task)
+    _W["models"] = models or {}
 
 
 def _init_worker(
@@ -109,11 +131,12 @@ def _init_worker(
     opts: StatsOptions,
     task: str = "default",
     trials: dict[int, Trial] | None = None,
+    models: dict[str, str] | None = None,
 ) -> None:
     """A worker process: Ctrl-C is the parent's to handle, and it dies with the parent."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     end_with_parent(parent)
-    _init(scene, memory, opts, task, trials)
+    _init(scene, memory, opts, task, trials, models)
 
 
 def end_with_parent(parent: int) -> None:
@@ -146,9 +169,11 @@ def _run_task(task: Task) -> dict[str, Any]:
     opts: StatsOptions = _W["opts"]
     est, ci, control, trial = task
     cond = opts.conditions[ci]
+    models: dict[str, str] = _W["models"]
     run_opts = replace(
         opts.base,
         estimator=est,
+        model=models.get(est) or opts.base.model,
         outliers=cond.outliers,
         measurement_outliers=cond.measurement_outliers,
         control=control,
@@ -161,7 +186,9 @@ def _run_task(task: Task) -> dict[str, Any]:
         r = servo(scene, run_opts, memory=memory)
     s = r.summary
     legs = s["leg_steps"]
+    chosen = {"model": models.get(est, "")} if models else {}
     return {
+        **chosen,
         "estimator": est,
         "condition": condition_name(cond),
         "condition_index": ci,
@@ -191,6 +218,7 @@ def _pooled(
     opts: StatsOptions,
     progress: Callable[[int], None] | None,
     task: str = "default",
+    models: dict[str, str] | None = None,
 ) -> list[dict[str, Any]]:
     """The tasks on ``opts.jobs`` worker processes; any exception (Ctrl-C, a signal)
     terminates the workers at once."""
@@ -201,7 +229,8 @@ def _pooled(
     results: list[dict[str, Any]] = []
     try:
         trials = draw_trials(scene, opts, task)
-        pool = ctx.Pool(opts.jobs, _init_worker, (os.getpid(), scene, memory, opts, task, trials))
+        args = (os.getpid(), scene, memory, opts, task, trials, models)
+        pool = ctx.Pool(opts.jobs, _init_worker, args)
     finally:
         if env_threads is None:
             os.environ.pop("NUMBA_NUM_THREADS", None)
@@ -228,15 +257,23 @@ def run_stats(
     opts: StatsOptions,
     progress: Callable[[int], None] | None = None,
     task: str = "default",
+    models: dict[str, KChoice] | None = None,
 ) -> list[dict[str, Any]]:
     """Every trial of the grid, sorted by (estimator order, condition, control, trial).
 
     ``task``: the family of :mod:`vmj.servo.tasks` (``reach-far`` and ``moving-target``
     draw trial ``i``'s poses from ``[trial seed, TASK_STREAM]``, the same for every
-    estimator; the others let the loop draw them as always).
+    estimator; the others let the loop draw them as always).  ``models``: the choices of
+    ``model="auto"`` (:func:`choose_models`, made here when not given); each trial then
+    records its estimator's chosen ``model`` ("" for a source without a memory).
     """
     opts.validate(scene.n_joints)
     check("task", task, [OneOf(*TASKS)])
+    if models is None:
+        models = choose_models(scene, memory, opts)
+    chosen = {e: str(c.model) for e, c in models.items()}
+    if opts.base.model == "auto":
+        chosen = {e: chosen.get(e, "") for e in opts.estimators}
     tasks: list[Task] = [
         (e, ci, c, i)
         for e in opts.estimators
@@ -246,7 +283,7 @@ def run_stats(
     ]
     results: list[dict[str, Any]] = []
     if opts.jobs == 1:
-        _init(scene, memory, opts, task)
+        _init(scene, memory, opts, task, models=chosen)
         try:
             for t in tasks:
                 results.append(_run_task(t))
@@ -255,7 +292,7 @@ def run_stats(
         finally:
             _W.clear()
     else:
-        results = _pooled(tasks, scene, memory, opts, progress, task)
+        results = _pooled(tasks, scene, memory, opts, progress, task, chosen)
     order = {e: i for i, e in enumerate(opts.estimators)}
     controls = {c: i for i, c in enumerate(opts.controls)}
     results.sort(
@@ -274,6 +311,8 @@ def trial_columns(results: Sequence[dict[str, Any]], n_joints: int) -> dict[str,
     cols: dict[str, NDArray[Any]] = {}
     for key in ("estimator", "condition", "control", "status"):
         cols[key] = np.array([r[key] for r in results], dtype=object)
+    if results and "model" in results[0]:  # model=auto: the model each trial ran with
+        cols["model"] = np.array([r["model"] for r in results], dtype=object)
     for key in (
         "trial",
         "trial_seed",
