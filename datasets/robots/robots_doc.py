@@ -1,14 +1,19 @@
 """Write docs/robots.md from the runs of datasets/robots/robots.sh.
 
-Usage: ``python datasets/robots/robots_doc.py --runs out/robots --seconds S --trials T
--o docs/robots.md``.  Every number of the page is computed here or read from the runs:
-the rendered frames (docs/figures/robots/), the boxes, the visible fractions, the
-exact-J singular values, the servo tables and the checks of issue 18's floors.
+Usage: ``python datasets/robots/robots_doc.py --runs out/robots --scale-runs
+out/scale-full --seconds S --trials T -o docs/robots.md``.  Every number of the page is
+computed here or read from the runs: the rendered frames (docs/figures/robots/), the boxes,
+the visible fractions, the exact-J singular values, the servo tables, the checks of issue
+18's floors, and each preset's tasks at real scale from the full grid of
+``FULL=1 bash datasets/robots/scale.sh`` (its tables are those of docs/servo-scale-full.md,
+computed by the same code, scale_doc.py).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -243,13 +248,42 @@ def _floors(runs: Path) -> list[str]:
     return [*out, ""]
 
 
+def _at_scale(
+    rows: list[dict[str, Any]], robot: str, table: Callable[[list[dict[str, Any]], str], list[str]]
+) -> list[str]:
+    """The preset's cells of the full grid: both cameras, both large families, every
+    estimator, clean and with 20 % live mistracking, damped and not."""
+    mine = [r for r in rows if r["robot"] == robot]
+    if not mine:
+        return [f"At real scale: {robot} is not in the full grid's runs.", ""]
+    trials = sorted({r["trials"] for r in mine})
+    return [
+        f"At real scale on {robot} (the full grid of docs/servo-scale-full.md, "
+        f"{'/'.join(map(str, trials))} pairs a cell, seed 0): the families `large-motion` "
+        "and `reach-far`, both cameras, clean and with 20 % live mistracking "
+        "(`live:mistracking:0.2@0`), damped least squares (`--damping auto`, the default) "
+        "beside the pseudo-inverse (`--damping 0`); frames count every camera frame, the "
+        "probing frames included:",
+        "",
+        *table(rows, robot),
+        "",
+    ]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--runs", type=Path, required=True)
     ap.add_argument("--seconds", type=int, required=True)
     ap.add_argument("--trials", type=int, required=True)
+    ap.add_argument("--scale-runs", type=Path, required=True, help="the full grid's runs")
     ap.add_argument("-o", "--output", type=Path, required=True)
     a = ap.parse_args()
+    sys.path.insert(0, str(Path(__file__).parent))
+    from scale_doc import cell_rows, side_by_side  # the full grid's tables, beside this script
+
+    scale = [r for p in sorted(a.scale_runs.glob("*.parquet")) for r in cell_rows(p)]
+    if not scale:
+        raise SystemExit(f"{a.scale_runs}: no runs of FULL=1 bash datasets/robots/scale.sh")
     lines = [
         "# Robots: any arm, any camera",
         "",
@@ -283,6 +317,7 @@ def main() -> None:
     for robot in ROBOTS:
         lines += _preset_section(robot)
         lines += [line.replace("{trials}", str(a.trials)) for line in _table(a.runs, robot)]
+        lines += _at_scale(scale, robot, side_by_side)
     a.output.write_text("\n".join(lines))
 
 

@@ -11,12 +11,12 @@
 #    datasets/servo/scenarios/large-motion-wam4.toml, an eye-in-hand refinement) and
 #    reach-far-wam4;
 #  - FULL=1: every preset and camera, the families large-motion and reach-far, the
-#    estimators analytic, LLS, IRLS-GM, IRLS-GM with the quadratic model, Broyden, RLS,
-#    clean and with 20 % live mistracking, with (--damping auto) and without (--damping 0)
-#    damped least squares (servo-stats has no --model auto: the quadratic model stands for
-#    the richer one), written to docs/servo-scale-full.md.  CPU-heavy: 4800 runs a preset,
-#    0.1-0.3 s a linear run on one core, about 2 s a quadratic one; ROBOTS="wam4 panda" runs
-#    those presets only, MODELS=linear the linear cells only (a second run fills in the rest).
+#    estimators analytic, LLS, IRLS-GM, IRLS-GM with the quadratic model and with the model
+#    chosen on the memory (--model auto), Broyden, RLS, clean and with 20 % live
+#    mistracking, with (--damping auto) and without (--damping 0) damped least squares,
+#    written to docs/servo-scale-full.md.  CPU-heavy: 5600 runs a preset, 0.1-0.3 s a
+#    linear run on one core, about 1-2 s a quadratic one; ROBOTS="wam4 panda" runs those
+#    presets only, MODELS=linear the linear cells only (a second run fills in the rest).
 # Run from the repository root: bash datasets/robots/scale.sh   (TRIALS=100 JOBS=2 FULL=0)
 # Work files go to ${OUT:-out/scale} (FULL=1: out/scale-full).  It prints how long it took.
 set -euo pipefail
@@ -24,7 +24,7 @@ TRIALS=${TRIALS:-100}
 JOBS=${JOBS:-2}
 FULL=${FULL:-0}
 ROBOTS=${ROBOTS:-panda iiwa xarm6 wam4 ur5e}
-MODELS=${MODELS:-linear quadratic}
+MODELS=${MODELS:-linear quadratic auto}
 OUT=${OUT:-out/scale$([ "$FULL" = 1 ] && echo -full || true)}
 mkdir -p "$OUT"
 start=$(date +%s)
@@ -43,7 +43,7 @@ if [ "$FULL" = 1 ]; then
                 for damping in auto 0; do
                     for model in $MODELS; do
                         est=analytic,lls,irls-gm,broyden,rls
-                        [ "$model" = quadratic ] && est=irls-gm
+                        [ "$model" != linear ] && est=irls-gm
                         stats "$task-$robot-$camera-d$damping-$model" \
                             --scenario "$task" \
                             --robot "$robot" --camera "$camera" --damping "$damping" \

@@ -43,7 +43,7 @@ def _cell(path: Path) -> dict[str, str]:
     raise SystemExit(f"{path}: not a cell of scale.sh")
 
 
-def _groups(path: Path) -> list[dict[str, Any]]:
+def cell_rows(path: Path) -> list[dict[str, Any]]:
     """One row per (estimator, condition) of a cell's file."""
     t = pq.read_table(path).to_pydict()
     cell = _cell(path)
@@ -73,6 +73,8 @@ def _groups(path: Path) -> list[dict[str, Any]]:
                 "turn": float(np.median(turns)),
                 "depth": float(np.median(depths)),
                 "status": {s: sum(t["status"][i] == s for i in idx) for s in set(t["status"])},
+                # --model auto: the model chosen on the cell's starting memory
+                "chosen": ",".join(sorted({t["model"][i] for i in idx})) if "model" in t else "",
             }
         )
     return rows
@@ -107,7 +109,7 @@ def _rate(r: dict[str, Any] | None) -> str:
     return f"{100 * r['rate']:.0f} % | {100 * lo:.0f}-{100 * hi:.0f} % | {frames}"
 
 
-def _side_by_side(rows: list[dict[str, Any]], robot: str) -> list[str]:
+def side_by_side(rows: list[dict[str, Any]], robot: str) -> list[str]:
     """One preset's cells, each estimator with --damping auto and --damping 0 side by side."""
     out = [
         "| task | camera | condition | estimator | trials | success (auto) | 95 % interval | "
@@ -180,6 +182,34 @@ def _mistracking_summary(rows: list[dict[str, Any]]) -> list[str]:
     return out
 
 
+def _auto_models(rows: list[dict[str, Any]]) -> list[str]:
+    """What ``--model auto`` chose on each cell's starting memory, and how the cells of
+    IRLS-GM with it compare with those of the linear and the quadratic model."""
+    auto = [r for r in rows if r["model"] == "auto" and r["chosen"]]
+    if not auto:
+        return []
+    picks: dict[str, list[str]] = {}
+    for r in auto:
+        if r["damping"] == "auto" and r["condition"] == "none":
+            picks.setdefault(r["chosen"], []).append(f"{r['task']} {r['robot']} ({r['camera']})")
+    out = [f"- {m}: {len(c)} of {sum(map(len, picks.values()))} memories: {', '.join(c)}."
+           for m, c in sorted(picks.items())]  # fmt: skip
+    same = ("task", "robot", "camera", "damping", "condition", "limits")
+    for other in ("linear", "quadratic"):
+        pairs = [(a, r) for a in auto for r in rows if r["model"] == other
+                 and r["estimator"].startswith("irls-gm")
+                 and all(r[k] == a[k] for k in same)]  # fmt: skip
+        if pairs:
+            d = [a["rate"] - r["rate"] for a, r in pairs]
+            out.append(
+                f"- against IRLS-GM with the {other} model, cell by cell ({len(d)} cells): "
+                f"within 5 points in {sum(abs(x) <= 0.05 for x in d)}, higher by more in "
+                f"{sum(x > 0.05 for x in d)}, lower by more in {sum(x < -0.05 for x in d)}; "
+                f"median difference {100 * float(np.median(d)):+.0f} points."
+            )
+    return out
+
+
 def _full_sections(rows: list[dict[str, Any]]) -> list[str]:
     out: list[str] = [
         "## Damped least squares against the pseudo-inverse",
@@ -191,9 +221,21 @@ def _full_sections(rows: list[dict[str, Any]]) -> list[str]:
         *_mistracking_summary(rows),
         "",
     ]
+    models = _auto_models(rows)
+    if models:
+        out += [
+            "## The model `--model auto` chose (IRLS-GM)",
+            "",
+            "Chosen once per cell on its starting memory (the held-out loss of "
+            "`vmj estimate --model auto` for K = 200, docs/servo.md); the same memory gives "
+            "the same choice in every damping and condition.",
+            "",
+            *models,
+            "",
+        ]
     for robot in ROBOTS:
         if any(r["robot"] == robot for r in rows):
-            out += [f"## {robot}", "", *_side_by_side(rows, robot), ""]
+            out += [f"## {robot}", "", *side_by_side(rows, robot), ""]
     missing = [robot for robot in ROBOTS if not any(r["robot"] == robot for r in rows)]
     if missing:
         out += [f"Not run: {', '.join(missing)} (the recipe's ROBOTS).", ""]
@@ -290,7 +332,8 @@ def _intro(trials: int, seconds: int, full: bool) -> str:
             f"{trials} trials (seed 0) a cell (its last invocation ran {seconds} s).  Every "
             "preset run, both cameras, the families `large-motion` and `reach-far` (composed "
             "as in docs/servo-scale.md), the estimators analytic (the exact J), LLS, IRLS-GM, "
-            "IRLS-GM with the quadratic local model, Broyden and RLS, clean and with 20 % live "
+            "IRLS-GM with the quadratic local model and with the model chosen on the memory "
+            "(`--model auto`), Broyden and RLS, clean and with 20 % live "
             "mistracking (`live:mistracking:0.2@0`), each with damped least squares "
             "(`--damping auto`, the default) and the paper's pseudo-inverse (`--damping 0`).  "
             "Frames count every camera frame, the probing frames of Broyden and RLS included."
@@ -327,7 +370,7 @@ def main() -> None:
     ap.add_argument("--full", action="store_true", help="the runs of FULL=1")
     ap.add_argument("-o", "--output", type=Path, required=True)
     a = ap.parse_args()
-    rows = [r for p in sorted(a.runs.glob("*.parquet")) for r in _groups(p)]
+    rows = [r for p in sorted(a.runs.glob("*.parquet")) for r in cell_rows(p)]
     title = "# Servoing at real scale" + (": the full grid" if a.full else "")
     body = _full_sections(rows) if a.full else ["## Every cell", "", *_table(rows), ""]
     lines = [
