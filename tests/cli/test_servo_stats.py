@@ -117,3 +117,12 @@ def test_the_online_filters_take_their_options(tmp_path: Path, vmj: RunVmj) -> N
         and bad.err.startswith("vmj: error: --forget must be")
         and not (tmp_path / "bad.parquet").exists()
     )
+
+
+def test_the_heading_names_the_memory_a_scenario_gave(tmp_path: Path, vmj: RunVmj) -> None:
+    md = tmp_path / "s.md"
+    r = vmj("servo-stats", "--trials", 1, "--scenario", "sparse-memory-wam4", "--estimator",
+            "analytic", "--conditions", "none", "--steps", 3, "--jobs", 1,
+            "-o", tmp_path / "s.parquet", "--table", md, "-q")  # fmt: skip
+    assert r.code == 0
+    assert "region; the scenario's memory (300 babbled pairs, seed 1); K = 200" in md.read_text()

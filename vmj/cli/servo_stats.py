@@ -318,7 +318,9 @@ def _run(
     else:
         with io.atomic_paths([output, table]) as (tmp_out, tmp_table):  # both or neither
             io.write_table(tmp_out, columns, io.provenance(step, parents))
-            tmp_table.write_text(_header(opts, memory, memory_n, models) + text)
+            recipe_record = inputs.get("memory", {}) if sc is not None and recipe else None
+            head = _header(opts, memory, memory_n, models, recipe_record)
+            tmp_table.write_text(head + text)
     info(text.rstrip("\n"), quiet)
     info(
         f"wrote {output} ({len(results)} trials, {dt:.1f} s)" + (f" and {table}" if table else ""),
@@ -350,15 +352,24 @@ def _memory(
 
 
 def _header(
-    opts: StatsOptions, memory: Path | None, memory_n: int, models: dict[str, KChoice]
+    opts: StatsOptions,
+    memory: Path | None,
+    memory_n: int,
+    models: dict[str, KChoice],
+    recipe: dict[str, Any] | None,
 ) -> str:
-    """The heading of the Markdown table: what was run, and the command line."""
+    """The heading of the Markdown table: what was run, and the command line.  ``recipe``:
+    what the provenance says of a scenario's memory, when the scenario gave it."""
     from vmj.data import io
 
     seed, so = opts.seed, opts.base
     mem_text = (
         f"memory {memory}"
         if memory is not None
+        else f"the scenario's memory ({recipe['babbled']} babbled pairs, seed {recipe['seed']})"
+        if recipe
+        else "the scenario's empty memory"
+        if recipe is not None
         else f"{memory_n} babbled pairs (seed {seed})"
         if memory_n > 0
         else "an empty memory"
