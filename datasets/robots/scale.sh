@@ -16,7 +16,9 @@
 #    mistracking, with (--damping auto) and without (--damping 0) damped least squares,
 #    written to docs/servo-scale-full.md.  CPU-heavy: 5600 runs a preset, 0.1-0.3 s a
 #    linear run on one core, about 1-2 s a quadratic one; ROBOTS="wam4 panda" runs those
-#    presets only, MODELS=linear the linear cells only (a second run fills in the rest).
+#    presets only, MODELS=linear the linear cells only (a second run fills in the rest);
+#    DAMPINGS="auto 0 auto-all" adds the law that keeps every direction (--damping auto-all,
+#    its cells named dautoall; see docs/servo.md, Known limits).
 # Run from the repository root: bash datasets/robots/scale.sh   (TRIALS=100 JOBS=2 FULL=0)
 # Work files go to ${OUT:-out/scale} (FULL=1: out/scale-full).  It prints how long it took.
 set -euo pipefail
@@ -25,6 +27,7 @@ JOBS=${JOBS:-2}
 FULL=${FULL:-0}
 ROBOTS=${ROBOTS:-panda iiwa xarm6 wam4 ur5e}
 MODELS=${MODELS:-linear quadratic auto}
+DAMPINGS=${DAMPINGS:-auto 0}
 OUT=${OUT:-out/scale$([ "$FULL" = 1 ] && echo -full || true)}
 mkdir -p "$OUT"
 start=$(date +%s)
@@ -40,11 +43,11 @@ if [ "$FULL" = 1 ]; then
     for robot in $ROBOTS; do
         for camera in hand world; do
             for task in large-motion reach-far; do
-                for damping in auto 0; do
+                for damping in $DAMPINGS; do
                     for model in $MODELS; do
                         est=analytic,lls,irls-gm,broyden,rls
                         [ "$model" != linear ] && est=irls-gm
-                        stats "$task-$robot-$camera-d$damping-$model" \
+                        stats "$task-$robot-$camera-d${damping//-/}-$model" \
                             --scenario "$task" \
                             --robot "$robot" --camera "$camera" --damping "$damping" \
                             --model "$model" --estimator "$est" \

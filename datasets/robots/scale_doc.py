@@ -24,6 +24,10 @@ from vmj.servo.stats import wilson_interval
 from vmj.sim.scene import build_scene
 
 ROBOTS = ("wam4", "panda", "iiwa", "xarm6", "ur5e")
+#: a file's damping tag -> the --damping value (scale.sh drops the hyphen)
+DAMPINGS = {"autoall": "auto-all"}
+#: the laws in the order the tables show them
+LAWS = ("auto", "0", "auto-all")
 
 
 def _cell(path: Path) -> dict[str, str]:
@@ -35,7 +39,7 @@ def _cell(path: Path) -> dict[str, str]:
                 "task": task,
                 "robot": robot,
                 "camera": camera,
-                "damping": damping[1:],
+                "damping": DAMPINGS.get(damping[1:], damping[1:]),
                 "model": model,
                 # the arm's limits the loop enforced (tag acc: --acceleration-limits)
                 "limits": "velocity, acceleration" if "acc" in tags else "velocity",
@@ -110,13 +114,16 @@ def _rate(r: dict[str, Any] | None) -> str:
 
 
 def side_by_side(rows: list[dict[str, Any]], robot: str) -> list[str]:
-    """One preset's cells, each estimator with --damping auto and --damping 0 side by side."""
-    out = [
-        "| task | camera | condition | estimator | trials | success (auto) | 95 % interval | "
-        "median frames | success (0) | 95 % interval | median frames |",
-        "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|",
-    ]
+    """One preset's cells, each estimator with every --damping run (auto, 0, auto-all)
+    side by side."""
     mine = [r for r in rows if r["robot"] == robot and r["limits"] == "velocity"]
+    laws = [d for d in LAWS if any(r["damping"] == d for r in mine)]
+    out = [
+        "| task | camera | condition | estimator | trials | "
+        + " | ".join(f"success ({d}) | 95 % interval | median frames" for d in laws)
+        + " |",
+        "|---|---|---|---|---:|" + "---:|---:|---:|" * len(laws),
+    ]
     keys = dict.fromkeys((r["task"], r["camera"], r["condition"], r["estimator"]) for r in mine)
     for task, camera, cond, est in keys:
         by = {
@@ -124,52 +131,51 @@ def side_by_side(rows: list[dict[str, Any]], robot: str) -> list[str]:
             for r in mine
             if (r["task"], r["camera"], r["condition"], r["estimator"]) == (task, camera, cond, est)
         }
-        trials = "/".join(str(by[d]["trials"]) for d in ("auto", "0") if d in by)
-        out.append(
-            f"| {task} | {camera} | {cond} | {est} | {trials} | {_rate(by.get('auto'))} | "
-            f"{_rate(by.get('0'))} |"
-        )
+        trials = "/".join(str(by[d]["trials"]) for d in laws if d in by)
+        rates = " | ".join(_rate(by.get(d)) for d in laws)
+        out.append(f"| {task} | {camera} | {cond} | {est} | {trials} | {rates} |")
     return out
 
 
-def _damping_summary(rows: list[dict[str, Any]]) -> list[str]:
-    """Per preset: the cells where damped least squares moves the success by 10 points or
-    more, either way, and the largest such move."""
+def _damping_summary(rows: list[dict[str, Any]], new: str = "auto", old: str = "0") -> list[str]:
+    """Per preset: the cells where ``--damping new`` moves the success by 10 points or
+    more against ``--damping old``, either way, and the largest such move."""
     out = []
     same = ("task", "camera", "condition", "estimator")
+    names = {"0": "the pseudo-inverse", "auto": "--damping auto", "auto-all": "--damping auto-all"}
     for robot in ROBOTS:
-        auto = [r for r in rows if r["robot"] == robot and r["damping"] == "auto"
+        auto = [r for r in rows if r["robot"] == robot and r["damping"] == new
                 and r["limits"] == "velocity"]  # fmt: skip
         pairs = []
         for a in auto:
-            z = [r for r in rows if r["robot"] == robot and r["damping"] == "0"
-                 and r["limits"] == "velocity" and all(r[k] == a[k] for k in same)]  # fmt: skip
-            if z:
-                pairs.append((a, z[0]))
+            match = [r for r in rows if r["robot"] == robot and r["damping"] == old
+                     and r["limits"] == "velocity" and all(r[k] == a[k] for k in same)]  # fmt: skip
+            if match:
+                pairs.append((a, match[0]))
         if not pairs:
             continue
         up = [(a, z) for a, z in pairs if a["rate"] - z["rate"] >= 0.1]
         down = [(a, z) for a, z in pairs if z["rate"] - a["rate"] >= 0.1]
         line = (
-            f"- {robot}: of {len(pairs)} cells, damped least squares raises the success by 10 "
+            f"- {robot}: of {len(pairs)} cells, {names[new]} raises the success by 10 "
             f"points or more in {len(up)} and lowers it by as much in {len(down)}"
         )
         if up or down:
             a, z = max(up + down, key=lambda p: abs(p[0]["rate"] - p[1]["rate"]))
             line += (
                 f"; the largest change: {a['task']} ({a['camera']}, {a['condition']}), "
-                f"{a['estimator']}: {100 * z['rate']:.0f} % with the pseudo-inverse, "
-                f"{100 * a['rate']:.0f} % damped"
+                f"{a['estimator']}: {100 * z['rate']:.0f} % with {names[old]}, "
+                f"{100 * a['rate']:.0f} % with {names[new]}"
             )
         out.append(line + ".")
     return out
 
 
-def _mistracking_summary(rows: list[dict[str, Any]]) -> list[str]:
-    """Per estimator, over every preset, camera and task (damped): the median success
-    clean and with 20 % live mistracking."""
+def _mistracking_summary(rows: list[dict[str, Any]], law: str = "auto") -> list[str]:
+    """Per estimator, over every preset, camera and task (``--damping law``): the median
+    success clean and with 20 % live mistracking."""
     out = []
-    cells = [r for r in rows if r["damping"] == "auto" and r["limits"] == "velocity"]
+    cells = [r for r in rows if r["damping"] == law and r["limits"] == "velocity"]
     for est in dict.fromkeys(r["estimator"] for r in cells):
         clean = [r["rate"] for r in cells if r["estimator"] == est and r["condition"] == "none"]
         bad = [r["rate"] for r in cells if r["estimator"] == est and r["condition"] != "none"]
@@ -221,6 +227,25 @@ def _full_sections(rows: list[dict[str, Any]]) -> list[str]:
         *_mistracking_summary(rows),
         "",
     ]
+    if any(r["damping"] == "auto-all" for r in rows):
+        out += [
+            "## `--damping auto-all`: every direction kept",
+            "",
+            "The rule of `--damping auto` with J's 7th direction kept and a task direction "
+            "damped only nearer a singularity (docs/servo.md, Known limits).  Against the "
+            "pseudo-inverse:",
+            "",
+            *_damping_summary(rows, "auto-all", "0"),
+            "",
+            "Against `--damping auto`:",
+            "",
+            *_damping_summary(rows, "auto-all", "auto"),
+            "",
+            "Clean against 20 % live mistracking, with `--damping auto-all`:",
+            "",
+            *_mistracking_summary(rows, "auto-all"),
+            "",
+        ]
     models = _auto_models(rows)
     if models:
         out += [

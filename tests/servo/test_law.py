@@ -11,6 +11,7 @@ import pytest
 from vmj.errors import ParameterError
 from vmj.servo.control import (
     AUTO_EPSILON,
+    AUTO_EPSILON_TASK,
     AUTO_MU_MAX,
     RCOND,
     AdaptiveGain,
@@ -127,12 +128,65 @@ def test_auto_damping_keeps_every_direction_of_a_small_arm() -> None:
     np.testing.assert_allclose(dq, -0.4 * np.linalg.pinv(J) @ e, rtol=1e-10)
 
 
+def test_auto_all_keeps_a_weighty_seventh_direction_undamped() -> None:
+    # sigma_7 = 3 >= eps = 1e-3 * 1000: no damping, the pseudo-inverse of all 7 directions
+    # (auto would drop the 7th)
+    S = [1000.0, 400.0, 200.0, 100.0, 70.0, 50.0, 3.0]
+    J = _with_singular_values(S, 16, 13)
+    e = np.random.default_rng(14).normal(size=16) * 30
+    res = control_step(
+        np.zeros(7), J, e, 0.5, 1e9, -np.full(7, 1e9), np.full(7, 1e9),
+        settings=LawSettings(damping=parse_damping("auto-all")),
+    )  # fmt: skip
+    assert res.damping == 0.0
+    np.testing.assert_allclose(res.dq_raw, -0.5 * np.linalg.pinv(J) @ e, rtol=1e-9)
+
+
+@pytest.mark.parametrize(("n", "rel"), [(7, AUTO_EPSILON), (6, AUTO_EPSILON_TASK)])
+def test_auto_all_in_the_singular_region_damps_every_direction(n: int, rel: float) -> None:
+    # the smallest singular value sets mu (the redundancy's threshold past the 6th
+    # direction, a task direction's up to it), and mu damps every direction (Wampler's form)
+    smax = 2000.0
+    eps, mu_max = rel * smax, AUTO_MU_MAX * smax
+    s_r = 0.5 * eps
+    J = _with_singular_values([*[smax, 900.0, 300.0, 80.0, 10.0, 5.0][: n - 1], s_r], 16, 15)
+    e = np.random.default_rng(16).normal(size=16) * 30
+    damping = parse_damping("auto-all")
+    dq, _ = ibvs_velocity(J, e, 1.0, damping=damping)
+    res = control_step(
+        np.zeros(n), J, e, 1.0, 1e9, -np.full(n, 1e9), np.full(n, 1e9),
+        settings=LawSettings(damping=damping),
+    )  # fmt: skip
+    mu = mu_max * math.sqrt(1.0 - (s_r / eps) ** 2)
+    assert res.damping == pytest.approx(mu, rel=1e-9)
+    ref = -(J.T @ np.linalg.solve(J @ J.T + mu * mu * np.eye(16), e))
+    np.testing.assert_allclose(dq, ref, rtol=1e-7)
+    np.testing.assert_allclose(res.dq_raw, ref, rtol=1e-7)
+
+
+def test_a_weak_task_direction_of_a_6_joint_arm_is_damped_by_auto_not_by_auto_all() -> None:
+    # sigma_6 = 3 px/rad at sigma_max = 6000 (the xArm6's exact J): 5e-4 sigma_max, inside
+    # auto's singular region (1e-3), outside auto-all's for a task direction (1e-4)
+    J = _with_singular_values([6000.0, 4000.0, 400.0, 100.0, 4.0, 3.0], 16, 18)
+    e = np.random.default_rng(19).normal(size=16)
+    dq, _ = ibvs_velocity(J, e, 0.3, damping=parse_damping("auto-all"))
+    np.testing.assert_allclose(dq, -0.3 * np.linalg.pinv(J) @ e, rtol=1e-9)
+    damped, _ = ibvs_velocity(J, e, 0.3, damping=Damping(auto=True))
+    assert np.linalg.norm(damped) < 0.9 * np.linalg.norm(dq)
+
+
 def test_damping_parsing_and_its_rule() -> None:
     assert parse_damping("auto") == Damping(auto=True)
+    assert parse_damping("auto-all") == Damping(auto=True, keep_all=True)
+    assert [str(parse_damping(x)) for x in ("auto", "auto-all", "0", "12.5")] == [
+        "auto", "auto-all", "0", "12.5"
+    ]  # fmt: skip
     assert parse_damping("0") == Damping()
     assert parse_damping("12.5") == Damping(mu=12.5)
-    for bad in ("-1", "fast", "", "1e", "nan"):
-        with pytest.raises(ParameterError, match=r"^damping must be auto or a number >= 0"):
+    for bad in ("-1", "fast", "", "1e", "nan", "auto-"):
+        with pytest.raises(
+            ParameterError, match=r"^damping must be auto, auto-all or a number >= 0"
+        ):
             parse_damping(bad)
     with pytest.raises(ParameterError, match=r"^damping must be auto"):
         replace(ServoOptions(), damping="none").validate(4)
@@ -179,7 +233,7 @@ def test_adaptive_gain_parsing() -> None:
 # ----------------------------------------------------------------------------- null space
 
 
-@pytest.mark.parametrize("damping", ["0", "auto"])
+@pytest.mark.parametrize("damping", ["0", "auto", "auto-all"])
 def test_null_space_step_leaves_the_primary_task_unchanged(damping: str) -> None:
     scene = build_scene(robot="panda")
     lo, hi = scene.robot.lower_array, scene.robot.upper_array
@@ -220,7 +274,7 @@ def test_servo_controller_takes_the_law() -> None:
     from vmj.servo.controller import ServoController
 
     goal = np.arange(16, dtype=np.float64) * 10
-    with pytest.raises(ParameterError, match=r"^damping must be auto or a number"):
+    with pytest.raises(ParameterError, match=r"^damping must be auto, auto-all or a number"):
         ServoController(goal, damping="strong")
     with pytest.raises(ParameterError, match=r"^adaptive_gain must be L0 >= LINF > 0"):
         ServoController(goal, adaptive_gain="0.1,0.5,1")

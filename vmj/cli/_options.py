@@ -163,7 +163,8 @@ DampingOption = Annotated[
     typer.Option(
         "--damping",
         help="Damped least squares: auto (damping from the smallest singular value of the "
-        "6-DOF task), 0 (the plain pseudo-inverse), or a fixed damping (px/rad).",
+        "6-DOF task), auto-all (every direction kept, damped from the smallest singular "
+        "value), 0 (the plain pseudo-inverse), or a fixed damping (px/rad).",
     ),
 ]
 AdaptiveGainOption = Annotated[

@@ -18,6 +18,16 @@ Pure functions on arrays (no I/O).  One control period:
      ``sigma_r`` the r-th singular value,
      ``mu^2 = (1 - (sigma_r / eps)^2) mu_max^2`` when ``sigma_r < eps``, else 0,
      with ``eps = AUTO_EPSILON * sigma_max`` and ``mu_max = AUTO_MU_MAX * sigma_max``;
+   - ``--damping auto-all``: the same rule with every direction kept (below
+     ``rcond * sigma_max`` dropped, as ``--damping 0``) and ``sigma_r`` the smallest
+     singular value, ``r = min(M, N)``; ``eps = AUTO_EPSILON * sigma_max`` when
+     ``r > 6`` (the redundancy: an estimate's 7th direction damped as soon as it is
+     weak, but kept when the estimate gives it weight) and ``AUTO_EPSILON_TASK *
+     sigma_max`` when ``r <= 6`` (a task direction: the exact J's weakest is about
+     ``5e-4 sigma_max`` on the 6-joint presets, so only a near singularity is damped).
+     Under live mistracking the rank-6 cut of ``auto`` drops motion a corrupted
+     estimate's 7th direction carries, and its ``eps`` damps the 6-joint arms' weak
+     task direction in nearly every frame (docs/servo.md, "Known limits");
 
    ``gain`` is a constant, or ViSP's ``vpAdaptiveGain`` of the error's infinity norm
    ``x = ||s - s*||_inf`` (px) (:class:`AdaptiveGain`):
@@ -60,6 +70,7 @@ from vmj.params import Interval, Matches, Table, validate
 
 __all__ = [
     "AUTO_EPSILON",
+    "AUTO_EPSILON_TASK",
     "AUTO_MU_MAX",
     "DIVERGENCE_CONSTRAINTS",
     "LAW_CONSTRAINTS",
@@ -86,6 +97,8 @@ RCOND = 1e-6
 TASK_RANK = 6
 #: auto damping: the singular region starts at ``AUTO_EPSILON * sigma_max`` ...
 AUTO_EPSILON = 1e-3
+#: ... ``auto-all``'s, for at most ``TASK_RANK`` directions, at ``AUTO_EPSILON_TASK * sigma_max``
+AUTO_EPSILON_TASK = 1e-4
 #: ... and the damping reaches ``AUTO_MU_MAX * sigma_max`` at a singularity
 AUTO_MU_MAX = 1e-3
 #: rising rule: the error went up in at least this fraction of the window's steps ...
@@ -100,7 +113,7 @@ _NUMBER = r"(\d+(\.\d*)?|\.\d+)([eE][-+]?\d+)?"
 #: px/rad; ``adaptive_gain``: ``none`` or ``L0,LINF,SLOPE``, checked further by
 #: :func:`parse_adaptive_gain`; ``joint_limit_gain``: the null-space task's ``k``)
 LAW_CONSTRAINTS: Table = {
-    "damping": [Matches(f"auto|{_NUMBER}", "auto or a number >= 0 (px/rad)")],
+    "damping": [Matches(f"auto|auto-all|{_NUMBER}", "auto, auto-all or a number >= 0 (px/rad)")],
     "adaptive_gain": [
         Matches(
             f"none|{_NUMBER},{_NUMBER},{_NUMBER}",
@@ -113,19 +126,24 @@ LAW_CONSTRAINTS: Table = {
 
 @dataclass(frozen=True)
 class Damping:
-    """How ``J^#`` is damped: ``auto`` (the singular-region rule) or a fixed ``mu``."""
+    """How ``J^#`` is damped: ``auto`` (the singular-region rule; ``keep_all``: over
+    every direction, ``auto-all``) or a fixed ``mu``."""
 
     auto: bool = False
     mu: float = 0.0  # px/rad, when not auto
+    keep_all: bool = False  # with auto: every direction kept, not the rank-6 cut
 
     def __str__(self) -> str:
-        return "auto" if self.auto else f"{self.mu:g}"
+        return ("auto-all" if self.keep_all else "auto") if self.auto else f"{self.mu:g}"
 
 
 def parse_damping(text: str) -> Damping:
-    """``"auto"``, ``"0"`` (the pseudo-inverse) or a fixed ``mu`` such as ``"20"``."""
+    """``"auto"``, ``"auto-all"``, ``"0"`` (the pseudo-inverse) or a fixed ``mu`` such as
+    ``"20"``."""
     validate({"damping": text}, LAW_CONSTRAINTS, strict=False)
-    return Damping(auto=True) if text == "auto" else Damping(mu=float(text))
+    if text in ("auto", "auto-all"):
+        return Damping(auto=True, keep_all=text == "auto-all")
+    return Damping(mu=float(text))
 
 
 @dataclass(frozen=True)
@@ -176,9 +194,14 @@ def _inverse_weights(S: Array, damping: Damping, rcond: float) -> tuple[Array, f
     s = S.tolist()
     smax = s[0]
     if damping.auto:
-        r = min(len(s), TASK_RANK)
-        keep = [i < r and rcond * smax < x for i, x in enumerate(s)]
-        s_r, eps = s[r - 1], AUTO_EPSILON * smax
+        if damping.keep_all:
+            keep = [rcond * smax < x for x in s]
+            rel = AUTO_EPSILON if len(s) > TASK_RANK else AUTO_EPSILON_TASK
+            s_r, eps = s[-1], rel * smax
+        else:
+            r = min(len(s), TASK_RANK)
+            keep = [i < r and rcond * smax < x for i, x in enumerate(s)]
+            s_r, eps = s[r - 1], AUTO_EPSILON * smax
         mu = AUTO_MU_MAX * smax * float(np.sqrt(1.0 - (s_r / eps) ** 2)) if s_r < eps else 0.0
     elif damping.mu > 0.0:
         keep, mu = [x > 0.0 for x in s], damping.mu
