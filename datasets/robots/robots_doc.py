@@ -261,9 +261,9 @@ def _at_scale(
         f"At real scale on {robot} (the full grid of docs/servo-scale-full.md, "
         f"{'/'.join(map(str, trials))} pairs a cell, seed 0): the families `large-motion` "
         "and `reach-far`, both cameras, clean and with 20 % live mistracking "
-        "(`live:mistracking:0.2@0`), damped least squares (`--damping auto`, the default) "
-        "beside the pseudo-inverse (`--damping 0`); frames count every camera frame, the "
-        "probing frames included:",
+        "(`live:mistracking:0.2@0`), each control law run side by side (`--damping auto`, "
+        "the default; `0`, the paper's pseudo-inverse; `auto-all`, every direction kept, "
+        "docs/servo.md); frames count every camera frame, the probing frames included:",
         "",
         *table(rows, robot),
         "",
