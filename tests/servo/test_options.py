@@ -123,7 +123,7 @@ BAD: dict[str, tuple[Any, str]] = {
     "noise_gray": (-1.0, "a finite number in [0, 64]"),
     "lighting": (1.0, "a finite number in [0, 0.9]"),
     "draw_arm": (1, "True or False"),
-    "damping": ("-1", "auto or a number >= 0 (px/rad)"),
+    "damping": ("-1", "auto, auto-all or a number >= 0 (px/rad)"),
     "adaptive_gain": ("4,0.4", "none or L0,LINF,SLOPE"),
     "joint_limit_gain": (-0.1, "a finite number >= 0"),
     "acceleration_limits": ("on", "True or False"),
