@@ -83,19 +83,23 @@ def test_damping_zero_is_the_old_pseudo_inverse_bit_for_bit() -> None:
         assert res.damping == 0.0 and res.gain == 0.3
 
 
-def test_auto_damping_outside_the_singular_region_is_the_rank_6_pseudo_inverse() -> None:
-    # sigma_6 = 50 >= eps = 1e-3 * 1000: no damping; the seventh direction is dropped
-    S = [1000.0, 400.0, 200.0, 100.0, 70.0, 50.0, 0.3]
+@pytest.mark.parametrize(("damping", "rank"), [("auto", 6), ("auto-all", 7)])
+def test_auto_damping_outside_the_singular_region_is_a_pseudo_inverse(
+    damping: str, rank: int
+) -> None:
+    # sigma_6 = 50 and sigma_7 = 3 >= eps = 1e-3 * 1000: no damping; auto drops the
+    # seventh direction (the rank-6 truncation's pseudo-inverse), auto-all keeps it
+    S = [1000.0, 400.0, 200.0, 100.0, 70.0, 50.0, 3.0]
     J = _with_singular_values(S, 16, 13)
     e = np.random.default_rng(14).normal(size=16) * 30
     res = control_step(
         np.zeros(7), J, e, 0.5, 1e9, -np.full(7, 1e9), np.full(7, 1e9),
-        settings=LawSettings(damping=Damping(auto=True)),
+        settings=LawSettings(damping=parse_damping(damping)),
     )  # fmt: skip
     assert res.damping == 0.0
     U, s, Vt = np.linalg.svd(J)
-    J6 = U[:, :6] @ np.diag(s[:6]) @ Vt[:6]  # the rank-6 truncation, its pseudo-inverse
-    np.testing.assert_allclose(res.dq_raw, -0.5 * np.linalg.pinv(J6) @ e, rtol=1e-9)
+    Jr = U[:, :rank] @ np.diag(s[:rank]) @ Vt[:rank]
+    np.testing.assert_allclose(res.dq_raw, -0.5 * np.linalg.pinv(Jr) @ e, rtol=1e-9)
 
 
 def test_auto_damping_in_the_singular_region_follows_the_rule() -> None:
@@ -126,20 +130,6 @@ def test_auto_damping_keeps_every_direction_of_a_small_arm() -> None:
     e = rng.normal(size=16)
     dq, _ = ibvs_velocity(J, e, 0.4, damping=Damping(auto=True))
     np.testing.assert_allclose(dq, -0.4 * np.linalg.pinv(J) @ e, rtol=1e-10)
-
-
-def test_auto_all_keeps_a_weighty_seventh_direction_undamped() -> None:
-    # sigma_7 = 3 >= eps = 1e-3 * 1000: no damping, the pseudo-inverse of all 7 directions
-    # (auto would drop the 7th)
-    S = [1000.0, 400.0, 200.0, 100.0, 70.0, 50.0, 3.0]
-    J = _with_singular_values(S, 16, 13)
-    e = np.random.default_rng(14).normal(size=16) * 30
-    res = control_step(
-        np.zeros(7), J, e, 0.5, 1e9, -np.full(7, 1e9), np.full(7, 1e9),
-        settings=LawSettings(damping=parse_damping("auto-all")),
-    )  # fmt: skip
-    assert res.damping == 0.0
-    np.testing.assert_allclose(res.dq_raw, -0.5 * np.linalg.pinv(J) @ e, rtol=1e-9)
 
 
 @pytest.mark.parametrize(("n", "rel"), [(7, AUTO_EPSILON), (6, AUTO_EPSILON_TASK)])
