@@ -119,13 +119,15 @@ def reliability(session: nox.Session) -> None:
 
 @nox.session(python=PY)
 def servo_stats(session: nox.Session) -> None:
-    """Success rates of the servo loop over many random start/goal pairs."""
+    """Success rates of the servo loop over many random start/goal pairs (the real-scale
+    part reads the full grid: ``FULL=1 bash datasets/robots/scale.sh`` first)."""
     session.install("-e", ".[all]")
     session.run("bash", "datasets/servo/stats.sh", external=True)
 
 
 @nox.session(python=PY)
 def robots(session: nox.Session) -> None:
-    """docs/robots.md: every robot preset and camera, servo tables per task family."""
+    """docs/robots.md: every robot preset and camera, servo tables per task family (the
+    real-scale part reads the full grid: ``FULL=1 bash datasets/robots/scale.sh`` first)."""
     session.install("-e", ".[all]")
     session.run("bash", "datasets/robots/robots.sh", external=True)
