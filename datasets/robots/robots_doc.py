@@ -249,7 +249,10 @@ def _floors(runs: Path) -> list[str]:
 
 
 def _at_scale(
-    rows: list[dict[str, Any]], robot: str, table: Callable[[list[dict[str, Any]], str], list[str]]
+    rows: list[dict[str, Any]],
+    robot: str,
+    table: Callable[[list[dict[str, Any]], str], list[str]],
+    laws: str,
 ) -> list[str]:
     """The preset's cells of the full grid: both cameras, both large families, every
     estimator, clean and with 20 % live mistracking, damped and not."""
@@ -261,9 +264,8 @@ def _at_scale(
         f"At real scale on {robot} (the full grid of docs/servo-scale-full.md, "
         f"{'/'.join(map(str, trials))} pairs a cell, seed 0): the families `large-motion` "
         "and `reach-far`, both cameras, clean and with 20 % live mistracking "
-        "(`live:mistracking:0.2@0`), each control law run side by side (`--damping auto`, "
-        "the default; `0`, the paper's pseudo-inverse; `auto-all`, every direction kept, "
-        "docs/servo.md); frames count every camera frame, the probing frames included:",
+        f"(`live:mistracking:0.2@0`), each control law run side by side ({laws}); frames "
+        "count every camera frame, the probing frames included:",
         "",
         *table(rows, robot),
         "",
@@ -279,11 +281,9 @@ def main() -> None:
     ap.add_argument("-o", "--output", type=Path, required=True)
     a = ap.parse_args()
     sys.path.insert(0, str(Path(__file__).parent))
-    from scale_doc import cell_rows, side_by_side  # the full grid's tables, beside this script
+    from scale_doc import LAWS_TEXT, grid_rows, side_by_side  # the full grid's, beside this
 
-    scale = [r for p in sorted(a.scale_runs.glob("*.parquet")) for r in cell_rows(p)]
-    if not scale:
-        raise SystemExit(f"{a.scale_runs}: no runs of FULL=1 bash datasets/robots/scale.sh")
+    scale = grid_rows(a.scale_runs)
     lines = [
         "# Robots: any arm, any camera",
         "",
@@ -317,7 +317,7 @@ def main() -> None:
     for robot in ROBOTS:
         lines += _preset_section(robot)
         lines += [line.replace("{trials}", str(a.trials)) for line in _table(a.runs, robot)]
-        lines += _at_scale(scale, robot, side_by_side)
+        lines += _at_scale(scale, robot, side_by_side, LAWS_TEXT)
     a.output.write_text("\n".join(lines))
 
 

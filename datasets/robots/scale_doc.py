@@ -113,6 +113,22 @@ def _rate(r: dict[str, Any] | None) -> str:
     return f"{100 * r['rate']:.0f} % | {100 * lo:.0f}-{100 * hi:.0f} % | {frames}"
 
 
+def grid_rows(runs: Path) -> list[dict[str, Any]]:
+    """Every row (:func:`cell_rows`) of the cells in ``runs``; a directory without one is
+    an error."""
+    rows = [r for p in sorted(runs.glob("*.parquet")) for r in cell_rows(p)]
+    if not rows:
+        raise SystemExit(f"{runs}: no runs of datasets/robots/scale.sh")
+    return rows
+
+
+#: the laws :func:`side_by_side` shows, as the pages name them
+LAWS_TEXT = (
+    "`--damping auto`, the default; `0`, the paper's pseudo-inverse; `auto-all`, every "
+    "direction kept, docs/servo.md"
+)
+
+
 def side_by_side(rows: list[dict[str, Any]], robot: str) -> list[str]:
     """One preset's cells, each estimator with every --damping run (auto, 0, auto-all)
     side by side."""
@@ -360,7 +376,8 @@ def _intro(trials: int, seconds: int, full: bool) -> str:
             "IRLS-GM with the quadratic local model and with the model chosen on the memory "
             "(`--model auto`), Broyden and RLS, clean and with 20 % live "
             "mistracking (`live:mistracking:0.2@0`), each with damped least squares "
-            "(`--damping auto`, the default) and the paper's pseudo-inverse (`--damping 0`).  "
+            "(`--damping auto`, the default) and the paper's pseudo-inverse (`--damping 0`), "
+            "and with `--damping auto-all` where its cells were run (`DAMPINGS=auto-all`).  "
             "Frames count every camera frame, the probing frames of Broyden and RLS included."
         )
     return (
@@ -395,7 +412,7 @@ def main() -> None:
     ap.add_argument("--full", action="store_true", help="the runs of FULL=1")
     ap.add_argument("-o", "--output", type=Path, required=True)
     a = ap.parse_args()
-    rows = [r for p in sorted(a.runs.glob("*.parquet")) for r in cell_rows(p)]
+    rows = grid_rows(a.runs)
     title = "# Servoing at real scale" + (": the full grid" if a.full else "")
     body = _full_sections(rows) if a.full else ["## Every cell", "", *_table(rows), ""]
     lines = [

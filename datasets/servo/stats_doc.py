@@ -24,11 +24,9 @@ def main() -> None:
     ap.add_argument("-o", "--output", type=Path, required=True)
     a = ap.parse_args()
     sys.path.insert(0, str(Path(__file__).parent.parent / "robots"))
-    from scale_doc import cell_rows, side_by_side  # the full grid's tables
+    from scale_doc import LAWS_TEXT, grid_rows, side_by_side  # the full grid's tables
 
-    rows = [r for p in sorted(a.scale_runs.glob("*.parquet")) for r in cell_rows(p)]
-    if not rows:
-        raise SystemExit(f"{a.scale_runs}: no runs of FULL=1 bash datasets/robots/scale.sh")
+    rows = grid_rows(a.scale_runs)
     trials = "/".join(map(str, sorted({r["trials"] for r in rows})))
     lines = [
         a.table.read_text().rstrip("\n"),
@@ -39,9 +37,8 @@ def main() -> None:
         f"`FULL=1 bash datasets/robots/scale.sh`; {trials} pairs a cell, seed 0): the "
         "families `large-motion` and `reach-far` composed for each preset and camera "
         "(`--scenario FAMILY --robot R --camera C`), every estimator, clean and with 20 % "
-        "live mistracking (`live:mistracking:0.2@0`), each control law side by side "
-        "(`--damping auto`, the default; `0`, the paper's pseudo-inverse; `auto-all`, every "
-        "direction kept, docs/servo.md).  Success with its 95 % Wilson interval and the "
+        f"live mistracking (`live:mistracking:0.2@0`), each control law side by side "
+        f"({LAWS_TEXT}).  Success with its 95 % Wilson interval and the "
         "median frames over the converged trials (every camera frame, probing frames "
         "included).",
         "",

@@ -120,9 +120,15 @@ def test_stats_choose_once_and_record_the_model_of_each_trial(
     ]
     fixed = run_stats(scene, memory, replace(opts, base=replace(opts.base, model="quadratic")))
     assert [r["steps"] for r in fixed] == [r["steps"] for r in results]
+    # every run ends at the step limit: the final errors tell the models apart
+    errors = [r["final_image_error_px"] for r in results]
+    assert [r["final_image_error_px"] for r in fixed] == errors
+    linear = run_stats(scene, memory, replace(opts, base=replace(opts.base, model="linear")))
+    assert [r["final_image_error_px"] for r in linear][2:] != errors[2:]
     assert "model" not in fixed[0]
-    linear = replace(opts, base=replace(opts.base, model="linear"))
-    assert choose_models(scene, memory, linear) == {}
+    assert (
+        choose_models(scene, memory, replace(opts, base=replace(opts.base, model="linear"))) == {}
+    )
 
 
 def test_servo_stats_records_the_choice(tmp_path: Path, vmj: RunVmj) -> None:

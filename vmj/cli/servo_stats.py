@@ -363,17 +363,7 @@ def _header(
     from vmj.data import io
 
     seed, so = opts.seed, opts.base
-    mem_text = (
-        f"memory {memory}"
-        if memory is not None
-        else f"the scenario's memory ({recipe['babbled']} babbled pairs, seed {recipe['seed']})"
-        if recipe
-        else "the scenario's empty memory"
-        if recipe is not None
-        else f"{memory_n} babbled pairs (seed {seed})"
-        if memory_n > 0
-        else "an empty memory"
-    )
+    mem_text = _memory_text(memory, memory_n, seed, recipe)
     legs = (
         f", {so.legs} legs per trial (success = every leg converged)"
         if so.legs > 1
@@ -393,6 +383,19 @@ def _header(
         "corrupt what the estimator stores, live:KIND:F@T what the controller sees.\n\n"
         f"Produced by: `{shlex.join(io.command_line())}`\n\n"
     )
+
+
+def _memory_text(
+    memory: Path | None, memory_n: int, seed: int, recipe: dict[str, Any] | None
+) -> str:
+    """The heading's words for the starting memory: a file, a scenario's, or babbled here."""
+    if memory is not None:
+        return f"memory {memory}"
+    if recipe is not None:
+        if not recipe:
+            return "the scenario's empty memory"
+        return f"the scenario's memory ({recipe['babbled']} babbled pairs, seed {recipe['seed']})"
+    return f"{memory_n} babbled pairs (seed {seed})" if memory_n > 0 else "an empty memory"
 
 
 def _chosen(models: dict[str, KChoice], k: int) -> str:

@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 
 from vmj._types import Array
 from vmj.estimation.kselect import KChoice
+from vmj.estimation.models import AUTO
 from vmj.params import OneOf, check
 from vmj.servo.loop import servo
 from vmj.servo.options import STATUSES
@@ -100,7 +101,7 @@ def choose_models(
 ) -> dict[str, KChoice]:
     """``model="auto"``: each memory estimator's model, chosen once on the starting
     ``memory`` (:func:`vmj.servo.sources.choose_model`); empty for a given model."""
-    if opts.base.model != "auto":
+    if opts.base.model != AUTO:
         return {}
     memory = check_memory(memory, scene.n_joints, scene.n_features)
     out: dict[str, KChoice] = {}
@@ -272,7 +273,7 @@ def run_stats(
     if models is None:
         models = choose_models(scene, memory, opts)
     chosen = {e: str(c.model) for e, c in models.items()}
-    if opts.base.model == "auto":
+    if opts.base.model == AUTO:
         chosen = {e: chosen.get(e, "") for e in opts.estimators}
     tasks: list[Task] = [
         (e, ci, c, i)
